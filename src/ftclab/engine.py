@@ -1,0 +1,122 @@
+"""Run a SimSpec through the kernel in chunks; return time-major results.
+
+Chunks let the caller stream logs, show progress and stop a run between chunks; they do not change
+the numbers (the kernel keeps its whole state in arrays that persist across chunks).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from ftclab import kernel as K
+from ftclab.build import SimSpec
+
+ALWAYS = ("q", "q_dot", "q_ref", "q_dot_ref", "e", "e_dot", "u", "tau")
+
+
+@dataclass
+class Result:
+    """One controller's run.
+
+    t: (k,) s. signals: name -> (k, n) (``lambda_hat`` may be (k, 1)); only the signals this
+    controller has. faults_active: (k, m) bool. status: "ok" | "diverged" | "interrupted";
+    t_stop: the simulated time reached, s.
+    """
+
+    label: str
+    controller: str
+    t: np.ndarray
+    signals: dict[str, np.ndarray]
+    faults_active: np.ndarray
+    fault_labels: tuple[str, ...]
+    fault_starts: tuple[float, ...]
+    status: str
+    t_stop: float
+    wall_time: float
+    metrics: dict = field(default_factory=dict)
+
+
+ChunkCallback = Callable[[SimSpec, Result, int, int], None]
+
+
+def signal_names(spec: SimSpec) -> tuple[str, ...]:
+    """The signals a controller produces, in log order."""
+    return tuple(s for s in K.SIGNAL_NAMES if s in ALWAYS or s in spec.signals)
+
+
+def _views(spec: SimSpec, t_log: np.ndarray, logs: np.ndarray, fa: np.ndarray, stop: int) -> tuple:
+    sig = {}
+    for name in signal_names(spec):
+        row = K.SIGNAL_NAMES.index(name)
+        arr = logs[:stop, row, :]
+        if name == "lambda_hat":
+            arr = arr[:, : spec.lambda_width]
+        sig[name] = arr
+    return t_log[:stop], sig, fa[:stop]
+
+
+def simulate(
+    spec: SimSpec,
+    *,
+    chunk_time: float = 0.1,
+    on_chunk: ChunkCallback | None = None,
+    should_stop: Callable[[], bool] | None = None,
+) -> Result:
+    """Simulate one controller. ``on_chunk(spec, result, i0, i1)`` sees log rows [i0, i1) as they land.
+
+    ``should_stop()`` is polled between chunks; when it returns True the run ends "interrupted".
+    """
+    n = spec.n
+    m = spec.f_int.shape[0]
+    n_log = spec.n_steps // spec.log_every + 1
+    t_log = np.zeros(n_log)
+    logs = np.zeros((n_log, K.N_SIGNALS, n))
+    fa = np.zeros((n_log, max(m, 0)), dtype=np.bool_)
+    x = spec.x0.copy()
+    z = spec.z0.copy()
+    hold = np.zeros((3, n))
+    sig = np.zeros((2, n))
+    period = math.lcm(spec.ctrl_every, spec.log_every)
+    chunk = max(period, int(round(chunk_time / spec.h)) // period * period)
+    prog = spec.program
+    ws = K.workspace(n, prog.stack_size)
+    status = "ok"
+    k = 0
+    logged = 0
+    t0 = time.perf_counter()
+    result = Result(spec.label, spec.controller, t_log[:0], {}, fa[:0], spec.fault_labels, spec.fault_starts,
+                    "ok", 0.0, 0.0)
+    while k <= spec.n_steps:
+        k1 = min(k + chunk, spec.n_steps + 1)
+        code, k_reached = K.run_chunk(
+            k, k1, spec.n_steps, spec.h, spec.mode, spec.ctrl_every, spec.log_every,
+            spec.plant.kind, spec.plant.pp, spec.plant.pA, spec.plant.pg,
+            spec.ckind, spec.cp,
+            spec.ref, spec.f_int, spec.f_real, spec.dkind, spec.d_idx,
+            prog.code, prog.consts, prog.starts,
+            spec.tau_lim, spec.backup, spec.backup_lim, spec.noise, spec.noise_every, spec.bound,
+            x, z, hold, sig, ws, t_log, logs, fa,
+        )
+        now = min((k_reached - 1) // spec.log_every + 1, n_log)
+        if on_chunk is not None and now > logged:
+            result.t, result.signals, result.faults_active = _views(spec, t_log, logs, fa, now)
+            on_chunk(spec, result, logged, now)
+        logged = now
+        if code == K.STATUS_DIVERGED:
+            status = "diverged"
+            k = k_reached
+            break
+        k = k_reached
+        if should_stop is not None and k <= spec.n_steps and should_stop():
+            status = "interrupted"
+            break
+    result.t, result.signals, result.faults_active = _views(spec, t_log, logs, fa, logged)
+    result.status = status
+    result.t_stop = min(k, spec.n_steps) * spec.h
+    result.wall_time = time.perf_counter() - t0
+    return result

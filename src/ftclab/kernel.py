@@ -1,0 +1,304 @@
+"""The jitted closed loop: plant, faults, disturbance, controller, fixed-step RK4 and logging.
+
+One kernel serves every plant and controller by integer dispatch, so a scenario compiles once.
+It advances a run by a chunk of steps and keeps all of its state in arrays owned by the caller,
+so the engine can stream logs, show progress and stop cleanly between chunks.
+
+Array conventions (n joints, m faults):
+- x: (2n,) plant state [q rad, q̇ rad/s]; z: (3n,) controller state (see ftclab.controllers);
+- hold: (3, n) the held [u_c, u_b, spare] in sampled mode, and ϑ1/ϑ2 in ``sig`` (2, n);
+- ref: (4, n) sinusoid [offset rad, amplitude rad, ω rad/s, phase rad];
+- f_int: (m, 4) [kind, joint (0-based), profile, expression index]; f_real: (m, 4) [start s,
+  end s, rate 1/s, value (effectiveness or bias N m)];
+- logs: (n_log, N_SIGNALS, n) float64, t_log: (n_log,), fa_log: (n_log, m) bool.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+import ftclab._jit  # noqa: F401  (cache location; before any @njit)
+
+from ftclab.controllers import chol_solve, control, project_state
+from ftclab.expr import eval_expr
+from ftclab.plants import mass_and_bias
+
+# Signal rows of the log array.
+Q, QD, QR, QDR, E, ED, TH1, TH2, LAM, RHO, U, TAU = range(12)
+N_SIGNALS = 12
+SIGNAL_NAMES = ("q", "q_dot", "q_ref", "q_dot_ref", "e", "e_dot", "theta1", "theta2",
+                "lambda_hat", "rho_hat", "u", "tau")
+
+FAULT_ADDITIVE = 0
+FAULT_EFFECTIVENESS = 1
+FAULT_BIAS = 2
+PROFILE_ABRUPT = 0
+PROFILE_INCIPIENT = 1
+
+DIST_NONE = 0
+DIST_PAPER_EQ40 = 1
+DIST_EXPRESSION = 2
+
+MODE_CONTINUOUS = 0
+MODE_SAMPLED = 1
+
+STATUS_OK = 0
+STATUS_DIVERGED = 1
+
+
+@njit(cache=True, inline="always")
+def fault_level(f_real, f, t):  # pragma: no cover - jitted
+    """γ(t - T_f) of fault f: 0 before start and after end; 1 or 1 - exp(-κ (t - T_f)) between."""
+    start = f_real[f, 0]
+    if t < start or t >= f_real[f, 1]:
+        return 0.0
+    if f_real[f, 2] > 0.0:
+        return 1.0 - math.exp(-f_real[f, 2] * (t - start))
+    return 1.0
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def reference(ref, t, qr, qdr, qddr):  # pragma: no cover - jitted
+    """q_d,i = offset_i + amplitude_i sin(ω_i t + phase_i), and its two derivatives."""
+    for i in range(qr.shape[0]):
+        w = ref[2, i]
+        arg = w * t + ref[3, i]
+        s = math.sin(arg)
+        c = math.cos(arg)
+        A = ref[1, i]
+        qr[i] = ref[0, i] + A * s
+        qdr[i] = A * w * c
+        qddr[i] = -A * w * w * s
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def accel(t, x, uc, ub, M, h, f_int, f_real, dkind, d_idx, code, consts, starts,
+          tau_lim, backup, backup_lim, vars, stack, rho, bias, L, qdd, tau):  # pragma: no cover
+    """Plant acceleration q̈ (1) under the applied torque; also fills tau: (n,) N m applied."""
+    n = uc.shape[0]
+    m = f_int.shape[0]
+    for i in range(n):
+        rho[i] = 1.0
+        bias[i] = 0.0
+    for f in range(m):
+        kind = f_int[f, 0]
+        if kind == FAULT_ADDITIVE:
+            continue
+        g = fault_level(f_real, f, t)
+        if g == 0.0:
+            continue
+        j = f_int[f, 1]
+        if kind == FAULT_EFFECTIVENESS:
+            rho[j] *= 1.0 - g * (1.0 - f_real[f, 3])
+        else:
+            bias[j] += g * f_real[f, 3]
+    vars[0] = t
+    for i in range(n):
+        vars[1 + i] = x[i]
+        vars[1 + n + i] = x[n + i]
+        vars[1 + 2 * n + i] = uc[i]
+    for i in range(n):
+        ui = min(max(uc[i], -tau_lim[i]), tau_lim[i])
+        ti = rho[i] * ui + bias[i]
+        if backup:
+            ti += min(max(ub[i], -backup_lim[i]), backup_lim[i])
+        tau[i] = ti
+    # Right-hand side τ - C q̇ - G - (F + τ_d), in bias, then solved into qdd.
+    for i in range(n):
+        bias[i] = tau[i] - h[i]
+    if dkind == DIST_PAPER_EQ40:
+        w1 = x[2]
+        w2 = x[3]
+        bias[0] -= 0.5 * w1 + math.sin(3.0 * x[0]) + 0.3 * math.sin(w1)
+        bias[1] -= 1.3 * w2 + 1.1 * math.sin(2.0 * x[1]) + 0.8 * math.sin(w2)
+    elif dkind == DIST_EXPRESSION:
+        for i in range(n):
+            k = d_idx[i]
+            bias[i] -= eval_expr(code, consts, starts[k], starts[k + 1], vars, stack)
+    chol_solve(M, bias, L, qdd)
+    for f in range(m):
+        if f_int[f, 0] != FAULT_ADDITIVE:
+            continue
+        g = fault_level(f_real, f, t)
+        if g == 0.0:
+            continue
+        k = f_int[f, 3]
+        qdd[f_int[f, 1]] += g * eval_expr(code, consts, starts[k], starts[k + 1], vars, stack)
+
+
+def workspace(n: int, stack_size: int) -> tuple:
+    """Arrays the kernel works in, owned by the caller so the kernel runs without numba's NRT."""
+    nz = 3 * n
+    return (
+        np.empty((6, n, n)),        # 0: M, M at measured state, L (Cholesky), spare
+        np.empty((24, n)),          # 1: vectors, see run_chunk
+        np.zeros((6, n)),           # 2: controller scratch
+        np.empty((4, n)),           # 3: planar plant scratch
+        np.empty(1 + 3 * n),        # 4: expression variables [t, q, q̇, u]
+        np.empty(max(stack_size, 1)),  # 5: expression stack
+        np.empty((4, 2 * n)),       # 6: RK4 slopes of x
+        np.empty((4, nz)),          # 7: RK4 slopes of z
+        np.empty((3, 2 * n + nz)),  # 8: stage x | stage z, logged z | sampled dz
+    )
+
+
+# NRT (reference counting) is off: it costs ~10 ns per array per inlined call, which dominated the
+# loop. The kernel therefore allocates nothing; every buffer comes from ``workspace``.
+@njit(cache=True, error_model="numpy", _nrt=False)
+def run_chunk(
+    k0, k1, n_steps, h_step, mode, ctrl_every, log_every,
+    pkind, pp, pA, pg,
+    ckind, cp,
+    ref, f_int, f_real, dkind, d_idx, code, consts, starts,
+    tau_lim, backup, backup_lim, noise, noise_every, bound,
+    x, z, hold, sig, ws,
+    t_log, logs, fa_log,
+):  # pragma: no cover - jitted
+    """Advance the loop from step k0 to step k1 (exclusive), logging every ``log_every`` steps.
+
+    Returns (status, k): STATUS_OK and k1, or STATUS_DIVERGED and the step after the one whose
+    result left the bound. Step ``n_steps`` is the final time: it is logged, never integrated past.
+    """
+    n = x.shape[0] // 2
+    m = f_int.shape[0]
+    nz = z.shape[0]
+    mats, vec, w, pw, vars, stack, kx, kz, st3 = ws
+    M = mats[0]
+    Mm = mats[1]
+    L = mats[2]
+    hb = vec[0]
+    hm = vec[1]
+    qr = vec[2]
+    qdr = vec[3]
+    qddr = vec[4]
+    qm = vec[5]
+    qdm = vec[6]
+    uc = vec[7]
+    ub = vec[8]
+    th1 = vec[9]
+    th2 = vec[10]
+    tau = vec[11]
+    qdd = vec[12]
+    rho = vec[13]
+    bias = vec[14]
+    xs = st3[0, : 2 * n]
+    zs = st3[1, :nz]
+    zlog = st3[2, :nz]
+    has_noise = noise.shape[0] > 0
+    Mc = Mm if has_noise else M
+    hc = hm if has_noise else hb
+    dzv = st3[2, nz:]  # the sampled controller's dz (continuous mode writes slopes into kz)
+    a_rk = (0.0, 0.5, 0.5, 1.0)
+    b_rk = (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0)
+
+    for k in range(k0, k1):
+        t = k * h_step
+        do_log = k % log_every == 0
+        if mode == MODE_SAMPLED and k % ctrl_every == 0 and k < n_steps:
+            # Digital controller: sample, compute, hold; its state advances by Euler at its rate.
+            reference(ref, t, qr, qdr, qddr)
+            for i in range(n):
+                qm[i] = x[i]
+                qdm[i] = x[n + i]
+            if has_noise:
+                r = k // noise_every
+                for i in range(n):
+                    qm[i] += noise[r, i]
+                    qdm[i] += noise[r, n + i]
+            mass_and_bias(pkind, pp, pA, pg, qm, qdm, Mc, hc, pw)
+            control(ckind, cp, qm, qdm, qr, qdr, qddr, Mc, hc, z, uc, ub, dzv, th1, th2, w, L)
+            for i in range(n):
+                hold[0, i] = uc[i]
+                hold[1, i] = ub[i]
+                sig[0, i] = th1[i]
+                sig[1, i] = th2[i]
+            # Logs show the state the controller saw, before its own state advances.
+            dt_c = ctrl_every * h_step
+            for i in range(nz):
+                zlog[i] = z[i]
+                z[i] += dt_c * dzv[i]
+            project_state(ckind, cp, z, n)
+
+        for st in range(4):
+            ts = t + a_rk[st] * h_step
+            if st == 0:
+                for i in range(2 * n):
+                    xs[i] = x[i]
+                if mode == MODE_CONTINUOUS:
+                    for i in range(nz):
+                        zs[i] = z[i]
+                        zlog[i] = z[i]
+            else:
+                c = a_rk[st] * h_step
+                for i in range(2 * n):
+                    xs[i] = x[i] + c * kx[st - 1, i]
+                if mode == MODE_CONTINUOUS:
+                    for i in range(nz):
+                        zs[i] = z[i] + c * kz[st - 1, i]
+            for i in range(n):
+                qm[i] = xs[i]
+                qdm[i] = xs[n + i]
+            mass_and_bias(pkind, pp, pA, pg, qm, qdm, M, hb, pw)
+            if mode == MODE_CONTINUOUS:
+                reference(ref, ts, qr, qdr, qddr)
+                if has_noise:
+                    r = k // noise_every
+                    for i in range(n):
+                        qm[i] += noise[r, i]
+                        qdm[i] += noise[r, n + i]
+                    mass_and_bias(pkind, pp, pA, pg, qm, qdm, Mm, hm, pw)
+                control(ckind, cp, qm, qdm, qr, qdr, qddr, Mc, hc, zs, uc, ub, kz[st], th1, th2, w, L)
+            else:
+                for i in range(n):
+                    uc[i] = hold[0, i]
+                    ub[i] = hold[1, i]
+            accel(ts, xs, uc, ub, M, hb, f_int, f_real, dkind, d_idx, code, consts, starts,
+                  tau_lim, backup, backup_lim, vars, stack, rho, bias, L, qdd, tau)
+            for i in range(n):
+                kx[st, i] = xs[n + i]
+                kx[st, n + i] = qdd[i]
+
+            if st == 0 and do_log:
+                li = k // log_every
+                t_log[li] = t
+                if mode == MODE_SAMPLED:
+                    reference(ref, t, qr, qdr, qddr)
+                    for i in range(n):
+                        th1[i] = sig[0, i]
+                        th2[i] = sig[1, i]
+                for i in range(n):
+                    logs[li, Q, i] = x[i]
+                    logs[li, QD, i] = x[n + i]
+                    logs[li, QR, i] = qr[i]
+                    logs[li, QDR, i] = qdr[i]
+                    logs[li, E, i] = x[i] - qr[i]
+                    logs[li, ED, i] = x[n + i] - qdr[i]
+                    logs[li, TH1, i] = th1[i]
+                    logs[li, TH2, i] = th2[i]
+                    logs[li, LAM, i] = zlog[n + i]
+                    logs[li, RHO, i] = zlog[2 * n + i]
+                    logs[li, U, i] = uc[i]
+                    logs[li, TAU, i] = tau[i]
+                for f in range(m):
+                    fa_log[li, f] = fault_level(f_real, f, t) > 0.0
+            if k >= n_steps:
+                break
+        if k >= n_steps:
+            return STATUS_OK, k + 1
+
+        for i in range(2 * n):
+            x[i] += h_step * (b_rk[0] * kx[0, i] + b_rk[1] * kx[1, i] + b_rk[2] * kx[2, i] + b_rk[3] * kx[3, i])
+        if mode == MODE_CONTINUOUS:
+            for i in range(nz):
+                z[i] += h_step * (b_rk[0] * kz[0, i] + b_rk[1] * kz[1, i] + b_rk[2] * kz[2, i] + b_rk[3] * kz[3, i])
+            project_state(ckind, cp, z, n)
+        for i in range(2 * n):
+            if not (abs(x[i]) <= bound):
+                return STATUS_DIVERGED, k + 1
+        for i in range(nz):
+            if not (abs(z[i]) <= 1e12):
+                return STATUS_DIVERGED, k + 1
+    return STATUS_OK, k1

@@ -1,0 +1,122 @@
+"""Metrics of one controller's run, from its logged arrays (so they can be recomputed from a log).
+
+Integrals use the trapezoid rule on the log grid. Per-joint values are lists indexed by joint;
+"overall" values combine joints (RMSE over all joints and samples, sums of integrals, maxima).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+
+def _trapz(y: np.ndarray, t: np.ndarray) -> np.ndarray:
+    if t.size < 2:
+        return np.zeros(y.shape[1:])
+    dt = np.diff(t)
+    return np.einsum("i,i...->...", dt, 0.5 * (y[1:] + y[:-1]))
+
+
+def _settling(t: np.ndarray, e: np.ndarray, band: float) -> list[float | None]:
+    """Time after which |e_i| stays inside the band to the end of the run (None: never)."""
+    out: list[float | None] = []
+    for i in range(e.shape[1]):
+        outside = np.nonzero(np.abs(e[:, i]) >= band)[0]
+        if outside.size == 0:
+            out.append(float(t[0]) if t.size else None)
+        elif outside[-1] == e.shape[0] - 1:
+            out.append(None)
+        else:
+            out.append(float(t[outside[-1] + 1]))
+    return out
+
+
+def _clean(x: Any) -> Any:
+    """JSON-safe: non-finite floats become None; arrays become lists."""
+    if isinstance(x, dict):
+        return {k: _clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _clean(x.tolist())
+    if isinstance(x, (float, np.floating)):
+        return float(x) if math.isfinite(x) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    return x
+
+
+def compute_metrics(
+    t: np.ndarray,
+    signals: dict[str, np.ndarray],
+    *,
+    status: str,
+    t_stop: float,
+    duration: float,
+    fault_starts: tuple[float, ...] = (),
+    late_window: float = 5.0,
+    settle_band: float = 1e-2,
+) -> dict[str, Any]:
+    """Metrics of one run. t: (k,) s; signals as in Result. Units: rad, N m, s."""
+    e = signals["e"]
+    ed = signals["e_dot"]
+    u = signals["u"]
+    k = t.size
+    out: dict[str, Any] = {"status": status, "t_stop": t_stop, "duration": duration, "samples": int(k)}
+    if k == 0:
+        return _clean(out)
+    late = t >= (t[-1] - late_window) if status == "ok" else t >= duration - late_window
+    # A diverged run has no late window of its own: late metrics are then undefined (None).
+    e_late = e[late]
+    pj: dict[str, Any] = {
+        "rmse": np.sqrt(np.mean(e**2, axis=0)),
+        "rmse_late": np.sqrt(np.mean(e_late**2, axis=0)) if e_late.size else [math.nan] * e.shape[1],
+        "rmse_e_dot": np.sqrt(np.mean(ed**2, axis=0)),
+        "iae": _trapz(np.abs(e), t),
+        "ise": _trapz(e**2, t),
+        "settling_time": _settling(t, e, settle_band),
+        "peak_u": np.max(np.abs(u), axis=0),
+        "energy": _trapz(u**2, t),
+        "chattering": (np.sum(np.abs(np.diff(u, axis=0)), axis=0) / max(t[-1] - t[0], 1e-12))
+        if k > 1 else np.zeros(u.shape[1]),
+    }
+    if fault_starts:
+        after = t >= min(fault_starts)
+        pj["max_abs_e_after_fault"] = np.max(np.abs(e[after]), axis=0) if after.any() else [math.nan] * e.shape[1]
+    out["per_joint"] = pj
+    overall: dict[str, Any] = {
+        "rmse": float(np.sqrt(np.mean(e**2))),
+        "rmse_late": float(np.sqrt(np.mean(e_late**2))) if e_late.size else math.nan,
+        "iae": float(np.sum(pj["iae"])),
+        "ise": float(np.sum(pj["ise"])),
+        "max_abs_e": float(np.max(np.abs(e))),
+        "peak_u": float(np.max(pj["peak_u"])),
+        "energy": float(np.sum(pj["energy"])),
+        "chattering": float(np.sum(pj["chattering"])),
+    }
+    st = pj["settling_time"]
+    overall["settling_time"] = None if any(v is None for v in st) else max(st)
+    if fault_starts:
+        overall["max_abs_e_after_fault"] = float(np.nanmax(pj["max_abs_e_after_fault"]))
+    if "lambda_hat" in signals:
+        overall["lambda_hat_final"] = signals["lambda_hat"][-1].tolist()
+    if "rho_hat" in signals:
+        overall["rho_hat_final"] = signals["rho_hat"][-1].tolist()
+    out["overall"] = overall
+    return _clean(out)
+
+
+def result_metrics(result, spec) -> dict[str, Any]:
+    """Metrics of an engine Result (duck-typed to avoid importing the engine here)."""
+    return compute_metrics(
+        result.t,
+        result.signals,
+        status=result.status,
+        t_stop=result.t_stop,
+        duration=spec.duration,
+        fault_starts=result.fault_starts,
+        late_window=spec.late_window,
+        settle_band=spec.settle_band,
+    )

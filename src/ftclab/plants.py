@@ -1,0 +1,271 @@
+"""Manipulator dynamics: M(q), C(q, q̇)q̇ + G(q), and planar forward kinematics.
+
+Two models share one numeric interface so that the simulation kernel can dispatch on an integer:
+
+- ``two_link_tool`` (kind 0): the paper's two-link arm holding a tool (Table 1, Slotine & Li 1987),
+  in the ``a1..a4, e1, e2`` parametrisation of NOTES.md. ``pp = [a1, a2, a3, a4, e1, e2, l1, l2]``.
+- ``planar`` (kind 1): an n-link planar arm with revolute joints, relative angles, q measured from +x,
+  gravity along -y. Written in absolute link angles θ = T q (T lower-triangular ones), where the
+  kinetic energy is ½ ωᵀ D(θ) ω with D_jk = A_jk cos(θ_j - θ_k) and A constant, so that
+  M = Tᵀ D T, C q̇ = Tᵀ (S ω²) with S_jk = A_jk sin(θ_j - θ_k), G_k = Tᵀ (g_k cos θ_k).
+  ``pA = A`` (n, n), ``pg = g_k`` (n,), ``pp[6 + i]`` unused; link lengths in ``pl`` (n,).
+
+Every function here is numba-jitted, allocation-free where it sits on the hot path, and also
+callable from Python (tests, replay).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+import ftclab._jit  # noqa: F401  (cache location; before any @njit)
+
+TWO_LINK_TOOL = 0
+PLANAR = 1
+
+
+@dataclass(frozen=True)
+class PlantModel:
+    """A built plant, ready for the kernel.
+
+    kind: TWO_LINK_TOOL or PLANAR; n: joints; pp: (8,) two-link coefficients;
+    pA: (n, n) planar inertia coefficients kg m²; pg: (n,) planar gravity coefficients N m;
+    lengths: (n,) m, used for drawing and kinematics.
+    """
+
+    kind: int
+    n: int
+    pp: np.ndarray
+    pA: np.ndarray
+    pg: np.ndarray
+    lengths: np.ndarray
+
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        """M(q): (n, n) kg m², for q: (n,) rad."""
+        M = np.empty((self.n, self.n))
+        h = np.empty(self.n)
+        mass_and_bias(self.kind, self.pp, self.pA, self.pg, np.asarray(q, float), np.zeros(self.n), M, h,
+                      np.empty((4, self.n)))
+        return M
+
+    def bias(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """C(q, q̇)q̇ + G(q): (n,) N m."""
+        M = np.empty((self.n, self.n))
+        h = np.empty(self.n)
+        mass_and_bias(self.kind, self.pp, self.pA, self.pg, np.asarray(q, float), np.asarray(qd, float), M, h,
+                      np.empty((4, self.n)))
+        return h
+
+    def gravity(self, q: np.ndarray) -> np.ndarray:
+        """G(q): (n,) N m."""
+        return self.bias(q, np.zeros(self.n))
+
+    def coriolis_matrix(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """C(q, q̇): (n, n) N m s, the Christoffel-consistent factorisation (Ṁ - 2C skew)."""
+        C = np.empty((self.n, self.n))
+        coriolis_matrix(self.kind, self.pp, self.pA, q, qd, C)
+        return C
+
+    def potential(self, q: np.ndarray) -> float:
+        """Potential energy whose gradient is G(q): J."""
+        return float(potential(self.kind, self.pp, self.pg, q))
+
+    def kinetic(self, q: np.ndarray, qd: np.ndarray) -> float:
+        """½ q̇ᵀ M(q) q̇: J."""
+        return float(0.5 * qd @ self.mass_matrix(q) @ qd)
+
+    def joint_positions(self, q: np.ndarray) -> np.ndarray:
+        """Joint and tip positions in the plane: (n + 1, 2) m, base first; q: (n,) rad."""
+        out = np.empty((self.n + 1, 2))
+        forward_kinematics(self.lengths, q, out)
+        return out
+
+
+def two_link_tool(
+    *,
+    m1: float,
+    l1: float,
+    lc1: float,
+    I1: float,
+    me: float,
+    lce: float,
+    Ie: float,
+    de: float,
+    e1: float,
+    e2: float,
+    tool_length: float,
+) -> PlantModel:
+    """The paper's arm from the Table 1 parameters (NOTES.md gives a1..a4)."""
+    a1 = I1 + m1 * lc1**2 + Ie + me * lce**2 + me * l1**2
+    a2 = Ie + me * lce**2
+    a3 = me * l1 * lce * math.cos(de)
+    a4 = me * l1 * lce * math.sin(de)
+    pp = np.array([a1, a2, a3, a4, e1, e2, l1, tool_length], dtype=np.float64)
+    return PlantModel(
+        kind=TWO_LINK_TOOL,
+        n=2,
+        pp=pp,
+        pA=np.zeros((2, 2)),
+        pg=np.zeros(2),
+        lengths=np.array([l1, tool_length], dtype=np.float64),
+    )
+
+
+def planar(
+    *,
+    masses: np.ndarray,
+    lengths: np.ndarray,
+    com: np.ndarray,
+    inertias: np.ndarray,
+    g: float,
+) -> PlantModel:
+    """An n-link planar arm. All inputs (n,): kg, m, m (from the joint along the link), kg m²."""
+    m = np.asarray(masses, dtype=np.float64)
+    ln = np.asarray(lengths, dtype=np.float64)
+    c = np.asarray(com, dtype=np.float64)
+    inertia = np.asarray(inertias, dtype=np.float64)
+    n = m.size
+    # r[i, j]: lever of link j's angle on link i's centre of mass.
+    r = np.zeros((n, n))
+    for i in range(n):
+        r[i, :i] = ln[:i]
+        r[i, i] = c[i]
+    A = np.einsum("i,ij,ik->jk", m, r, r) + np.diag(inertia)
+    pg = g * (m @ r)
+    return PlantModel(kind=PLANAR, n=n, pp=np.zeros(8), pA=A, pg=pg, lengths=ln.copy())
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def mass_and_bias(kind, pp, pA, pg, q, qd, M, h, pw):  # pragma: no cover - jitted
+    """Fill M: (n, n) kg m² and h = C(q, q̇)q̇ + G(q): (n,) N m. pw: (4, n) workspace (planar)."""
+    n = q.shape[0]
+    if kind == TWO_LINK_TOOL:
+        a1 = pp[0]
+        a2 = pp[1]
+        a3 = pp[2]
+        a4 = pp[3]
+        e1 = pp[4]
+        e2 = pp[5]
+        c2 = math.cos(q[1])
+        s2 = math.sin(q[1])
+        m12 = a2 + a3 * c2 + a4 * s2
+        M[0, 0] = a1 + 2.0 * a3 * c2 + 2.0 * a4 * s2
+        M[0, 1] = m12
+        M[1, 0] = m12
+        M[1, 1] = a2
+        hh = a3 * s2 - a4 * c2
+        c12 = math.cos(q[0] + q[1])
+        s12 = math.sin(q[0] + q[1])
+        g2 = a3 * e2 * c12 + a4 * e2 * s12
+        g1 = g2 + (a1 - a2 + e1) * e2 * math.cos(q[0])
+        h[0] = -hh * qd[1] * qd[0] - hh * (qd[0] + qd[1]) * qd[1] + g1
+        h[1] = hh * qd[0] * qd[0] + g2
+        return
+    # Planar: absolute angles and rates by prefix sums.
+    th = 0.0
+    om = 0.0
+    ct = pw[0]
+    st = pw[1]
+    w = pw[2]
+    v = pw[3]
+    for j in range(n):
+        th += q[j]
+        om += qd[j]
+        ct[j] = math.cos(th)
+        st[j] = math.sin(th)
+        w[j] = om
+    # D_jk = A_jk cos(θj-θk); v_j = Σ_k A_jk sin(θj-θk) ω_k²; M = Tᵀ D T via suffix sums.
+    for j in range(n):
+        acc = 0.0
+        for k in range(n):
+            sjk = st[j] * ct[k] - ct[j] * st[k]
+            acc += pA[j, k] * sjk * w[k] * w[k]
+        v[j] = acc + pg[j] * ct[j]
+    for j in range(n):
+        run = 0.0
+        for k in range(n - 1, -1, -1):
+            run += pA[j, k] * (ct[j] * ct[k] + st[j] * st[k])
+            M[j, k] = run
+    for k in range(n):
+        run = 0.0
+        for j in range(n - 1, -1, -1):
+            run += M[j, k]
+            M[j, k] = run
+    run = 0.0
+    for j in range(n - 1, -1, -1):
+        run += v[j]
+        h[j] = run
+
+
+@njit(cache=True, error_model="numpy")
+def coriolis_matrix(kind, pp, pA, q, qd, C):  # pragma: no cover - jitted
+    """Fill C(q, q̇): (n, n) N m s such that Ṁ - 2C is skew-symmetric."""
+    n = q.shape[0]
+    if kind == TWO_LINK_TOOL:
+        hh = pp[2] * math.sin(q[1]) - pp[3] * math.cos(q[1])
+        C[0, 0] = -hh * qd[1]
+        C[0, 1] = -hh * (qd[0] + qd[1])
+        C[1, 0] = hh * qd[0]
+        C[1, 1] = 0.0
+        return
+    th = np.cumsum(q)
+    w = np.cumsum(qd)
+    Cabs = np.empty((n, n))
+    for j in range(n):
+        for k in range(n):
+            Cabs[j, k] = pA[j, k] * math.sin(th[j] - th[k]) * w[k]
+    # C = Tᵀ Cabs T: suffix sums over rows and columns.
+    for j in range(n):
+        run = 0.0
+        for k in range(n - 1, -1, -1):
+            run += Cabs[j, k]
+            C[j, k] = run
+    for k in range(n):
+        run = 0.0
+        for j in range(n - 1, -1, -1):
+            run += C[j, k]
+            C[j, k] = run
+
+
+@njit(cache=True, error_model="numpy")
+def potential(kind, pp, pg, q):  # pragma: no cover - jitted
+    """Potential energy V(q) with ∇V = G(q): J."""
+    if kind == TWO_LINK_TOOL:
+        a1, a2, a3, a4, e1, e2 = pp[0], pp[1], pp[2], pp[3], pp[4], pp[5]
+        q12 = q[0] + q[1]
+        return a3 * e2 * math.sin(q12) - a4 * e2 * math.cos(q12) + (a1 - a2 + e1) * e2 * math.sin(q[0])
+    th = 0.0
+    V = 0.0
+    for k in range(q.shape[0]):
+        th += q[k]
+        V += pg[k] * math.sin(th)
+    return V
+
+
+@njit(cache=True, error_model="numpy")
+def forward_kinematics(lengths, q, out):  # pragma: no cover - jitted
+    """Fill out: (n + 1, 2) m with the base, each joint and the tip; q: (n,) rad, from +x."""
+    x = 0.0
+    y = 0.0
+    th = 0.0
+    out[0, 0] = 0.0
+    out[0, 1] = 0.0
+    for i in range(q.shape[0]):
+        th += q[i]
+        x += lengths[i] * math.cos(th)
+        y += lengths[i] * math.sin(th)
+        out[i + 1, 0] = x
+        out[i + 1, 1] = y
+
+
+def forward_kinematics_batch(lengths: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Joint positions for a trajectory: q (k, n) rad -> (k, n + 1, 2) m."""
+    th = np.cumsum(q, axis=1)
+    seg = np.stack([lengths * np.cos(th), lengths * np.sin(th)], axis=-1)
+    out = np.zeros((q.shape[0], q.shape[1] + 1, 2))
+    out[:, 1:, :] = np.cumsum(seg, axis=1)
+    return out

@@ -1,0 +1,519 @@
+"""Scenario files: the pydantic schema, loading from TOML, dotted overrides and resolution.
+
+This is the only place where pydantic is used. Everything a scenario can say is declared here with
+its unit, range, default and source equation (the ``description`` of each field), so the docs can
+be generated from the models. Errors become :class:`ftclab.errors.ScenarioError` naming the file
+and the dotted field.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Annotated, Any, Literal, Union
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from ftclab.errors import ScenarioError
+from ftclab.registry import CONTROLLERS, ControllerSpec
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=False, validate_assignment=False)
+
+
+FloatList = list[float]
+
+
+class SimConfig(Strict):
+    duration: float = Field(10.0, gt=0, le=1e5, description="Simulated time, s.")
+    mode: Literal["continuous", "sampled"] = Field(
+        "continuous",
+        description="continuous: the controller is evaluated at every RK4 stage and its states "
+        "(σ1, Λ̂, ρ̂) are integrated with the plant, like the paper's simulation; sampled: a digital "
+        "controller runs every control_period, its torque held (ZOH) and its states advanced by Euler.",
+    )
+    step: float = Field(1e-4, gt=0, le=0.1, description="RK4 step of the plant, s.")
+    control_period: float = Field(1e-3, gt=0, description="Sampled mode: controller period, s (a multiple of step).")
+    log_period: float = Field(1e-3, gt=0, description="Signals are recorded at this period, s (a multiple of step).")
+    seed: int = Field(0, ge=0, description="Seed of every random draw of the run (sensor noise).")
+    divergence_bound: float = Field(
+        1e6, gt=0, description="A run whose |q| or |q̇| exceeds this (rad, rad/s) stops as diverged."
+    )
+
+    @model_validator(mode="after")
+    def _multiples(self) -> "SimConfig":
+        for name in ("control_period", "log_period", "duration"):
+            value = getattr(self, name)
+            ratio = value / self.step
+            if abs(ratio - round(ratio)) > 1e-6 * max(1.0, ratio) or round(ratio) < 1:
+                raise ValueError(f"{name} = {value:g} s must be a whole multiple of step = {self.step:g} s")
+        return self
+
+
+class TwoLinkToolPlant(Strict):
+    """The paper's two-link arm holding a tool (Table 1)."""
+
+    model: Literal["two_link_tool"]
+    m1: float = Field(1.0, gt=0, description="Link 1 mass, kg (Table 1).")
+    l1: float = Field(1.0, gt=0, description="Link 1 length, m (Table 1).")
+    lc1: float = Field(0.5, ge=0, description="Link 1 centre of mass from joint 1, m (Table 1).")
+    I1: float = Field(1 / 12, ge=0, description="Link 1 inertia about its centre of mass, kg m² (Table 1).")
+    me: float = Field(3.0, gt=0, description="Tool (link 2) mass, kg (Table 1).")
+    lce: float = Field(1.0, ge=0, description="Tool centre of mass from joint 2, m (Table 1).")
+    Ie: float = Field(2 / 5, ge=0, description="Tool inertia about its centre of mass, kg m² (Table 1).")
+    de: float = Field(0.0, description="Tool centre-of-mass angle δ_e, rad (Table 1).")
+    gravity: Literal["paper", "rigid_body"] = Field(
+        "paper",
+        description="paper: e1 = -7/12 as printed in Table 1; rigid_body: e1 = m1 l1 lc1 - I1 - m1 lc1² "
+        "(+1/6 with Table 1), the gravity of the rigid arm (NOTES.md).",
+    )
+    e1: float | None = Field(None, description="Overrides e1 of G(q) (Table 1); default set by gravity.")
+    e2: float | None = Field(None, description="Overrides e2 = g / l1, 1/s² (Table 1: 9.81).")
+    g: float = Field(9.81, ge=0, description="Gravity, m/s², used for e2 = g / l1.")
+    tool_length: float = Field(1.0, gt=0, description="Drawn length of the tool, m (kinematics only).")
+    q0: FloatList = Field(default_factory=lambda: [0.0, 0.0], description="Initial joint angles, rad.")
+    qd0: FloatList = Field(default_factory=lambda: [0.0, 0.0], description="Initial joint rates, rad/s.")
+
+    @property
+    def n(self) -> int:
+        return 2
+
+
+class PlanarPlant(Strict):
+    """An n-link planar arm (revolute joints, relative angles, q from +x, gravity along -y)."""
+
+    model: Literal["planar"]
+    masses: FloatList = Field(description="Link masses, kg (n ≥ 1 entries, each > 0).")
+    lengths: FloatList = Field(description="Link lengths, m (> 0).")
+    com: FloatList = Field(description="Centre of mass of each link from its joint, along the link, m.")
+    inertias: FloatList = Field(description="Link inertias about their centres of mass, kg m² (≥ 0).")
+    g: float = Field(9.81, ge=0, description="Gravity along -y, m/s².")
+    q0: FloatList | None = Field(None, description="Initial joint angles, rad (default zeros).")
+    qd0: FloatList | None = Field(None, description="Initial joint rates, rad/s (default zeros).")
+
+    @model_validator(mode="after")
+    def _shapes(self) -> "PlanarPlant":
+        n = len(self.masses)
+        if n < 1:
+            raise ValueError("masses: a planar arm needs at least one link")
+        for name in ("lengths", "com", "inertias"):
+            if len(getattr(self, name)) != n:
+                raise ValueError(f"{name} has {len(getattr(self, name))} entries, masses has {n}")
+        if any(m <= 0 for m in self.masses) or any(v <= 0 for v in self.lengths):
+            raise ValueError("masses and lengths must be > 0")
+        if any(v < 0 for v in self.inertias) or any(v < 0 for v in self.com):
+            raise ValueError("com and inertias must be ≥ 0")
+        if self.q0 is None:
+            self.q0 = [0.0] * n
+        if self.qd0 is None:
+            self.qd0 = [0.0] * n
+        return self
+
+    @property
+    def n(self) -> int:
+        return len(self.masses)
+
+
+PlantConfig = Annotated[Union[TwoLinkToolPlant, PlanarPlant], Field(discriminator="model")]
+
+
+class ActuatorConfig(Strict):
+    torque_limit: FloatList | None = Field(None, description="Per-joint limit of the primary actuators, N m (> 0); none by default.")
+    backup: bool = Field(True, description="A backup actuator per joint delivers the redundant controller's u_b (33).")
+    backup_limit: FloatList | None = Field(None, description="Per-joint limit of the backup actuators, N m (> 0).")
+
+
+class SensorConfig(Strict):
+    noise_q: float = Field(0.0, ge=0, description="Std. dev. of white noise on measured q, rad (seeded by sim.seed).")
+    noise_qd: float = Field(0.0, ge=0, description="Std. dev. of white noise on measured q̇, rad/s.")
+
+
+class SinusoidReference(Strict):
+    kind: Literal["sinusoid"]
+    offset: FloatList = Field(description="q_d,i = offset_i + amplitude_i sin(omega_i t + phase_i): offset, rad (39).")
+    amplitude: FloatList = Field(description="Amplitude, rad (39).")
+    omega: FloatList = Field(description="Angular frequency, rad/s (39).")
+    phase: FloatList = Field(description="Phase, rad; the paper's cos(0.54 + 3t) is phase 0.54 + π/2 (39).")
+
+
+class SetpointReference(Strict):
+    kind: Literal["setpoint"]
+    position: FloatList = Field(description="Constant desired joint angles, rad.")
+
+
+ReferenceConfig = Annotated[Union[SinusoidReference, SetpointReference], Field(discriminator="kind")]
+
+
+class DisturbanceConfig(Strict):
+    kind: Literal["none", "paper_eq40", "expression"] = Field(
+        "none",
+        description="paper_eq40: F(q̇) + τ_d of (40), entering as Δ = M⁻¹(-F - τ_d); expression: torque "
+        "expressions, one per joint, N m.",
+    )
+    torque: list[str] | None = Field(None, description="kind = expression: F + τ_d per joint, N m.")
+
+    @model_validator(mode="after")
+    def _torque(self) -> "DisturbanceConfig":
+        if self.kind == "expression" and not self.torque:
+            raise ValueError("kind = 'expression' needs torque = [...] (one expression per joint)")
+        if self.kind != "expression" and self.torque is not None:
+            raise ValueError("torque is only valid with kind = 'expression'")
+        return self
+
+
+class FaultConfig(Strict):
+    joint: int = Field(ge=1, description="Faulty joint, numbered from 1 as in the paper.")
+    kind: Literal["additive_acceleration", "effectiveness", "bias"] = Field(
+        description="additive_acceleration: φ added to q̈ (1); effectiveness: the primary actuator "
+        "delivers ρ u (31); bias: a constant torque added to the actuator output, N m."
+    )
+    expression: str | None = Field(None, description="additive_acceleration: φ, rad/s², in t, q1.., qd1.., u1.. (u: commanded torque).")
+    effectiveness: float | None = Field(None, ge=0, le=1, description="effectiveness: ρ in [0, 1]; 0 is total loss (TLOE).")
+    torque: float | None = Field(None, description="bias: torque, N m.")
+    start: float = Field(0.0, ge=0, description="Onset T_f, s (3).")
+    end: float | None = Field(None, description="The fault clears at this time, s (default: never).")
+    profile: Literal["abrupt", "incipient"] = Field(
+        "abrupt", description="abrupt: the step (3); incipient: 1 - exp(-rate (t - start))."
+    )
+    rate: float = Field(10.0, gt=0, description="incipient: rate κ, 1/s.")
+    label: str | None = Field(None, description="Name in logs and plots (default: kind and joint).")
+
+    @model_validator(mode="after")
+    def _kind_fields(self) -> "FaultConfig":
+        need = {"additive_acceleration": "expression", "effectiveness": "effectiveness", "bias": "torque"}
+        for kind, key in need.items():
+            value = getattr(self, key)
+            if self.kind == kind and value is None:
+                raise ValueError(f"kind = '{kind}' needs {key}")
+            if self.kind != kind and value is not None:
+                raise ValueError(f"{key} is only valid with kind = '{kind}'")
+        if self.end is not None and self.end <= self.start:
+            raise ValueError(f"end = {self.end:g} s must be after start = {self.start:g} s")
+        return self
+
+    def display_label(self) -> str:
+        return self.label or f"{self.kind}[joint {self.joint}]"
+
+
+class MetricsConfig(Strict):
+    late_window: float = Field(5.0, gt=0, description="RMSE is also reported over the last late_window s.")
+    settle_band: float = Field(1e-2, gt=0, description="Settling time: when |e_i| enters this band for good, rad.")
+
+
+class Scenario(Strict):
+    name: str = Field(description="Short name; used in run ids.")
+    description: str = Field("", description="One line about the experiment.")
+    sim: SimConfig = Field(default_factory=SimConfig)
+    plant: PlantConfig
+    actuators: ActuatorConfig = Field(default_factory=ActuatorConfig)
+    sensor: SensorConfig = Field(default_factory=SensorConfig)
+    reference: ReferenceConfig
+    disturbance: DisturbanceConfig = Field(default_factory=DisturbanceConfig)
+    faults: list[FaultConfig] = Field(default_factory=list)
+    metrics: MetricsConfig = Field(default_factory=MetricsConfig)
+    controllers: dict[str, dict[str, Any]] = Field(description="Controller label -> gains; `type` selects the law (default: the label).")
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v: str) -> str:
+        if not v or not all(c.isalnum() or c in "-_." for c in v):
+            raise ValueError("name must be non-empty and use only letters, digits, '-', '_', '.'")
+        return v
+
+
+# ----------------------------------------------------------------------------- resolution
+
+
+class ControllerConfig(BaseModel):
+    """A resolved controller table: its label, its law and every parameter's value."""
+
+    label: str
+    type: str
+    params: dict[str, float | bool]
+
+    @property
+    def spec(self) -> ControllerSpec:
+        return CONTROLLERS[self.type]
+
+
+def _close(name: str, options: list[str]) -> str:
+    import difflib
+
+    near = difflib.get_close_matches(name, options, n=3, cutoff=0.5)
+    return f" (did you mean {', '.join(repr(x) for x in near)}?)" if near else ""
+
+
+def resolve_controllers(sc: Scenario, file: str | None) -> list[ControllerConfig]:
+    """Validate every controller table against the registry and fill in defaults."""
+    if not sc.controllers:
+        raise ScenarioError("no controllers: add at least one [controllers.NAME] table", file=file, field="controllers")
+    out = []
+    for label, table in sc.controllers.items():
+        if not isinstance(table, dict):
+            raise ScenarioError("must be a table of gains", file=file, field=f"controllers.{label}")
+        if not label or not all(c.isalnum() or c in "-_" for c in label):
+            raise ScenarioError("a controller label uses only letters, digits, '-', '_'", file=file, field=f"controllers.{label}")
+        ctype = table.get("type", label)
+        if not isinstance(ctype, str) or ctype not in CONTROLLERS:
+            raise ScenarioError(
+                f"unknown controller {ctype!r}{_close(str(ctype), list(CONTROLLERS))}; "
+                f"known: {', '.join(sorted(CONTROLLERS))}",
+                file=file,
+                field=f"controllers.{label}.type" if "type" in table else f"controllers.{label}",
+            )
+        spec = CONTROLLERS[ctype]
+        params: dict[str, float | bool] = {}
+        for key in table:
+            if key != "type" and key not in spec.param_names:
+                raise ScenarioError(
+                    f"unknown parameter {key!r} for {ctype}{_close(key, list(spec.param_names))}; "
+                    f"valid: {', '.join(spec.param_names) or '(none)'}",
+                    file=file,
+                    field=f"controllers.{label}.{key}",
+                )
+        for p in spec.params:
+            fld = f"controllers.{label}.{p.name}"
+            value = table.get(p.name, p.default)
+            if p.boolean:
+                if not isinstance(value, bool):
+                    raise ScenarioError(f"must be true or false, got {value!r}", file=file, field=fld)
+                params[p.name] = value
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ScenarioError(f"must be a number, got {value!r}", file=file, field=fld)
+            value = float(value)
+            if not p.contains(value):
+                eq = f" ({p.source})" if p.source else ""
+                raise ScenarioError(
+                    f"{p.name} = {value:g} is outside its valid range {p.range_text()}{eq}", file=file, field=fld
+                )
+            params[p.name] = value
+        for a, op, b in spec.checks:
+            if not (params[a] > params[b] if op == ">" else params[a] < params[b]):
+                raise ScenarioError(
+                    f"{a} = {params[a]:g} must be {op} {b} = {params[b]:g}", file=file, field=f"controllers.{label}.{a}"
+                )
+        if spec.needs_backup and not sc.actuators.backup:
+            raise ScenarioError(
+                f"{ctype} needs the backup actuators (actuators.backup = true)", file=file, field=f"controllers.{label}"
+            )
+        out.append(ControllerConfig(label=label, type=ctype, params=params))
+    return out
+
+
+def _check_shapes(sc: Scenario, file: str | None) -> None:
+    n = sc.plant.n
+
+    def need(field: str, values: list | None, what: str = "entries") -> None:
+        if values is not None and len(values) != n:
+            raise ScenarioError(f"has {len(values)} {what}, the plant has {n} joints", file=file, field=field)
+
+    need("plant.q0", sc.plant.q0)
+    need("plant.qd0", sc.plant.qd0)
+    ref = sc.reference
+    if isinstance(ref, SinusoidReference):
+        for key in ("offset", "amplitude", "omega", "phase"):
+            need(f"reference.{key}", getattr(ref, key))
+    else:
+        need("reference.position", ref.position)
+    need("actuators.torque_limit", sc.actuators.torque_limit)
+    need("actuators.backup_limit", sc.actuators.backup_limit)
+    for key in ("torque_limit", "backup_limit"):
+        lim = getattr(sc.actuators, key)
+        if lim is not None and any(not (v > 0) for v in lim):
+            raise ScenarioError("limits must be > 0", file=file, field=f"actuators.{key}")
+    if sc.disturbance.kind == "paper_eq40" and n != 2:
+        raise ScenarioError(f"(40) is written for 2 joints, the plant has {n}", file=file, field="disturbance.kind")
+    if sc.disturbance.kind == "expression":
+        need("disturbance.torque", sc.disturbance.torque, "expressions")
+    for i, f in enumerate(sc.faults):
+        if f.joint > n:
+            raise ScenarioError(
+                f"joint {f.joint} does not exist: the plant has joints 1..{n}", file=file, field=f"faults.{i}.joint"
+            )
+    for fld in ("duration",):
+        if not math.isfinite(getattr(sc.sim, fld)):
+            raise ScenarioError("must be finite", file=file, field=f"sim.{fld}")
+
+
+def _pydantic_error(err: ValidationError, file: str | None) -> ScenarioError:
+    e = err.errors()[0]
+    loc = [str(x) for x in e.get("loc", ())]
+    # Drop pydantic's union tags (e.g. 'two_link_tool') from the dotted path.
+    loc = [x for x in loc if x not in ("two_link_tool", "planar", "sinusoid", "setpoint")]
+    field = ".".join(loc) or None
+    kind = e.get("type", "")
+    ctx = e.get("ctx") or {}
+    if kind == "extra_forbidden":
+        msg = f"unknown key {loc[-1]!r}" if loc else "unknown key"
+        parent = _model_at(loc[:-1])
+        if parent is not None:
+            names = list(parent.model_fields)
+            msg += f"{_close(loc[-1], names)}; valid keys: {', '.join(names)}"
+    elif kind == "missing":
+        msg = "is required"
+    elif kind in ("greater_than", "greater_than_equal", "less_than", "less_than_equal"):
+        sym = {"greater_than": ">", "greater_than_equal": "≥", "less_than": "<", "less_than_equal": "≤"}[kind]
+        bound = next(iter(ctx.values())) if ctx else "?"
+        msg = f"{e.get('input')!r} is outside its valid range: must be {sym} {bound}"
+    elif kind == "union_tag_invalid" or kind == "literal_error":
+        msg = f"{e.get('input')!r} is not valid; expected {ctx.get('expected_tags') or ctx.get('expected')}"
+    elif kind == "union_tag_not_found":
+        msg = f"needs a '{ctx.get('discriminator', 'kind').strip(chr(39))}' key"
+    else:
+        msg = e.get("msg", "invalid value")
+        if msg.startswith("Value error, "):
+            msg = msg[len("Value error, ") :]
+        if "input" in e and kind.endswith("_type") or kind.endswith("_parsing"):
+            msg += f" (got {e.get('input')!r})"
+    return ScenarioError(msg, file=file, field=field)
+
+
+def _model_at(loc: list[str]) -> type[BaseModel] | None:
+    model: Any = Scenario
+    sub = {
+        "sim": SimConfig,
+        "actuators": ActuatorConfig,
+        "sensor": SensorConfig,
+        "disturbance": DisturbanceConfig,
+        "metrics": MetricsConfig,
+    }
+    if not loc:
+        return Scenario
+    if loc[0] in sub and len(loc) == 1:
+        return sub[loc[0]]
+    if loc[0] == "faults" and len(loc) == 2:
+        return FaultConfig
+    return None if model is None else None
+
+
+def _plant_union_fix(data: dict[str, Any]) -> None:
+    """Make the plant and reference discriminators explicit defaults, as the issue's file shape does."""
+    plant = data.get("plant")
+    if isinstance(plant, dict) and "model" not in plant:
+        plant["model"] = "two_link_tool"
+
+
+def parse_scenario(data: dict[str, Any], file: str | None = None) -> tuple[Scenario, list[ControllerConfig]]:
+    """Validate a scenario mapping; returns the model and its resolved controllers."""
+    if not isinstance(data, dict):
+        raise ScenarioError("a scenario is a TOML table", file=file)
+    data = _deep_copy(data)
+    _plant_union_fix(data)
+    try:
+        sc = Scenario.model_validate(data)
+    except ValidationError as err:
+        raise _pydantic_error(err, file) from None
+    _check_shapes(sc, file)
+    ctrls = resolve_controllers(sc, file)
+    from ftclab.expr import compile_expressions  # validates every expression now, not at run time
+
+    texts, fields = expression_fields(sc)
+    compile_expressions(texts, sc.plant.n, file=file, fields=fields)
+    return sc, ctrls
+
+
+def expression_fields(sc: Scenario) -> tuple[list[str], list[str]]:
+    """All expressions of a scenario with their dotted field paths, in kernel order."""
+    texts: list[str] = []
+    fields: list[str] = []
+    if sc.disturbance.kind == "expression":
+        for i, t in enumerate(sc.disturbance.torque or []):
+            texts.append(t)
+            fields.append(f"disturbance.torque.{i}")
+    for i, f in enumerate(sc.faults):
+        if f.expression is not None:
+            texts.append(f.expression)
+            fields.append(f"faults.{i}.expression")
+    return texts, fields
+
+
+def _deep_copy(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _deep_copy(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_deep_copy(v) for v in x]
+    return x
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """Read a TOML file; syntax errors carry line and column."""
+    p = Path(path)
+    file = str(path)
+    if not p.exists():
+        raise ScenarioError("no such file", file=file)
+    if p.is_dir():
+        raise ScenarioError("is a directory, not a scenario file", file=file)
+    try:
+        raw = p.read_bytes()
+    except OSError as err:
+        raise ScenarioError(f"cannot read: {err.strerror}", file=file) from None
+    if not raw.strip():
+        raise ScenarioError("the file is empty", file=file)
+    try:
+        return tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise ScenarioError("is not UTF-8 text", file=file) from None
+    except tomllib.TOMLDecodeError as err:
+        raise ScenarioError(f"TOML syntax error: {err}", file=file) from None
+
+
+def set_override(data: dict[str, Any], assignment: str, file: str | None = None) -> None:
+    """Apply one ``key.path=value`` override (value in TOML syntax; bare words are strings)."""
+    if "=" not in assignment:
+        raise ScenarioError(f"--set {assignment!r}: expected key=value", file=file)
+    key, _, text = assignment.partition("=")
+    key = key.strip()
+    text = text.strip()
+    if not key:
+        raise ScenarioError(f"--set {assignment!r}: empty key", file=file)
+    try:
+        value = tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = text
+    parts = key.split(".")
+    node: Any = data
+    for i, part in enumerate(parts[:-1]):
+        if isinstance(node, list):
+            try:
+                node = node[int(part)]
+            except (ValueError, IndexError):
+                raise ScenarioError(f"--set {key}: no element {part}", file=file, field=".".join(parts[: i + 1])) from None
+            continue
+        if part not in node or not isinstance(node[part], (dict, list)):
+            node[part] = {}
+        node = node[part]
+    last = parts[-1]
+    if isinstance(node, list):
+        try:
+            node[int(last)] = value
+        except (ValueError, IndexError):
+            raise ScenarioError(f"--set {key}: no element {last}", file=file, field=key) from None
+    else:
+        node[last] = value
+
+
+def load_scenario(
+    path: str | Path, overrides: list[str] | None = None
+) -> tuple[Scenario, list[ControllerConfig], dict[str, Any]]:
+    """Read, override and validate a scenario file; returns the model, controllers and raw data."""
+    data = read_toml(path)
+    for ov in overrides or []:
+        set_override(data, ov, file=str(path))
+    sc, ctrls = parse_scenario(data, file=str(path))
+    return sc, ctrls, data
+
+
+def resolved_dict(sc: Scenario, ctrls: list[ControllerConfig]) -> dict[str, Any]:
+    """The fully resolved scenario (every default written out), re-runnable as is."""
+    d = sc.model_dump(mode="json", exclude_none=True)
+    d["controllers"] = {c.label: {"type": c.type, **c.params} for c in ctrls}
+    return d
+
+
+def resolved_toml(sc: Scenario, ctrls: list[ControllerConfig]) -> str:
+    import tomli_w
+
+    return tomli_w.dumps(resolved_dict(sc, ctrls))
