@@ -99,7 +99,8 @@ def compute_metrics(
     st = pj["settling_time"]
     overall["settling_time"] = None if any(v is None for v in st) else max(st)
     if fault_starts:
-        overall["max_abs_e_after_fault"] = float(np.nanmax(pj["max_abs_e_after_fault"]))
+        after = np.asarray(pj["max_abs_e_after_fault"], dtype=float)
+        overall["max_abs_e_after_fault"] = float(np.max(after)) if np.all(np.isfinite(after)) else math.nan
     if "lambda_hat" in signals:
         overall["lambda_hat_final"] = signals["lambda_hat"][-1].tolist()
     if "rho_hat" in signals:

@@ -42,15 +42,6 @@ class SimConfig(Strict):
         1e6, gt=0, description="A run whose |q| or |q̇| exceeds this (rad, rad/s) stops as diverged."
     )
 
-    @model_validator(mode="after")
-    def _multiples(self) -> "SimConfig":
-        for name in ("control_period", "log_period", "duration"):
-            value = getattr(self, name)
-            ratio = value / self.step
-            if abs(ratio - round(ratio)) > 1e-6 * max(1.0, ratio) or round(ratio) < 1:
-                raise ValueError(f"{name} = {value:g} s must be a whole multiple of step = {self.step:g} s")
-        return self
-
 
 class TwoLinkToolPlant(Strict):
     """The paper's two-link arm holding a tool (Table 1)."""
@@ -285,7 +276,7 @@ def resolve_controllers(sc: Scenario, file: str | None) -> list[ControllerConfig
                 raise ScenarioError(f"must be a number, got {value!r}", file=file, field=fld)
             value = float(value)
             if not p.contains(value):
-                eq = f" ({p.source})" if p.source else ""
+                eq = f"; source: {p.source}" if p.source else ""
                 raise ScenarioError(
                     f"{p.name} = {value:g} is outside its valid range {p.range_text()}{eq}", file=file, field=fld
                 )
@@ -333,9 +324,13 @@ def _check_shapes(sc: Scenario, file: str | None) -> None:
             raise ScenarioError(
                 f"joint {f.joint} does not exist: the plant has joints 1..{n}", file=file, field=f"faults.{i}.joint"
             )
-    for fld in ("duration",):
-        if not math.isfinite(getattr(sc.sim, fld)):
-            raise ScenarioError("must be finite", file=file, field=f"sim.{fld}")
+    sim = sc.sim
+    for name in ("duration", "control_period", "log_period"):
+        value = getattr(sim, name)
+        ratio = value / sim.step
+        if not math.isfinite(ratio) or abs(ratio - round(ratio)) > 1e-6 * max(1.0, ratio) or round(ratio) < 1:
+            raise ScenarioError(f"{value:g} s must be a whole multiple of step = {sim.step:g} s",
+                                file=file, field=f"sim.{name}")
 
 
 def _pydantic_error(err: ValidationError, file: str | None) -> ScenarioError:
@@ -358,7 +353,11 @@ def _pydantic_error(err: ValidationError, file: str | None) -> ScenarioError:
         sym = {"greater_than": ">", "greater_than_equal": "≥", "less_than": "<", "less_than_equal": "≤"}[kind]
         bound = next(iter(ctx.values())) if ctx else "?"
         msg = f"{e.get('input')!r} is outside its valid range: must be {sym} {bound}"
-    elif kind == "union_tag_invalid" or kind == "literal_error":
+    elif kind == "union_tag_invalid":
+        disc = str(ctx.get("discriminator", "kind")).strip("'")
+        field = ".".join(loc + [disc])
+        msg = f"{ctx.get('tag')!r} is not valid; expected {ctx.get('expected_tags')}"
+    elif kind == "literal_error":
         msg = f"{e.get('input')!r} is not valid; expected {ctx.get('expected_tags') or ctx.get('expected')}"
     elif kind == "union_tag_not_found":
         msg = f"needs a '{ctx.get('discriminator', 'kind').strip(chr(39))}' key"

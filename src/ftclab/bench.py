@@ -1,0 +1,112 @@
+"""``make bench``: speed of the simulation core (and of the CLI when it is there), printed as a table.
+
+For scenarios/fault.toml (10 s at h = 1e-4 s: 10^5 RK4 steps) and each controller, in both modes:
+wall time and real-time factor, cold (the first call in a fresh process: loading or compiling the
+kernel, plus the run) and warm (best of several runs in a warm process). "Cold, no cache" compiles
+the kernel from scratch in an empty numba cache.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+FAULT = ROOT / "scenarios" / "fault.toml"
+MODES = ("continuous", "sampled")
+
+
+def _specs(mode: str, extra: list[str] | None = None):
+    from ftclab.build import build
+    from ftclab.scenario import load_scenario
+
+    sc, ctrls, _ = load_scenario(FAULT, [f"sim.mode={mode}", *(extra or [])])
+    return build(sc, ctrls, str(FAULT))
+
+
+def _cold(mode: str) -> dict[str, float]:
+    """First call of each controller in this (fresh) process."""
+    from ftclab.engine import simulate
+
+    out = {}
+    t0 = time.perf_counter()
+    for spec in _specs(mode):
+        t = time.perf_counter()
+        simulate(spec)
+        out[spec.label] = time.perf_counter() - t
+    out["_total"] = time.perf_counter() - t0
+    return out
+
+
+def _warm(specs, repeats: int = 3) -> dict[str, float]:
+    from ftclab.engine import simulate
+
+    out = {}
+    for spec in specs:
+        simulate(spec)
+        out[spec.label] = min(_timed(simulate, spec) for _ in range(repeats))
+    return out
+
+
+def _timed(fn, *args) -> float:
+    t = time.perf_counter()
+    fn(*args)
+    return time.perf_counter() - t
+
+
+def _fresh(mode: str, env: dict[str, str] | None = None) -> dict[str, float]:
+    cmd = [sys.executable, "-m", "ftclab.bench", "--cold", mode]
+    res = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, **(env or {})}, check=True)
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["--cold"]:
+        print(json.dumps(_cold(argv[1])))
+        return 0
+
+    duration = 10.0
+    print("ftclab bench — scenarios/fault.toml, 10 s simulated, RK4 h = 1e-4 s (10^5 steps), log 1 kHz")
+    print(f"machine: {os.cpu_count()} cores, Python {sys.version.split()[0]}")
+    with tempfile.TemporaryDirectory() as empty:
+        nocache = _fresh("continuous", {"NUMBA_CACHE_DIR": empty})
+    print(f"\ncold, no cache (compiles the kernel): first run {nocache['inftsmc']:.2f} s in a fresh process")
+
+    rows = []
+    for mode in MODES:
+        cold = _fresh(mode)
+        warm = _warm(_specs(mode))
+        for label, w in warm.items():
+            rows.append((mode, label, cold[label], duration / cold[label], w, duration / w))
+    print(f"\n{'mode':<11} {'controller':<10} {'cold s':>8} {'cold RTF':>9} {'warm s':>8} {'warm RTF':>9}")
+    for mode, label, c, crtf, w, wrtf in rows:
+        print(f"{mode:<11} {label:<10} {c:>8.3f} {crtf:>9.1f} {w:>8.3f} {wrtf:>9.1f}")
+    print("targets (warm): RTF >= 150 per controller sampled, >= 50 continuous")
+
+    # Expressions against the built-in equivalent: (40) written as an expression disturbance.
+    expr = ('disturbance.torque=["0.5*qd1 + sin(3*q1) + 0.3*sin(qd1)", '
+            '"1.3*qd2 + 1.1*sin(2*q2) + 0.8*sin(qd2)"]')
+    print("\nexpression disturbance vs built-in (40), warm, sampled mode (where the plant dominates):")
+    for name, extra in (("built-in", []), ("expression", ["disturbance.kind=expression", expr])):
+        w = _warm(_specs("sampled", extra)[:1])
+        (label, t), = w.items()
+        print(f"  {name:<11} {label}: {t:.3f} s  RTF {duration / t:.1f}")
+
+    try:
+        from ftclab.benchcli import cli_bench
+    except ImportError:
+        return 0
+    print("\nCLI:")
+    for name, value, unit in cli_bench():
+        print(f"  {name:<44} {value:>10.3f} {unit}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,191 @@
+"""The closed loop: invariants, analytic cases, RK4 order, modes, faults, determinism, divergence."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+
+from ftclab.build import build
+from ftclab.engine import simulate
+from ftclab.scenario import parse_scenario
+from helpers import minimal, run_data, run_file, scenario_data
+
+PLANAR3 = {"model": "planar", "masses": [1.0, 2.0, 1.5], "lengths": [1.0, 0.8, 0.6], "com": [0.5, 0.4, 0.3],
+           "inertias": [0.1, 0.2, 0.05]}
+
+
+def one(data, **kw):
+    sc, ctrls = parse_scenario(copy.deepcopy(data))
+    spec = build(sc, ctrls)[0]
+    return spec, simulate(spec, **kw)
+
+
+@pytest.mark.parametrize("plant", [{"model": "two_link_tool", "q0": [0.5, 0.3]},
+                                   dict(PLANAR3, q0=[0.5, 0.3, 0.3])])
+def test_free_arm_conserves_energy(plant):
+    # RK4's global error is O((ω h)^4) per unit time; with ω ≈ 10 rad/s, h = 1e-4 s and 10 s that is
+    # ~1e-10 of the energy scale, plus ~1e-11 of rounding over 1e5 steps. Measured: 1.4e-11 and 5e-12.
+    n = len(plant["q0"])
+    data = minimal(plant=dict(plant, qd0=[0.0] * n), sim={"duration": 10.0, "log_period": 1e-2},
+                   reference={"kind": "setpoint", "position": [0.0] * n}, controllers={"zero": {}})
+    spec, r = one(data)
+    P = spec.plant
+    q, qd = r.signals["q"], r.signals["q_dot"]
+    E = np.array([P.kinetic(a, b) + P.potential(a) for a, b in zip(q, qd)])
+    KE = max(P.kinetic(a, b) for a, b in zip(q, qd))
+    assert KE > 10.0  # the arm really swings
+    assert np.abs(E - E[0]).max() / KE < 1e-9
+
+
+def _pendulum(h):
+    data = minimal(plant={"model": "planar", "masses": [1.0], "lengths": [1.0], "com": [0.5],
+                          "inertias": [0.1], "q0": [-1.2]},
+                   sim={"duration": 2.0, "step": h, "log_period": 0.1, "control_period": h},
+                   reference={"kind": "setpoint", "position": [0.0]}, controllers={"zero": {}})
+    _, r = one(data)
+    return np.concatenate([r.signals["q"], r.signals["q_dot"]], axis=1)
+
+
+def test_rk4_is_fourth_order_and_matches_an_independent_rk4():
+    # Free pendulum (planar n = 1, 0.37 rad from hanging, ω ≈ 3.7 rad/s), 2 s, error against
+    # h/64. Halving h must divide the error by 2^4 = 16 (measured 16.3 and 16.1 at these steps);
+    # 14.5-17.5 leaves room for the next term of the series and nothing for a 3rd-order method (8).
+    ref = _pendulum(0.05 / 64)
+    errs = [np.abs(_pendulum(h) - ref).max() for h in (0.05, 0.025, 0.0125)]
+    ratios = [errs[0] / errs[1], errs[1] / errs[2]]
+    assert all(14.5 < r < 17.5 for r in ratios), ratios
+
+    # A plain numpy RK4 of q̈ = -m g c cos q / (I + m c²) takes the same steps: rounding only.
+    inertia, k = 0.1 + 0.25, 9.81 * 0.5
+    f = lambda x: np.array([x[1], -k * np.cos(x[0]) / inertia])  # noqa: E731
+    x, out, h = np.array([-1.2, 0.0]), [np.array([-1.2, 0.0])], 0.0125
+    for i in range(160):
+        k1 = f(x); k2 = f(x + h / 2 * k1); k3 = f(x + h / 2 * k2); k4 = f(x + h * k3)  # noqa: E702
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        if (i + 1) % 8 == 0:
+            out.append(x)
+    assert np.abs(_pendulum(0.0125) - np.array(out)).max() < 1e-12
+
+
+def test_computed_torque_matches_the_analytic_error_dynamics():
+    # With the exact model, computed torque gives ë + kd ė + kp e = 0. kp = 100, kd = 20 is a double
+    # root at -10: e(t) = (e0 + (ė0 + 10 e0) t) exp(-10 t). RK4 at h = 1e-4 is accurate to ~1e-12 here.
+    e0 = np.array([0.2, -0.15])
+    data = minimal(plant={"model": "two_link_tool", "q0": list(np.array([0.33, 0.41]) + e0)},
+                   reference={"kind": "setpoint", "position": [0.33, 0.41]}, sim={"duration": 2.0},
+                   controllers={"computed_torque": {"kp": 100.0, "kd": 20.0}})
+    _, r = one(data)
+    t = r.t[:, None]
+    e_exact = (e0 + 10 * e0 * t) * np.exp(-10 * t)
+    assert np.abs(r.signals["e"] - e_exact).max() < 1e-10
+
+
+def test_computed_torque_tracks_the_paper_trajectory_to_machine_precision():
+    # Starting on the reference, the exact-model loop has no error to correct: what remains is RK4
+    # truncation of the reference (~(3 h)^4 ≈ 1e-14) and rounding.
+    data = minimal(plant={"model": "two_link_tool", "q0": [0.33 + 0.1 * np.sin(0.54), 0.41 + 0.1 * np.sin(2.1108)],
+                          "qd0": [0.3 * np.cos(0.54), 0.3 * np.cos(2.1108)]}, sim={"duration": 5.0})
+    _, r = one(data)
+    assert np.abs(r.signals["e"]).max() < 1e-11
+
+
+def test_same_scenario_and_seed_give_identical_arrays_and_chunks_do_not_matter():
+    data = scenario_data("fault", "sim.duration=1.5", "sensor.noise_q=1e-4", "sensor.noise_qd=1e-3")
+    a = run_data(data)
+    b = run_data(data, chunk_time=0.7)
+    for label in a:
+        for name, arr in a[label][0].signals.items():
+            assert np.array_equal(arr, b[label][0].signals[name]), (label, name)
+    c = run_data(scenario_data("fault", "sim.duration=1.5", "sensor.noise_q=1e-4", "sensor.noise_qd=1e-3",
+                               "sim.seed=1"))
+    assert not np.array_equal(a["inftsmc"][0].signals["e"], c["inftsmc"][0].signals["e"])
+
+
+def test_sampled_mode_holds_the_torque_between_control_instants():
+    data = minimal(sim={"duration": 0.05, "mode": "sampled", "control_period": 1e-3, "log_period": 1e-4},
+                   controllers={"ntsmc": {}})
+    _, r = one(data)
+    u = r.signals["u"]
+    blocks = u[:500].reshape(50, 10, 2)  # 10 log samples per control period
+    assert np.all(blocks == blocks[:, :1, :])
+    assert not np.all(blocks[1:, 0] == blocks[:-1, 0])  # and it does change at the control instants
+
+
+def test_effectiveness_bias_and_profiles_act_on_the_applied_torque():
+    faults = [
+        {"joint": 1, "kind": "effectiveness", "effectiveness": 0.25, "start": 0.1, "end": 0.3},
+        {"joint": 2, "kind": "effectiveness", "effectiveness": 0.5, "start": 0.2, "profile": "incipient", "rate": 20.0},
+        {"joint": 2, "kind": "bias", "torque": 3.0, "start": 0.4},
+    ]
+    data = minimal(faults=faults, controllers={"computed_torque": {}})
+    _, r = one(data)
+    t, u, tau = r.t, r.signals["u"], r.signals["tau"]
+    rho1 = np.where((t >= 0.1) & (t < 0.3), 0.25, 1.0)
+    g2 = np.where(t >= 0.2, 1 - np.exp(-20 * (t - 0.2)), 0.0)
+    rho2 = 1 - g2 * 0.5
+    bias2 = np.where(t >= 0.4, 3.0, 0.0)
+    assert np.allclose(tau[:, 0], rho1 * u[:, 0], rtol=1e-12, atol=1e-9)
+    assert np.allclose(tau[:, 1], rho2 * u[:, 1] + bias2, rtol=1e-12, atol=1e-9)
+    fa = r.faults_active
+    assert fa[:, 0].tolist() == ((t >= 0.1) & (t < 0.3)).tolist()
+    assert fa[:, 2].tolist() == (t >= 0.4).tolist()
+
+
+def test_torque_limit_clips_the_applied_torque():
+    data = minimal(actuators={"torque_limit": [50.0, 20.0]}, controllers={"inftsmc": {}})
+    _, r = one(data)
+    assert np.abs(r.signals["u"]).max() > 1000  # the command spikes (NOTES erratum 7)
+    assert np.abs(r.signals["tau"][:, 0]).max() <= 50.0
+    assert np.abs(r.signals["tau"][:, 1]).max() <= 20.0
+
+
+def test_expression_disturbance_equals_the_builtin_eq40():
+    expr = ["0.5*qd1 + sin(3*q1) + 0.3*sin(qd1)", "1.3*qd2 + 1.1*sin(2*q2) + 0.8*sin(qd2)"]
+    a = run_data(scenario_data("fault", "sim.duration=2"))
+    d = scenario_data("fault", "sim.duration=2")
+    d["disturbance"] = {"kind": "expression", "torque": expr}
+    b = run_data(d)
+    for label in a:
+        # Same formula, different evaluation order: rounding-level differences, amplified by the
+        # high-gain loop, stay far below the tracking error itself.
+        assert np.allclose(a[label][0].signals["q"], b[label][0].signals["q"], rtol=0, atol=1e-9)
+
+
+def test_signals_a_controller_does_not_have_are_absent():
+    res = run_data(scenario_data("tloe", "sim.duration=0.2"))
+    assert {"theta1", "theta2", "lambda_hat"} <= set(res["inftsmc"][0].signals)
+    assert "rho_hat" not in res["inftsmc"][0].signals
+    assert "rho_hat" in res["inftsmc_redundant"][0].signals
+    base = run_data(scenario_data("normal", "sim.duration=0.2"))["ntsmc"][0].signals
+    assert not ({"theta1", "theta2", "lambda_hat", "rho_hat"} & set(base))
+
+
+def test_divergence_is_a_result_and_the_other_controllers_still_run():
+    res = run_file("tloe")
+    r, m = res["inftsmc"]
+    assert r.status == "diverged" and 1.0 < r.t_stop < 10.0
+    assert m["status"] == "diverged"
+    assert np.all(np.isfinite(r.signals["q"]))
+    assert res["inftsmc_redundant"][0].status == "ok"
+
+
+def test_should_stop_interrupts_between_chunks():
+    data = minimal(sim={"duration": 2.0})
+    calls = []
+    spec, r = one(data, should_stop=lambda: len(calls) >= 3, on_chunk=lambda *a: calls.append(a[2:]))
+    assert r.status == "interrupted"
+    assert 0.2 < r.t_stop < 0.5 and r.t[-1] <= r.t_stop
+    assert calls[0] == (0, 100)  # 0.1 s chunks at 1 kHz logging: rows [0, 100) first
+
+
+def test_planar_arm_runs_every_controller():
+    ref = {"kind": "sinusoid", "offset": [0.3, 0.2, 0.1], "amplitude": [0.1] * 3, "omega": [2.0] * 3,
+           "phase": [0.0] * 3}
+    data = minimal(plant=PLANAR3, reference=ref, sim={"duration": 6.0}, metrics={"late_window": 2.0},
+                   controllers={c: {} for c in ("inftsmc", "nftsmc", "ntsmc", "computed_torque")})
+    res = run_data(data)
+    for label, (r, m) in res.items():
+        assert r.status == "ok", label
+        assert m["overall"]["rmse_late"] < 1e-2, label

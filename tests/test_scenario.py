@@ -1,0 +1,125 @@
+"""Scenario files: every error class names the file, the field and (for ranges) the valid range."""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+import tomli_w
+
+from ftclab.errors import ScenarioError
+from ftclab.scenario import load_scenario, parse_scenario, resolved_dict, resolved_toml
+from helpers import SCENARIOS, minimal
+
+
+def fault_text() -> str:
+    return (SCENARIOS / "fault.toml").read_text()
+
+
+def write(tmp_path, text: str, name: str = "s.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def edit(text: str, old: str, new: str) -> str:
+    assert old in text
+    return text.replace(old, new, 1)
+
+
+CASES = [
+    # (description, edit of fault.toml (old, new), expected substrings of the message)
+    ("unknown top-level key", ("[sim]", "colour = 1\n[sim]"), ["colour", "unknown key"]),
+    ("unknown sim key", ("seed = 0", "seed = 0\nsteps = 3"), ["sim.steps", "unknown key", "did you mean 'step'"]),
+    ("wrong type", ("duration = 10.0", 'duration = "long"'), ["sim.duration"]),
+    ("negative duration", ("duration = 10.0", "duration = -1.0"), ["sim.duration", "> 0"]),
+    ("gain p = 9 (the paper's literal)", ("[controllers.inftsmc]", "[controllers.inftsmc]\np = 9"),
+     ["controllers.inftsmc.p", "(1, 2)", "p = 9"]),
+    ("gamma out of (0.5, 1)", ("[controllers.inftsmc]", "[controllers.inftsmc]\ngamma = 0.5"),
+     ["controllers.inftsmc.gamma", "(0.5, 1)"]),
+    ("negative zeta", ("[controllers.inftsmc]", "[controllers.inftsmc]\nzeta = -1"),
+     ["controllers.inftsmc.zeta", "(0, inf)"]),
+    ("unknown gain", ("[controllers.inftsmc]", "[controllers.inftsmc]\nzetta = 3"),
+     ["controllers.inftsmc.zetta", "did you mean 'zeta'"]),
+    ("unknown controller", ("[controllers.ntsmc]", "[controllers.nstmc]"),
+     ["controllers.nstmc", "unknown controller 'nstmc'", "did you mean 'ntsmc'"]),
+    ("unknown type", ("[controllers.ntsmc]", '[controllers.b]\ntype = "pid"'), ["controllers.b.type", "'pid'"]),
+    ("joint the plant lacks", ("joint = 2", "joint = 3"), ["faults.1.joint", "joints 1..2"]),
+    ("q0 of the wrong length", ("q0 = [0.0, 0.0]", "q0 = [0.0, 0.0, 0.0]"), ["plant.q0", "3 entries", "2 joints"]),
+    ("reference of the wrong length", ("omega = [3.0, 3.0]", "omega = [3.0]"), ["reference.omega"]),
+    ("bad expression name", ('expression = "-0.2*u2"', 'expression = "-0.2*x2"'), ["faults.1.expression", "'x2'"]),
+    ("code in an expression", ('expression = "-0.2*u2"', "expression = \"__import__('os').system('ls')\""),
+     ["faults.1.expression"]),
+    ("effectiveness out of [0, 1]", ('kind = "additive_acceleration"\nexpression = "-0.2*u2"',
+                                     'kind = "effectiveness"\neffectiveness = 1.5'), ["faults.1.effectiveness", "1"]),
+    ("field of another fault kind", ('expression = "-0.2*u2"', 'expression = "-0.2*u2"\neffectiveness = 0.5'),
+     ["faults.1", "effectiveness is only valid"]),
+    ("unknown plant model", ('model = "two_link_tool"', 'model = "scara"'), ["plant.model", "'scara'"]),
+    ("log period not a multiple of step", ("log_period = 1e-3", "log_period = 1.5e-4"), ["sim.log_period", "multiple of step"]),
+    ("bad mode", ('mode = "continuous"', 'mode = "fast"'), ["sim.mode", "'fast'"]),
+    ("gamma1 below gamma2", ("[controllers.nftsmc]", "[controllers.nftsmc]\ngamma1 = 1.5"),
+     ["controllers.nftsmc.gamma1", "gamma2"]),
+]
+
+
+@pytest.mark.parametrize("desc,change,expected", CASES, ids=[c[0] for c in CASES])
+def test_bad_scenarios_name_the_file_and_field(tmp_path, desc, change, expected):
+    p = write(tmp_path, edit(fault_text(), *change))
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(p)
+    msg = str(info.value)
+    assert "\n" not in msg
+    assert msg.startswith(str(p)), msg
+    for part in expected:
+        assert part in msg, (part, msg)
+
+
+def test_toml_syntax_error_has_line_and_column(tmp_path):
+    p = write(tmp_path, edit(fault_text(), "seed = 0", "seed = = 0"))
+    with pytest.raises(ScenarioError, match=r"line 11, column \d+"):
+        load_scenario(p)
+
+
+@pytest.mark.parametrize("text,expected", [("", "empty"), ("   \n", "empty")])
+def test_empty_file(tmp_path, text, expected):
+    with pytest.raises(ScenarioError, match=expected):
+        load_scenario(write(tmp_path, text))
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(ScenarioError, match="no such file"):
+        load_scenario(tmp_path / "nope.toml")
+
+
+def test_overrides_are_validated_like_the_file():
+    with pytest.raises(ScenarioError, match=r"controllers\.inftsmc\.p.*\(1, 2\)"):
+        load_scenario(SCENARIOS / "fault.toml", ["controllers.inftsmc.p=2.5"])
+    sc, ctrls, _ = load_scenario(SCENARIOS / "fault.toml", ["sim.duration=2", "controllers.inftsmc.zeta=90"])
+    assert sc.sim.duration == 2.0
+    assert ctrls[0].params["zeta"] == 90.0
+
+
+def test_resolved_scenario_is_complete_and_rerunnable(tmp_path):
+    sc, ctrls, _ = load_scenario(SCENARIOS / "fault.toml")
+    text = resolved_toml(sc, ctrls)
+    assert "eps_s" in text and "rigid_body" not in text  # every default written out
+    sc2, ctrls2, _ = load_scenario(write(tmp_path, text))
+    assert resolved_dict(sc2, ctrls2) == resolved_dict(sc, ctrls)
+
+
+def test_a_table_name_is_a_label_and_type_selects_the_law():
+    data = minimal(controllers={"soft": {"type": "inftsmc", "zeta": 50.0}, "stiff": {"type": "inftsmc"}})
+    _, ctrls = parse_scenario(copy.deepcopy(data))
+    assert [(c.label, c.type, c.params["zeta"]) for c in ctrls] == [("soft", "inftsmc", 50.0),
+                                                                     ("stiff", "inftsmc", 180.0)]
+
+
+def test_no_controllers_is_an_error():
+    with pytest.raises(ScenarioError, match="controllers"):
+        parse_scenario(minimal(controllers={}))
+
+
+def test_shipped_scenarios_are_valid():
+    for p in sorted(SCENARIOS.glob("*.toml")):
+        load_scenario(p)
+    tomli_w.dumps({})  # the writer used for resolved scenarios is importable
