@@ -150,6 +150,8 @@ def mass_and_bias(kind, pp, pA, pg, q, qd, M, h, pw):  # pragma: no cover - jitt
         a4 = pp[3]
         e1 = pp[4]
         e2 = pp[5]
+        c1 = math.cos(q[0])
+        s1 = math.sin(q[0])
         c2 = math.cos(q[1])
         s2 = math.sin(q[1])
         m12 = a2 + a3 * c2 + a4 * s2
@@ -158,10 +160,11 @@ def mass_and_bias(kind, pp, pA, pg, q, qd, M, h, pw):  # pragma: no cover - jitt
         M[1, 0] = m12
         M[1, 1] = a2
         hh = a3 * s2 - a4 * c2
-        c12 = math.cos(q[0] + q[1])
-        s12 = math.sin(q[0] + q[1])
+        # cos/sin(q1 + q2) by the addition formulas: four trig calls instead of five.
+        c12 = c1 * c2 - s1 * s2
+        s12 = s1 * c2 + c1 * s2
         g2 = a3 * e2 * c12 + a4 * e2 * s12
-        g1 = g2 + (a1 - a2 + e1) * e2 * math.cos(q[0])
+        g1 = g2 + (a1 - a2 + e1) * e2 * c1
         h[0] = -hh * qd[1] * qd[0] - hh * (qd[0] + qd[1]) * qd[1] + g1
         h[1] = hh * qd[0] * qd[0] + g2
         return

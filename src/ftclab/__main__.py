@@ -1,0 +1,5 @@
+import sys
+
+from ftclab.cli import main
+
+sys.exit(main())

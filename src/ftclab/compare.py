@@ -1,0 +1,511 @@
+"""Compare runs: metrics side by side with differences, the scenario keys that differ, a plot.
+
+* One run: its controllers side by side (the first is the reference of the differences).
+* Several runs: for each controller, the runs side by side (the first run is the reference),
+  then the resolved scenario keys whose values differ between the runs.
+
+Signals are read from each run's ``signals.mcap`` through :func:`ftclab.mcaplog.read_log` (never
+from in-memory state); metrics come from ``metrics.json`` and are recomputed from the log when
+that file is missing (e.g. a run whose process was killed).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ftclab import runstore as rs
+from ftclab.errors import FtclabError, LogError, RunError
+
+# (key in metrics["overall"] or top level, label, unit, lower-is-better, scientific notation)
+METRICS: tuple[tuple[str, str, str, bool, bool], ...] = (
+    ("rmse", "RMSE", "rad", True, True),
+    ("rmse_late", "RMSE late", "rad", True, True),
+    ("max_abs_e", "max |e|", "rad", True, True),
+    ("max_abs_e_after_fault", "max |e| after fault", "rad", True, True),
+    ("iae", "IAE", "rad s", True, True),
+    ("ise", "ISE", "rad² s", True, True),
+    ("settling_time", "settling time", "s", True, False),
+    ("peak_u", "peak |u|", "N m", True, False),
+    ("energy", "∫u² dt", "N² m² s", True, False),
+    ("chattering", "chattering", "N m/s", True, False),
+    ("lambda_hat_final", "Λ̂ final", "", False, False),
+    ("rho_hat_final", "ρ̂ final", "", False, False),
+)
+TOP: tuple[tuple[str, str, str], ...] = (("status", "status", ""), ("t_stop", "simulated", "s"),
+                                        ("wall_time", "wall time", "s"))
+PER_JOINT = ("rmse", "rmse_late", "max_abs_e_after_fault", "settling_time", "peak_u")
+
+
+@dataclass
+class RunData:
+    """A run as read from disk."""
+
+    info: rs.RunInfo
+    resolved: dict[str, Any]
+    metrics: dict[str, Any]
+    log: Any = None  # ftclab.mcaplog.LogData
+    warnings: list[str] = field(default_factory=list)
+    recomputed: bool = False
+
+    @property
+    def run_id(self) -> str:
+        return self.info.run_id
+
+    @property
+    def labels(self) -> list[str]:
+        order = list((self.resolved.get("controllers") or {}).keys())
+        return order or list(self.metrics)
+
+
+def read_scenario(run_dir: Path) -> dict[str, Any]:
+    path = run_dir / rs.SCENARIO_FILE
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise RunError("missing: the run is incomplete", file=str(path)) from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise RunError(f"cannot read: {err}", file=str(path)) from None
+    except tomllib.TOMLDecodeError as err:
+        raise RunError(f"corrupt TOML: {err}", file=str(path)) from None
+
+
+def load_run(info: rs.RunInfo, *, signals: bool = True) -> RunData:
+    """Read a run's scenario, metrics and (with ``signals``) its log; recompute missing metrics."""
+    resolved = read_scenario(info.path)
+    metrics = rs.read_metrics(info.path)
+    rd = RunData(info, resolved, metrics or {})
+    if signals or metrics is None:
+        from ftclab.mcaplog import read_log
+
+        log = read_log(info.path / rs.SIGNALS_FILE)
+        rd.log = log
+        if log.truncated and not info.unfinished:
+            # a finalised run always closes its log: a missing footer means the file was damaged
+            raise LogError(
+                f"truncated: the log has no footer, but run {info.run_id} was finalised (the file is damaged)",
+                file=str(log.path),
+            )
+        if log.truncated:
+            ends = ", ".join(f"{k} t ≤ {v['t'][-1]:g} s" if v["t"].size else f"{k} empty"
+                             for k, v in log.controllers.items())
+            rd.warnings.append(
+                f"{log.path}: the log has no footer (its writer was killed); "
+                f"read up to the last complete chunk: {ends or 'no messages'}"
+            )
+    if metrics is None:
+        rd.metrics = recompute_metrics(rd)
+        rd.recomputed = True
+        rd.warnings.append(f"{info.path / rs.METRICS_FILE}: missing; metrics recomputed from the log")
+    return rd
+
+
+def recompute_metrics(rd: RunData) -> dict[str, Any]:
+    """Metrics of every controller of a run from its log (ftclab.metrics.compute_metrics)."""
+    from ftclab.metrics import compute_metrics
+
+    sc = rd.resolved
+    sim = sc.get("sim") or {}
+    met = sc.get("metrics") or {}
+    starts = tuple(float(f.get("start", 0.0)) for f in sc.get("faults") or [])
+    duration = float(sim.get("duration", 0.0))
+    ctrl_status = rd.info.manifest.get("controllers") or {}
+    out: dict[str, Any] = {}
+    for label, sig in rd.log.controllers.items():
+        t = sig["t"]
+        status = (ctrl_status.get(label) or {}).get("status", "?")
+        if status in ("pending", "running", "?"):
+            status = "interrupted"
+        if "e" not in sig:
+            out[label] = {"status": "not run" if t.size == 0 else status, "t_stop": 0.0, "duration": duration,
+                          "samples": int(t.size)}
+            continue
+        signals = {k: v for k, v in sig.items() if k not in ("t", "faults_active")}
+        m = compute_metrics(
+            t, signals, status=status, t_stop=float(t[-1]) if t.size else 0.0, duration=duration,
+            fault_starts=starts, late_window=float(met.get("late_window", 5.0)),
+            settle_band=float(met.get("settle_band", 1e-2)),
+        )
+        m["wall_time"] = (ctrl_status.get(label) or {}).get("wall_time")
+        out[label] = m
+    return out
+
+
+# ----------------------------------------------------------------------------- comparison
+
+
+def _metric(m: dict[str, Any] | None, key: str, joint: int | None = None) -> Any:
+    if not m:
+        return None
+    if joint is not None:
+        v = (m.get("per_joint") or {}).get(key)
+        return v[joint] if isinstance(v, list) and joint < len(v) else None
+    if key in ("status", "t_stop", "wall_time", "duration"):
+        return m.get(key)
+    return (m.get("overall") or {}).get(key)
+
+
+@dataclass
+class Column:
+    run: int  # index into runs
+    label: str  # controller label
+    title: str
+
+
+@dataclass
+class Row:
+    key: str
+    label: str
+    unit: str
+    values: list[Any]
+    lower_better: bool = False
+    sci: bool = False
+
+    def numbers(self) -> list[float | None]:
+        return [_scalar(v) for v in self.values]
+
+
+@dataclass
+class Group:
+    title: str
+    columns: list[Column]
+    rows: list[Row]
+
+
+@dataclass
+class Comparison:
+    runs: list[RunData]
+    groups: list[Group]
+    scenario_diff: list[tuple[str, list[Any]]]
+    letters: list[str]
+    unpaired: list[tuple[str, list[str]]] = field(default_factory=list)  # controllers in one run only
+
+    @property
+    def single(self) -> bool:
+        return len(self.runs) == 1
+
+
+def _scalar(v: Any) -> float | None:
+    if isinstance(v, bool):
+        return None
+    if isinstance(v, (int, float)):
+        return float(v) if math.isfinite(v) else None
+    if isinstance(v, list) and len(v) == 1:
+        return _scalar(v[0])
+    return None
+
+
+def _letters(k: int) -> list[str]:
+    out = []
+    for i in range(k):
+        s, j = "", i
+        while True:
+            s = chr(ord("A") + j % 26) + s
+            j = j // 26 - 1
+            if j < 0:
+                break
+        out.append(s)
+    return out
+
+
+def _rows(runs: list[RunData], columns: list[Column], joints: bool) -> list[Row]:
+    ms = [runs[c.run].metrics.get(c.label) for c in columns]
+    rows = [Row(k, lab, unit, [_metric(m, k) for m in ms]) for k, lab, unit in TOP[:2]]
+    n = 0
+    for key, lab, unit, low, sci in METRICS:
+        values = [_metric(m, key) for m in ms]
+        if all(v is None for v in values):
+            continue
+        rows.append(Row(key, lab, unit, values, low, sci))
+        if joints and key in PER_JOINT:
+            for m in ms:
+                pj = (m or {}).get("per_joint") or {}
+                n = max(n, len(pj.get(key) or []))
+            for j in range(n):
+                rows.append(Row(f"{key}[{j + 1}]", f"  joint {j + 1}", unit, [_metric(m, key, j) for m in ms], low, sci))
+    k, lab, unit = TOP[2]
+    rows.append(Row(k, lab, unit, [_metric(m, k) for m in ms], True, False))
+    return rows
+
+
+def flatten(d: Any, prefix: str = "") -> dict[str, Any]:
+    """Dotted keys of a nested mapping; lists of tables are indexed (``faults.0.start``)."""
+    out: dict[str, Any] = {}
+    if isinstance(d, dict):
+        for k, v in d.items():
+            out.update(flatten(v, f"{prefix}{k}."))
+    elif isinstance(d, list) and d and all(isinstance(x, dict) for x in d):
+        for i, v in enumerate(d):
+            out.update(flatten(v, f"{prefix}{i}."))
+    else:
+        out[prefix[:-1]] = d
+    return out
+
+
+_MISSING = object()
+
+
+class TableSummary(str):
+    """A whole table shown as one value in a scenario diff (not a TOML string)."""
+
+
+def _table_summary(d: Any) -> Any:
+    """How a whole table that only some scenarios have is shown: a controller by its type."""
+    if isinstance(d, dict):
+        if "type" in d:
+            return TableSummary(f"{{type = \"{d['type']}\", …}}")
+        if "kind" in d:
+            return TableSummary(f"{{kind = \"{d['kind']}\", …}}")
+        return TableSummary("{…}")
+    return d
+
+
+def _get(d: Any, path: list[str]) -> Any:
+    for part in path:
+        if isinstance(d, dict) and part in d:
+            d = d[part]
+        elif isinstance(d, list) and part.isdigit() and int(part) < len(d):
+            d = d[int(part)]
+        else:
+            return _MISSING
+    return d
+
+
+def scenario_diff(resolved: list[dict[str, Any]]) -> list[tuple[str, list[Any]]]:
+    """The dotted keys whose resolved values differ between scenarios (absent: None).
+
+    A table that some scenarios lack altogether (a controller run in only some of the runs, an
+    extra fault) is one row, ``controllers.ntsmc``, not one row per key inside it.
+    """
+    flats = [flatten(r) for r in resolved]
+    keys: list[str] = []
+    seen: set[str] = set()
+    for f in flats:
+        for k in f:
+            if k not in seen:
+                seen.add(k)
+                keys.append(k)
+    out = []
+    done: set[str] = set()
+    for k in keys:
+        vals = [f.get(k, _MISSING) for f in flats]
+        if not any(v != vals[0] or type(v) is not type(vals[0]) for v in vals[1:]):
+            continue
+        if any(v is _MISSING for v in vals):
+            parts = k.split(".")
+            # the shortest prefix that some scenario lacks entirely
+            for i in range(1, len(parts)):
+                prefix = parts[:i]
+                tables = [_get(r, prefix) for r in resolved]
+                if any(t is _MISSING for t in tables):
+                    name = ".".join(prefix)
+                    if name not in done:
+                        done.add(name)
+                        out.append((name, [None if t is _MISSING else _table_summary(t) for t in tables]))
+                    break
+            else:
+                out.append((k, [None if v is _MISSING else v for v in vals]))
+            continue
+        out.append((k, vals))
+    return out
+
+
+def build_comparison(runs: list[RunData], *, controllers: list[str] | None = None, joints: bool = False) -> Comparison:
+    """Group the metrics of runs for display: see the module docstring."""
+    letters = _letters(len(runs))
+    all_labels: list[str] = []
+    for r in runs:
+        for lab in r.labels:
+            if lab not in all_labels:
+                all_labels.append(lab)
+    if controllers:
+        for name in controllers:
+            if name not in all_labels:
+                import difflib
+
+                near = difflib.get_close_matches(name, all_labels, n=3, cutoff=0.5)
+                hint = f" (did you mean {', '.join(repr(x) for x in near)}?)" if near else ""
+                raise RunError(f"--only {name}: no controller {name!r} in the run(s){hint}; "
+                               f"controllers: {', '.join(all_labels)}")
+        all_labels = [lab for lab in all_labels if lab in controllers]
+    groups: list[Group] = []
+    unpaired: list[tuple[str, list[str]]] = []
+    if len(runs) == 1:
+        cols = [Column(0, lab, lab) for lab in all_labels]
+        groups.append(Group(f"run {runs[0].run_id}", cols, _rows(runs, cols, joints)))
+        diff: list[tuple[str, list[Any]]] = []
+    else:
+        for lab in all_labels:
+            cols = [Column(i, lab, letters[i]) for i, r in enumerate(runs) if lab in r.labels]
+            if len(cols) < 2 and not controllers:
+                unpaired.append((lab, [letters[c.run] for c in cols]))
+                continue
+            groups.append(Group(lab, cols, _rows(runs, cols, joints)))
+        diff = scenario_diff([r.resolved for r in runs])
+    return Comparison(runs, groups, diff, letters, unpaired)
+
+
+def differences(row: Row) -> list[tuple[float | None, float | None]]:
+    """(absolute, relative) difference of each value to the first one (None if undefined)."""
+    nums = row.numbers()
+    ref = nums[0] if nums else None
+    out: list[tuple[float | None, float | None]] = []
+    for v in nums:
+        if v is None or ref is None:
+            out.append((None, None))
+            continue
+        d = v - ref
+        out.append((d, d / abs(ref) if ref != 0 else (0.0 if d == 0 else None)))
+    return out
+
+
+def to_json(comp: Comparison) -> dict[str, Any]:
+    runs = [
+        {
+            "id": r.run_id,
+            "letter": comp.letters[i],
+            "path": str(r.info.path),
+            "scenario": r.resolved.get("name"),
+            "status": r.info.manifest.get("status"),
+            "metrics_recomputed": r.recomputed,
+            "log_truncated": bool(r.log is not None and r.log.truncated),
+        }
+        for i, r in enumerate(comp.runs)
+    ]
+    groups = []
+    for g in comp.groups:
+        cols = [{"run": comp.runs[c.run].run_id, "controller": c.label} for c in g.columns]
+        metrics = {}
+        for row in g.rows:
+            diffs = differences(row)
+            metrics[row.key] = {
+                "unit": row.unit,
+                "values": row.values,
+                "diff": [d for d, _ in diffs],
+                "rel_diff": [r for _, r in diffs],
+            }
+        groups.append({"title": g.title, "columns": cols, "metrics": metrics})
+    return {
+        "runs": runs,
+        "groups": groups,
+        "scenario_diff": {k: v for k, v in comp.scenario_diff},
+        "only_in_one_run": {lab: [comp.runs[comp.letters.index(x)].run_id for x in where] for lab, where in comp.unpaired},
+        "warnings": [w for r in comp.runs for w in r.warnings],
+    }
+
+
+# ----------------------------------------------------------------------------- plot
+
+
+def _onsets(sig: dict[str, Any], labels: list[str] | None, starts: list[tuple[str, float]]) -> list[tuple[str, float]]:
+    """Fault onsets (label, t) from the log's faults_active (first rising edge), else the scenario."""
+    import numpy as np
+
+    fa = sig.get("faults_active")
+    t = sig["t"]
+    if fa is None or not t.size:
+        return starts
+    out = []
+    for j in range(fa.shape[1]):
+        col = fa[:, j]
+        rise = np.nonzero(col & ~np.concatenate([[False], col[:-1]]))[0]
+        name = labels[j] if labels and j < len(labels) else f"fault {j + 1}"
+        out.extend((name, float(t[i])) for i in rise)
+    return out or starts
+
+
+def plot(comp: Comparison, path: str | Path, *, log: bool = False) -> Path:
+    """Overlay e and ė per joint (rows e, ė; one column per joint) with fault onsets marked.
+
+    ``log``: plot |e| and |ė| on a logarithmic axis (shows the steady-state error).
+    """
+    try:
+        import matplotlib
+    except ImportError:
+        raise FtclabError("--plot needs matplotlib: pip install matplotlib", file=str(path)) from None
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    out = Path(path)
+    if out.suffix.lower() not in (".png", ".pdf", ".svg"):
+        raise FtclabError("the plot file must end in .png, .pdf or .svg", file=str(out))
+    if not out.parent.exists():
+        raise FtclabError(f"no such directory: {out.parent}", file=str(out))
+    lines = []  # (legend label, run data, controller label)
+    for g in comp.groups:
+        for c in g.columns:
+            rd = comp.runs[c.run]
+            name = c.label if comp.single else f"{comp.letters[c.run]}: {c.label}"
+            lines.append((name, rd, c.label))
+    n = 0
+    for _, rd, lab in lines:
+        sig = rd.log.controllers.get(lab) if rd.log else None
+        if sig is not None and "e" in sig:
+            n = max(n, sig["e"].shape[1])
+    if n == 0:
+        raise FtclabError("nothing to plot: no signals were logged for these controllers")
+    fig, axes = plt.subplots(2, n, figsize=(5.2 * n + 1.0, 6.4), sharex=True, squeeze=False)
+    onsets: dict[tuple[str, float], None] = {}
+    for name, rd, lab in lines:
+        sig = rd.log.controllers.get(lab) if rd.log else None
+        if sig is None or "e" not in sig or not sig["t"].size:
+            continue
+        t = sig["t"]
+        for j in range(sig["e"].shape[1]):
+            for row, key in enumerate(("e", "e_dot")):
+                y = sig[key][:, j]
+                if log:
+                    axes[row, j].semilogy(t, np.maximum(np.abs(y), 1e-300), lw=1.0, label=name)
+                else:
+                    axes[row, j].plot(t, y, lw=1.0, label=name)
+        starts = [(f.get("label") or f"{f.get('kind')}[joint {f.get('joint')}]", float(f.get("start", 0.0)))
+                  for f in rd.resolved.get("faults") or []]
+        for onset in _onsets(sig, rd.log.fault_labels, starts):
+            onsets[onset] = None
+    by_time: dict[float, list[str]] = {}
+    for name, t0 in onsets:
+        by_time.setdefault(round(t0, 9), []).append(name)
+    for j in range(n):
+        for row, (sym, unit) in enumerate((("e", "rad"), ("ė", "rad/s"))):
+            ax = axes[row, j]
+            ax.set_ylabel(f"|{sym}{_sub(j + 1)}| [{unit}]" if log else f"{sym}{_sub(j + 1)} [{unit}]")
+            ax.grid(True, alpha=0.3, which="both" if log else "major")
+            if not log:
+                ax.axhline(0.0, color="0.5", lw=0.6)
+            for t0, names in by_time.items():
+                ax.axvline(t0, color="crimson", ls="--", lw=0.9, alpha=0.8)
+                if row == 0 and j == 0:
+                    uniq = list(dict.fromkeys(names))
+                    text = uniq[0] if len(uniq) == 1 else f"{len(uniq)} faults"
+                    ax.annotate(text, xy=(t0, 1.0), xycoords=("data", "axes fraction"), xytext=(3, -3),
+                                textcoords="offset points", va="top", fontsize=7, color="crimson")
+        axes[0, j].set_title(f"joint {j + 1}")
+        axes[1, j].set_xlabel("t [s]")
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fault_note = "; ".join(f"t = {t0:g} s: {', '.join(dict.fromkeys(ns))}" for t0, ns in sorted(by_time.items()))
+    names = sorted({str(r.resolved.get("name")) for r in comp.runs})
+    ids = ", ".join(f"{comp.letters[i]} = {r.run_id}" if not comp.single else r.run_id for i, r in enumerate(comp.runs))
+    fig.suptitle(f"{', '.join(names)} — tracking error ({ids})", fontsize=10)
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 6), fontsize=8, frameon=False)
+    if fault_note:
+        fig.text(0.5, 0.045, "fault onsets (dashed): " + fault_note, ha="center", fontsize=7, color="crimson")
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
+    try:
+        fig.savefig(out, dpi=120)
+    except OSError as err:
+        raise FtclabError(f"cannot write the plot: {err.strerror or err}", file=str(out)) from None
+    finally:
+        plt.close(fig)
+    return out
+
+
+def _sub(i: int) -> str:
+    return "".join("₀₁₂₃₄₅₆₇₈₉"[int(c)] for c in str(i))
+
+
+__all__ = ["RunData", "Comparison", "load_run", "build_comparison", "to_json", "plot", "scenario_diff", "LogError"]

@@ -1,0 +1,409 @@
+"""Replay a stored run into a Rerun recording (``.rrd``): the arm moving beside its error traces.
+
+:func:`replay_run` reads only what the run directory holds: the signal log
+(``signals.mcap``, via :func:`ftclab.mcaplog.read_log`) and the resolved ``scenario.toml`` (for
+the link lengths and the fault definitions). It never looks at in-memory simulation state.
+
+Timeline
+--------
+``sim_time``: a *duration* timeline, the simulated time in seconds from 0 (nanosecond values
+equal the MCAP log times, ``round(t * 1e9)``). The time series carry every logged step (1 kHz
+for ``log_period = 1e-3``); the arm is drawn at :data:`ARM_RATE` (100 Hz) plus every step at
+which a fault switches on or off.
+
+Entity tree (one subtree per controller label, in log order)
+------------------------------------------------------------
+::
+
+    /<label>/arm/links                LineStrips2D  the arm: base -> joint 2 .. n -> tip, in the
+                                                    controller's colour (per arm frame)
+    /<label>/arm/joints               Points2D      n + 1 points: joint 1 (the base) .. joint n,
+                                                    then the tip; the joint of an active fault
+                                                    is red and larger (per arm frame)
+    /<label>/arm/ghost                LineStrips2D  the reference pose FK(q_ref), faint grey
+    /<label>/arm/path                 LineStrips2D  static: the whole end-effector path, faint
+    /<label>/arm/trail                LineStrips2D  the end-effector path over the last second
+    /<label>/plots/<signal>/joint<j>  Scalars       one series per joint j = 1..n; static
+                                                    SeriesLines name "<symbol>[joint j]",
+                                                    e.g. "e[joint 1]", "ė[joint 2]"
+    /<label>/plots/<signal>/entry<j>  Scalars       a signal whose width is not n (e.g. a
+                                                    shared Λ̂ of width 1: name "Λ̂", else "Λ̂[j]")
+    /<label>/events                   TextLog       fault onsets (WARN) and clears (INFO), at the
+                                                    step where faults_active changes
+
+``<signal>`` is the log's signal name (``e``, ``e_dot``, ``theta1``, ``theta2``, ``lambda_hat``,
+``rho_hat``, ``u``, ``tau``; only those the controller logged) with the symbols
+e, ė, ϑ1, ϑ2, Λ̂, ρ̂, u, τ (:data:`PLOT_SIGNALS`).
+
+Coordinates: metres in the arm's plane, base at the origin. Rerun's 2D view has y pointing
+down, so every stored y is the arm's y negated (``(x, -y)``): the arm is drawn the right way up.
+
+Blueprint (sent with the recording, active and default): one column per controller, its
+Spatial2DView of ``/<label>/arm`` on top (bounded to the arm's reach) and below it a tab
+container of TimeSeriesViews (e first, then ė, u, τ, the adaptive estimates) plus a TextLogView
+of the fault events; blueprint and selection panels hidden, time panel collapsed.
+
+Speed: every entity is written with one ``rr.send_columns`` call (no per-step logging); a
+3-controller x 10 s run at 1 kHz replays in well under a second.
+"""
+
+from __future__ import annotations
+
+import os
+import uuid
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ftclab.errors import LogError, RunError
+
+__all__ = ["ARM_RATE", "PLOT_SIGNALS", "TIMELINE", "replay_run", "series_name", "arm_color"]
+
+#: The name of the (duration) timeline.
+TIMELINE = "sim_time"
+#: Arm frames per simulated second.
+ARM_RATE = 100.0
+#: Length of the end-effector trail, s.
+TRAIL_SECONDS = 1.0
+#: Plotted signals (log name -> legend symbol), in the order of the plot tabs.
+PLOT_SIGNALS: dict[str, str] = {
+    "e": "e",
+    "e_dot": "ė",
+    "u": "u",
+    "tau": "τ",
+    "theta1": "ϑ1",
+    "theta2": "ϑ2",
+    "lambda_hat": "Λ̂",
+    "rho_hat": "ρ̂",
+}
+
+# Tableau-10 without red (red marks faults) and grey (the reference ghost).
+_PALETTE = [
+    (31, 119, 180),
+    (255, 127, 14),
+    (44, 160, 44),
+    (148, 103, 189),
+    (140, 86, 75),
+    (227, 119, 194),
+    (188, 189, 34),
+    (23, 190, 207),
+]
+_JOINT_COLOR = (225, 225, 225, 255)
+_FAULT_COLOR = (230, 25, 25, 255)
+_GHOST_COLOR = (170, 170, 170, 110)
+
+
+def arm_color(index: int) -> tuple[int, int, int]:
+    """The RGB colour of the ``index``-th controller's arm (0-based, log order)."""
+    return _PALETTE[index % len(_PALETTE)]
+
+
+def series_name(signal: str, j: int, width: int, n: int) -> tuple[str, str]:
+    """(entity leaf, legend name) of column ``j`` (0-based) of a signal of ``width`` columns."""
+    sym = PLOT_SIGNALS.get(signal, signal)
+    if width == n:
+        return f"joint{j + 1}", f"{sym}[joint {j + 1}]"
+    return f"entry{j + 1}", sym if width == 1 else f"{sym}[{j + 1}]"
+
+
+def _rgba32(rgba: tuple[int, ...]) -> int:
+    r, g, b, *a = rgba
+    return (r << 24) | (g << 16) | (b << 8) | (a[0] if a else 255)
+
+
+def _arm_frames(t: np.ndarray, fa: np.ndarray | None) -> np.ndarray:
+    """Indices of the steps drawn as arm frames: a 1/ARM_RATE grid, the last step, and every
+    step where a fault switches."""
+    k = t.shape[0]
+    if k == 0:
+        return np.zeros(0, dtype=np.intp)
+    slot = np.floor(t * ARM_RATE + 1e-6).astype(np.int64)
+    keep = np.ones(k, dtype=bool)
+    keep[1:] = slot[1:] != slot[:-1]  # the first step of each 1/ARM_RATE slot
+    keep[-1] = True
+    if fa is not None and fa.shape[1]:
+        change = np.zeros(k, dtype=bool)
+        change[1:] = (fa[1:] != fa[:-1]).any(axis=1)
+        keep |= change
+    return np.flatnonzero(keep)
+
+
+def _fault_joints(sc: Any, fault_labels: list[str] | None, m: int, where: str) -> list[int]:
+    """The faulty joint (1-based) of each faults_active column."""
+    faults = list(sc.faults)
+    by_label = {f.display_label(): f.joint for f in faults}
+    if fault_labels is not None and len(fault_labels) == m and all(x in by_label for x in fault_labels):
+        return [by_label[x] for x in fault_labels]
+    if len(faults) == m:
+        return [f.joint for f in faults]
+    raise LogError(
+        f"the log has {m} fault columns but scenario.toml defines {len(faults)} faults", file=where
+    )
+
+
+def _load(run_dir: Path) -> tuple[Any, np.ndarray, Any]:
+    """(log, link lengths, scenario) of a run directory, with one-line errors."""
+    from ftclab import mcaplog
+
+    if not run_dir.exists():
+        raise RunError("run directory not found", file=str(run_dir))
+    if not run_dir.is_dir():
+        raise RunError("not a run directory", file=str(run_dir))
+    scenario_path = run_dir / "scenario.toml"
+    if not scenario_path.is_file():
+        raise RunError("incomplete run: scenario.toml is missing", file=str(scenario_path))
+    log = mcaplog.read_log(run_dir / "signals.mcap")
+    if not any(c["t"].shape[0] for c in log.controllers.values()):
+        what = "is truncated before its first step" if log.truncated else "holds no steps"
+        raise LogError(f"signal log {what}: nothing to replay", file=str(log.path))
+
+    from ftclab.build import build_plant
+    from ftclab.scenario import load_scenario
+
+    sc, _ctrls, _raw = load_scenario(scenario_path)
+    plant = build_plant(sc)
+    return log, np.asarray(plant.lengths, dtype=np.float64), sc
+
+
+def replay_run(run_dir: Path, out: Path | None = None) -> Path:
+    """Write a Rerun recording of a stored run; returns the path written.
+
+    Args:
+        run_dir: the run directory (``runs/<run_id>/``) holding ``signals.mcap`` and the
+            resolved ``scenario.toml``.
+        out: the ``.rrd`` file to write; default ``run_dir / "replay.rrd"``. Written to a temp
+            file in the same directory and renamed into place, so a failure leaves no partial
+            file (and an existing file untouched).
+
+    Raises:
+        RunError: the run directory or its scenario.toml is missing.
+        LogError: signals.mcap is missing or corrupt, or does not match the scenario.
+        ScenarioError: scenario.toml does not validate.
+        OSError: the output cannot be written (as RunError, naming the file).
+    """
+    run_dir = Path(run_dir)
+    out = Path(out) if out is not None else run_dir / "replay.rrd"
+    log, lengths, sc = _load(run_dir)
+    if not out.parent.is_dir():
+        raise RunError("output directory does not exist", file=str(out.parent))
+
+    import rerun as rr  # here, not at module level: the CLI must start fast
+    from rerun.error_utils import catch_and_log_exceptions
+
+    tmp = out.with_name(f".{out.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+    try:
+        rec = rr.RecordingStream(application_id="ftclab", recording_id=uuid.uuid4())
+        try:
+            # strict: a rerun usage error raises here instead of becoming a logged warning
+            # (and a silently incomplete recording).
+            with catch_and_log_exceptions(strict=True):
+                rec.save(tmp)
+                rec.send_recording_name(run_dir.name)
+                rec.send_blueprint(_blueprint(log.controllers, lengths), make_active=True, make_default=True)
+                _send_run(rr, rec, log, lengths, sc)
+                rec.flush()
+        finally:
+            rec.disconnect()  # closes the file sink: footer written
+            del rec
+        if not tmp.is_file() or tmp.stat().st_size == 0:
+            raise RunError("rerun wrote no recording", file=str(out))
+        os.replace(tmp, out)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise RunError(f"cannot write the recording: {exc.strerror or exc}", file=str(out)) from None
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return out
+
+
+# ------------------------------------------------------------------------------------------
+# Recording content
+# ------------------------------------------------------------------------------------------
+
+
+def _send_run(rr: Any, rec: Any, log: Any, lengths: np.ndarray, sc: Any) -> None:
+    n = lengths.shape[0]
+    where = str(log.path)
+    for index, (label, data) in enumerate(log.controllers.items()):
+        t = data["t"]
+        k = t.shape[0]
+        if k == 0:
+            continue
+        ns = np.rint(t * 1e9).astype(np.int64).astype("timedelta64[ns]")
+        fa = data.get("faults_active")
+        joints = _fault_joints(sc, log.fault_labels, fa.shape[1], where) if fa is not None else []
+        for name, arr in data.items():
+            if name in ("q", "q_ref") and arr.shape[1] != n:
+                raise LogError(
+                    f"{label}: signal {name!r} has {arr.shape[1]} joints, the plant has {n}", file=where
+                )
+        _send_arm(rr, rec, label, index, t, ns, data, fa, joints, lengths)
+        _send_plots(rr, rec, label, ns, data, n)
+        if fa is not None and fa.shape[1]:
+            _send_events(rr, rec, label, ns, fa, joints, log.fault_labels or [f.display_label() for f in sc.faults])
+
+
+def _send_arm(rr: Any, rec: Any, label: str, index: int, t: np.ndarray, ns: np.ndarray,
+              data: dict[str, np.ndarray], fa: np.ndarray | None, joints: list[int],
+              lengths: np.ndarray) -> None:
+    from ftclab.plants import forward_kinematics_batch
+
+    if "q" not in data:
+        return
+    n = lengths.shape[0]
+    base = f"/{label}/arm"
+    rgb = arm_color(index)
+    color = _rgba32((*rgb, 255))
+
+    # Static: the whole tip path.
+    pos_all = forward_kinematics_batch(lengths, data["q"])
+    pos_all[..., 1] *= -1.0  # Rerun 2D: y down
+    tip_all = pos_all[:, -1, :]
+    rec.log(f"{base}/path", rr.LineStrips2D([tip_all], colors=[(*rgb, 90)], radii=rr.Radius.ui_points(0.75),
+                                            draw_order=10.0), static=True)
+
+    idx = _arm_frames(t, fa)
+    f = idx.shape[0]
+    times = [rr.TimeColumn(TIMELINE, duration=ns[idx])]
+    pos = pos_all[idx]  # (f, n + 1, 2)
+
+    rec.send_columns(
+        f"{base}/links",
+        indexes=times,
+        columns=rr.LineStrips2D.columns(strips=pos),
+    )
+    rec.log(f"{base}/links", rr.LineStrips2D.from_fields(colors=[color], radii=rr.Radius.ui_points(4.0),
+                                                         draw_order=30.0), static=True)
+
+    # Joints: joint j (1-based) sits at point j - 1; the last point is the tip.
+    colors = np.full((f, n + 1), _rgba32(_JOINT_COLOR), dtype=np.uint32)
+    radii = np.full((f, n + 1), rr.Radius.ui_points(5.0), dtype=np.float32)
+    radii[:, n] = rr.Radius.ui_points(3.5)
+    if fa is not None:
+        for col, joint in enumerate(joints):
+            on = fa[idx, col]
+            colors[on, joint - 1] = _rgba32(_FAULT_COLOR)
+            radii[on, joint - 1] = rr.Radius.ui_points(9.0)
+    rec.send_columns(
+        f"{base}/joints",
+        indexes=times,
+        columns=rr.Points2D.columns(
+            positions=pos.reshape(-1, 2), colors=colors.reshape(-1), radii=radii.reshape(-1)
+        ).partition(np.full(f, n + 1)),
+    )
+    rec.log(f"{base}/joints", rr.Points2D.from_fields(draw_order=40.0), static=True)
+
+    if "q_ref" in data:
+        ghost = forward_kinematics_batch(lengths, data["q_ref"][idx])
+        ghost[..., 1] *= -1.0
+        rec.send_columns(f"{base}/ghost", indexes=times, columns=rr.LineStrips2D.columns(strips=ghost))
+        rec.log(f"{base}/ghost", rr.LineStrips2D.from_fields(colors=[_GHOST_COLOR], radii=rr.Radius.ui_points(3.0),
+                                                             draw_order=20.0), static=True)
+
+    # Trail: the tip over the last TRAIL_SECONDS, sampled at the arm frames.
+    ta = t[idx]
+    start = np.searchsorted(ta, ta - TRAIL_SECONDS - 1e-9, side="left")
+    _send_trail(rr, rec, f"{base}/trail", times, pos[:, -1, :], start)
+    rec.log(f"{base}/trail", rr.LineStrips2D.from_fields(colors=[(*rgb, 200)], radii=rr.Radius.ui_points(1.5),
+                                                         draw_order=15.0), static=True)
+
+
+def _send_trail(rr: Any, rec: Any, path: str, times: list[Any], tip: np.ndarray, start: np.ndarray) -> None:
+    """One strip per arm frame i: the tip positions of frames start[i]..i (built as one Arrow
+    list array, not strip by strip)."""
+    import pyarrow as pa
+
+    f = tip.shape[0]
+    lens = np.arange(f) - start + 1
+    offsets = np.zeros(f + 1, dtype=np.int32)
+    np.cumsum(lens, out=offsets[1:])
+    # flat[o_i + r] = start_i + r
+    flat = np.repeat(start - offsets[:-1], lens) + np.arange(offsets[-1])
+    dtype = rr.components.LineStrip2DBatch._ARROW_DATATYPE  # noqa: SLF001 - list<fixed_size_list<f32, 2>>
+    values = pa.FixedSizeListArray.from_arrays(
+        pa.array(tip[flat].astype(np.float32).reshape(-1)), type=dtype.value_type
+    )
+    strips = pa.ListArray.from_arrays(pa.array(offsets), values, type=dtype)
+    rec.send_columns(path, indexes=times, columns=rr.LineStrips2D.columns(strips=strips))
+
+
+def _send_plots(rr: Any, rec: Any, label: str, ns: np.ndarray, data: dict[str, np.ndarray], n: int) -> None:
+    times = [rr.TimeColumn(TIMELINE, duration=ns)]
+    for signal in PLOT_SIGNALS:
+        arr = data.get(signal)
+        if arr is None:
+            continue
+        width = arr.shape[1]
+        for j in range(width):
+            leaf, name = series_name(signal, j, width, n)
+            path = f"/{label}/plots/{signal}/{leaf}"
+            color = _PALETTE[j % len(_PALETTE)]
+            rec.log(path, rr.SeriesLines(names=name, colors=[color], widths=1.5), static=True)
+            rec.send_columns(path, indexes=times, columns=rr.Scalars.columns(scalars=arr[:, j]))
+
+
+def _send_events(rr: Any, rec: Any, label: str, ns: np.ndarray, fa: np.ndarray, joints: list[int],
+                 fault_labels: list[str]) -> None:
+    k, m = fa.shape
+    rows: list[tuple[int, str, str]] = []
+    for col in range(m):
+        on = fa[:, col]
+        edges = np.flatnonzero(np.diff(on.astype(np.int8), prepend=np.int8(0)))
+        name = fault_labels[col] if col < len(fault_labels) else f"fault {col + 1}"
+        for i in edges.tolist():
+            if on[i]:
+                rows.append((i, f"fault {name} on joint {joints[col]} active", "WARN"))
+            else:
+                rows.append((i, f"fault {name} on joint {joints[col]} cleared", "INFO"))
+    if not rows:
+        return
+    rows.sort(key=lambda r: r[0])
+    at = np.array([r[0] for r in rows])
+    rec.send_columns(
+        f"/{label}/events",
+        indexes=[rr.TimeColumn(TIMELINE, duration=ns[at])],
+        columns=rr.TextLog.columns(text=[r[1] for r in rows], level=[r[2] for r in rows]),
+    )
+
+
+# ------------------------------------------------------------------------------------------
+# Blueprint
+# ------------------------------------------------------------------------------------------
+
+
+def _blueprint(controllers: dict[str, dict[str, np.ndarray]], lengths: np.ndarray) -> Any:
+    import rerun.blueprint as rrb
+
+    reach = float(np.sum(lengths)) * 1.1
+    arms = []
+    plots = []
+    for label in controllers:
+        arms.append(
+            rrb.Spatial2DView(
+                origin=f"/{label}/arm",
+                name=label,
+                visual_bounds=rrb.VisualBounds2D(x_range=[-reach, reach], y_range=[-reach, reach]),
+            )
+        )
+        data = controllers[label]
+        tabs = [
+            rrb.TimeSeriesView(
+                origin=f"/{label}/plots/{signal}",
+                name=f"{label}: {sym}",
+                plot_legend=rrb.PlotLegend(corner=rrb.components.Corner2D.RightTop),
+            )
+            for signal, sym in PLOT_SIGNALS.items()
+            if signal in data
+        ]
+        tabs.append(rrb.TextLogView(origin=f"/{label}/events", name=f"{label}: faults"))
+        plots.append(rrb.Tabs(*tabs, active_tab=0))
+    return rrb.Blueprint(
+        rrb.Vertical(rrb.Horizontal(*arms), rrb.Horizontal(*plots), row_shares=[1.0, 1.0]),
+        rrb.BlueprintPanel(state="hidden"),
+        rrb.SelectionPanel(state="hidden"),
+        rrb.TimePanel(state="collapsed"),
+        auto_layout=False,
+        auto_views=False,
+    )

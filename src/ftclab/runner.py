@@ -1,0 +1,344 @@
+"""One tracked run: scenario -> build -> simulate -> metrics, streamed to an MCAP log, stored.
+
+:func:`plan_run` reads and validates everything (it raises :class:`~ftclab.errors.FtclabError`
+before anything is written); :func:`execute` reserves a run directory, simulates the controllers
+one after the other while streaming their signals to ``signals.mcap`` (flushed after every
+``chunk_time`` of simulated time), and renames the directory into place when the run is
+finalised — complete, or interrupted by ``should_stop()``. On any other exception the partial
+run is removed, so a failed run leaves nothing behind. No CLI code here: progress goes to a
+:class:`Reporter`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import platform
+import shlex
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+from ftclab import __version__
+from ftclab import runstore as rs
+from ftclab.errors import ScenarioError
+
+#: Dependencies whose versions go into the manifest: distribution name -> module name.
+DEPENDENCIES = {"numpy": "numpy", "numba": "numba", "llvmlite": "llvmlite", "scipy": "scipy",
+                "pydantic": "pydantic", "mcap": "mcap", "protobuf": "google.protobuf",
+                "zstandard": "zstandard", "tomli-w": "tomli_w", "typer": "typer", "rich": None}
+
+
+# ----------------------------------------------------------------------------- planning
+
+
+@dataclass
+class Plan:
+    """A validated run, not started: the scenario, the controllers to run, the resolved file."""
+
+    path: str
+    scenario: Any  # ftclab.scenario.Scenario
+    controllers: list[Any]  # ftclab.scenario.ControllerConfig, in scenario order
+    resolved: dict[str, Any]
+    resolved_toml: str
+    scenario_hash: str
+    overrides: list[str] = field(default_factory=list)
+    only: list[str] = field(default_factory=list)
+    git: "_GitProbe | None" = None
+
+    @property
+    def labels(self) -> list[str]:
+        return [c.label for c in self.controllers]
+
+
+def _override_key(assignment: str) -> str:
+    return assignment.partition("=")[0].strip()
+
+
+def _blame_override(err: ScenarioError, overrides: Sequence[str]) -> ScenarioError:
+    """Say which --set produced a bad value (the file itself does not contain it)."""
+    if not err.field:
+        return err
+    for ov in reversed(overrides):
+        key = _override_key(ov)
+        if err.field == key or err.field.startswith(key + ".") or key.startswith(err.field + "."):
+            return ScenarioError(f"{err.message} (from --set {ov})", file=err.file, field=err.field)
+    return err
+
+
+def plan_run(path: str | os.PathLike[str], *, only: Sequence[str] = (), overrides: Sequence[str] = ()) -> Plan:
+    """Read, override and validate a scenario; select controllers. Raises ScenarioError."""
+    from ftclab.scenario import load_scenario, resolved_dict, resolved_toml
+
+    file = str(path)
+    git = _GitProbe(Path.cwd())  # runs in the background while we validate and simulate
+    try:
+        sc, ctrls, _ = load_scenario(path, list(overrides))
+    except ScenarioError as err:
+        raise _blame_override(err, overrides) from None
+    if only:
+        labels = [c.label for c in ctrls]
+        for name in only:
+            if name not in labels:
+                import difflib
+
+                near = difflib.get_close_matches(name, labels, n=3, cutoff=0.6)
+                hint = f" (did you mean {', '.join(repr(x) for x in near)}?)" if near else ""
+                raise ScenarioError(
+                    f"--only {name}: no controller {name!r} in the scenario{hint}; "
+                    f"its controllers: {', '.join(labels)}",
+                    file=file,
+                )
+        wanted = set(only)
+        ctrls = [c for c in ctrls if c.label in wanted]
+    resolved = resolved_dict(sc, ctrls)
+    text = resolved_toml(sc, ctrls)
+    digest = hashlib.sha256(text.encode("utf-8")).hexdigest()
+    return Plan(
+        path=file, scenario=sc, controllers=ctrls, resolved=resolved, resolved_toml=text,
+        scenario_hash=f"sha256:{digest}", overrides=list(overrides), only=list(dict.fromkeys(only)), git=git,
+    )
+
+
+# ----------------------------------------------------------------------------- provenance
+
+
+def _git_info(where: Path) -> dict[str, Any] | None:
+    def git(*args: str) -> str | None:
+        try:
+            p = subprocess.run(["git", "-C", str(where), *args], capture_output=True, text=True, timeout=10)
+        except (OSError, subprocess.SubprocessError):
+            return None
+        return p.stdout.strip() if p.returncode == 0 else None
+
+    top = git("rev-parse", "--show-toplevel")
+    if top is None:
+        return None
+    commit = git("rev-parse", "HEAD")
+    status = git("status", "--porcelain", "--untracked-files=no")
+    return {"root": top, "commit": commit, "dirty": None if status is None else bool(status)}
+
+
+class _GitProbe:
+    """Git commit and dirty flag of a directory (and of ftclab's source), found in a thread."""
+
+    def __init__(self, where: Path) -> None:
+        self.where = where
+        self._result: dict[str, Any] = {}
+        self._thread = threading.Thread(target=self._probe, daemon=True)
+        self._thread.start()
+
+    def _probe(self) -> None:
+        cwd = _git_info(self.where)
+        src = _git_info(Path(__file__).resolve().parent)
+        self._result = {"cwd": cwd, "ftclab": src if src and (not cwd or src["root"] != cwd["root"]) else None}
+
+    def get(self) -> dict[str, Any]:
+        self._thread.join(timeout=15)
+        return self._result
+
+
+def _versions() -> dict[str, str | None]:
+    """Versions of ftclab and its dependencies (from loaded modules; else package metadata)."""
+    out: dict[str, str | None] = {"ftclab": __version__}
+    for dist, module in DEPENDENCIES.items():
+        mod = sys.modules.get(module) if module else None
+        version = getattr(mod, "__version__", None)
+        if not isinstance(version, str):
+            from importlib import metadata
+
+            try:
+                version = metadata.version(dist)
+            except metadata.PackageNotFoundError:
+                version = None
+        out[dist] = version
+    return out
+
+
+def _environment() -> dict[str, Any]:
+    return {
+        "versions": _versions(),
+        "python": {
+            "version": platform.python_version(),
+            "implementation": platform.python_implementation(),
+            "executable": sys.executable,
+        },
+        "platform": {
+            "system": platform.system(),
+            "release": platform.release(),
+            "machine": platform.machine(),
+            "node": platform.node(),
+            "platform": platform.platform(),
+            "cpus": os.cpu_count(),
+        },
+    }
+
+
+# ----------------------------------------------------------------------------- executing
+
+
+class Reporter:
+    """Progress of a run; the CLI draws it. All methods are optional no-ops here."""
+
+    def run_started(self, run_id: str, run_dir: Path, plan: Plan) -> None: ...
+
+    def controller_started(self, label: str, index: int, total: int, duration: float) -> None: ...
+
+    def controller_progress(self, label: str, t: float, duration: float) -> None: ...
+
+    def controller_finished(self, label: str, status: str, t_stop: float, wall_time: float) -> None: ...
+
+    def controller_skipped(self, label: str) -> None: ...
+
+
+@dataclass
+class Outcome:
+    """A finalised run."""
+
+    run_id: str
+    run_dir: Path
+    status: str  # "complete" | "interrupted"
+    manifest: dict[str, Any]
+    metrics: dict[str, Any]
+
+
+def _command_line(argv: Sequence[str] | None) -> tuple[list[str], str]:
+    args = list(sys.argv if argv is None else argv)
+    if args:
+        prog = os.path.basename(args[0])
+        args = ["ftclab" if prog in ("ftclab", "__main__.py", "-m") else args[0], *args[1:]]
+    return args, shlex.join(args)
+
+
+def execute(
+    plan: Plan,
+    root: Path,
+    *,
+    reporter: Reporter | None = None,
+    should_stop: Callable[[], bool] | None = None,
+    argv: Sequence[str] | None = None,
+    chunk_time: float = 0.1,
+    stop_reason: Callable[[], str | None] | None = None,
+) -> Outcome:
+    """Simulate every controller of the plan into a new run under ``root``; return it finalised.
+
+    ``should_stop()`` is polled between chunks of ``chunk_time`` simulated seconds; once it is
+    true the current controller ends "interrupted", the ones not started are "not run", and the
+    run is finalised with status "interrupted". Raises FtclabError (nothing is left on disk) or
+    any internal error (likewise).
+    """
+    # Heavy imports first: a failure here must not leave a directory behind.
+    from ftclab.build import build
+    from ftclab.engine import simulate
+    from ftclab.mcaplog import LogWriter
+    from ftclab.metrics import result_metrics
+
+    rep = reporter or Reporter()
+    stop = should_stop or (lambda: False)
+    specs = build(plan.scenario, plan.controllers, file=plan.path)
+    args, command = _command_line(argv)
+    sc = plan.scenario
+
+    pending = rs.reserve_run(root, sc.name)
+    try:
+        t_start = time.perf_counter()
+        manifest: dict[str, Any] = {
+            "format": rs.MANIFEST_FORMAT,
+            "run_id": pending.run_id,
+            "status": "running",
+            "pid": os.getpid(),
+            "scenario": {
+                "name": sc.name,
+                "description": sc.description,
+                "file": plan.path,
+                "file_abs": str(Path(plan.path).resolve()),
+                "hash": plan.scenario_hash,
+                "overrides": plan.overrides,
+                "only": plan.only,
+            },
+            "seed": sc.sim.seed,
+            "command": command,
+            "argv": args,
+            "cwd": str(Path.cwd()),
+            "started_at": rs.now_iso(),
+            "ended_at": None,
+            "wall_time": None,
+            "controllers": {
+                c.label: {"type": c.type, "status": "pending", "duration": s.duration, "t_stop": 0.0,
+                          "wall_time": None}
+                for c, s in zip(plan.controllers, specs)
+            },
+        }
+        manifest.update(_environment())
+        rs.write_text_atomic(pending.path(rs.SCENARIO_FILE), plan.resolved_toml, fsync=False)
+        rs.write_json_atomic(pending.path(rs.MANIFEST_FILE), manifest, fsync=False)
+        rep.run_started(pending.run_id, pending.tmp_dir, plan)
+
+        fault_labels = list(specs[0].fault_labels) if specs else []
+        log = LogWriter(
+            pending.path(rs.SIGNALS_FILE),
+            metadata={"scenario": {"toml": plan.resolved_toml}, "manifest": {"json": json.dumps(manifest)}},
+            fault_labels=fault_labels,
+        )
+        metrics: dict[str, Any] = {}
+        try:
+            for spec in specs:
+                log.add_channel(spec.label)
+
+            def on_chunk(spec: Any, result: Any, i0: int, i1: int) -> None:
+                fa = result.faults_active[i0:i1] if result.faults_active.shape[1] else None
+                log.write(spec.label, result.t[i0:i1], {k: v[i0:i1] for k, v in result.signals.items()},
+                          faults_active=fa)
+                log.flush()
+                rep.controller_progress(spec.label, float(result.t[i1 - 1]), spec.duration)
+
+            interrupted = False
+            for i, spec in enumerate(specs):
+                entry = manifest["controllers"][spec.label]
+                if interrupted or stop():
+                    interrupted = True
+                    entry["status"] = "not run"
+                    metrics[spec.label] = {"status": "not run", "t_stop": 0.0, "duration": spec.duration,
+                                           "samples": 0, "wall_time": None}
+                    rep.controller_skipped(spec.label)
+                    continue
+                rep.controller_started(spec.label, i, len(specs), spec.duration)
+                result = simulate(spec, chunk_time=chunk_time, on_chunk=on_chunk, should_stop=stop)
+                entry.update(status=result.status, t_stop=result.t_stop, wall_time=result.wall_time)
+                m = result_metrics(result, spec)
+                m["wall_time"] = result.wall_time
+                metrics[spec.label] = m
+                rep.controller_finished(spec.label, result.status, result.t_stop, result.wall_time)
+                if result.status == "interrupted":
+                    interrupted = True
+
+            manifest["status"] = "interrupted" if interrupted else "complete"
+            if interrupted and stop_reason is not None:
+                manifest["interrupted_by"] = stop_reason()
+            manifest["ended_at"] = rs.now_iso()
+            manifest["wall_time"] = time.perf_counter() - t_start
+            git = plan.git.get() if plan.git is not None else {}
+            manifest["git"] = git.get("cwd")
+            if git.get("ftclab"):
+                manifest["ftclab_git"] = git["ftclab"]
+            manifest.pop("pid", None)
+            log.add_metadata("manifest", {"json": json.dumps(manifest)})
+        finally:
+            log.close()
+        manifest["files"] = {
+            name: pending.path(name).stat().st_size
+            for name in (rs.SCENARIO_FILE, rs.SIGNALS_FILE)
+        }
+        rs.write_json_atomic(pending.path(rs.METRICS_FILE), metrics, fsync=False)
+        rs.write_json_atomic(pending.path(rs.MANIFEST_FILE), manifest, fsync=False)
+        run_dir = pending.commit()
+    except BaseException:
+        pending.discard()
+        raise
+    return Outcome(pending.run_id, run_dir, manifest["status"], manifest, metrics)
+
