@@ -98,14 +98,31 @@ def main(argv: list[str] | None = None) -> int:
         (label, t), = w.items()
         print(f"  {name:<11} {label}: {t:.3f} s  RTF {duration / t:.1f}")
 
-    try:
-        from ftclab.benchcli import cli_bench
-    except ImportError:
-        return 0
+    from ftclab.benchcli import cli_bench
+
     print("\nCLI:")
     for name, value, unit in cli_bench():
         print(f"  {name:<44} {value:>10.3f} {unit}")
+    _bench_replay()
     return 0
+
+
+def _bench_replay() -> None:
+    """Replay of a stored fault run (3 controllers x 10 s at 1 kHz), after the imports."""
+    exe = Path(sys.executable).parent / "ftclab"
+    with tempfile.TemporaryDirectory() as tmp:
+        subprocess.run([str(exe), "run", str(FAULT), "--runs-dir", tmp, "--quiet", "--json"],
+                       capture_output=True, check=True)
+        (run_dir,) = [p for p in Path(tmp).iterdir() if not p.name.startswith(".")]
+        t = time.perf_counter()
+        import rerun  # noqa: F401  (start-up, reported apart)
+
+        from ftclab.replay import replay_run
+
+        imports = time.perf_counter() - t
+        best = min(_timed(replay_run, run_dir) for _ in range(3))
+        size = (run_dir / "replay.rrd").stat().st_size / 1e6
+    print(f"\nreplay of the fault run: {best:.3f} s after start-up (imports {imports:.2f} s), .rrd {size:.1f} MB")
 
 
 if __name__ == "__main__":
