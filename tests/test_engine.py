@@ -189,3 +189,17 @@ def test_planar_arm_runs_every_controller():
     for label, (r, m) in res.items():
         assert r.status == "ok", label
         assert m["overall"]["rmse_late"] < 1e-2, label
+
+
+def test_engine_equals_a_hand_written_loop_of_the_fault_scenario():
+    # ftclab.handloop writes the paper's fault case out by hand (no dispatch, no interpreter, the
+    # faults and (40) inline). Over the first 2 s, through the torque spike and the faults at 1 s,
+    # the two agree to rounding (measured 1e-13 rad); later the high-gain loop amplifies rounding
+    # differences (pow rewritten as |x|^a/|x|) to ~1e-6 rad, so the comparison stops at 2 s.
+    from ftclab import handloop
+
+    e_hand, lam_hand = handloop.run(2.0)
+    res = run_data(scenario_data("fault", "sim.duration=2", "controllers={}", "controllers.inftsmc.type=inftsmc"))
+    r = res["inftsmc"][0]
+    assert np.abs(e_hand - r.signals["e"]).max() < 1e-11
+    assert lam_hand == pytest.approx(r.signals["lambda_hat"][-1, 0], rel=1e-9)

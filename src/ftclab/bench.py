@@ -89,6 +89,17 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{mode:<11} {label:<10} {c:>8.3f} {crtf:>9.1f} {w:>8.3f} {wrtf:>9.1f}")
     print("targets (warm): RTF >= 150 per controller sampled, >= 50 continuous")
 
+    # The yardstick: the same scenario written out by hand (ftclab.handloop), INFTSMC only.
+    from ftclab import handloop
+
+    print("\nhand-written compiled loop of the same scenario (INFTSMC), warm:")
+    engine = {mode: w for mode, label, c, crtf, w, wrtf in rows if label == "inftsmc"}
+    for mode in MODES:
+        sampled = mode == "sampled"
+        handloop.run(0.01, sampled=sampled)
+        t = min(_timed(handloop.run, duration, 1e-4, sampled) for _ in range(3))
+        print(f"  {mode:<11} {t:.3f} s  RTF {duration / t:6.1f}   engine/hand-written: {engine[mode] / t:.2f}x")
+
     # Expressions against the built-in equivalent: (40) written as an expression disturbance.
     expr = ('disturbance.torque=["0.5*qd1 + sin(3*q1) + 0.3*sin(qd1)", '
             '"1.3*qd2 + 1.1*sin(2*q2) + 0.8*sin(qd2)"]')

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ftclab import kernel as K
-from ftclab.controllers import initial_state
+from ftclab.controllers import derived_params, initial_state
 from ftclab.expr import Program, compile_expressions
 from ftclab.plants import PlantModel, planar, two_link_tool
 from ftclab.scenario import (
@@ -139,7 +139,7 @@ def build(sc: Scenario, ctrls: list[ControllerConfig], file: str | None = None) 
     specs = []
     for c in ctrls:
         spec = c.spec
-        cp = np.array([float(c.params[p.name]) for p in spec.params], dtype=np.float64)
+        cp = derived_params(spec.kind, np.array([float(c.params[p.name]) for p in spec.params], dtype=np.float64))
         lam_w = n if c.params.get("lambda_per_joint") else 1
         specs.append(
             SimSpec(

@@ -50,6 +50,16 @@ def sat(x):  # pragma: no cover - jitted
 def chol_solve(M, b, L, out):  # pragma: no cover - jitted
     """Solve M x = b for SPD M: (n, n) by Cholesky into L: (n, n) workspace; x into out: (n,)."""
     n = b.shape[0]
+    if n == 2:  # closed form for the paper's arm: the generic loops cost more than the solve
+        det = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
+        if not (det > 0.0 and M[0, 0] > 0.0):
+            out[0] = math.nan
+            out[1] = math.nan
+            return
+        x0 = (M[1, 1] * b[0] - M[0, 1] * b[1]) / det
+        out[1] = (M[0, 0] * b[1] - M[1, 0] * b[0]) / det
+        out[0] = x0
+        return
     for i in range(n):
         for j in range(i + 1):
             acc = M[i, j]
@@ -102,8 +112,12 @@ def control(kind, cp, q, qd, qr, qdr, qddr, M, h, z, u, ub, dz, th1, th2, w, L):
         for i in range(n):
             e = q[i] - qr[i]
             ed = qd[i] - qdr[i]
-            s = e + spow(ed, pq) / beta
-            a[i] = qddr[i] - beta / pq * spow(ed, 2.0 - pq) - K * sat(s / phi)
+            # ė^[2-p/q] = ė |ė| / |ė|^(p/q): one pow instead of two.
+            ad = abs(ed)
+            pw_ = ad**pq if ad > 0.0 else 0.0
+            s = e + math.copysign(pw_, ed) / beta
+            tail = ed * ad / pw_ if ad > 0.0 else 0.0
+            a[i] = qddr[i] - beta / pq * tail - K * sat(s / phi)
     elif kind == NFTSMC:
         k1 = cp[0]
         k2 = cp[1]
@@ -115,13 +129,15 @@ def control(kind, cp, q, qd, qr, qdr, qddr, M, h, z, u, ub, dz, th1, th2, w, L):
         for i in range(n):
             e = q[i] - qr[i]
             ed = qd[i] - qdr[i]
-            s = e + k1 * spow(e, g1) + k2 * spow(ed, g2)
-            a[i] = (
-                qddr[i]
-                - spow(ed, 2.0 - g2) * (1.0 + k1 * g1 * abs(e) ** (g1 - 1.0)) / (k2 * g2)
-                - K * sat(s / phi)
-                - ks * s
-            )
+            # |x|^(a-1) = |x|^a / |x| and ė^[2-γ2] = ė |ė| / |ė|^γ2: two pows instead of four.
+            ae = abs(e)
+            ad = abs(ed)
+            pe = ae**g1 if ae > 0.0 else 0.0
+            pd = ad**g2 if ad > 0.0 else 0.0
+            s = e + k1 * math.copysign(pe, e) + k2 * math.copysign(pd, ed)
+            tail = ed * ad / pd if ad > 0.0 else 0.0
+            de = pe / ae if ae > 0.0 else (1.0 if g1 == 1.0 else 0.0)
+            a[i] = qddr[i] - tail * (1.0 + k1 * g1 * de) / (k2 * g2) - K * sat(s / phi) - ks * s
     else:  # INFTSMC or INFTSMC_REDUNDANT
         k1 = cp[0]
         k2 = cp[1]
@@ -136,6 +152,9 @@ def control(kind, cp, q, qd, qr, qdr, qddr, M, h, z, u, ub, dz, th1, th2, w, L):
         eps_a = cp[10]
         deadzone = cp[12]
         per_joint = cp[13] != 0.0
+        # ε_α^(γ-1) and ε_s^(p-1), precomputed by derived_params (the last two entries).
+        floor_a = cp[cp.shape[0] - 2]
+        floor_s = cp[cp.shape[0] - 1]
         xi = w[1]
         norm1 = 0.0
         for i in range(n):
@@ -152,10 +171,10 @@ def control(kind, cp, q, qd, qr, qdr, qddr, M, h, z, u, ub, dz, th1, th2, w, L):
             alpha1 = -zeta * sig1 - beta * math.copysign(g1, sig1)
             t2 = sig2 - alpha1
             # Remark 3 with |ϑ1| floored at ε_α (NOTES erratum 3); ϑ̇1 = σ2 is known exactly.
-            fl = g1 / abs1 if abs1 >= eps_a else eps_a ** (gam - 1.0)
+            fl = g1 / abs1 if abs1 >= eps_a else floor_a
             dalpha1 = -zeta * sig2 - gam * beta * fl * sig2
             # Ξ_i = p max(|s_i|, ε_s)^(p-1) (NOTES erratum 2).
-            xi[i] = p * (sp / abs_s if abs_s >= eps_s else eps_s ** (p - 1.0))
+            xi[i] = p * (sp / abs_s if abs_s >= eps_s else floor_s)
             lam = z[n + i] if per_joint else z[n]
             v = (
                 -k2 * ed
@@ -207,6 +226,14 @@ def project_state(kind, cp, z, n):  # pragma: no cover - jitted
                 z[2 * n + i] = 0.0
             elif r > 1.0:
                 z[2 * n + i] = 1.0
+
+
+def derived_params(kind: int, cp: np.ndarray) -> np.ndarray:
+    """The kernel's parameter vector: the registry's parameters, then constants derived from them."""
+    if kind in (INFTSMC, INFTSMC_REDUNDANT):
+        p, gam, eps_s, eps_a = cp[2], cp[5], cp[9], cp[10]
+        return np.concatenate([cp, [eps_a ** (gam - 1.0), eps_s ** (p - 1.0)]])
+    return cp
 
 
 def initial_state(kind: int, cp: np.ndarray, n: int) -> np.ndarray:

@@ -141,7 +141,10 @@ def workspace(n: int, stack_size: int) -> tuple:
         np.empty(max(stack_size, 1)),  # 5: expression stack
         np.empty((4, 2 * n)),       # 6: RK4 slopes of x
         np.empty((4, nz)),          # 7: RK4 slopes of z
-        np.empty((3, 2 * n + nz)),  # 8: stage x | stage z, logged z | sampled dz
+        np.empty(2 * n),            # 8: stage x
+        np.empty(nz),               # 9: stage z
+        np.empty(nz),               # 10: logged z
+        np.empty(nz),               # 11: the sampled controller's dz
     )
 
 
@@ -165,7 +168,7 @@ def run_chunk(
     n = x.shape[0] // 2
     m = f_int.shape[0]
     nz = z.shape[0]
-    mats, vec, w, pw, vars, stack, kx, kz, st3 = ws
+    mats, vec, w, pw, vars, stack, kx, kz, xs, zs, zlog, dzv = ws
     M = mats[0]
     Mm = mats[1]
     L = mats[2]
@@ -184,20 +187,21 @@ def run_chunk(
     qdd = vec[12]
     rho = vec[13]
     bias = vec[14]
-    xs = st3[0, : 2 * n]
-    zs = st3[1, :nz]
-    zlog = st3[2, :nz]
     has_noise = noise.shape[0] > 0
     Mc = Mm if has_noise else M
     hc = hm if has_noise else hb
-    dzv = st3[2, nz:]  # the sampled controller's dz (continuous mode writes slopes into kz)
-    a_rk = (0.0, 0.5, 0.5, 1.0)
     b_rk = (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0)
+    # Countdown counters instead of k % period (an integer division per step).
+    log_left = (-k0) % log_every
+    ctrl_left = (-k0) % ctrl_every
 
     for k in range(k0, k1):
         t = k * h_step
-        do_log = k % log_every == 0
-        if mode == MODE_SAMPLED and k % ctrl_every == 0 and k < n_steps:
+        do_log = log_left == 0
+        log_left = log_every - 1 if do_log else log_left - 1
+        do_ctrl = ctrl_left == 0
+        ctrl_left = ctrl_every - 1 if do_ctrl else ctrl_left - 1
+        if mode == MODE_SAMPLED and do_ctrl and k < n_steps:
             # Digital controller: sample, compute, hold; its state advances by Euler at its rate.
             reference(ref, t, qr, qdr, qddr)
             for i in range(n):
@@ -223,7 +227,8 @@ def run_chunk(
             project_state(ckind, cp, z, n)
 
         for st in range(4):
-            ts = t + a_rk[st] * h_step
+            c = 0.0 if st == 0 else (h_step if st == 3 else 0.5 * h_step)
+            ts = t + c
             if st == 0:
                 for i in range(2 * n):
                     xs[i] = x[i]
@@ -232,7 +237,6 @@ def run_chunk(
                         zs[i] = z[i]
                         zlog[i] = z[i]
             else:
-                c = a_rk[st] * h_step
                 for i in range(2 * n):
                     xs[i] = x[i] + c * kx[st - 1, i]
                 if mode == MODE_CONTINUOUS:
