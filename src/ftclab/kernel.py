@@ -23,7 +23,7 @@ from numba import njit
 import ftclab._jit  # noqa: F401  (cache location; before any @njit)
 
 from ftclab.controllers import chol_solve, control, project_state
-from ftclab.expr import eval_expr
+from ftclab.exprvm import eval_expr
 from ftclab.plants import mass_and_bias
 
 # Signal rows of the log array.
