@@ -418,6 +418,10 @@ def run(
             _warn(f"{stopper.name} before the run started: nothing was written")
             raise typer.Exit(stopper.exit_code)
         err_console = _console(stderr=True)
+        from ftclab.engine import kernel_cached
+
+        if not quiet and not kernel_cached():
+            err_console.print("[dim]first run: compiling the simulation kernel (about 15 s, cached afterwards)[/]")
         reporter = _make_reporter(plan, quiet, err_console)
         stopper.notice = getattr(reporter, "notice", None)
         outcome = execute(

@@ -7,6 +7,7 @@ the numbers (the kernel keeps its whole state in arrays that persist across chun
 from __future__ import annotations
 
 import math
+import os
 import time
 from dataclasses import dataclass, field
 from typing import Callable
@@ -42,6 +43,15 @@ class Result:
 
 
 ChunkCallback = Callable[[SimSpec, Result, int, int], None]
+
+
+def kernel_cached() -> bool:
+    """Whether a compiled kernel is on disk (else the first run compiles it, ~15 s)."""
+    try:
+        path = K.run_chunk._cache._cache_path  # numba's cache locator for this function
+        return any(name.startswith("kernel.run_chunk") and name.endswith(".nbc") for name in os.listdir(path))
+    except (AttributeError, OSError):
+        return True  # unknown: say nothing
 
 
 def signal_names(spec: SimSpec) -> tuple[str, ...]:
