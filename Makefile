@@ -21,5 +21,8 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python -m ftclab.bench
 
+paper: $(STAMP)
+	$(BIN)/ftclab reproduce
+
 clean:
 	rm -rf $(VENV) runs .pytest_cache

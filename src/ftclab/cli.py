@@ -877,6 +877,12 @@ def _toml_value(v: Any) -> str:
 # ----------------------------------------------------------------------------- entry point
 
 
+# Commands that live with their concept; their modules import the heavy stack only when run.
+from ftclab.reproduce_cli import register as _register_reproduce  # noqa: E402
+
+_register_reproduce(app)
+
+
 def _click_exceptions() -> tuple[type[BaseException], type[BaseException], type[BaseException]]:
     from typer._click import exceptions as ce
 
