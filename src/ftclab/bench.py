@@ -115,6 +115,12 @@ def main(argv: list[str] | None = None) -> int:
     for name, value, unit in cli_bench():
         print(f"  {name:<44} {value:>10.3f} {unit}")
     _bench_replay()
+
+    from ftclab.sweep import sweep_bench
+
+    print("\nsweep: 200 points of fault.toml, INFTSMC, 10 s, metrics only:")
+    for name, value, unit in sweep_bench():
+        print(f"  {name:<44} {value:>10.3f} {unit}")
     return 0
 
 

@@ -728,7 +728,8 @@ def compare(
     runs: Annotated[
         list[str],
         typer.Argument(metavar="RUN", help="One run (its controllers), or several (the same controllers "
-                       "across runs). Run id, unique prefix, run directory, 'latest' or 'latest~N'.",
+                       "across runs), or a campaign. Run id, unique prefix, run directory, 'latest', "
+                       "'latest~N' or 'campaign:latest'.",
                        show_default=False),
     ],
     plot: Annotated[
@@ -755,6 +756,13 @@ def compare(
         if not p.parent.exists():
             raise FtclabError(f"--plot: no such directory {p.parent}", file=plot)
     root = rs.runs_dir(runs_dir)
+    if len(runs) == 1:
+        from ftclab.sweep import compare_campaign, find_campaign
+
+        camp = find_campaign(runs[0], root)
+        if camp is not None:
+            compare_campaign(camp, controllers=only or None, json_out=json_out, console=_console())
+            return
     infos = [rs.resolve_run(r, root) for r in runs]
     data = [cmp.load_run(i, signals=True) for i in infos]
     comp = cmp.build_comparison(data, controllers=only or None, joints=joints)
@@ -879,8 +887,10 @@ def _toml_value(v: Any) -> str:
 
 # Commands that live with their concept; their modules import the heavy stack only when run.
 from ftclab.reproduce_cli import register as _register_reproduce  # noqa: E402
+from ftclab.sweep import register as _register_sweep  # noqa: E402
 
 _register_reproduce(app)
+_register_sweep(app)
 
 
 def _click_exceptions() -> tuple[type[BaseException], type[BaseException], type[BaseException]]:
