@@ -290,11 +290,12 @@ def test_signal_keeps_an_interrupted_run(warm: Path, tmp_path: Path, sig: int, c
 def test_killed_run_leaves_a_readable_unfinished_log(warm: Path, tmp_path: Path) -> None:
     proc = popen("run", FAULT, "--set", "sim.duration=200", "--only", "ntsmc", cwd=tmp_path)
     assert proc.stderr is not None
-    while True:
+    reported = 0.0
+    while reported < 1.0:  # wait for a progress line past 1 s of simulated time: no sleeping
         line = proc.stderr.readline()
-        if " t = " in line or not line:
-            break
-    time.sleep(0.3)
+        assert line, "the run ended before reporting progress"
+        if " t = " in line:
+            reported = float(line.split(" t = ")[1].split()[0])
     proc.kill()
     proc.communicate(timeout=30)
     assert run_dirs(tmp_path / "runs") == []  # never shown as a finished run
@@ -311,7 +312,20 @@ def test_killed_run_leaves_a_readable_unfinished_log(warm: Path, tmp_path: Path)
     assert data["runs"][0]["log_truncated"] and data["runs"][0]["metrics_recomputed"]
     t_stop = data["groups"][0]["metrics"]["simulated"]["values"][0] if "simulated" in data["groups"][0]["metrics"] \
         else data["groups"][0]["metrics"]["t_stop"]["values"][0]
-    assert t_stop > 0.05
+    assert t_stop >= reported - 0.05  # reported after the flush; the line rounds t to 0.1 s
+    # A killed writer loses at most the chunk in flight: every chunk spans < 0.1 s of simulated time.
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+
+    spans = []
+    with open(tmp[0] / "signals.mcap", "rb") as f:
+        try:
+            for rec in StreamReader(f, skip_magic=False, emit_chunks=True).records:
+                if isinstance(rec, Chunk):
+                    spans.append((rec.message_end_time - rec.message_start_time) * 1e-9)
+        except Exception:  # the cut tail of the file
+            pass
+    assert len(spans) >= 10 and max(spans) < 0.1
 
 
 # ----------------------------------------------------------------------------- bad input

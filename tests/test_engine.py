@@ -165,7 +165,7 @@ def test_signals_a_controller_does_not_have_are_absent():
 def test_divergence_is_a_result_and_the_other_controllers_still_run():
     res = run_file("tloe")
     r, m = res["inftsmc"]
-    assert r.status == "diverged" and 1.0 < r.t_stop < 10.0
+    assert r.status == "diverged" and 1.2 < r.t_stop < 3.0  # measured 1.68 s; see test_paper_claims
     assert m["status"] == "diverged"
     assert np.all(np.isfinite(r.signals["q"]))
     assert res["inftsmc_redundant"][0].status == "ok"

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import builtins
 import math
-import time
 
 import numpy as np
 import pytest
@@ -207,10 +206,10 @@ def test_folding_must_be_finite(text, needle):
     assert needle in str(_reject(text))
 
 
-def test_huge_power_is_rejected_quickly():
-    start = time.perf_counter()
-    _reject("9**9**9**9")
-    assert time.perf_counter() - start < 0.5  # float folding, never Python big ints
+def test_huge_power_is_rejected_by_float_folding():
+    # Python ints would try to build a number with ~10^8 digits; float folding overflows to inf
+    # at once and is rejected (the test would hang, not fail, if folding used ints).
+    assert "overflows to inf" in str(_reject("9**9**9**9"))
 
 
 @pytest.mark.parametrize(

@@ -473,8 +473,7 @@ def test_throughput(tmp_path: Path) -> None:
         f"\nwrite {3 * k / t_write:,.0f} msg/s ({size / t_write / 1e6:.0f} MB/s), "
         f"read {3 * k / t_read:,.0f} msg/s ({size / t_read / 1e6:.0f} MB/s), {size / 1e6:.2f} MB"
     )
-    assert_bits(log.controllers["c"]["tau"], data["c"]["tau"])
-    assert t_write < 1.0 and t_read < 1.0
+    assert_bits(log.controllers["c"]["tau"], data["c"]["tau"])  # speed itself is reported by make bench
 
 
 # -- the official TypeScript reader --------------------------------------------------------------

@@ -55,7 +55,9 @@ def test_claim3_lambda_hat_is_larger_with_faults_and_drifts_inside_the_boundary_
         rate[name] = (lam[-1] - lam[late][0]) / 5.0
         finals[name] = lam[-1]
     assert finals["fault"] > 2 * finals["normal"]
-    assert rate["normal"] < normal["inftsmc"][0].signals["lambda_hat"][1000, 0] / 50
+    r = normal["inftsmc"][0]
+    lam_1s = r.signals["lambda_hat"][np.searchsorted(r.t, 1.0), 0]
+    assert rate["normal"] < lam_1s / 50
     assert rate["fault"] < 1e-2
 
 
@@ -78,8 +80,9 @@ def test_claim3_holds_exactly_with_the_lambda_dead_zone():
 def test_claim4_total_loss_needs_the_redundant_controller(tloe):
     plain, _ = tloe["inftsmc"]
     red, m = tloe["inftsmc_redundant"]
-    # (32) alone loses stability after joint 2 is lost at 1 s (measured: diverges at ≈ 1.9 s).
-    assert plain.status == "diverged" and 1.0 < plain.t_stop < 10.0
+    # (32) alone loses stability after joint 2 is lost at 1 s: measured 1.68 s (NOTES: ≈ 2.1 s).
+    # The exact time moves with rounding (1.87 s before a pow was rewritten), hence 1.2-3 s.
+    assert plain.status == "diverged" and 1.2 < plain.t_stop < 3.0
     # The redundant controller tracks (measured tail ≈ 1e-7 rad; we require < 1e-5 rad) and ρ̂
     # identifies the loss: ρ̂2 → 0 (require < 0.05), ρ̂1 stays near 1 (measured 0.99; require > 0.9).
     assert red.status == "ok"

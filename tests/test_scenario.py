@@ -5,7 +5,6 @@ from __future__ import annotations
 import copy
 
 import pytest
-import tomli_w
 
 from ftclab.errors import ScenarioError
 from ftclab.scenario import load_scenario, parse_scenario, resolved_dict, resolved_toml
@@ -49,7 +48,10 @@ CASES = [
     ("reference of the wrong length", ("omega = [3.0, 3.0]", "omega = [3.0]"), ["reference.omega"]),
     ("bad expression name", ('expression = "-0.2*u2"', 'expression = "-0.2*x2"'), ["faults.1.expression", "'x2'"]),
     ("code in an expression", ('expression = "-0.2*u2"', "expression = \"__import__('os').system('ls')\""),
-     ["faults.1.expression"]),
+     ["faults.1.expression", "is not allowed"]),
+    ("nan in a list", ("q0 = [0.0, 0.0]", "q0 = [nan, 0.0]"), ["plant.q0"]),
+    ("infinite gain", ("[controllers.inftsmc]", "[controllers.inftsmc]\nzeta = inf"),
+     ["controllers.inftsmc.zeta", "(0, inf)"]),
     ("effectiveness out of [0, 1]", ('kind = "additive_acceleration"\nexpression = "-0.2*u2"',
                                      'kind = "effectiveness"\neffectiveness = 1.5'), ["faults.1.effectiveness", "1"]),
     ("field of another fault kind", ('expression = "-0.2*u2"', 'expression = "-0.2*u2"\neffectiveness = 0.5'),
@@ -120,6 +122,9 @@ def test_no_controllers_is_an_error():
 
 
 def test_shipped_scenarios_are_valid():
+    names = []
     for p in sorted(SCENARIOS.glob("*.toml")):
-        load_scenario(p)
-    tomli_w.dumps({})  # the writer used for resolved scenarios is importable
+        sc, ctrls, _ = load_scenario(p)
+        names.append((sc.name, [c.label for c in ctrls]))
+    assert names == [("fault", ["inftsmc", "nftsmc", "ntsmc"]), ("normal", ["inftsmc", "nftsmc", "ntsmc"]),
+                     ("tloe", ["inftsmc", "inftsmc_redundant"])]

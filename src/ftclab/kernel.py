@@ -268,6 +268,10 @@ def run_chunk(
             if st == 0 and do_log:
                 li = k // log_every
                 t_log[li] = t
+                if mode == MODE_SAMPLED and k >= n_steps:
+                    # No controller runs at the final time: log the estimates it ended with.
+                    for i in range(nz):
+                        zlog[i] = z[i]
                 if mode == MODE_SAMPLED:
                     reference(ref, t, qr, qdr, qddr)
                     for i in range(n):

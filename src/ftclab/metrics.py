@@ -76,7 +76,8 @@ def compute_metrics(
         "rmse_e_dot": np.sqrt(np.mean(ed**2, axis=0)),
         "iae": _trapz(np.abs(e), t),
         "ise": _trapz(e**2, t),
-        "settling_time": _settling(t, e, settle_band),
+        # A run that stopped early has not settled, whatever its last samples show.
+        "settling_time": _settling(t, e, settle_band) if status == "ok" else [None] * e.shape[1],
         "peak_u": np.max(np.abs(u), axis=0),
         "energy": _trapz(u**2, t),
         "chattering": (np.sum(np.abs(np.diff(u, axis=0)), axis=0) / max(t[-1] - t[0], 1e-12))

@@ -42,7 +42,7 @@ class Param:
         return f"{lo}{_num(self.low)}, {_num(self.high)}{hi}"
 
     def contains(self, value: float) -> bool:
-        if math.isnan(value):
+        if not math.isfinite(value):
             return False
         if value < self.low or (self.low_open and value == self.low):
             return False

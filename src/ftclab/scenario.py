@@ -20,7 +20,7 @@ from ftclab.registry import CONTROLLERS, ControllerSpec
 
 
 class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=False, validate_assignment=False)
+    model_config = ConfigDict(extra="forbid", frozen=False, validate_assignment=False, allow_inf_nan=False)
 
 
 FloatList = list[float]
