@@ -81,8 +81,7 @@ def chol_solve(M, b, L, out):  # pragma: no cover - jitted
         out[i] = acc / L[i, i]
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
-def control(kind, cp, q, qd, qr, qdr, qddr, M, h, z, u, ub, dz, th1, th2, w, L):  # pragma: no cover
+def _control(kind, cp, q, qd, qr, qdr, qddr, M, h, z, u, ub, dz, th1, th2, w, L):  # pragma: no cover
     """Evaluate one control law.
 
     q, qd: measured (n,) rad, rad/s; qr, qdr, qddr: reference (n,) rad, rad/s, rad/s²;
@@ -214,6 +213,12 @@ def control(kind, cp, q, qd, qr, qdr, qddr, M, h, z, u, ub, dz, th1, th2, w, L):
             if project and ((rho <= 0.0 and d < 0.0) or (rho >= 1.0 and d > 0.0)):
                 d = 0.0
             dz[2 * n + i] = d
+
+
+# One law, two compilations: inlined where it runs at every RK4 stage (continuous mode), called
+# where it runs once per control period (sampled mode), to bound the kernel's compile time.
+control = njit(cache=True, error_model="numpy", _nrt=False)(_control)
+control_inline = njit(cache=True, error_model="numpy", inline="always")(_control)
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)

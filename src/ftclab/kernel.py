@@ -22,7 +22,7 @@ from numba import njit
 
 import ftclab._jit  # noqa: F401  (cache location; before any @njit)
 
-from ftclab.controllers import chol_solve, control, project_state
+from ftclab.controllers import chol_solve, control, control_inline, project_state
 from ftclab.exprvm import eval_expr
 from ftclab.plants import mass_and_bias
 
@@ -247,14 +247,15 @@ def run_chunk(
                 qdm[i] = xs[n + i]
             mass_and_bias(pkind, pp, pA, pg, qm, qdm, M, hb, pw)
             if mode == MODE_CONTINUOUS:
-                reference(ref, ts, qr, qdr, qddr)
+                if st != 2:  # stages 1 and 2 share t + h/2
+                    reference(ref, ts, qr, qdr, qddr)
                 if has_noise:
                     r = k // noise_every
                     for i in range(n):
                         qm[i] += noise[r, i]
                         qdm[i] += noise[r, n + i]
                     mass_and_bias(pkind, pp, pA, pg, qm, qdm, Mm, hm, pw)
-                control(ckind, cp, qm, qdm, qr, qdr, qddr, Mc, hc, zs, uc, ub, kz[st], th1, th2, w, L)
+                control_inline(ckind, cp, qm, qdm, qr, qdr, qddr, Mc, hc, zs, uc, ub, kz[st], th1, th2, w, L)
             else:
                 for i in range(n):
                     uc[i] = hold[0, i]
