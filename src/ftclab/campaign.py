@@ -636,31 +636,7 @@ class CampaignOutcome:
         return 1 if self.failed else 0
 
 
-class _Stopper:
-    def __init__(self) -> None:
-        self.signum: int | None = None
-        self.count = 0
-        self._old: dict[int, Any] = {}
-
-    def _handler(self, signum: int, frame: Any) -> None:
-        if self.signum is None:
-            self.signum = signum
-        self.count += 1
-
-    def install(self) -> None:
-        for s in (signal.SIGINT, signal.SIGTERM):
-            try:
-                self._old[s] = signal.signal(s, self._handler)
-            except (ValueError, OSError):
-                pass
-
-    def restore(self) -> None:
-        for s, h in self._old.items():
-            try:
-                signal.signal(s, h)
-            except (ValueError, OSError):
-                pass
-        self._old.clear()
+from ftclab.stopper import Stopper as _Stopper  # noqa: E402
 
 
 def _environment() -> dict[str, Any]:

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import sys
 import time
 from pathlib import Path
@@ -21,6 +20,7 @@ import typer
 from ftclab import __version__
 from ftclab import runstore as rs
 from ftclab.errors import FtclabError
+from ftclab.stopper import Stopper
 
 if TYPE_CHECKING:  # pragma: no cover
     from rich.console import Console
@@ -228,34 +228,13 @@ def metrics_table(metrics: dict[str, Any], title: str | None = None, late_window
 # ----------------------------------------------------------------------------- run
 
 
-class _Stopper:
-    """SIGINT/SIGTERM set a flag; the simulation polls it between chunks."""
+class _Stopper(Stopper):
+    """The run's stopper: tells the user once that the run is stopping."""
 
     def __init__(self) -> None:
-        self.signum: int | None = None
-        self._old: dict[int, Any] = {}
-        self.notice: Any = None  # callable(str) to tell the user once
-
-    def _handler(self, signum: int, frame: Any) -> None:
-        if self.signum is None:
-            self.signum = signum
-
-    def install(self) -> None:
-        for s in (signal.SIGINT, signal.SIGTERM):
-            try:
-                self._old[s] = signal.signal(s, self._handler)
-            except (ValueError, OSError):  # not the main thread
-                pass
-
-    def restore(self) -> None:
-        for s, h in self._old.items():
-            try:
-                signal.signal(s, h)
-            except (ValueError, OSError):
-                pass
-        self._old.clear()
-
-    _told = False
+        super().__init__()
+        self.notice: Any = None  # callable(str)
+        self._told = False
 
     def should_stop(self) -> bool:
         if self.signum is not None and not self._told:
@@ -263,14 +242,6 @@ class _Stopper:
             if self.notice is not None:
                 self.notice(f"{self.name}: stopping; the run is kept with everything simulated so far")
         return self.signum is not None
-
-    @property
-    def name(self) -> str:
-        return signal.Signals(self.signum).name if self.signum else ""
-
-    @property
-    def exit_code(self) -> int:
-        return 128 + int(self.signum or 0)
 
 
 def _make_reporter(plan: "Plan", quiet: bool, console: "Console") -> Any:

@@ -234,12 +234,12 @@ class RunInfo:
         return (self.started or stamp, self.run_id)
 
 
-def read_manifest(run_dir: Path) -> dict[str, Any]:
-    path = run_dir / MANIFEST_FILE
+def _read_json(path: Path) -> dict[str, Any]:
+    """A JSON object from a run's file; FileNotFoundError passes through, the rest is RunError."""
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise RunError("has no manifest.json: not a run directory", file=str(run_dir)) from None
+        raise
     except (OSError, UnicodeDecodeError) as err:
         raise RunError(f"cannot read: {err}", file=str(path)) from None
     except json.JSONDecodeError as err:
@@ -247,22 +247,22 @@ def read_manifest(run_dir: Path) -> dict[str, Any]:
     if not isinstance(data, dict):
         raise RunError("corrupt: not a JSON object", file=str(path))
     return data
+
+
+def read_manifest(run_dir: Path) -> dict[str, Any]:
+    """manifest.json of a run directory."""
+    try:
+        return _read_json(run_dir / MANIFEST_FILE)
+    except FileNotFoundError:
+        raise RunError("has no manifest.json: not a run directory", file=str(run_dir)) from None
 
 
 def read_metrics(run_dir: Path) -> dict[str, Any] | None:
     """metrics.json of a run, or None when it is missing."""
-    path = run_dir / METRICS_FILE
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
+        return _read_json(run_dir / METRICS_FILE)
     except FileNotFoundError:
         return None
-    except (OSError, UnicodeDecodeError) as err:
-        raise RunError(f"cannot read: {err}", file=str(path)) from None
-    except json.JSONDecodeError as err:
-        raise RunError(f"corrupt JSON at line {err.lineno}, column {err.colno}: {err.msg}", file=str(path)) from None
-    if not isinstance(data, dict):
-        raise RunError("corrupt: not a JSON object", file=str(path))
-    return data
 
 
 def list_runs(root: Path) -> list[RunInfo]:

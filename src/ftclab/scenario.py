@@ -209,9 +209,14 @@ class Scenario(Strict):
     @field_validator("name")
     @classmethod
     def _name(cls, v: str) -> str:
-        if not v or not all(c.isalnum() or c in "-_." for c in v):
-            raise ValueError("name must be non-empty and use only letters, digits, '-', '_', '.'")
-        return v
+        return check_name(v)
+
+
+def check_name(v: str) -> str:
+    """A name that goes into run and campaign ids."""
+    if not v or not all(c.isalnum() or c in "-_." for c in v):
+        raise ValueError("name must be non-empty and use only letters, digits, '-', '_', '.'")
+    return v
 
 
 # ----------------------------------------------------------------------------- resolution

@@ -119,9 +119,9 @@ def _models() -> dict[str, Any]:
         @field_validator("name")
         @classmethod
         def _name(cls, v: str) -> str:
-            if not v or not all(c.isalnum() or c in "-_." for c in v):
-                raise ValueError("name must be non-empty and use only letters, digits, '-', '_', '.'")
-            return v
+            from ftclab.scenario import check_name
+
+            return check_name(v)
 
         @field_validator("seeds")
         @classmethod
