@@ -42,7 +42,7 @@ def register(app: "typer.Typer") -> None:
     ) -> None:
         """Reproduce the paper: run its scenarios, check its claims with numbers, draw its figures.
 
-        Runs scenarios/normal.toml, fault.toml and tloe.toml, and the variants the claims need (other baseline gains, a finer RK4 step, the Λ̂ dead zone, the reaching phase logged at every step, the 1 kHz sampled controller), as tracked runs in the runs directory; reads them back from their MCAP logs and writes the paper's figures, report.md (metrics, claims judged with numbers, the finite-time bounds beside the measured times, the sampled-mode audit, the errata) and summary.json into --out. About 20 s (plus ~15 s the first time, to compile the kernel).
+        Runs scenarios/normal.toml, fault.toml and tloe.toml, and the variants the claims need (other baseline gains, a finer RK4 step, the Λ̂ dead zone, the reaching phase logged at every step, the 1 kHz sampled controller), as tracked runs in the runs directory; reads them back from their MCAP logs and writes the paper's figures, report.md (metrics, claims judged with numbers, the finite-time bounds beside the measured times, the sampled-mode audit, the errata) and summary.json into --out. About 20 s (plus ~20 s the first time, to compile the kernel).
         """
 
         def say(text: str) -> None:
