@@ -39,11 +39,17 @@ def _control(t, q1, q2, w1, w2, s11, s12, lam):  # pragma: no cover - jitted
     rd2 = 0.3 * math.cos(a2)
     rdd1 = -0.9 * math.sin(a1)
     rdd2 = -0.9 * math.sin(a2)
+    m11, m12, m22, h1, h2 = _model(q1, q2, w1, w2)
+    acc1, sg1, n1 = _joint(q1 - r1, w1 - rd1, s11, rdd1, lam)
+    acc2, sg2, n2 = _joint(q2 - r2, w2 - rd2, s12, rdd2, lam)
+    return (m11 * acc1 + m12 * acc2 + h1, m12 * acc1 + m22 * acc2 + h2, sg1, sg2, (n1 + n2) / DELTA)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _model(q1, q2, w1, w2):  # pragma: no cover - jitted
+    """M (m11, m12, m22) and h = C q̇ + G of Table 1 with the paper's gravity."""
     c2 = math.cos(q2)
     s2 = math.sin(q2)
-    m11 = A1 + 2 * A3 * c2
-    m12 = A2 + A3 * c2
-    m22 = A2
     hh = A3 * s2
     c1 = math.cos(q1)
     c12 = c1 * c2 - math.sin(q1) * s2
@@ -51,9 +57,7 @@ def _control(t, q1, q2, w1, w2, s11, s12, lam):  # pragma: no cover - jitted
     g1 = g2 + (A1 - A2 + E1) * E2 * c1
     h1 = -hh * w2 * w1 - hh * (w1 + w2) * w2 + g1
     h2 = hh * w1 * w1 + g2
-    acc1, sg1, n1 = _joint(q1 - r1, w1 - rd1, s11, rdd1, lam)
-    acc2, sg2, n2 = _joint(q2 - r2, w2 - rd2, s12, rdd2, lam)
-    return (m11 * acc1 + m12 * acc2 + h1, m12 * acc1 + m22 * acc2 + h2, sg1, sg2, (n1 + n2) / DELTA)
+    return A1 + 2 * A3 * c2, A2 + A3 * c2, A2, h1, h2
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -71,18 +75,9 @@ def _joint(e, ed, sig1, qdd, lam):  # pragma: no cover - jitted
 @njit(cache=True, error_model="numpy", inline="always")
 def _plant(t, q1, q2, w1, w2, u1, u2):  # pragma: no cover - jitted
     """q̈ under (40) and (41) (joint 2's fault at acceleration level, as (1) reads)."""
-    c2 = math.cos(q2)
-    s2 = math.sin(q2)
-    m11 = A1 + 2 * A3 * c2
-    m12 = A2 + A3 * c2
-    m22 = A2
-    hh = A3 * s2
-    c1 = math.cos(q1)
-    c12 = c1 * c2 - math.sin(q1) * s2
-    g2 = A3 * E2 * c12
-    g1 = g2 + (A1 - A2 + E1) * E2 * c1
-    b1 = u1 - (-hh * w2 * w1 - hh * (w1 + w2) * w2 + g1) - (0.5 * w1 + math.sin(3 * q1) + 0.3 * math.sin(w1))
-    b2 = u2 - (hh * w1 * w1 + g2) - (1.3 * w2 + 1.1 * math.sin(2 * q2) + 0.8 * math.sin(w2))
+    m11, m12, m22, h1, h2 = _model(q1, q2, w1, w2)
+    b1 = u1 - h1 - (0.5 * w1 + math.sin(3 * q1) + 0.3 * math.sin(w1))
+    b2 = u2 - h2 - (1.3 * w2 + 1.1 * math.sin(2 * q2) + 0.8 * math.sin(w2))
     det = m11 * m22 - m12 * m12
     a1 = (m22 * b1 - m12 * b2) / det
     a2 = (m11 * b2 - m12 * b1) / det
