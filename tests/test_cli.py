@@ -251,7 +251,7 @@ def test_runs_dir_option_and_env(warm: Path, tmp_path: Path) -> None:
 def test_signal_keeps_an_interrupted_run(warm: Path, tmp_path: Path, sig: int, code: int) -> None:
     from ftclab.mcaplog import read_log
 
-    proc = popen("run", FAULT, "--set", "sim.duration=200", cwd=tmp_path)
+    proc = popen("run", FAULT, "--set", "sim.duration=1000", cwd=tmp_path)
     assert proc.stderr is not None
     lines = []
     deadline = time.monotonic() + 60
@@ -276,7 +276,7 @@ def test_signal_keeps_an_interrupted_run(warm: Path, tmp_path: Path, sig: int, c
     assert not log.truncated
     t = log.controllers["inftsmc"]["t"]
     t_stop = man["controllers"]["inftsmc"]["t_stop"]
-    assert 0 < t_stop < 200 and t[-1] == pytest.approx(t_stop, abs=1.5e-3)
+    assert 0 < t_stop < 1000 and t[-1] == pytest.approx(t_stop, abs=1.5e-3)
     assert np.allclose(np.diff(t), 1e-3)
     assert log.controllers["nftsmc"]["t"].size == 0
     assert json.loads(log.metadata["manifest"]["json"])["status"] == "interrupted"
@@ -288,7 +288,7 @@ def test_signal_keeps_an_interrupted_run(warm: Path, tmp_path: Path, sig: int, c
 
 
 def test_killed_run_leaves_a_readable_unfinished_log(warm: Path, tmp_path: Path) -> None:
-    proc = popen("run", FAULT, "--set", "sim.duration=200", "--only", "ntsmc", cwd=tmp_path)
+    proc = popen("run", FAULT, "--set", "sim.duration=1000", "--only", "ntsmc", cwd=tmp_path)
     assert proc.stderr is not None
     reported = 0.0
     while reported < 1.0:  # wait for a progress line past 1 s of simulated time: no sleeping
@@ -463,7 +463,9 @@ def test_compare_two_runs_shows_exactly_the_changed_gain(two_runs: tuple[Path, d
     assert rmse["values"][1] == b["metrics"]["inftsmc"]["overall"]["rmse"]
     assert rmse["diff"][1] == pytest.approx(rmse["values"][1] - rmse["values"][0])
 
-    p = ftclab("compare", a["run_id"][:18], "latest", "--plot", "cmp.png", cwd=d)
+    # A unique prefix of a's id (both runs may start within the same second).
+    k = next(i for i, (x, y) in enumerate(zip(a["run_id"], b["run_id"])) if x != y) + 1
+    p = ftclab("compare", a["run_id"][: max(k, 18)], "latest", "--plot", "cmp.png", cwd=d)
     assert p.returncode == 0, p.stderr
     text = p.stdout
     assert "controllers.inftsmc.zeta" in text and "scenario keys that differ" in text

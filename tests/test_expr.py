@@ -365,3 +365,84 @@ def test_leading_whitespace_and_newlines_are_fine():
     v = np.array([0.0, 1.0, 2.0, 0.0, 0.0, 0.0, 0.0])
     assert evaluate(prog, 0, v) == 2.0 and evaluate(prog, 1, v) == 3.0
     assert "(column 8)" in str(_reject("  q1 + [2]"))  # '[' is character 8, counting the spaces
+
+
+# --- native code (ftclab.exprgen): the kernel's path; the interpreter above is its reference ---
+
+
+def _native_eval(prog: Program, samples: np.ndarray) -> np.ndarray:
+    import ctypes
+
+    from ftclab.exprgen import native
+
+    fn = native(prog).ctypes
+    ptr = ctypes.POINTER(ctypes.c_double)
+    out = np.full((samples.shape[0], max(prog.n_expr, 1)), 12345.0)
+    for k in range(samples.shape[0]):
+        row = np.ascontiguousarray(samples[k])
+        fn(row.ctypes.data_as(ptr), prog.consts.ctypes.data_as(ptr), out[k].ctypes.data_as(ptr))
+    return out[:, : prog.n_expr]
+
+
+# Edge values for every variable: signed zeros, nan, infinities, domain edges, large magnitudes.
+_EDGES = [0.0, -0.0, math.nan, math.inf, -math.inf, 1.0, -1.0, 0.5, -2.5, 1e300, -1e-300, 3.0]
+
+
+def _edge_samples(n_joints: int) -> np.ndarray:
+    rng = np.random.default_rng(7)
+    width = 1 + 3 * n_joints
+    rows = [np.full(width, v) for v in _EDGES]
+    rows += [rng.choice(_EDGES, width) for _ in range(300)]
+    return np.vstack([_samples(n_joints, 200, seed=3), *rows])
+
+
+def _same_bits(a: np.ndarray, b: np.ndarray) -> bool:
+    # equal including the sign of zero; any nan equals any nan (payloads are not part of the semantics)
+    both_nan = np.isnan(a) & np.isnan(b)
+    return bool(np.all(both_nan | (a.view(np.int64) == b.view(np.int64))))
+
+
+def test_native_code_is_bit_identical_to_the_interpreter():
+    texts = [text for text, _ in REFERENCE] + [
+        "sign(q1) + sat(q2) + floor(qd1) + ceil(qd2)", "min(q1, q2) - max(qd1, u1)", "atan2(q2, q1)",
+        "2 ** q1 - q1 ** 2.5 + qd1 ** q2 + 3 / q1 - q1 / 3 - (2 - q1)", "log(q1) + log10(q2) + sqrt(qd1)",
+        "(q1 + q2) / (qd1 - t) + (qd1 + 1) ** (q2 * t)",
+    ]
+    prog = compile_expressions(texts, 2)
+    samples = _edge_samples(2)
+    stack = np.empty(prog.stack_size)
+    interp = _eval_batch(prog.code, prog.consts, prog.starts, samples, stack)
+    assert _same_bits(_native_eval(prog, samples), interp)
+    # Every opcode the compiler knows took part, so every template of the generator was checked.
+    assert set(prog.code[:, 0].tolist()) == set(expr_mod.OPCODE_NAMES)
+
+
+def test_native_code_is_shared_by_formulas_that_differ_in_constants_only():
+    from ftclab.exprgen import native
+
+    a = compile_expressions([PAPER_1, "-0.2*u2"], 2)
+    b = compile_expressions([PAPER_1.replace("15", "7.5"), "-0.35*u2"], 2)
+    assert native(a) is native(b)  # one compiled function: a sweep over coefficients compiles once
+    v = np.array([[0.0, 0.5, 0.7, 0.1, 0.2, 3.0, 4.0]])
+    got_a, got_b = _native_eval(a, v)[0], _native_eval(b, v)[0]
+    assert got_a[1] == -0.2 * 4.0 and got_b[1] == -0.35 * 4.0  # the constants are read at run time
+    assert got_a[0] - got_b[0] == pytest.approx(7.5 * math.sin(0.35), rel=1e-14)
+    assert native(compile_expressions(["-0.2*u1"], 2)) is not native(a)
+
+
+def test_generated_source_is_built_from_opcodes_only():
+    import re
+
+    from ftclab.exprgen import source
+
+    texts = ["12345.678*sin(q1) + exp(-qd2/987.25)", "max(u1, 4242.5) ** 3.25", "pi*t"]
+    text = source(compile_expressions(texts, 2))
+    assert not re.search(r"12345|987|4242|3\.25|3\.14", text)  # no value of the scenario in the code
+    names = set(re.findall(r"[A-Za-z_][A-Za-z_0-9]*", text))
+    allowed = {
+        "Generated", "by", "ftclab", "exprgen", "version", "from", "a", "validated", "expression", "program",
+        "import", "math", "numpy", "as", "np", "numba", "carray", "cfunc", "SIGNATURE", "cache", "True",
+        "error_model", "def", "evaluate_all", "vp", "cp", "op", "v", "c", "o", "sin", "exp", "abs", "if", "else",
+        "or",
+    }
+    assert {n for n in names if not re.fullmatch(r"s\d+", n)} <= allowed

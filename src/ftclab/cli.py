@@ -391,7 +391,7 @@ def run(
         err_console = _console(stderr=True)
         from ftclab.engine import kernel_cached
 
-        if not quiet and not kernel_cached():
+        if not quiet and not kernel_cached(len(plan.scenario.plant.q0)):
             err_console.print("[dim]first run: compiling the simulation kernel (about 20 s, cached afterwards)[/]")
         reporter = _make_reporter(plan, quiet, err_console)
         stopper.notice = getattr(reporter, "notice", None)

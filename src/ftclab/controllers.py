@@ -81,14 +81,13 @@ def chol_solve(M, b, L, out):  # pragma: no cover - jitted
         out[i] = acc / L[i, i]
 
 
-def _control(kind, cp, q, qd, qr, qdr, qddr, M, h, z, u, ub, dz, th1, th2, w, L):  # pragma: no cover
-    """Evaluate one control law.
+def _control(kind, n, cp, q, qd, qr, qdr, qddr, M, h, z, u, ub, dz, th1, th2, w, L):  # pragma: no cover
+    """Evaluate one control law for n joints.
 
     q, qd: measured (n,) rad, rad/s; qr, qdr, qddr: reference (n,) rad, rad/s, rad/s²;
     M: (n, n), h: (n,) the model at (q, q̇); z: (3n,) state; outputs u, ub: (n,) N m, dz: (3n,),
     th1, th2: (n,) ϑ1, ϑ2; w: (6, n) and L: (n, n) workspace.
     """
-    n = q.shape[0]
     for i in range(n):
         ub[i] = 0.0
     for i in range(dz.shape[0]):

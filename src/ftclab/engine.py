@@ -15,6 +15,7 @@ from typing import Callable
 import numpy as np
 
 from ftclab import kernel as K
+from ftclab.exprgen import native
 from ftclab.build import SimSpec
 
 ALWAYS = ("q", "q_dot", "q_ref", "q_dot_ref", "e", "e_dot", "u", "tau")
@@ -45,12 +46,34 @@ class Result:
 ChunkCallback = Callable[[SimSpec, Result, int, int], None]
 
 
-def kernel_cached() -> bool:
-    """Whether a compiled kernel is on disk (else the first run compiles it, ~15 s)."""
+def _marker(n: int) -> str:
+    import numba
+
+    return os.path.join(numba.config.CACHE_DIR, f"kernel-n{n}.compiled")
+
+
+_RAN: set[int] = set()
+
+
+def _mark(n: int) -> None:
     try:
-        path = K.run_chunk._cache._cache_path  # numba's cache locator for this function
-        return any(name.startswith("kernel.run_chunk") and name.endswith(".nbc") for name in os.listdir(path))
-    except (AttributeError, OSError):
+        path = _marker(n)
+        if not os.path.exists(path):
+            with open(path, "w"):
+                pass
+    except OSError:
+        pass  # only a hint for the next run's message
+
+
+def kernel_cached(n: int) -> bool:
+    """Whether the kernel for n joints is on disk (else the first run compiles it, ~20 s).
+
+    Told by a marker that :func:`simulate` leaves beside numba's cache once that kernel has run;
+    the cache directory is keyed by the numeric sources, so the marker goes stale with it.
+    """
+    try:
+        return os.path.exists(_marker(n))
+    except (AttributeError, TypeError):
         return True  # unknown: say nothing
 
 
@@ -94,7 +117,10 @@ def simulate(
     period = math.lcm(spec.ctrl_every, spec.log_every)
     chunk = max(period, int(round(chunk_time / spec.h)) // period * period)
     prog = spec.program
-    ws = K.workspace(n, prog.stack_size)
+    ws = K.workspace(n, prog.n_expr)
+    efn = native(prog)
+    run_chunk = K.run_chunk_for(n)
+    first = n not in _RAN
     status = "ok"
     k = 0
     logged = 0
@@ -103,12 +129,12 @@ def simulate(
                     "ok", 0.0, 0.0)
     while k <= spec.n_steps:
         k1 = min(k + chunk, spec.n_steps + 1)
-        code, k_reached = K.run_chunk(
+        code, k_reached = run_chunk(
             k, k1, spec.n_steps, spec.h, spec.mode, spec.ctrl_every, spec.log_every,
             spec.plant.kind, spec.plant.pp, spec.plant.pA, spec.plant.pg,
             spec.ckind, spec.cp,
             spec.ref, spec.f_int, spec.f_real, spec.dkind, spec.d_idx,
-            prog.code, prog.consts, prog.starts,
+            efn, prog.n_expr, prog.consts,
             spec.tau_lim, spec.backup, spec.backup_lim, spec.noise, spec.noise_every, spec.bound,
             x, z, hold, sig, ws, t_log, logs, fa,
         )
@@ -125,6 +151,9 @@ def simulate(
         if should_stop is not None and k <= spec.n_steps and should_stop():
             status = "interrupted"
             break
+    if first:
+        _RAN.add(n)
+        _mark(n)
     result.t, result.signals, result.faults_active = _views(spec, t_log, logs, fa, logged)
     result.status = status
     result.t_stop = min(k, spec.n_steps) * spec.h

@@ -3,8 +3,9 @@
 Scenario files contain formulas such as ``"15*sin(q1*q2) + 3*cos(qd1*q2) + 0.3*cos(qd2)"``.
 They are **never** ``eval``'d: the text is parsed with :func:`ast.parse` in ``"eval"`` mode,
 every node is checked against a small whitelist, sub-expressions without variables are
-constant-folded in float64, and the rest is compiled to a flat postfix program that the
-allocation-free numba stack interpreter :func:`eval_expr` runs inside the simulation loop.
+constant-folded in float64, and the rest is compiled to a flat postfix program. The simulation
+kernel runs it as native code generated from that program (:mod:`ftclab.exprgen`); the
+allocation-free numba stack interpreter :func:`eval_expr` is the reference it is tested against.
 
 Variables vector (float64, length ``1 + 3n`` for ``n`` joints)::
 
@@ -150,6 +151,8 @@ class Program:
     """bool ``(n_expr,)``: expression ``j`` reads at least one torque ``u_i``."""
     texts: tuple[str, ...]
     """The source texts, one per expression."""
+    n_joints: int = 0
+    """Joints of the robot the program was compiled for: ``vars`` has ``1 + 3 n_joints`` entries."""
 
     @property
     def n_expr(self) -> int:
@@ -580,4 +583,5 @@ def compile_expressions(
         stack_size=int(stack_size),
         uses_u=np.array(uses_u, dtype=bool),
         texts=texts,
+        n_joints=n_joints,
     )

@@ -23,7 +23,7 @@ from numba import njit
 import ftclab._jit  # noqa: F401  (cache location; before any @njit)
 
 from ftclab.controllers import chol_solve, control, control_inline, project_state
-from ftclab.exprvm import eval_expr
+from ftclab.exprgen import data_ptr
 from ftclab.plants import mass_and_bias
 
 # Signal rows of the log array.
@@ -61,9 +61,9 @@ def fault_level(f_real, f, t):  # pragma: no cover - jitted
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def reference(ref, t, qr, qdr, qddr):  # pragma: no cover - jitted
-    """q_d,i = offset_i + amplitude_i sin(ω_i t + phase_i), and its two derivatives."""
-    for i in range(qr.shape[0]):
+def reference(n, ref, t, qr, qdr, qddr):  # pragma: no cover - jitted
+    """q_d,i = offset_i + amplitude_i sin(ω_i t + phase_i), and its two derivatives, i < n."""
+    for i in range(n):
         w = ref[2, i]
         arg = w * t + ref[3, i]
         s = math.sin(arg)
@@ -75,10 +75,14 @@ def reference(ref, t, qr, qdr, qddr):  # pragma: no cover - jitted
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def accel(t, x, uc, ub, M, h, f_int, f_real, dkind, d_idx, code, consts, starts,
-          tau_lim, backup, backup_lim, vars, stack, rho, bias, L, qdd, tau):  # pragma: no cover
-    """Plant acceleration q̈ (1) under the applied torque; also fills tau: (n,) N m applied."""
-    n = uc.shape[0]
+def accel(n, t, x, uc, ub, M, h, f_int, f_real, dkind, d_idx, efn, n_expr, consts,
+          tau_lim, backup, backup_lim, vars, ev, rho, bias, L, qdd, tau):  # pragma: no cover
+    """Plant acceleration q̈ (1) under the applied torque; also fills tau: (n,) N m applied.
+
+    n: joints (a compile-time constant in the kernel, so the loops over joints unroll); efn: the
+    native function of the scenario's expressions (ftclab.exprgen), which writes all n_expr of them
+    into ev at once.
+    """
     m = f_int.shape[0]
     for i in range(n):
         rho[i] = 1.0
@@ -100,6 +104,8 @@ def accel(t, x, uc, ub, M, h, f_int, f_real, dkind, d_idx, code, consts, starts,
         vars[1 + i] = x[i]
         vars[1 + n + i] = x[n + i]
         vars[1 + 2 * n + i] = uc[i]
+    if n_expr > 0:
+        efn(data_ptr(vars), data_ptr(consts), data_ptr(ev))
     for i in range(n):
         ui = min(max(uc[i], -tau_lim[i]), tau_lim[i])
         ti = rho[i] * ui + bias[i]
@@ -116,8 +122,7 @@ def accel(t, x, uc, ub, M, h, f_int, f_real, dkind, d_idx, code, consts, starts,
         bias[1] -= 1.3 * w2 + 1.1 * math.sin(2.0 * x[1]) + 0.8 * math.sin(w2)
     elif dkind == DIST_EXPRESSION:
         for i in range(n):
-            k = d_idx[i]
-            bias[i] -= eval_expr(code, consts, starts[k], starts[k + 1], vars, stack)
+            bias[i] -= ev[d_idx[i]]
     chol_solve(M, bias, L, qdd)
     for f in range(m):
         if f_int[f, 0] != FAULT_ADDITIVE:
@@ -125,11 +130,10 @@ def accel(t, x, uc, ub, M, h, f_int, f_real, dkind, d_idx, code, consts, starts,
         g = fault_level(f_real, f, t)
         if g == 0.0:
             continue
-        k = f_int[f, 3]
-        qdd[f_int[f, 1]] += g * eval_expr(code, consts, starts[k], starts[k + 1], vars, stack)
+        qdd[f_int[f, 1]] += g * ev[f_int[f, 3]]
 
 
-def workspace(n: int, stack_size: int) -> tuple:
+def workspace(n: int, n_expr: int) -> tuple:
     """Arrays the kernel works in, owned by the caller so the kernel runs without numba's NRT."""
     nz = 3 * n
     return (
@@ -138,7 +142,7 @@ def workspace(n: int, stack_size: int) -> tuple:
         np.zeros((6, n)),           # 2: controller scratch
         np.empty((4, n)),           # 3: planar plant scratch
         np.empty(1 + 3 * n),        # 4: expression variables [t, q, q̇, u]
-        np.empty(max(stack_size, 1)),  # 5: expression stack
+        np.empty(max(n_expr, 1)),   # 5: expression values
         np.empty((4, 2 * n)),       # 6: RK4 slopes of x
         np.empty((4, nz)),          # 7: RK4 slopes of z
         np.empty(2 * n),            # 8: stage x
@@ -148,166 +152,181 @@ def workspace(n: int, stack_size: int) -> tuple:
     )
 
 
-# NRT (reference counting) is off: it costs ~10 ns per array per inlined call, which dominated the
-# loop. The kernel therefore allocates nothing; every buffer comes from ``workspace``.
-@njit(cache=True, error_model="numpy", _nrt=False)
-def run_chunk(
-    k0, k1, n_steps, h_step, mode, ctrl_every, log_every,
-    pkind, pp, pA, pg,
-    ckind, cp,
-    ref, f_int, f_real, dkind, d_idx, code, consts, starts,
-    tau_lim, backup, backup_lim, noise, noise_every, bound,
-    x, z, hold, sig, ws,
-    t_log, logs, fa_log,
-):  # pragma: no cover - jitted
-    """Advance the loop from step k0 to step k1 (exclusive), logging every ``log_every`` steps.
+def _make_run_chunk(N: int):
+    """The kernel for robots of N joints: N is a compile-time constant, so that every loop over
+    joints unrolls (in sampled mode, 1.15x on the paper's arm). Each N compiles once, cached."""
+    # NRT (reference counting) is off: it costs ~10 ns per array per inlined call, which dominated the
+    # loop. The kernel therefore allocates nothing; every buffer comes from ``workspace``.
+    @njit(cache=True, error_model="numpy", _nrt=False)
+    def run_chunk(
+        k0, k1, n_steps, h_step, mode, ctrl_every, log_every,
+        pkind, pp, pA, pg,
+        ckind, cp,
+        ref, f_int, f_real, dkind, d_idx, efn, n_expr, consts,
+        tau_lim, backup, backup_lim, noise, noise_every, bound,
+        x, z, hold, sig, ws,
+        t_log, logs, fa_log,
+    ):  # pragma: no cover - jitted
+        """Advance the loop from step k0 to step k1 (exclusive), logging every ``log_every`` steps.
 
-    Returns (status, k): STATUS_OK and k1, or STATUS_DIVERGED and the step after the one whose
-    result left the bound. Step ``n_steps`` is the final time: it is logged, never integrated past.
-    """
-    n = x.shape[0] // 2
-    m = f_int.shape[0]
-    nz = z.shape[0]
-    mats, vec, w, pw, vars, stack, kx, kz, xs, zs, zlog, dzv = ws
-    M = mats[0]
-    Mm = mats[1]
-    L = mats[2]
-    hb = vec[0]
-    hm = vec[1]
-    qr = vec[2]
-    qdr = vec[3]
-    qddr = vec[4]
-    qm = vec[5]
-    qdm = vec[6]
-    uc = vec[7]
-    ub = vec[8]
-    th1 = vec[9]
-    th2 = vec[10]
-    tau = vec[11]
-    qdd = vec[12]
-    rho = vec[13]
-    bias = vec[14]
-    has_noise = noise.shape[0] > 0
-    Mc = Mm if has_noise else M
-    hc = hm if has_noise else hb
-    b_rk = (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0)
-    # Countdown counters instead of k % period (an integer division per step).
-    log_left = (-k0) % log_every
-    ctrl_left = (-k0) % ctrl_every
+        Returns (status, k): STATUS_OK and k1, or STATUS_DIVERGED and the step after the one whose
+        result left the bound. Step ``n_steps`` is the final time: it is logged, never integrated past.
+        """
+        n = N
+        m = f_int.shape[0]
+        nz = 3 * n
+        mats, vec, w, pw, vars, ev, kx, kz, xs, zs, zlog, dzv = ws
+        M = mats[0]
+        Mm = mats[1]
+        L = mats[2]
+        hb = vec[0]
+        hm = vec[1]
+        qr = vec[2]
+        qdr = vec[3]
+        qddr = vec[4]
+        qm = vec[5]
+        qdm = vec[6]
+        uc = vec[7]
+        ub = vec[8]
+        th1 = vec[9]
+        th2 = vec[10]
+        tau = vec[11]
+        qdd = vec[12]
+        rho = vec[13]
+        bias = vec[14]
+        has_noise = noise.shape[0] > 0
+        Mc = Mm if has_noise else M
+        hc = hm if has_noise else hb
+        b_rk = (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0)
+        # Countdown counters instead of k % period (an integer division per step).
+        log_left = (-k0) % log_every
+        ctrl_left = (-k0) % ctrl_every
 
-    for k in range(k0, k1):
-        t = k * h_step
-        do_log = log_left == 0
-        log_left = log_every - 1 if do_log else log_left - 1
-        do_ctrl = ctrl_left == 0
-        ctrl_left = ctrl_every - 1 if do_ctrl else ctrl_left - 1
-        if mode == MODE_SAMPLED and do_ctrl and k < n_steps:
-            # Digital controller: sample, compute, hold; its state advances by Euler at its rate.
-            reference(ref, t, qr, qdr, qddr)
-            for i in range(n):
-                qm[i] = x[i]
-                qdm[i] = x[n + i]
-            if has_noise:
-                r = k // noise_every
+        for k in range(k0, k1):
+            t = k * h_step
+            do_log = log_left == 0
+            log_left = log_every - 1 if do_log else log_left - 1
+            do_ctrl = ctrl_left == 0
+            ctrl_left = ctrl_every - 1 if do_ctrl else ctrl_left - 1
+            if mode == MODE_SAMPLED and do_ctrl and k < n_steps:
+                # Digital controller: sample, compute, hold; its state advances by Euler at its rate.
+                reference(n, ref, t, qr, qdr, qddr)
                 for i in range(n):
-                    qm[i] += noise[r, i]
-                    qdm[i] += noise[r, n + i]
-            mass_and_bias(pkind, pp, pA, pg, qm, qdm, Mc, hc, pw)
-            control(ckind, cp, qm, qdm, qr, qdr, qddr, Mc, hc, z, uc, ub, dzv, th1, th2, w, L)
-            for i in range(n):
-                hold[0, i] = uc[i]
-                hold[1, i] = ub[i]
-                sig[0, i] = th1[i]
-                sig[1, i] = th2[i]
-            # Logs show the state the controller saw, before its own state advances.
-            dt_c = ctrl_every * h_step
-            for i in range(nz):
-                zlog[i] = z[i]
-                z[i] += dt_c * dzv[i]
-            project_state(ckind, cp, z, n)
-
-        for st in range(4):
-            c = 0.0 if st == 0 else (h_step if st == 3 else 0.5 * h_step)
-            ts = t + c
-            if st == 0:
-                for i in range(2 * n):
-                    xs[i] = x[i]
-                if mode == MODE_CONTINUOUS:
-                    for i in range(nz):
-                        zs[i] = z[i]
-                        zlog[i] = z[i]
-            else:
-                for i in range(2 * n):
-                    xs[i] = x[i] + c * kx[st - 1, i]
-                if mode == MODE_CONTINUOUS:
-                    for i in range(nz):
-                        zs[i] = z[i] + c * kz[st - 1, i]
-            for i in range(n):
-                qm[i] = xs[i]
-                qdm[i] = xs[n + i]
-            mass_and_bias(pkind, pp, pA, pg, qm, qdm, M, hb, pw)
-            if mode == MODE_CONTINUOUS:
-                if st != 2:  # stages 1 and 2 share t + h/2
-                    reference(ref, ts, qr, qdr, qddr)
+                    qm[i] = x[i]
+                    qdm[i] = x[n + i]
                 if has_noise:
                     r = k // noise_every
                     for i in range(n):
                         qm[i] += noise[r, i]
                         qdm[i] += noise[r, n + i]
-                    mass_and_bias(pkind, pp, pA, pg, qm, qdm, Mm, hm, pw)
-                control_inline(ckind, cp, qm, qdm, qr, qdr, qddr, Mc, hc, zs, uc, ub, kz[st], th1, th2, w, L)
-            else:
+                mass_and_bias(pkind, pp, pA, pg, qm, qdm, Mc, hc, pw)
+                control(ckind, n, cp, qm, qdm, qr, qdr, qddr, Mc, hc, z, uc, ub, dzv, th1, th2, w, L)
                 for i in range(n):
-                    uc[i] = hold[0, i]
-                    ub[i] = hold[1, i]
-            accel(ts, xs, uc, ub, M, hb, f_int, f_real, dkind, d_idx, code, consts, starts,
-                  tau_lim, backup, backup_lim, vars, stack, rho, bias, L, qdd, tau)
-            for i in range(n):
-                kx[st, i] = xs[n + i]
-                kx[st, n + i] = qdd[i]
+                    hold[0, i] = uc[i]
+                    hold[1, i] = ub[i]
+                    sig[0, i] = th1[i]
+                    sig[1, i] = th2[i]
+                # Logs show the state the controller saw, before its own state advances.
+                dt_c = ctrl_every * h_step
+                for i in range(nz):
+                    zlog[i] = z[i]
+                    z[i] += dt_c * dzv[i]
+                project_state(ckind, cp, z, n)
 
-            if st == 0 and do_log:
-                li = k // log_every
-                t_log[li] = t
-                if mode == MODE_SAMPLED and k >= n_steps:
-                    # No controller runs at the final time: log the estimates it ended with.
-                    for i in range(nz):
-                        zlog[i] = z[i]
-                if mode == MODE_SAMPLED:
-                    reference(ref, t, qr, qdr, qddr)
+            for st in range(4):
+                c = 0.0 if st == 0 else (h_step if st == 3 else 0.5 * h_step)
+                ts = t + c
+                if st == 0:
+                    for i in range(2 * n):
+                        xs[i] = x[i]
+                    if mode == MODE_CONTINUOUS:
+                        for i in range(nz):
+                            zs[i] = z[i]
+                            zlog[i] = z[i]
+                else:
+                    for i in range(2 * n):
+                        xs[i] = x[i] + c * kx[st - 1, i]
+                    if mode == MODE_CONTINUOUS:
+                        for i in range(nz):
+                            zs[i] = z[i] + c * kz[st - 1, i]
+                for i in range(n):
+                    qm[i] = xs[i]
+                    qdm[i] = xs[n + i]
+                mass_and_bias(pkind, pp, pA, pg, qm, qdm, M, hb, pw)
+                if mode == MODE_CONTINUOUS:
+                    if st != 2:  # stages 1 and 2 share t + h/2
+                        reference(n, ref, ts, qr, qdr, qddr)
+                    if has_noise:
+                        r = k // noise_every
+                        for i in range(n):
+                            qm[i] += noise[r, i]
+                            qdm[i] += noise[r, n + i]
+                        mass_and_bias(pkind, pp, pA, pg, qm, qdm, Mm, hm, pw)
+                    control_inline(ckind, n, cp, qm, qdm, qr, qdr, qddr, Mc, hc, zs, uc, ub, kz[st], th1, th2, w, L)
+                else:
                     for i in range(n):
-                        th1[i] = sig[0, i]
-                        th2[i] = sig[1, i]
+                        uc[i] = hold[0, i]
+                        ub[i] = hold[1, i]
+                accel(n, ts, xs, uc, ub, M, hb, f_int, f_real, dkind, d_idx, efn, n_expr, consts,
+                      tau_lim, backup, backup_lim, vars, ev, rho, bias, L, qdd, tau)
                 for i in range(n):
-                    logs[li, Q, i] = x[i]
-                    logs[li, QD, i] = x[n + i]
-                    logs[li, QR, i] = qr[i]
-                    logs[li, QDR, i] = qdr[i]
-                    logs[li, E, i] = x[i] - qr[i]
-                    logs[li, ED, i] = x[n + i] - qdr[i]
-                    logs[li, TH1, i] = th1[i]
-                    logs[li, TH2, i] = th2[i]
-                    logs[li, LAM, i] = zlog[n + i]
-                    logs[li, RHO, i] = zlog[2 * n + i]
-                    logs[li, U, i] = uc[i]
-                    logs[li, TAU, i] = tau[i]
-                for f in range(m):
-                    fa_log[li, f] = fault_level(f_real, f, t) > 0.0
-            if k >= n_steps:
-                break
-        if k >= n_steps:
-            return STATUS_OK, k + 1
+                    kx[st, i] = xs[n + i]
+                    kx[st, n + i] = qdd[i]
 
-        for i in range(2 * n):
-            x[i] += h_step * (b_rk[0] * kx[0, i] + b_rk[1] * kx[1, i] + b_rk[2] * kx[2, i] + b_rk[3] * kx[3, i])
-        if mode == MODE_CONTINUOUS:
+                if st == 0 and do_log:
+                    li = k // log_every
+                    t_log[li] = t
+                    if mode == MODE_SAMPLED and k >= n_steps:
+                        # No controller runs at the final time: log the estimates it ended with.
+                        for i in range(nz):
+                            zlog[i] = z[i]
+                    if mode == MODE_SAMPLED:
+                        reference(n, ref, t, qr, qdr, qddr)
+                        for i in range(n):
+                            th1[i] = sig[0, i]
+                            th2[i] = sig[1, i]
+                    for i in range(n):
+                        logs[li, Q, i] = x[i]
+                        logs[li, QD, i] = x[n + i]
+                        logs[li, QR, i] = qr[i]
+                        logs[li, QDR, i] = qdr[i]
+                        logs[li, E, i] = x[i] - qr[i]
+                        logs[li, ED, i] = x[n + i] - qdr[i]
+                        logs[li, TH1, i] = th1[i]
+                        logs[li, TH2, i] = th2[i]
+                        logs[li, LAM, i] = zlog[n + i]
+                        logs[li, RHO, i] = zlog[2 * n + i]
+                        logs[li, U, i] = uc[i]
+                        logs[li, TAU, i] = tau[i]
+                    for f in range(m):
+                        fa_log[li, f] = fault_level(f_real, f, t) > 0.0
+                if k >= n_steps:
+                    break
+            if k >= n_steps:
+                return STATUS_OK, k + 1
+
+            for i in range(2 * n):
+                x[i] += h_step * (b_rk[0] * kx[0, i] + b_rk[1] * kx[1, i] + b_rk[2] * kx[2, i] + b_rk[3] * kx[3, i])
+            if mode == MODE_CONTINUOUS:
+                for i in range(nz):
+                    z[i] += h_step * (b_rk[0] * kz[0, i] + b_rk[1] * kz[1, i] + b_rk[2] * kz[2, i] + b_rk[3] * kz[3, i])
+                project_state(ckind, cp, z, n)
+            for i in range(2 * n):
+                if not (abs(x[i]) <= bound):
+                    return STATUS_DIVERGED, k + 1
             for i in range(nz):
-                z[i] += h_step * (b_rk[0] * kz[0, i] + b_rk[1] * kz[1, i] + b_rk[2] * kz[2, i] + b_rk[3] * kz[3, i])
-            project_state(ckind, cp, z, n)
-        for i in range(2 * n):
-            if not (abs(x[i]) <= bound):
-                return STATUS_DIVERGED, k + 1
-        for i in range(nz):
-            if not (abs(z[i]) <= 1e12):
-                return STATUS_DIVERGED, k + 1
-    return STATUS_OK, k1
+                if not (abs(z[i]) <= 1e12):
+                    return STATUS_DIVERGED, k + 1
+        return STATUS_OK, k1
+    return run_chunk
+
+
+_KERNELS: dict = {}
+
+
+def run_chunk_for(n: int):
+    """The jitted ``run_chunk`` for robots of n joints (compiled or loaded from disk on first use)."""
+    fn = _KERNELS.get(n)
+    if fn is None:
+        fn = _KERNELS[n] = _make_run_chunk(n)
+    return fn

@@ -1,0 +1,186 @@
+"""Native code for compiled expressions: one numba ``cfunc`` per program structure.
+
+The stack interpreter (:mod:`ftclab.exprvm`) costs a dispatch per instruction; at every RK4 stage
+that was about a fifth of a sampled-mode run of the paper's fault scenario. Here a validated
+:class:`~ftclab.expr.Program` is translated, instruction by instruction, into straight-line
+Python that numba compiles once and caches on disk.
+
+Safety: the generated text is built from the program's integer opcodes and indices only, through
+the fixed templates below. No character of the scenario file reaches it: names, numbers and
+operators all come from this module, and every constant is read from ``consts`` at run time.
+
+Semantics: each instruction becomes the same IEEE operation the interpreter performs, in the same
+order, so both give bit-identical results (tested).
+
+Sharing: the source depends on the opcodes, the variable indices and the constant *indices*, not on
+the constant values, so a sweep over the coefficients of one formula compiles once. Functions are
+kept per process and on disk under numba's cache directory (which :mod:`ftclab._jit` keys by the
+numeric sources), so a change of this generator never meets a stale compiled file.
+
+Calling convention (:data:`SIGNATURE`)::
+
+    evaluate_all(vars: float64*, consts: float64*, out: float64*) -> None
+    # out[j] = expression j at vars = [t, q1..qn, qd1..qdn, u1..un]
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import numba
+from numba import types
+from numba.extending import intrinsic
+
+import ftclab._jit  # noqa: F401  (cache location; before any @njit)
+from ftclab import expr as E
+from ftclab.expr import Program
+
+SIGNATURE = types.void(types.CPointer(types.float64), types.CPointer(types.float64), types.CPointer(types.float64))
+"""``(vars, consts, out)``, all float64 pointers; see the module docstring."""
+
+# Bump when the templates change: part of the generated text, hence of its file name.
+_VERSION = 1
+
+
+@intrinsic
+def data_ptr(typingctx, arr):  # pragma: no cover - jitted
+    """The data pointer of a contiguous array, to pass it to a native expression function."""
+    sig = types.CPointer(arr.dtype)(arr)
+
+    def codegen(context, builder, signature, args):
+        return context.make_array(arr)(context, builder, value=args[0]).data
+
+    return sig, codegen
+
+
+_BINARY = {E.ADD: "+", E.SUB: "-", E.MUL: "*", E.DIV: "/", E.POW: "**"}
+_WITH_VAR = {E.ADD_V: "+", E.SUB_V: "-", E.MUL_V: "*", E.DIV_V: "/", E.POW_V: "**"}
+_WITH_CONST = {E.ADD_C: "+", E.SUB_C: "-", E.MUL_C: "*", E.DIV_C: "/", E.POW_C: "**"}
+_VAR_WITH = {E.RSUB_V: "-", E.RDIV_V: "/", E.RPOW_V: "**"}
+_CONST_WITH = {E.RSUB_C: "-", E.RDIV_C: "/", E.RPOW_C: "**"}
+# The same callables as the interpreter, so that the results are bit-identical.
+_UNARY = {
+    E.SIN: "math.sin", E.COS: "math.cos", E.TAN: "math.tan", E.ASIN: "math.asin", E.ACOS: "math.acos",
+    E.ATAN: "math.atan", E.SINH: "math.sinh", E.COSH: "math.cosh", E.TANH: "math.tanh", E.EXP: "math.exp",
+    E.LOG: "np.log", E.LOG10: "np.log10", E.SQRT: "np.sqrt", E.FLOOR: "np.floor", E.CEIL: "np.ceil",
+}
+
+
+def _lines(code, start: int, stop: int) -> list[str]:
+    """Straight-line statements for ``code[start:stop]``; the result is left in ``s1``."""
+    out: list[str] = []
+    d = 0  # stack depth; slot s<d> holds the top
+    for op, arg in code[start:stop]:
+        op = int(op)
+        arg = int(arg)
+        top = f"s{d}"
+        if op == E.PUSH_VAR:
+            d += 1
+            out.append(f"s{d} = v[{arg}]")
+        elif op == E.PUSH_CONST:
+            d += 1
+            out.append(f"s{d} = c[{arg}]")
+        elif op in _BINARY:
+            d -= 1
+            out.append(f"s{d} = s{d} {_BINARY[op]} {top}")
+        elif op in _WITH_VAR:
+            out.append(f"{top} = {top} {_WITH_VAR[op]} v[{arg}]")
+        elif op in _WITH_CONST:
+            out.append(f"{top} = {top} {_WITH_CONST[op]} c[{arg}]")
+        elif op in _VAR_WITH:
+            out.append(f"{top} = v[{arg}] {_VAR_WITH[op]} {top}")
+        elif op in _CONST_WITH:
+            out.append(f"{top} = c[{arg}] {_CONST_WITH[op]} {top}")
+        elif op == E.NEG:
+            out.append(f"{top} = -{top}")
+        elif op == E.SQR:
+            out.append(f"{top} = {top} * {top}")
+        elif op in _UNARY:
+            out.append(f"{top} = {_UNARY[op]}({top})")
+        elif op == E.ABS:
+            out.append(f"{top} = abs({top})")
+        elif op == E.SIGN:  # nan stays nan
+            out.append(f"{top} = 1.0 if {top} > 0.0 else (-1.0 if {top} < 0.0 else (0.0 if {top} == 0.0 else {top}))")
+        elif op == E.SAT:  # |x| <= 1 and nan stay
+            out.append(f"{top} = 1.0 if {top} > 1.0 else (-1.0 if {top} < -1.0 else {top})")
+        elif op == E.ATAN2:
+            d -= 1
+            out.append(f"s{d} = math.atan2(s{d}, {top})")
+        elif op in (E.MIN, E.MAX):
+            d -= 1
+            a = f"s{d}"
+            cmp = "<=" if op == E.MIN else ">="
+            out.append(f"{a} = {a} if ({a} {cmp} {top} or {a} != {a}) else {top}")
+        else:  # the compiler emits no other opcode
+            raise ValueError(f"unknown opcode {op}")
+    if d != 1:
+        raise ValueError(f"malformed program: stack depth {d} at the end")
+    return out
+
+
+def source(program: Program) -> str:
+    """The Python source of the native function for ``program``'s structure."""
+    if program.n_joints < 1:
+        raise ValueError("program has no joint count")
+    n_vars = 1 + 3 * program.n_joints
+    body: list[str] = [
+        f"v = carray(vp, ({n_vars},))",
+        f"c = carray(cp, ({max(program.consts.shape[0], 1)},))",
+        f"o = carray(op, ({max(program.n_expr, 1)},))",
+    ]
+    for j in range(program.n_expr):
+        body.append(f"# expression {j}")
+        body += _lines(program.code, int(program.starts[j]), int(program.starts[j + 1]))
+        body.append(f"o[{j}] = s1")
+    text = "\n".join(f"    {line}" for line in body)
+    return (
+        f"# Generated by ftclab.exprgen (version {_VERSION}) from a validated expression program.\n"
+        "import math\n\nimport numpy as np\nfrom numba import carray, cfunc\n\n"
+        "from ftclab.exprgen import SIGNATURE\n\n\n"
+        '@cfunc(SIGNATURE, cache=True, error_model="numpy")\n'
+        "def evaluate_all(vp, cp, op):\n"
+        f"{text}\n"
+    )
+
+
+_loaded: dict[str, object] = {}
+
+
+def native(program: Program):
+    """The compiled ``evaluate_all`` of ``program`` (a numba CFunc, :data:`SIGNATURE`).
+
+    The first call for a new structure compiles it (about a second) unless numba's cache holds it.
+    """
+    text = source(program)
+    key = hashlib.sha1(text.encode()).hexdigest()[:20]
+    fn = _loaded.get(key)
+    if fn is None:
+        fn = _load(key, text)
+        _loaded[key] = fn
+    return fn
+
+
+def _load(key: str, text: str):
+    folder = Path(numba.config.CACHE_DIR or tempfile.gettempdir()) / "exprgen"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError:  # a read-only cache: compile in a private folder instead (not kept)
+        folder = Path(tempfile.mkdtemp(prefix="ftclab-exprgen-"))
+    path = folder / f"expr_{key}.py"
+    if not path.exists() or path.read_text() != text:
+        # Atomic: concurrent runs (a sweep's workers) may write the same file at once.
+        fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    name = f"ftclab_exprgen_{key}"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module.evaluate_all
