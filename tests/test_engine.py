@@ -203,3 +203,16 @@ def test_engine_equals_a_hand_written_loop_of_the_fault_scenario():
     r = res["inftsmc"][0]
     assert np.abs(e_hand - r.signals["e"]).max() < 1e-11
     assert lam_hand == pytest.approx(r.signals["lambda_hat"][-1, 0], rel=1e-9)
+
+
+def test_first_run_of_each_joint_count_is_told_apart(tmp_path, monkeypatch):
+    # The CLI says "compiling" when kernel_cached(n) is False: true until a kernel for n has run.
+    import numba
+
+    from ftclab import engine
+
+    monkeypatch.setattr(numba.config, "CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(engine, "_RAN", set())
+    assert not engine.kernel_cached(2)
+    one(minimal(sim={"duration": 0.01}))
+    assert engine.kernel_cached(2) and not engine.kernel_cached(3)

@@ -392,7 +392,8 @@ def run(
         from ftclab.engine import kernel_cached
 
         if not quiet and not kernel_cached(len(plan.scenario.plant.q0)):
-            err_console.print("[dim]first run: compiling the simulation kernel (about 20 s, cached afterwards)[/]")
+            err_console.print("[dim]first run: compiling the simulation kernel for this number of joints "
+                              "(10-20 s, cached afterwards)[/]")
         reporter = _make_reporter(plan, quiet, err_console)
         stopper.notice = getattr(reporter, "notice", None)
         outcome = execute(

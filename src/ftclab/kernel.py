@@ -154,7 +154,7 @@ def workspace(n: int, n_expr: int) -> tuple:
 
 def _make_run_chunk(N: int):
     """The kernel for robots of N joints: N is a compile-time constant, so that every loop over
-    joints unrolls (in sampled mode, 1.15x on the paper's arm). Each N compiles once, cached."""
+    joints unrolls (sampled mode, the paper's arm: 1.2x). Each N compiles once, cached."""
     # NRT (reference counting) is off: it costs ~10 ns per array per inlined call, which dominated the
     # loop. The kernel therefore allocates nothing; every buffer comes from ``workspace``.
     @njit(cache=True, error_model="numpy", _nrt=False)
