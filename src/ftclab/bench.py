@@ -43,7 +43,7 @@ def _cold(mode: str) -> dict[str, float]:
     return out
 
 
-def _warm(specs, repeats: int = 3) -> dict[str, float]:
+def _warm(specs, repeats: int = 5) -> dict[str, float]:
     from ftclab.engine import simulate
 
     out = {}
@@ -97,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
     for mode in MODES:
         sampled = mode == "sampled"
         handloop.run(0.01, sampled=sampled)
-        t = min(_timed(handloop.run, duration, 1e-4, sampled) for _ in range(3))
+        t = min(_timed(handloop.run, duration, 1e-4, sampled) for _ in range(5))
         print(f"  {mode:<11} {t:.3f} s  RTF {duration / t:6.1f}   engine/hand-written: {engine[mode] / t:.2f}x")
 
     # Expressions against the built-in equivalent: (40) written as an expression disturbance.

@@ -15,8 +15,8 @@ from typing import Callable
 import numpy as np
 
 from ftclab import kernel as K
-from ftclab.exprgen import native
 from ftclab.build import SimSpec
+from ftclab.exprgen import native
 
 ALWAYS = ("q", "q_dot", "q_ref", "q_dot_ref", "e", "e_dot", "u", "tau")
 
@@ -66,7 +66,7 @@ def _mark(n: int) -> None:
 
 
 def kernel_cached(n: int) -> bool:
-    """Whether the kernel for n joints is on disk (else the first run compiles it, ~20 s).
+    """Whether the kernel for n joints is on disk (else the first run compiles it, 10-20 s).
 
     Told by a marker that :func:`simulate` leaves beside numba's cache once that kernel has run;
     the cache directory is keyed by the numeric sources, so the marker goes stale with it.
