@@ -446,3 +446,17 @@ def test_generated_source_is_built_from_opcodes_only():
         "or",
     }
     assert {n for n in names if not re.fullmatch(r"s\d+", n)} <= allowed
+
+
+def test_native_code_compiles_where_the_cache_cannot_be_written(tmp_path, monkeypatch):
+    import numba
+
+    from ftclab import exprgen
+
+    blocked = tmp_path / "a-file"  # a cache "directory" that is a file: no folder can be made in it
+    blocked.write_text("")
+    monkeypatch.setattr(numba.config, "CACHE_DIR", str(blocked))
+    monkeypatch.setattr(exprgen, "_loaded", {})
+    prog = compile_expressions(["q1 * 7 - qd2"], 2)
+    got = _native_eval(prog, np.array([[0.0, 2.0, 0.0, 0.0, 1.5, 0.0, 0.0]]))
+    assert got[0, 0] == 12.5

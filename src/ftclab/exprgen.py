@@ -154,7 +154,7 @@ _loaded: dict[str, object] = {}
 def native(program: Program):
     """The compiled ``evaluate_all`` of ``program`` (a numba CFunc, :data:`SIGNATURE`).
 
-    The first call for a new structure compiles it (about a second) unless numba's cache holds it.
+    The first call for a new structure compiles it (about 0.5 s) unless numba's cache holds it.
     """
     text = source(program)
     key = hashlib.sha1(text.encode()).hexdigest()[:20]
@@ -166,11 +166,21 @@ def native(program: Program):
 
 
 def _load(key: str, text: str):
-    folder = Path(numba.config.CACHE_DIR or tempfile.gettempdir()) / "exprgen"
     try:
-        folder.mkdir(parents=True, exist_ok=True)
+        path = _write(Path(numba.config.CACHE_DIR or tempfile.gettempdir()) / "exprgen", key, text)
     except OSError:  # a read-only cache: compile in a private folder instead (not kept)
-        folder = Path(tempfile.mkdtemp(prefix="ftclab-exprgen-"))
+        path = _write(Path(tempfile.mkdtemp(prefix="ftclab-exprgen-")), key, text)
+    name = f"ftclab_exprgen_{key}"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module.evaluate_all
+
+
+def _write(folder: Path, key: str, text: str) -> Path:
+    """``folder/expr_<key>.py`` holding exactly ``text`` (rewritten if it holds anything else)."""
+    folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"expr_{key}.py"
     if not path.exists() or path.read_text() != text:
         # Atomic: concurrent runs (a sweep's workers) may write the same file at once.
@@ -178,9 +188,4 @@ def _load(key: str, text: str):
         with os.fdopen(fd, "w") as fh:
             fh.write(text)
         os.replace(tmp, path)
-    name = f"ftclab_exprgen_{key}"
-    spec = importlib.util.spec_from_file_location(name, path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module.evaluate_all
+    return path
