@@ -74,6 +74,14 @@ def reference(n, ref, t, qr, qdr, qddr):  # pragma: no cover - jitted
         qddr[i] = -A * w * w * s
 
 
+@njit(cache=True, inline="always")
+def add_noise(n, noise, r, qm, qdm):  # pragma: no cover - jitted
+    """Add row r of the seeded sensor noise (n_rows, 2n) [rad, rad/s] to the measured q, q̇."""
+    for i in range(n):
+        qm[i] += noise[r, i]
+        qdm[i] += noise[r, n + i]
+
+
 @njit(cache=True, error_model="numpy", inline="always")
 def accel(n, t, x, uc, ub, M, h, f_int, f_real, dkind, d_idx, efn, n_expr, consts,
           tau_lim, backup, backup_lim, vars, ev, rho, bias, L, qdd, tau):  # pragma: no cover
@@ -215,10 +223,7 @@ def _make_run_chunk(N: int):
                     qm[i] = x[i]
                     qdm[i] = x[n + i]
                 if has_noise:
-                    r = k // noise_every
-                    for i in range(n):
-                        qm[i] += noise[r, i]
-                        qdm[i] += noise[r, n + i]
+                    add_noise(n, noise, k // noise_every, qm, qdm)
                 mass_and_bias(pkind, pp, pA, pg, qm, qdm, Mc, hc, pw)
                 control(ckind, n, cp, qm, qdm, qr, qdr, qddr, Mc, hc, z, uc, ub, dzv, th1, th2, w, L)
                 for i in range(n):
@@ -257,10 +262,7 @@ def _make_run_chunk(N: int):
                     if st != 2:  # stages 1 and 2 share t + h/2
                         reference(n, ref, ts, qr, qdr, qddr)
                     if has_noise:
-                        r = k // noise_every
-                        for i in range(n):
-                            qm[i] += noise[r, i]
-                            qdm[i] += noise[r, n + i]
+                        add_noise(n, noise, k // noise_every, qm, qdm)
                         mass_and_bias(pkind, pp, pA, pg, qm, qdm, Mm, hm, pw)
                     control_inline(ckind, n, cp, qm, qdm, qr, qdr, qddr, Mc, hc, zs, uc, ub, kz[st], th1, th2, w, L)
                 else:
