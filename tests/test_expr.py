@@ -426,6 +426,7 @@ def test_native_code_is_shared_by_formulas_that_differ_in_constants_only():
     v = np.array([[0.0, 0.5, 0.7, 0.1, 0.2, 3.0, 4.0]])
     got_a, got_b = _native_eval(a, v)[0], _native_eval(b, v)[0]
     assert got_a[1] == -0.2 * 4.0 and got_b[1] == -0.35 * 4.0  # the constants are read at run time
+    # φ1 differs by (15 - 7.5) sin(q1 q2); 1e-14: rounding of two sums of size ~16 around a 2.6 difference
     assert got_a[0] - got_b[0] == pytest.approx(7.5 * math.sin(0.35), rel=1e-14)
     assert native(compile_expressions(["-0.2*u1"], 2)) is not native(a)
 
@@ -440,7 +441,7 @@ def test_generated_source_is_built_from_opcodes_only():
     assert not re.search(r"12345|987|4242|3\.25|3\.14", text)  # no value of the scenario in the code
     names = set(re.findall(r"[A-Za-z_][A-Za-z_0-9]*", text))
     allowed = {
-        "Generated", "by", "ftclab", "exprgen", "version", "from", "a", "validated", "expression", "program",
+        "Generated", "by", "ftclab", "exprgen", "from", "a", "validated", "expression", "program",
         "import", "math", "numpy", "as", "np", "numba", "carray", "cfunc", "SIGNATURE", "cache", "True",
         "error_model", "def", "evaluate_all", "vp", "cp", "op", "v", "c", "o", "sin", "exp", "abs", "if", "else",
         "or",

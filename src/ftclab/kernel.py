@@ -1,6 +1,7 @@
 """The jitted closed loop: plant, faults, disturbance, controller, fixed-step RK4 and logging.
 
-One kernel serves every plant and controller by integer dispatch, so a scenario compiles once.
+One kernel per number of joints serves every plant and controller by integer dispatch, and every
+fault or disturbance formula as a native function argument, so it compiles once per joint count.
 It advances a run by a chunk of steps and keeps all of its state in arrays owned by the caller,
 so the engine can stream logs, show progress and stop cleanly between chunks.
 
