@@ -19,7 +19,7 @@ test: $(STAMP)
 	$(BIN)/python -m pytest
 
 bench: $(STAMP)
-	$(BIN)/python -m ftclab.bench
+	$(BIN)/python -m ftclab.dev.bench
 
 paper: $(STAMP)
 	$(BIN)/ftclab reproduce

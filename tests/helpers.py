@@ -6,10 +6,10 @@ import copy
 from pathlib import Path
 from typing import Any
 
-from ftclab.build import build
-from ftclab.engine import Result, simulate
-from ftclab.metrics import result_metrics
-from ftclab.scenario import load_scenario, parse_scenario, read_toml, set_override
+from ftclab.sim.build import build
+from ftclab.sim.engine import Result, simulate
+from ftclab.sim.metrics import result_metrics
+from ftclab.sim.scenario import load_scenario, parse_scenario, read_toml, set_override
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "scenarios"

@@ -174,9 +174,9 @@ def test_run_files_manifest_and_log_equal_engine(warm: Path, tmp_path: Path) -> 
     assert metrics["inftsmc"]["overall"]["rmse"] > 0 and metrics["inftsmc"]["wall_time"] > 0
 
     # the resolved scenario is re-runnable as is, and reproduces the same numbers
-    from ftclab.build import build
-    from ftclab.engine import simulate
-    from ftclab.scenario import load_scenario
+    from ftclab.sim.build import build
+    from ftclab.sim.engine import simulate
+    from ftclab.sim.scenario import load_scenario
 
     sc, ctrls, _ = load_scenario(run / "scenario.toml")
     results = {s.label: simulate(s) for s in build(sc, ctrls)}
@@ -217,7 +217,7 @@ def test_run_files_manifest_and_log_equal_engine(warm: Path, tmp_path: Path) -> 
         assert np.array_equal(np.array(rows["faults_active"], dtype=bool), res.faults_active), label
 
     # ftclab's own reader, show, runs
-    from ftclab.mcaplog import read_log
+    from ftclab.store.mcaplog import read_log
 
     log = read_log(run / "signals.mcap")
     assert not log.truncated
@@ -249,7 +249,7 @@ def test_runs_dir_option_and_env(warm: Path, tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_signal_keeps_an_interrupted_run(warm: Path, tmp_path: Path, sig: int, code: int) -> None:
-    from ftclab.mcaplog import read_log
+    from ftclab.store.mcaplog import read_log
 
     proc = popen("run", FAULT, "--set", "sim.duration=1000", cwd=tmp_path)
     assert proc.stderr is not None
@@ -410,7 +410,8 @@ def test_bad_input_exits_2_with_one_line(bad_dir: Path, two_runs: tuple[Path, di
 
 def test_debug_flag_and_internal_error(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                        capsys: pytest.CaptureFixture[str]) -> None:
-    from ftclab import cli, runner
+    from ftclab.cli import root as cli
+    from ftclab.store import runner
 
     def boom(*a: object, **k: object) -> None:
         raise RuntimeError("kaput")
@@ -428,7 +429,8 @@ def test_debug_flag_and_internal_error(tmp_path: Path, monkeypatch: pytest.Monke
 
 def test_failure_mid_run_writes_nothing(warm: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                         capsys: pytest.CaptureFixture[str]) -> None:
-    from ftclab import cli, metrics
+    from ftclab.cli import root as cli
+    from ftclab.sim import metrics
 
     calls = []
 

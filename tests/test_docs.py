@@ -1,7 +1,7 @@
-"""docs/scenarios.md is generated from the scenario schema and the controller registry (ftclab.docsgen).
+"""docs/scenarios.md is generated from the scenario schema and the controller registry (ftclab.dev.docsgen).
 
 The committed file must equal the generated text, so a change to a field, a default, a range, a
-description or a controller parameter without ``python -m ftclab.docsgen`` fails here.
+description or a controller parameter without ``python -m ftclab.dev.docsgen`` fails here.
 """
 
 from __future__ import annotations
@@ -12,9 +12,9 @@ import typing
 import pytest
 from pydantic import BaseModel
 
-from ftclab import docsgen
-from ftclab import scenario as S
-from ftclab.registry import CONTROLLERS
+from ftclab.dev import docsgen
+from ftclab.sim import scenario as S
+from ftclab.sim.registry import CONTROLLERS
 
 #: Numeric fields that are dimensionless or counts (the others must state a unit in their description).
 DIMENSIONLESS = {"sim.seed", "plant.e1", "faults.N.joint", "faults.N.effectiveness"}
@@ -28,7 +28,7 @@ MODELS = {"": S.Scenario, "sim.": S.SimConfig, "plant.": S.TwoLinkToolPlant, "pl
 def test_committed_scenarios_md_is_up_to_date():
     text = docsgen.generate()
     current = docsgen.DOC_PATH.read_text(encoding="utf-8")
-    assert current == text, "docs/scenarios.md is stale: run `python -m ftclab.docsgen` and commit the result"
+    assert current == text, "docs/scenarios.md is stale: run `python -m ftclab.dev.docsgen` and commit the result"
     assert docsgen.main(["--check"]) == 0
 
 

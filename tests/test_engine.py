@@ -7,9 +7,9 @@ import copy
 import numpy as np
 import pytest
 
-from ftclab.build import build
-from ftclab.engine import simulate
-from ftclab.scenario import parse_scenario
+from ftclab.sim.build import build
+from ftclab.sim.engine import simulate
+from ftclab.sim.scenario import parse_scenario
 from helpers import minimal, run_data, run_file, scenario_data
 
 PLANAR3 = {"model": "planar", "masses": [1.0, 2.0, 1.5], "lengths": [1.0, 0.8, 0.6], "com": [0.5, 0.4, 0.3],
@@ -192,11 +192,11 @@ def test_planar_arm_runs_every_controller():
 
 
 def test_engine_equals_a_hand_written_loop_of_the_fault_scenario():
-    # ftclab.handloop writes the paper's fault case out by hand (no dispatch, no interpreter, the
+    # ftclab.dev.handloop writes the paper's fault case out by hand (no dispatch, no interpreter, the
     # faults and (40) inline). Over the first 2 s, through the torque spike and the faults at 1 s,
     # the two agree to rounding (measured 1e-13 rad); later the high-gain loop amplifies rounding
     # differences (pow rewritten as |x|^a/|x|) to ~1e-6 rad, so the comparison stops at 2 s.
-    from ftclab import handloop
+    from ftclab.dev import handloop
 
     e_hand, lam_hand = handloop.run(2.0)
     res = run_data(scenario_data("fault", "sim.duration=2", "controllers={}", "controllers.inftsmc.type=inftsmc"))
@@ -209,7 +209,7 @@ def test_first_run_of_each_joint_count_is_told_apart(tmp_path, monkeypatch):
     # The CLI says "compiling" when kernel_cached(n) is False: true until a kernel for n has run.
     import numba
 
-    from ftclab import engine
+    from ftclab.sim import engine
 
     monkeypatch.setattr(numba.config, "CACHE_DIR", str(tmp_path))
     monkeypatch.setattr(engine, "_RAN", set())

@@ -1,4 +1,4 @@
-"""Tests for the safe expression compiler and the numba interpreter (ftclab.expr)."""
+"""Tests for the safe expression compiler and the numba interpreter (ftclab.sim.expr)."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from numba import njit
 
-from ftclab import expr as expr_mod
+from ftclab.sim import expr as expr_mod
 from ftclab.errors import ScenarioError
-from ftclab.expr import MAX_DEPTH, MAX_TEXT_LENGTH, Program, compile_expressions, eval_expr, evaluate
+from ftclab.sim.expr import MAX_DEPTH, MAX_TEXT_LENGTH, Program, compile_expressions, eval_expr, evaluate
 
 FILE = "scenarios/demo.toml"
 FIELD = "faults.0.expression"
@@ -367,13 +367,13 @@ def test_leading_whitespace_and_newlines_are_fine():
     assert "(column 8)" in str(_reject("  q1 + [2]"))  # '[' is character 8, counting the spaces
 
 
-# --- native code (ftclab.exprgen): the kernel's path; the interpreter above is its reference ---
+# --- native code (ftclab.sim.exprgen): the kernel's path; the interpreter above is its reference ---
 
 
 def _native_eval(prog: Program, samples: np.ndarray) -> np.ndarray:
     import ctypes
 
-    from ftclab.exprgen import native
+    from ftclab.sim.exprgen import native
 
     fn = native(prog).ctypes
     ptr = ctypes.POINTER(ctypes.c_double)
@@ -418,7 +418,7 @@ def test_native_code_is_bit_identical_to_the_interpreter():
 
 
 def test_native_code_is_shared_by_formulas_that_differ_in_constants_only():
-    from ftclab.exprgen import native
+    from ftclab.sim.exprgen import native
 
     a = compile_expressions([PAPER_1, "-0.2*u2"], 2)
     b = compile_expressions([PAPER_1.replace("15", "7.5"), "-0.35*u2"], 2)
@@ -434,14 +434,14 @@ def test_native_code_is_shared_by_formulas_that_differ_in_constants_only():
 def test_generated_source_is_built_from_opcodes_only():
     import re
 
-    from ftclab.exprgen import source
+    from ftclab.sim.exprgen import source
 
     texts = ["12345.678*sin(q1) + exp(-qd2/987.25)", "max(u1, 4242.5) ** 3.25", "pi*t"]
     text = source(compile_expressions(texts, 2))
     assert not re.search(r"12345|987|4242|3\.25|3\.14", text)  # no value of the scenario in the code
     names = set(re.findall(r"[A-Za-z_][A-Za-z_0-9]*", text))
     allowed = {
-        "Generated", "by", "ftclab", "exprgen", "from", "a", "validated", "expression", "program",
+        "Generated", "by", "ftclab", "sim", "exprgen", "from", "a", "validated", "expression", "program",
         "import", "math", "numpy", "as", "np", "numba", "carray", "cfunc", "SIGNATURE", "cache", "True",
         "error_model", "def", "evaluate_all", "vp", "cp", "op", "v", "c", "o", "sin", "exp", "abs", "if", "else",
         "or",
@@ -452,7 +452,7 @@ def test_generated_source_is_built_from_opcodes_only():
 def test_native_code_compiles_where_the_cache_cannot_be_written(tmp_path, monkeypatch):
     import numba
 
-    from ftclab import exprgen
+    from ftclab.sim import exprgen
 
     blocked = tmp_path / "a-file"  # a cache "directory" that is a file: no folder can be made in it
     blocked.write_text("")

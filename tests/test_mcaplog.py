@@ -1,4 +1,4 @@
-"""Tests of the signal log (ftclab.mcaplog): round trip, self-description, truncation, errors.
+"""Tests of the signal log (ftclab.store.mcaplog): round trip, self-description, truncation, errors.
 
 Independent checks: the real protobuf library (the hand-encoded bytes are the canonical
 encoding), the official Python MCAP reader with the generic protobuf decoder of
@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from ftclab.errors import LogError
-from ftclab.mcaplog import SCHEMA_DATA, SIGNALS, LogData, LogWriter, Step, read_log
+from ftclab.store.mcaplog import SCHEMA_DATA, SIGNALS, LogData, LogWriter, Step, read_log
 
 JS_DIR = Path(__file__).parent / "js"
 SRC_DIR = Path(__file__).resolve().parents[1] / "src"
@@ -302,7 +302,7 @@ def test_killed_writer(tmp_path: Path) -> None:
         """
         import sys, time
         import numpy as np
-        from ftclab.mcaplog import LogWriter
+        from ftclab.store.mcaplog import LogWriter
         rng = np.random.default_rng(7)
         q = rng.standard_normal((600, 2))
         w = LogWriter(sys.argv[1], metadata={"scenario": {"toml": "x = 1"}})

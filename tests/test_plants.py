@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ftclab.plants import forward_kinematics_batch, planar, two_link_tool
+from ftclab.sim.plants import forward_kinematics_batch, planar, two_link_tool
 
 TABLE1 = dict(m1=1.0, l1=1.0, lc1=0.5, I1=1 / 12, me=3.0, lce=1.0, Ie=2 / 5, de=0.0, e2=9.81, tool_length=1.0)
 RNG = np.random.default_rng(7)

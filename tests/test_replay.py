@@ -1,4 +1,4 @@
-"""ftclab.replay: a stored run -> a Rerun recording (.rrd), checked with rerun's own tools."""
+"""ftclab.views.replay: a stored run -> a Rerun recording (.rrd), checked with rerun's own tools."""
 
 from __future__ import annotations
 
@@ -16,13 +16,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ftclab import mcaplog, replay
-from ftclab.build import build, build_plant
-from ftclab.engine import simulate
+from ftclab.store import mcaplog
+from ftclab.views import replay
+from ftclab.sim.build import build, build_plant
+from ftclab.sim.engine import simulate
 from ftclab.errors import LogError, RunError
-from ftclab.plants import forward_kinematics_batch
-from ftclab.replay import PLOT_SIGNALS, TIMELINE, arm_color, replay_run, series_name
-from ftclab.scenario import load_scenario, resolved_toml
+from ftclab.sim.plants import forward_kinematics_batch
+from ftclab.views.replay import PLOT_SIGNALS, TIMELINE, arm_color, replay_run, series_name
+from ftclab.sim.scenario import load_scenario, resolved_toml
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
@@ -93,7 +94,7 @@ def _entities(path: Path) -> dict[str, dict[str, object]]:
 
 
 def _expected_paths(log: mcaplog.LogData) -> set[str]:
-    """The entity tree documented in ftclab.replay, for this log."""
+    """The entity tree documented in ftclab.views.replay, for this log."""
     paths = {"/__properties"}
     for label, data in log.controllers.items():
         paths |= {f"/{label}/arm/{leaf}" for leaf in ("links", "joints", "ghost", "path", "trail")}
@@ -247,7 +248,7 @@ def test_corrupt_log(run: Path, tmp_path: Path, content: bytes) -> None:
 
 
 def test_import_does_not_load_rerun() -> None:
-    code = "import sys, ftclab.replay; assert 'rerun' not in sys.modules, 'rerun imported'"
+    code = "import sys, ftclab.views.replay; assert 'rerun' not in sys.modules, 'rerun imported'"
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
 
 

@@ -20,9 +20,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ftclab import reproduce as R
-from ftclab import runstore as rs
-from ftclab import theory
+from ftclab.studies import reproduce as R
+from ftclab.store import runstore as rs
+from ftclab.studies import theory
 from ftclab.errors import FtclabError, ScenarioError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -165,8 +165,8 @@ def test_disturbance_model_of_the_report_matches_the_kernel():
     # M⁻¹(τ - h - F) with F from reproduce.EQ40, i.e. the Λ of the report uses the kernel's (40).
     from helpers import minimal, run_data
 
-    from ftclab.build import build_plant
-    from ftclab.scenario import parse_scenario
+    from ftclab.sim.build import build_plant
+    from ftclab.sim.scenario import parse_scenario
 
     data = minimal(disturbance={"kind": "paper_eq40"}, controllers={"zero": {}})
     data["sim"] = {"duration": 0.5, "log_period": 1e-4}
@@ -309,6 +309,6 @@ def test_register_adds_a_working_reproduce_command(tmp_path):
 
 
 def test_importing_the_command_module_stays_light():
-    code = "import sys, ftclab.reproduce; print(sorted(m for m in ('numpy', 'matplotlib', 'numba', 'pydantic') if m in sys.modules))"
+    code = "import sys, ftclab.studies.reproduce; print(sorted(m for m in ('numpy', 'matplotlib', 'numba', 'pydantic') if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == "[]"

@@ -7,7 +7,7 @@ import copy
 import pytest
 
 from ftclab.errors import ScenarioError
-from ftclab.scenario import load_scenario, parse_scenario, resolved_dict, resolved_toml
+from ftclab.sim.scenario import load_scenario, parse_scenario, resolved_dict, resolved_toml
 from helpers import SCENARIOS, minimal
 
 

@@ -1,4 +1,4 @@
-"""Sweeps and campaigns (ftclab.sweep, ftclab.campaign, ftclab.campaign_report).
+"""Sweeps and campaigns (ftclab.studies.sweep, ftclab.studies.campaign, ftclab.studies.campaign_report).
 
 Covers: grid / zip / seeds expansion and the overrides each point gets; seeded random draws shared by
 every controller and grid level (common random numbers); bad sweep files exit 2 with one line naming
@@ -25,11 +25,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ftclab import campaign as cp
-from ftclab import campaign_report as cr
-from ftclab import runstore as rs
+from ftclab.studies import campaign as cp
+from ftclab.studies import campaign_report as cr
+from ftclab.store import runstore as rs
 from ftclab.cli import app, main
-from ftclab.sweep import load_sweep, register
+from ftclab.studies.sweep import load_sweep, register
 
 ROOT = Path(__file__).resolve().parents[1]
 FAULT = ROOT / "scenarios" / "fault.toml"
@@ -62,9 +62,9 @@ seed = 7
 @pytest.fixture(scope="module")
 def kernel() -> None:
     """Load (or compile and cache) the kernel in this process, so workers find it on disk."""
-    from ftclab.build import build
-    from ftclab.engine import simulate
-    from ftclab.scenario import load_scenario
+    from ftclab.sim.build import build
+    from ftclab.sim.engine import simulate
+    from ftclab.sim.scenario import load_scenario
 
     sc, ctrls, _ = load_scenario(FAULT, ["sim.duration=0.01"])
     simulate(build(sc, ctrls)[0])
@@ -87,7 +87,7 @@ def comparable(rows: list[dict]) -> list[dict]:
 
 
 def test_grid_zip_seeds_expand_in_order_with_validated_overrides(tmp_path: Path) -> None:
-    from ftclab.scenario import load_scenario, resolved_toml
+    from ftclab.sim.scenario import load_scenario, resolved_toml
 
     f = write_sweep(tmp_path, """
 [set]
@@ -275,9 +275,9 @@ def full_campaign(kernel: None, tmp_path_factory: pytest.TempPathFactory) -> tup
 
 
 def test_campaign_end_to_end_tracked_runs_table_and_summary(full_campaign: tuple[Path, Path, dict]) -> None:
-    from ftclab.build import build
-    from ftclab.engine import simulate
-    from ftclab.metrics import result_metrics
+    from ftclab.sim.build import build
+    from ftclab.sim.engine import simulate
+    from ftclab.sim.metrics import result_metrics
 
     f, cdir, man = full_campaign
     sw, pts = load_sweep(f)
@@ -449,7 +449,7 @@ def test_sigint_to_the_process_group_stops_and_the_campaign_resumes(kernel: None
     f = write_sweep(tmp_path, '[set]\n"sim.duration" = 4.0\n[grid]\n"faults.0.start" = '
                     '{linspace = [0.1, 3.9, 40]}', head='log = "metrics"\nonly = ["inftsmc"]')
     script = tmp_path / "ftc.py"
-    script.write_text("import sys\nfrom ftclab.cli import app, main\nfrom ftclab.sweep import register\n"
+    script.write_text("import sys\nfrom ftclab.cli import app, main\nfrom ftclab.studies.sweep import register\n"
                       "register(app)\nif __name__ == '__main__':\n    sys.exit(main())\n")
     env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
     env.pop("FTCLAB_RUNS_DIR", None)

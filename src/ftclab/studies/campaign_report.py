@@ -47,7 +47,7 @@ def metric_label(key: str) -> tuple[str, str]:
 
 def build_rows(campaign_id: str, points: Sequence[Any], records: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
     """One row per point × controller: ids, the axes' values, status, metrics (see the module doc)."""
-    from ftclab.sweep import OVERALL_METRICS
+    from ftclab.studies.sweep import OVERALL_METRICS
 
     rows = []
     for p in points:
@@ -115,7 +115,7 @@ def _column_kind(values: list[Any]) -> str:
 
 def write_table(rows: list[dict[str, Any]], cdir: Path, *, parquet: bool | None = None) -> Path:
     """campaign.parquet (pyarrow), else campaign.csv; the other one is removed. Returns the path."""
-    from ftclab.campaign import TABLE_CSV, TABLE_PARQUET
+    from ftclab.studies.campaign import TABLE_CSV, TABLE_PARQUET
 
     if parquet is None:
         try:
@@ -163,7 +163,7 @@ def write_table(rows: list[dict[str, Any]], cdir: Path, *, parquet: bool | None 
 
 def load_table(cdir: Path) -> list[dict[str, Any]]:
     """The rows of a campaign's table (parquet or CSV; CSV numbers come back as numbers)."""
-    from ftclab.campaign import TABLE_CSV, TABLE_PARQUET
+    from ftclab.studies.campaign import TABLE_CSV, TABLE_PARQUET
     from ftclab.errors import RunError
 
     pq_path, csv_path = cdir / TABLE_PARQUET, cdir / TABLE_CSV
@@ -523,7 +523,7 @@ def _level_tables(rows: list[dict[str, Any]], sw: Any, labels: Sequence[str], re
 def write_summary(cdir: Path, manifest: dict[str, Any], rows: list[dict[str, Any]], sw: Any,
                   labels: Sequence[str], reference: str | None, stats: dict[str, Any],
                   plots: Sequence[Path]) -> Path:
-    from ftclab.campaign import SUMMARY_FILE
+    from ftclab.studies.campaign import SUMMARY_FILE
 
     counts = manifest.get("counts") or {}
     lines = [f"# Campaign {manifest.get('campaign_id')}: {sw.name}", ""]
@@ -613,7 +613,7 @@ def compare_campaign(path: str | Path, *, metrics: Sequence[str] | None = None, 
     """
     import sys
 
-    from ftclab.campaign import CAMPAIGN_FILE, _read_campaign
+    from ftclab.studies.campaign import CAMPAIGN_FILE, _read_campaign
     from ftclab.errors import RunError
 
     cdir = Path(path)

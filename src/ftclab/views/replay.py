@@ -1,7 +1,7 @@
 """Replay a stored run into a Rerun recording (``.rrd``): the arm moving beside its error traces.
 
 :func:`replay_run` reads only what the run directory holds: the signal log
-(``signals.mcap``, via :func:`ftclab.mcaplog.read_log`) and the resolved ``scenario.toml`` (for
+(``signals.mcap``, via :func:`ftclab.store.mcaplog.read_log`) and the resolved ``scenario.toml`` (for
 the link lengths and the fault definitions). It never looks at in-memory simulation state.
 
 Timeline
@@ -144,7 +144,7 @@ def _fault_joints(sc: Any, fault_labels: list[str] | None, m: int, where: str) -
 
 def _load(run_dir: Path) -> tuple[Any, np.ndarray, Any]:
     """(log, link lengths, scenario) of a run directory, with one-line errors."""
-    from ftclab import mcaplog
+    from ftclab.store import mcaplog
 
     if not run_dir.exists():
         raise RunError("run directory not found", file=str(run_dir))
@@ -158,8 +158,8 @@ def _load(run_dir: Path) -> tuple[Any, np.ndarray, Any]:
         what = "is truncated before its first step" if log.truncated else "holds no steps"
         raise LogError(f"signal log {what}: nothing to replay", file=str(log.path))
 
-    from ftclab.build import build_plant
-    from ftclab.scenario import load_scenario
+    from ftclab.sim.build import build_plant
+    from ftclab.sim.scenario import load_scenario
 
     sc, _ctrls, _raw = load_scenario(scenario_path)
     plant = build_plant(sc)
@@ -248,7 +248,7 @@ def _send_run(rr: Any, rec: Any, log: Any, lengths: np.ndarray, sc: Any) -> None
 def _send_arm(rr: Any, rec: Any, label: str, index: int, t: np.ndarray, ns: np.ndarray,
               data: dict[str, np.ndarray], fa: np.ndarray | None, joints: list[int],
               lengths: np.ndarray) -> None:
-    from ftclab.plants import forward_kinematics_batch
+    from ftclab.sim.plants import forward_kinematics_batch
 
     if "q" not in data:
         return

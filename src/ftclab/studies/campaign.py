@@ -11,7 +11,7 @@ Layout of a campaign directory, ``runs/<campaign_id>/`` (the id: ``<date>-<time>
     campaign.parquet     one row per point × controller (campaign.csv without pyarrow)
     summary.md           paired statistics against the reference controller, tables by axis
     plots/<axis>.png     the summary metrics against each axis
-    <run_id>/            log = "full": an ordinary tracked run per point (ftclab.runner); list them
+    <run_id>/            log = "full": an ordinary tracked run per point (ftclab.store.runner); list them
                          with  ftclab runs --runs-dir runs/<campaign_id>
 
 A campaign directory has no ``manifest.json``, so ``ftclab runs`` does not list it as a run.
@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from ftclab import runstore as rs
+from ftclab.store import runstore as rs
 from ftclab.errors import FtclabError, RunError
 
 CAMPAIGN_FILE = "campaign.json"
@@ -275,13 +275,13 @@ def _prepare(warm: Any = None, full: bool = False) -> None:
     import dataclasses
     import gc
 
-    from ftclab.build import build
-    from ftclab.engine import simulate
-    from ftclab.metrics import result_metrics  # noqa: F401
+    from ftclab.sim.build import build
+    from ftclab.sim.engine import simulate
+    from ftclab.sim.metrics import result_metrics  # noqa: F401
 
     if full:
-        import ftclab.mcaplog  # noqa: F401
-        import ftclab.runner  # noqa: F401
+        import ftclab.store.mcaplog  # noqa: F401
+        import ftclab.store.runner  # noqa: F401
     if not _READY and warm is not None:
         scenario, ctrls = warm
         for spec in build(scenario, ctrls)[:1]:
@@ -341,9 +341,9 @@ def _run_batch(ctx: WorkerContext, batch: list[tuple]) -> list[dict[str, Any]]:
 
 
 def _run_metrics(task: tuple) -> dict[str, Any]:
-    from ftclab.build import build
-    from ftclab.engine import simulate
-    from ftclab.metrics import result_metrics
+    from ftclab.sim.build import build
+    from ftclab.sim.engine import simulate
+    from ftclab.sim.metrics import result_metrics
 
     _, _, scenario, ctrls, _, _ = task
     metrics: dict[str, Any] = {}
@@ -360,10 +360,10 @@ def _run_metrics(task: tuple) -> dict[str, Any]:
 
 
 def _run_full(ctx: WorkerContext, task: tuple) -> dict[str, Any]:
-    from ftclab.runner import Plan, execute
+    from ftclab.store.runner import Plan, execute
 
     _, hash_, scenario, ctrls, text, overrides = task
-    from ftclab.scenario import resolved_dict
+    from ftclab.sim.scenario import resolved_dict
 
     plan = Plan(path=ctx.base_file, scenario=scenario, controllers=ctrls, resolved=resolved_dict(scenario, ctrls),
                 resolved_toml=text, scenario_hash=hash_, overrides=list(overrides), only=[],
@@ -379,12 +379,12 @@ def _run_full(ctx: WorkerContext, task: tuple) -> dict[str, Any]:
 
 
 def _mp_context() -> Any:
-    """forkserver (preloading ftclab._preload: the numeric stack and the kernel), else spawn."""
+    """forkserver (preloading ftclab.studies.preload: the numeric stack and the kernel), else spawn."""
     import multiprocessing as mp
 
     if os.environ.get("FTCLAB_SWEEP_START") != "spawn" and "forkserver" in mp.get_all_start_methods():
         ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload(["ftclab._preload"])
+        ctx.set_forkserver_preload(["ftclab.studies.preload"])
         return ctx
     return mp.get_context("spawn")
 
@@ -636,12 +636,12 @@ class CampaignOutcome:
         return 1 if self.failed else 0
 
 
-from ftclab.stopper import Stopper as _Stopper  # noqa: E402
+from ftclab.store.stopper import Stopper as _Stopper  # noqa: E402
 
 
 def _environment() -> dict[str, Any]:
     try:
-        from ftclab.runner import _environment as env
+        from ftclab.store.runner import _environment as env
 
         return env()
     except Exception:  # pragma: no cover - the runner's private helper changed
@@ -652,7 +652,7 @@ def _environment() -> dict[str, Any]:
 
 def _git() -> dict[str, Any]:
     try:
-        from ftclab.runner import _git_info
+        from ftclab.store.runner import _git_info
 
         cwd = _git_info(Path.cwd())
         src = _git_info(Path(__file__).resolve().parent)
@@ -695,8 +695,8 @@ def run_campaign(
     """
     import tomli_w
 
-    from ftclab import campaign_report as cr
-    from ftclab.sweep import base_data, controller_labels
+    from ftclab.studies import campaign_report as cr
+    from ftclab.studies.sweep import base_data, controller_labels
 
     t_start = time.perf_counter()
     rep = reporter or Reporter()
@@ -960,7 +960,7 @@ def outcome_json(o: CampaignOutcome) -> dict[str, Any]:
 def print_outcome(o: CampaignOutcome) -> None:
     from rich.console import Console
 
-    from ftclab import campaign_report as cr
+    from ftclab.studies import campaign_report as cr
 
     width = None
     try:

@@ -16,7 +16,7 @@ from typing import Annotated, Any, Literal, Union
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from ftclab.errors import ScenarioError
-from ftclab.registry import CONTROLLERS, ControllerSpec
+from ftclab.sim.registry import CONTROLLERS, ControllerSpec
 
 
 class Strict(BaseModel):
@@ -412,7 +412,7 @@ def parse_scenario(data: dict[str, Any], file: str | None = None) -> tuple[Scena
         raise _pydantic_error(err, file) from None
     _check_shapes(sc, file)
     ctrls = resolve_controllers(sc, file)
-    from ftclab.expr import compile_expressions  # validates every expression now, not at run time
+    from ftclab.sim.expr import compile_expressions  # validates every expression now, not at run time
 
     texts, fields = expression_fields(sc)
     compile_expressions(texts, sc.plant.n, file=file, fields=fields)

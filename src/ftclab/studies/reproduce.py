@@ -31,14 +31,14 @@ from typing import TYPE_CHECKING, Annotated, Any, Callable, Optional, Sequence
 
 import typer  # light, and already loaded by the CLI; the command's annotations are resolved here
 
-from ftclab.runstore import ENV_RUNS_DIR  # standard library only
+from ftclab.store.runstore import ENV_RUNS_DIR  # standard library only
 
 if TYPE_CHECKING:  # pragma: no cover
     import numpy as np
 
-    from ftclab.compare import RunData
+    from ftclab.views.compare import RunData
 
-from ftclab.reproduce_cli import DEFAULT_OUT, DEFAULT_SCENARIOS  # noqa: E402
+from ftclab.cli.reproduce import DEFAULT_OUT, DEFAULT_SCENARIOS  # noqa: E402
 
 # ----------------------------------------------------------------------------- criteria
 #: Claim 2: "larger steady-state error" means at least this factor in late RMSE, per joint.
@@ -132,7 +132,7 @@ def _applies(assignment: str, stem: str, data: dict[str, Any]) -> str | None:
 @dataclass
 class Planned:
     job: Job
-    plan: Any  # ftclab.runner.Plan
+    plan: Any  # ftclab.store.runner.Plan
     path: Path
     overrides: list[str]
 
@@ -140,8 +140,8 @@ class Planned:
 def plan_jobs(scenarios: Path, extra: Sequence[str] = (), jobs: Sequence[str] | None = None) -> list[Planned]:
     """Validate every run of the reproduction before any is started (raises FtclabError)."""
     from ftclab.errors import FtclabError
-    from ftclab.runner import plan_run
-    from ftclab.scenario import read_toml
+    from ftclab.store.runner import plan_run
+    from ftclab.sim.scenario import read_toml
 
     wanted = list(JOB_KEYS) if not jobs else list(dict.fromkeys(jobs))
     for k in wanted:
@@ -177,7 +177,7 @@ def plan_jobs(scenarios: Path, extra: Sequence[str] = (), jobs: Sequence[str] | 
 
 
 class _Progress:
-    """Progress lines on stderr: one per run and per controller (a Reporter of ftclab.runner)."""
+    """Progress lines on stderr: one per run and per controller (a Reporter of ftclab.store.runner)."""
 
     def __init__(self, index: int, total: int, job: Job, write: Callable[[str], None]) -> None:
         self.index, self.total, self.job, self.write = index, total, job, write
@@ -253,8 +253,8 @@ class Run:
 
 def read_run(job: Job, run_dir: Path) -> Run:
     """Read a run from its directory: the MCAP log, and the metrics recomputed from it."""
-    from ftclab import runstore as rs
-    from ftclab.compare import load_run, recompute_metrics
+    from ftclab.store import runstore as rs
+    from ftclab.views.compare import load_run, recompute_metrics
 
     info = rs.RunInfo(run_dir.name, run_dir, manifest=rs.read_manifest(run_dir))
     rd = load_run(info, signals=True)
@@ -655,7 +655,7 @@ def disturbance_torque(resolved: dict[str, Any], t: "np.ndarray", q: "np.ndarray
     if kind == "none":
         return np.zeros_like(q)
     texts = list(EQ40) if kind == "paper_eq40" else list(dist.get("torque") or [])
-    from ftclab.expr import compile_expressions, evaluate
+    from ftclab.sim.expr import compile_expressions, evaluate
 
     prog = compile_expressions(texts, n)
     uu = np.zeros_like(q) if u is None else u
@@ -677,8 +677,8 @@ def uncertainty_bound(run: Run, label: str, upto: float) -> dict[str, "np.ndarra
     """
     import numpy as np
 
-    from ftclab.build import build_plant
-    from ftclab.scenario import parse_scenario
+    from ftclab.sim.build import build_plant
+    from ftclab.sim.scenario import parse_scenario
 
     sig = run.sig(label)
     sel = sig["t"] < upto
@@ -733,7 +733,7 @@ def theory_case(case: str, fine: Run | None, coarse: Run | None) -> TheoryCase |
     """
     import numpy as np
 
-    from ftclab import theory
+    from ftclab.studies import theory
 
     src = fine if fine is not None and fine.label("inftsmc") else coarse
     if src is None or not src.label("inftsmc"):
@@ -1386,7 +1386,7 @@ def write_report(out: Path, runs: dict[str, Run], claims: list[Claim], theory_ca
         "measured reaching time on which Λ̂ + ς ≥ Λ holds at every sample; when no such stretch exists the "
         "bound does not apply and its t0 = 0 value is shown for reference only. The full-run convergence is "
         "compared with t_r + t_c and with the exact solution of the surface dynamics per joint "
-        "(`ftclab.theory.surface_time`, down to the convergence threshold).")
+        "(`ftclab.studies.theory.surface_time`, down to the convergence threshold).")
     add("")
     if theory_cases:
         add("| case | V2(0) | ϑ2(0) | e(0) [rad] | t0 | (22): t_r bound | measured t_r | V2 ≤ 1e-2 / 1e-3 / 1e-4 ·V2(0) "
@@ -1604,9 +1604,9 @@ def reproduce(out: str | os.PathLike[str] = DEFAULT_OUT, runs_dir: str | os.Path
     reported as not evaluated.
     """
     from ftclab import __version__
-    from ftclab import runstore as rs
+    from ftclab.store import runstore as rs
     from ftclab.errors import FtclabError
-    from ftclab.runner import execute
+    from ftclab.store.runner import execute
 
     say = progress or (lambda s: None)
     out_dir = Path(out)
@@ -1655,4 +1655,4 @@ def reproduce(out: str | os.PathLike[str] = DEFAULT_OUT, runs_dir: str | os.Path
 # ----------------------------------------------------------------------------- the command
 
 
-from ftclab.reproduce_cli import register  # noqa: E402,F401  (the command, kept light for the CLI)
+from ftclab.cli.reproduce import register  # noqa: E402,F401  (the command, kept light for the CLI)

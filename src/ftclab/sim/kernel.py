@@ -6,7 +6,7 @@ It advances a run by a chunk of steps and keeps all of its state in arrays owned
 so the engine can stream logs, show progress and stop cleanly between chunks.
 
 Array conventions (n joints, m faults):
-- x: (2n,) plant state [q rad, q̇ rad/s]; z: (3n,) controller state (see ftclab.controllers);
+- x: (2n,) plant state [q rad, q̇ rad/s]; z: (3n,) controller state (see ftclab.sim.controllers);
 - hold: (3, n) the held [u_c, u_b, spare] in sampled mode, and ϑ1/ϑ2 in ``sig`` (2, n);
 - ref: (4, n) sinusoid [offset rad, amplitude rad, ω rad/s, phase rad];
 - f_int: (m, 4) [kind, joint (0-based), profile, expression index]; f_real: (m, 4) [start s,
@@ -21,11 +21,11 @@ import math
 import numpy as np
 from numba import njit
 
-import ftclab._jit  # noqa: F401  (cache location; before any @njit)
+import ftclab.sim._jit  # noqa: F401  (cache location; before any @njit)
 
-from ftclab.controllers import chol_solve, control, control_inline, project_state
-from ftclab.exprgen import data_ptr
-from ftclab.plants import mass_and_bias
+from ftclab.sim.controllers import chol_solve, control, control_inline, project_state
+from ftclab.sim.exprgen import data_ptr
+from ftclab.sim.plants import mass_and_bias
 
 # Signal rows of the log array.
 Q, QD, QR, QDR, E, ED, TH1, TH2, LAM, RHO, U, TAU = range(12)
@@ -89,7 +89,7 @@ def accel(n, t, x, uc, ub, M, h, f_int, f_real, dkind, d_idx, efn, n_expr, const
     """Plant acceleration q̈ (1) under the applied torque; also fills tau: (n,) N m applied.
 
     n: joints (a compile-time constant in the kernel, so the loops over joints unroll); efn: the
-    native function of the scenario's expressions (ftclab.exprgen), which writes all n_expr of them
+    native function of the scenario's expressions (ftclab.sim.exprgen), which writes all n_expr of them
     into ev at once.
     """
     m = f_int.shape[0]

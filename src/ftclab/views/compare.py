@@ -4,7 +4,7 @@
 * Several runs: for each controller, the runs side by side (the first run is the reference),
   then the resolved scenario keys whose values differ between the runs.
 
-Signals are read from each run's ``signals.mcap`` through :func:`ftclab.mcaplog.read_log` (never
+Signals are read from each run's ``signals.mcap`` through :func:`ftclab.store.mcaplog.read_log` (never
 from in-memory state); metrics come from ``metrics.json`` and are recomputed from the log when
 that file is missing (e.g. a run whose process was killed).
 """
@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ftclab import runstore as rs
+from ftclab.store import runstore as rs
 from ftclab.errors import FtclabError, LogError, RunError
 
 # (key in metrics["overall"] or top level, label, unit, lower-is-better, scientific notation)
@@ -47,7 +47,7 @@ class RunData:
     info: rs.RunInfo
     resolved: dict[str, Any]
     metrics: dict[str, Any]
-    log: Any = None  # ftclab.mcaplog.LogData
+    log: Any = None  # ftclab.store.mcaplog.LogData
     warnings: list[str] = field(default_factory=list)
     recomputed: bool = False
 
@@ -79,7 +79,7 @@ def load_run(info: rs.RunInfo, *, signals: bool = True) -> RunData:
     metrics = rs.read_metrics(info.path)
     rd = RunData(info, resolved, metrics or {})
     if signals or metrics is None:
-        from ftclab.mcaplog import read_log
+        from ftclab.store.mcaplog import read_log
 
         log = read_log(info.path / rs.SIGNALS_FILE)
         rd.log = log
@@ -104,8 +104,8 @@ def load_run(info: rs.RunInfo, *, signals: bool = True) -> RunData:
 
 
 def recompute_metrics(rd: RunData) -> dict[str, Any]:
-    """Metrics of every controller of a run from its log (ftclab.metrics.compute_metrics)."""
-    from ftclab.metrics import compute_metrics
+    """Metrics of every controller of a run from its log (ftclab.sim.metrics.compute_metrics)."""
+    from ftclab.sim.metrics import compute_metrics
 
     sc = rd.resolved
     sim = sc.get("sim") or {}

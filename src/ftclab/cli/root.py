@@ -18,14 +18,14 @@ from typing import TYPE_CHECKING, Annotated, Any, Optional
 import typer
 
 from ftclab import __version__
-from ftclab import runstore as rs
+from ftclab.store import runstore as rs
 from ftclab.errors import FtclabError
-from ftclab.stopper import Stopper
+from ftclab.store.stopper import Stopper
 
 if TYPE_CHECKING:  # pragma: no cover
     from rich.console import Console
 
-    from ftclab.runner import Plan
+    from ftclab.store.runner import Plan
 
 EXIT_USER = 2
 EXIT_INTERNAL = 1
@@ -245,7 +245,7 @@ class _Stopper(Stopper):
 
 
 def _make_reporter(plan: "Plan", quiet: bool, console: "Console") -> Any:
-    from ftclab.runner import Reporter
+    from ftclab.store.runner import Reporter
 
     if quiet:
         return Reporter()
@@ -379,7 +379,7 @@ def run(
 
     gc.disable()  # startup imports (numba, pydantic) create no garbage worth collecting: ~5% faster
     try:
-        from ftclab.runner import execute, plan_run
+        from ftclab.store.runner import execute, plan_run
 
         plan = plan_run(scenario, only=only or (), overrides=set_ or ())
         root = rs.runs_dir(runs_dir)
@@ -389,7 +389,7 @@ def run(
             _warn(f"{stopper.name} before the run started: nothing was written")
             raise typer.Exit(stopper.exit_code)
         err_console = _console(stderr=True)
-        from ftclab.engine import kernel_cached
+        from ftclab.sim.engine import kernel_cached
 
         if not quiet and not kernel_cached(len(plan.scenario.plant.q0)):
             err_console.print("[dim]first run: compiling the simulation kernel for this number of joints "
@@ -446,7 +446,7 @@ def run(
 def _replay(run_dir: Path, out: Optional[Path], con: "Console") -> Path:
     import time
 
-    from ftclab.replay import replay_run
+    from ftclab.views.replay import replay_run
 
     t0 = time.perf_counter()
     path = replay_run(Path(run_dir), out)
@@ -493,7 +493,7 @@ def validate(
     json_out: JsonOpt = False,
 ) -> None:
     """Check a scenario file without running it."""
-    from ftclab.runner import plan_run
+    from ftclab.store.runner import plan_run
 
     plan = plan_run(scenario, only=only or (), overrides=set_ or ())
     sc = plan.scenario
@@ -590,7 +590,7 @@ def show(
     metrics = rs.read_metrics(info.path)
     warnings: list[str] = []
     if metrics is None:
-        from ftclab.compare import load_run
+        from ftclab.views.compare import load_run
 
         rd = load_run(info, signals=False)
         metrics, warnings = rd.metrics, rd.warnings
@@ -719,7 +719,7 @@ def compare(
     json_out: JsonOpt = False,
 ) -> None:
     """Compare metrics side by side with differences, then the scenario keys that differ."""
-    from ftclab import compare as cmp
+    from ftclab.views import compare as cmp
 
     if plot is not None:
         p = Path(plot)
@@ -729,7 +729,7 @@ def compare(
             raise FtclabError(f"--plot: no such directory {p.parent}", file=plot)
     root = rs.runs_dir(runs_dir)
     if len(runs) == 1:
-        from ftclab.sweep import compare_campaign, find_campaign
+        from ftclab.studies.sweep import compare_campaign, find_campaign
 
         camp = find_campaign(runs[0], root)
         if camp is not None:
@@ -758,7 +758,7 @@ def _print_comparison(comp: Any) -> None:
     from rich import box
     from rich.table import Table
 
-    from ftclab.compare import differences
+    from ftclab.views.compare import differences
 
     con = _console()
     if not comp.single:
@@ -839,7 +839,7 @@ def _stop_of(comp: Any, g: Any, j: int) -> Any:
 
 
 def _toml_value(v: Any) -> str:
-    from ftclab.compare import TableSummary
+    from ftclab.views.compare import TableSummary
 
     if isinstance(v, TableSummary):
         return str(v)
@@ -858,8 +858,8 @@ def _toml_value(v: Any) -> str:
 
 
 # Commands that live with their concept; their modules import the heavy stack only when run.
-from ftclab.reproduce_cli import register as _register_reproduce  # noqa: E402
-from ftclab.sweep import register as _register_sweep  # noqa: E402
+from ftclab.cli.reproduce import register as _register_reproduce  # noqa: E402
+from ftclab.studies.sweep import register as _register_sweep  # noqa: E402
 
 _register_reproduce(app)
 _register_sweep(app)

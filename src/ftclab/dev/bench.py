@@ -16,14 +16,14 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 FAULT = ROOT / "scenarios" / "fault.toml"
 MODES = ("continuous", "sampled")
 
 
 def _specs(mode: str, extra: list[str] | None = None):
-    from ftclab.build import build
-    from ftclab.scenario import load_scenario
+    from ftclab.sim.build import build
+    from ftclab.sim.scenario import load_scenario
 
     sc, ctrls, _ = load_scenario(FAULT, [f"sim.mode={mode}", *(extra or [])])
     return build(sc, ctrls, str(FAULT))
@@ -31,7 +31,7 @@ def _specs(mode: str, extra: list[str] | None = None):
 
 def _cold(mode: str) -> dict[str, float]:
     """First call of each controller in this (fresh) process."""
-    from ftclab.engine import simulate
+    from ftclab.sim.engine import simulate
 
     out = {}
     t0 = time.perf_counter()
@@ -44,7 +44,7 @@ def _cold(mode: str) -> dict[str, float]:
 
 
 def _warm(specs, repeats: int = 5) -> dict[str, float]:
-    from ftclab.engine import simulate
+    from ftclab.sim.engine import simulate
 
     out = {}
     for spec in specs:
@@ -60,7 +60,7 @@ def _timed(fn, *args) -> float:
 
 
 def _fresh(mode: str, env: dict[str, str] | None = None) -> dict[str, float]:
-    cmd = [sys.executable, "-m", "ftclab.bench", "--cold", mode]
+    cmd = [sys.executable, "-m", "ftclab.dev.bench", "--cold", mode]
     res = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, **(env or {})}, check=True)
     return json.loads(res.stdout.strip().splitlines()[-1])
 
@@ -89,8 +89,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{mode:<11} {label:<10} {c:>8.3f} {crtf:>9.1f} {w:>8.3f} {wrtf:>9.1f}")
     print("targets (warm): RTF >= 150 per controller sampled, >= 50 continuous")
 
-    # The yardstick: the same scenario written out by hand (ftclab.handloop), INFTSMC only.
-    from ftclab import handloop
+    # The yardstick: the same scenario written out by hand (ftclab.dev.handloop), INFTSMC only.
+    from ftclab.dev import handloop
 
     print("\nhand-written compiled loop of the same scenario (INFTSMC), warm:")
     engine = {mode: w for mode, label, c, crtf, w, wrtf in rows if label == "inftsmc"}
@@ -109,14 +109,14 @@ def main(argv: list[str] | None = None) -> int:
         (label, t), = w.items()
         print(f"  {name:<11} {label}: {t:.3f} s  RTF {duration / t:.1f}")
 
-    from ftclab.benchcli import cli_bench
+    from ftclab.dev.benchcli import cli_bench
 
     print("\nCLI:")
     for name, value, unit in cli_bench():
         print(f"  {name:<44} {value:>10.3f} {unit}")
     _bench_replay()
 
-    from ftclab.sweep import sweep_bench
+    from ftclab.studies.sweep import sweep_bench
 
     print("\nsweep: 200 points of fault.toml, INFTSMC, 10 s, metrics only:")
     for name, value, unit in sweep_bench():
@@ -134,7 +134,7 @@ def _bench_replay() -> None:
         t = time.perf_counter()
         import rerun  # noqa: F401  (start-up, reported apart)
 
-        from ftclab.replay import replay_run
+        from ftclab.views.replay import replay_run
 
         imports = time.perf_counter() - t
         best = min(_timed(replay_run, run_dir) for _ in range(3))

@@ -4,7 +4,7 @@ Scenario files contain formulas such as ``"15*sin(q1*q2) + 3*cos(qd1*q2) + 0.3*c
 They are **never** ``eval``'d: the text is parsed with :func:`ast.parse` in ``"eval"`` mode,
 every node is checked against a small whitelist, sub-expressions without variables are
 constant-folded in float64, and the rest is compiled to a flat postfix program. The simulation
-kernel runs it as native code generated from that program (:mod:`ftclab.exprgen`); the
+kernel runs it as native code generated from that program (:mod:`ftclab.sim.exprgen`); the
 allocation-free numba stack interpreter :func:`eval_expr` is the reference it is tested against.
 
 Variables vector (float64, length ``1 + 3n`` for ``n`` joints)::
@@ -189,16 +189,16 @@ def evaluate(program: Program, j: int, vars: np.ndarray) -> float:  # noqa: A002
     used = [int(arg) for op, arg in seg if int(op) in _VAR_OPERAND]
     if used and max(used) >= v.shape[0]:
         raise ValueError(f"vars has length {v.shape[0]}, expression {j} reads vars[{max(used)}]")
-    from ftclab.exprvm import eval_expr
+    from ftclab.sim.exprvm import eval_expr
 
     stack = np.empty(program.stack_size, dtype=np.float64)
     return float(eval_expr(program.code, program.consts, start, stop, v, stack))
 
 
 def __getattr__(name: str):
-    # The interpreter lives in ftclab.exprvm so that validating a scenario does not import numba.
+    # The interpreter lives in ftclab.sim.exprvm so that validating a scenario does not import numba.
     if name == "eval_expr":
-        from ftclab.exprvm import eval_expr
+        from ftclab.sim.exprvm import eval_expr
 
         return eval_expr
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

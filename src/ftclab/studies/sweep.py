@@ -4,8 +4,8 @@
 
 A *sweep file* names a base scenario and the axes to vary; a *campaign* runs every *point* (the
 base scenario with the point's overrides, every controller on it) and gathers the metrics into
-``campaign.parquet`` and ``summary.md`` (see :mod:`ftclab.campaign` for the directory and the
-execution, :mod:`ftclab.campaign_report` for the statistics).
+``campaign.parquet`` and ``summary.md`` (see :mod:`ftclab.studies.campaign` for the directory and the
+execution, :mod:`ftclab.studies.campaign_report` for the statistics).
 
 The sweep file
 --------------
@@ -59,8 +59,8 @@ paired. Each key's draws come from their own stream, seeded by ``[random].seed``
 name, so adding a key or samples does not change the draws of the others.
 
 Every point's overrides (``--set`` of the command line, ``[set]``, the axes' values, the draws, the
-templates, in this order) are applied with :func:`ftclab.scenario.set_override` and validated by
-:func:`ftclab.scenario.parse_scenario`, like ``ftclab run --set``: a bad value is an error naming
+templates, in this order) are applied with :func:`ftclab.sim.scenario.set_override` and validated by
+:func:`ftclab.sim.scenario.parse_scenario`, like ``ftclab run --set``: a bad value is an error naming
 the sweep file and the key that produced it, before anything runs. A point is addressed by the
 SHA-256 of its resolved scenario (the hash in a run's manifest), so ``--resume`` skips the points
 already done, even after the sweep file gained values or samples; two identical points run once.
@@ -84,7 +84,7 @@ from ftclab.errors import FtclabError, ScenarioError
 if TYPE_CHECKING:  # pragma: no cover
     import typer
 
-#: Metrics a sweep may summarise: keys of metrics["overall"] (ftclab.metrics).
+#: Metrics a sweep may summarise: keys of metrics["overall"] (ftclab.sim.metrics).
 OVERALL_METRICS = ("rmse", "rmse_late", "iae", "ise", "max_abs_e", "max_abs_e_after_fault", "settling_time",
                    "peak_u", "energy", "chattering")
 DEFAULT_METRICS = ("rmse_late", "rmse", "max_abs_e_after_fault", "peak_u")
@@ -119,7 +119,7 @@ def _models() -> dict[str, Any]:
         @field_validator("name")
         @classmethod
         def _name(cls, v: str) -> str:
-            from ftclab.scenario import check_name
+            from ftclab.sim.scenario import check_name
 
             return check_name(v)
 
@@ -352,7 +352,7 @@ _SWEEP_TABLES = ("sweep", "set", "grid", "zip", "random", "template")
 
 def load_sweep(path: str | os.PathLike[str], overrides: Sequence[str] = ()) -> tuple[Sweep, "list[Point]"]:
     """Read and validate a sweep file and every point it makes. Raises SweepError/ScenarioError."""
-    from ftclab.scenario import read_toml
+    from ftclab.sim.scenario import read_toml
 
     file = str(path)
     data = read_toml(path)
@@ -532,8 +532,8 @@ class Point:
     sample: int | None
     values: dict[str, Any]  # key -> value set by the axes, draws and templates (variables included)
     overrides: list[str]  # "key=value", applied to the base scenario after the command line's --set
-    scenario: Any  # ftclab.scenario.Scenario
-    controllers: list[Any]  # ftclab.scenario.ControllerConfig
+    scenario: Any  # ftclab.sim.scenario.Scenario
+    controllers: list[Any]  # ftclab.sim.scenario.ControllerConfig
     resolved_toml: str
     hash: str  # "sha256:<hex>" of resolved_toml, as in a run's manifest
 
@@ -599,7 +599,7 @@ def _blame(err: ScenarioError, sw: Sweep, point: int, values: dict[str, Any], cl
 
 def base_data(sw: Sweep, cli: Sequence[str] = ()) -> dict[str, Any]:
     """The base scenario's mapping with the command line's --set and the sweep's [set] applied."""
-    from ftclab.scenario import parse_scenario, read_toml, set_override
+    from ftclab.sim.scenario import parse_scenario, read_toml, set_override
 
     bfile = str(sw.base)
     data = read_toml(sw.base)
@@ -618,7 +618,7 @@ def expand(sw: Sweep, cli: Sequence[str] = ()) -> list[Point]:
     """Every point of the sweep, validated and hashed (see the module docstring for the order)."""
     import itertools
 
-    from ftclab.scenario import parse_scenario, resolved_toml, set_override
+    from ftclab.sim.scenario import parse_scenario, resolved_toml, set_override
 
     data0 = base_data(sw, cli)
     bfile = str(sw.base)
@@ -678,16 +678,16 @@ def controller_labels(points: list[Point]) -> list[str]:
 
 
 def find_campaign(spec: str, root: str | os.PathLike[str] | None = None) -> Path | None:
-    """The campaign ``ftclab compare SPEC`` means, or None for runs (see ftclab.campaign.find_campaign)."""
-    from ftclab import campaign as cp
-    from ftclab import runstore as rs
+    """The campaign ``ftclab compare SPEC`` means, or None for runs (see ftclab.studies.campaign.find_campaign)."""
+    from ftclab.studies import campaign as cp
+    from ftclab.store import runstore as rs
 
     return cp.find_campaign(spec, rs.runs_dir(root) if not isinstance(root, Path) else root)
 
 
 def compare_campaign(path: str | os.PathLike[str], **kw: Any) -> dict[str, Any]:
-    """Print and return the paired comparison of a campaign (ftclab.campaign_report.compare_campaign)."""
-    from ftclab.campaign_report import compare_campaign as cmp
+    """Print and return the paired comparison of a campaign (ftclab.studies.campaign_report.compare_campaign)."""
+    from ftclab.studies.campaign_report import compare_campaign as cmp
 
     return cmp(path, **kw)
 
@@ -769,8 +769,8 @@ def run_command(sweep_file: str, *, workers: int | None = None, scheduler: str |
     """The body of ``ftclab sweep``: returns the exit code (FtclabError for user errors)."""
     import json
 
-    from ftclab import campaign as cp
-    from ftclab import runstore as rs
+    from ftclab.studies import campaign as cp
+    from ftclab.store import runstore as rs
 
     if workers is not None and workers < 1:
         raise FtclabError(f"--workers {workers}: must be ≥ 1")
@@ -818,7 +818,7 @@ def run_command(sweep_file: str, *, workers: int | None = None, scheduler: str |
 # ----------------------------------------------------------------------------- bench
 
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 
 
 def bench_sweep_file(directory: Path, points: int = 200, duration: float = 10.0) -> Path:
@@ -860,9 +860,9 @@ def sweep_bench(points: int = 200, workers: int | None = None, dask: bool = True
     """
     import tempfile
 
-    from ftclab import campaign as cp
-    from ftclab.build import build
-    from ftclab.engine import simulate
+    from ftclab.studies import campaign as cp
+    from ftclab.sim.build import build
+    from ftclab.sim.engine import simulate
 
     cores = os.cpu_count() or 1
     workers = workers or cores
@@ -916,7 +916,7 @@ def sweep_bench(points: int = 200, workers: int | None = None, dask: bool = True
     return rows
 
 
-def _bench_main() -> int:  # python -m ftclab.sweep: print the bench rows
+def _bench_main() -> int:  # python -m ftclab.studies.sweep: print the bench rows
     for name, value, unit in sweep_bench():
         print(f"  {name:<36} {value:>10.3f} {unit}")
     return 0

@@ -1,4 +1,4 @@
-"""The ``ftclab reproduce`` command: its options only; the work is in :mod:`ftclab.reproduce`.
+"""The ``ftclab reproduce`` command: its options only; the work is in :mod:`ftclab.studies.reproduce`.
 
 Kept apart so that registering the command costs the CLI's start-up nothing.
 """
@@ -10,7 +10,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from ftclab.runstore import ENV_RUNS_DIR
+from ftclab.store.runstore import ENV_RUNS_DIR
 
 DEFAULT_OUT = "reports/paper"
 DEFAULT_SCENARIOS = "scenarios"
@@ -49,7 +49,7 @@ def register(app: "typer.Typer") -> None:
             sys.stderr.write(text + "\n")
             sys.stderr.flush()
 
-        from ftclab.reproduce import reproduce, verdict
+        from ftclab.studies.reproduce import reproduce, verdict
 
         res = reproduce(out, runs_dir, scenarios=scenarios, overrides=set_ or (), jobs=job or None,
                         progress=None if quiet else say)

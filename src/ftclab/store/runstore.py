@@ -7,7 +7,7 @@ Layout of a runs directory (``./runs`` by default, ``$FTCLAB_RUNS_DIR``, or ``--
         scenario.toml                 the fully resolved scenario, re-runnable as is
         manifest.json                 versions, git, hash, seed, command line, times, statuses
         metrics.json                  {controller label: metrics}
-        signals.mcap                  every signal of every controller (ftclab.mcaplog)
+        signals.mcap                  every signal of every controller (ftclab.store.mcaplog)
       .tmp-20261212-153001-fault-a01c/  a run in progress (or one whose process was killed)
 
 A run is written under ``.tmp-<id>`` and renamed to ``<id>`` when it is finalised, so a

@@ -13,8 +13,8 @@ import gc
 
 
 def _warm() -> None:
-    from ftclab import campaign
-    from ftclab.scenario import parse_scenario
+    from ftclab.studies import campaign
+    from ftclab.sim.scenario import parse_scenario
 
     data = {
         "name": "preload",

@@ -1,4 +1,4 @@
-"""Benchmarks of the CLI, for ftclab.bench: startup, a warm run of scenarios/fault.toml, the log.
+"""Benchmarks of the CLI, for ftclab.dev.bench: startup, a warm run of scenarios/fault.toml, the log.
 
 :func:`cli_bench` returns ``(name, value, unit)`` rows. Everything runs in a temporary directory
 through real subprocesses of the installed ``ftclab`` console script (``python -m ftclab`` if it
@@ -17,7 +17,7 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 FAULT = ROOT / "scenarios" / "fault.toml"
 
 
@@ -62,7 +62,7 @@ def cli_bench(repeat: int = 3, scenario: str | os.PathLike[str] | None = None) -
     - ``cli.mcap_write`` / ``cli.mcap_read``: LogWriter (blocks of 100 messages, flushed after
       each, as a run writes) and read_log throughput on that log's arrays, in messages/s and MB/s.
     """
-    from ftclab.mcaplog import LogWriter, read_log
+    from ftclab.store.mcaplog import LogWriter, read_log
 
     path = Path(scenario) if scenario is not None else FAULT
     rows: list[tuple[str, float, str]] = []

@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from ftclab import __version__
-from ftclab import runstore as rs
+from ftclab.store import runstore as rs
 from ftclab.errors import ScenarioError
 
 #: Dependencies whose versions go into the manifest: distribution name -> module name.
@@ -42,8 +42,8 @@ class Plan:
     """A validated run, not started: the scenario, the controllers to run, the resolved file."""
 
     path: str
-    scenario: Any  # ftclab.scenario.Scenario
-    controllers: list[Any]  # ftclab.scenario.ControllerConfig, in scenario order
+    scenario: Any  # ftclab.sim.scenario.Scenario
+    controllers: list[Any]  # ftclab.sim.scenario.ControllerConfig, in scenario order
     resolved: dict[str, Any]
     resolved_toml: str
     scenario_hash: str
@@ -73,7 +73,7 @@ def _blame_override(err: ScenarioError, overrides: Sequence[str]) -> ScenarioErr
 
 def plan_run(path: str | os.PathLike[str], *, only: Sequence[str] = (), overrides: Sequence[str] = ()) -> Plan:
     """Read, override and validate a scenario; select controllers. Raises ScenarioError."""
-    from ftclab.scenario import load_scenario, resolved_dict, resolved_toml
+    from ftclab.sim.scenario import load_scenario, resolved_dict, resolved_toml
 
     file = str(path)
     git = _GitProbe(Path.cwd())  # runs in the background while we validate and simulate
@@ -233,10 +233,10 @@ def execute(
     any internal error (likewise).
     """
     # Heavy imports first: a failure here must not leave a directory behind.
-    from ftclab.build import build
-    from ftclab.engine import simulate
-    from ftclab.mcaplog import LogWriter
-    from ftclab.metrics import result_metrics
+    from ftclab.sim.build import build
+    from ftclab.sim.engine import simulate
+    from ftclab.store.mcaplog import LogWriter
+    from ftclab.sim.metrics import result_metrics
 
     rep = reporter or Reporter()
     stop = should_stop or (lambda: False)

@@ -6,11 +6,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ftclab import kernel as K
-from ftclab.controllers import derived_params, initial_state
-from ftclab.expr import Program, compile_expressions
-from ftclab.plants import PlantModel, planar, two_link_tool
-from ftclab.scenario import (
+from ftclab.sim import kernel as K
+from ftclab.sim.controllers import derived_params, initial_state
+from ftclab.sim.expr import Program, compile_expressions
+from ftclab.sim.plants import PlantModel, planar, two_link_tool
+from ftclab.sim.scenario import (
     ControllerConfig,
     PlanarPlant,
     Scenario,
@@ -21,7 +21,7 @@ from ftclab.scenario import (
 
 @dataclass(frozen=True)
 class SimSpec:
-    """Everything one controller's run needs, as arrays. Shapes in ftclab.kernel."""
+    """Everything one controller's run needs, as arrays. Shapes in ftclab.sim.kernel."""
 
     label: str
     controller: str

@@ -1,4 +1,4 @@
-"""The jitted stack interpreter of compiled expressions (see :mod:`ftclab.expr` for the format).
+"""The jitted stack interpreter of compiled expressions (see :mod:`ftclab.sim.expr` for the format).
 
 Kept apart from the compiler so that parsing and validating scenarios never imports numba.
 """
@@ -10,8 +10,8 @@ import math
 import numpy as np
 from numba import njit
 
-import ftclab._jit  # noqa: F401  (cache location; before any @njit)
-from ftclab import expr as _expr
+import ftclab.sim._jit  # noqa: F401  (cache location; before any @njit)
+from ftclab.sim import expr as _expr
 
 # The opcodes as module globals: numba freezes them into the compiled interpreter.
 globals().update({k: v for k, v in vars(_expr).items() if k.isupper() and isinstance(v, int)})

@@ -14,9 +14,9 @@ from typing import Callable
 
 import numpy as np
 
-from ftclab import kernel as K
-from ftclab.build import SimSpec
-from ftclab.exprgen import native
+from ftclab.sim import kernel as K
+from ftclab.sim.build import SimSpec
+from ftclab.sim.exprgen import native
 
 ALWAYS = ("q", "q_dot", "q_ref", "q_dot_ref", "e", "e_dot", "u", "tau")
 

@@ -1,6 +1,6 @@
 """The registry of controllers: their parameters, units, valid ranges and source equations.
 
-The numeric laws live in :mod:`ftclab.controllers`; this module is pure data so that the scenario
+The numeric laws live in :mod:`ftclab.sim.controllers`; this module is pure data so that the scenario
 layer, the docs and the CLI can describe controllers without importing the numeric stack.
 Parameter order here is the order of the kernel's parameter vector.
 """

@@ -6,7 +6,7 @@ the time derivative of its internal state z, and its internal signals ϑ1, ϑ2.
 
 Controller state layout, the same for every law (unused parts stay 0):
 ``z[0:n] = σ1`` (rad s), ``z[n:2n] = Λ̂`` (``z[n]`` alone unless Λ̂ is per joint),
-``z[2n:3n] = ρ̂``. Parameter vectors follow :mod:`ftclab.registry`'s order.
+``z[2n:3n] = ρ̂``. Parameter vectors follow :mod:`ftclab.sim.registry`'s order.
 """
 
 from __future__ import annotations
@@ -16,9 +16,9 @@ import math
 import numpy as np
 from numba import njit
 
-import ftclab._jit  # noqa: F401  (cache location; before any @njit)
+import ftclab.sim._jit  # noqa: F401  (cache location; before any @njit)
 
-from ftclab.registry import (
+from ftclab.sim.registry import (
     COMPUTED_TORQUE,
     INFTSMC,
     INFTSMC_REDUNDANT,
