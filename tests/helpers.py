@@ -7,8 +7,8 @@ from pathlib import Path
 from typing import Any
 
 from ftclab.sim.build import build
-from ftclab.sim.engine import Result, simulate
-from ftclab.sim.metrics import result_metrics
+from ftclab.sim.engine import Result
+from ftclab.sim.session import simulate_all
 from ftclab.sim.scenario import load_scenario, parse_scenario, read_toml, set_override
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -25,20 +25,12 @@ def scenario_data(name: str, *overrides: str) -> dict[str, Any]:
 def run_data(data: dict[str, Any], **kw) -> dict[str, tuple[Result, dict]]:
     """Run every controller of a scenario mapping: label -> (result, metrics)."""
     sc, ctrls = parse_scenario(copy.deepcopy(data))
-    out = {}
-    for spec in build(sc, ctrls):
-        r = simulate(spec, **kw)
-        out[spec.label] = (r, result_metrics(r, spec))
-    return out
+    return {o.label: (o.result, o.metrics) for o in simulate_all(build(sc, ctrls), **kw)}
 
 
 def run_file(name: str, *overrides: str) -> dict[str, tuple[Result, dict]]:
     sc, ctrls, _ = load_scenario(SCENARIOS / f"{name}.toml", list(overrides))
-    out = {}
-    for spec in build(sc, ctrls):
-        r = simulate(spec)
-        out[spec.label] = (r, result_metrics(r, spec))
-    return out
+    return {o.label: (o.result, o.metrics) for o in simulate_all(build(sc, ctrls))}
 
 
 def minimal(**extra: Any) -> dict[str, Any]:

@@ -430,7 +430,7 @@ def test_debug_flag_and_internal_error(tmp_path: Path, monkeypatch: pytest.Monke
 def test_failure_mid_run_writes_nothing(warm: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                         capsys: pytest.CaptureFixture[str]) -> None:
     from ftclab.cli import root as cli
-    from ftclab.sim import metrics
+    from ftclab.sim import session
 
     calls = []
 
@@ -439,7 +439,7 @@ def test_failure_mid_run_writes_nothing(warm: Path, tmp_path: Path, monkeypatch:
         raise ValueError("metrics exploded")
 
     monkeypatch.chdir(tmp_path)
-    monkeypatch.setattr(metrics, "result_metrics", boom)
+    monkeypatch.setattr(session, "result_metrics", boom)
     assert cli.main(["run", str(FAULT), "--set", "sim.duration=0.05", "-q"]) == 1
     assert calls and "metrics exploded" in capsys.readouterr().err
     assert not (tmp_path / "runs").exists()  # neither a run nor a leftover temporary directory

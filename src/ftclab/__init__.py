@@ -1,3 +1,3 @@
 """ftclab: a lab for fault-tolerant sliding-mode control of robot manipulators."""
 
-__version__ = "0.1.0"
+from ftclab.version import __version__

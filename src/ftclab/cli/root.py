@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Optional
 
 import typer
 
-from ftclab import __version__
+from ftclab.version import __version__
 from ftclab.store import runstore as rs
 from ftclab.errors import FtclabError
 from ftclab.store.stopper import Stopper

@@ -14,25 +14,16 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import platform
 import shlex
-import subprocess
 import sys
-import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from ftclab import __version__
 from ftclab.store import runstore as rs
+from ftclab.store.provenance import GitProbe, environment
 from ftclab.errors import ScenarioError
-
-#: Dependencies whose versions go into the manifest: distribution name -> module name.
-DEPENDENCIES = {"numpy": "numpy", "numba": "numba", "llvmlite": "llvmlite", "scipy": "scipy",
-                "pydantic": "pydantic", "mcap": "mcap", "protobuf": "google.protobuf",
-                "zstandard": "zstandard", "tomli-w": "tomli_w", "typer": "typer", "rich": None}
-
 
 # ----------------------------------------------------------------------------- planning
 
@@ -49,7 +40,7 @@ class Plan:
     scenario_hash: str
     overrides: list[str] = field(default_factory=list)
     only: list[str] = field(default_factory=list)
-    git: "_GitProbe | None" = None
+    git: "GitProbe | None" = None
 
     @property
     def labels(self) -> list[str]:
@@ -76,7 +67,7 @@ def plan_run(path: str | os.PathLike[str], *, only: Sequence[str] = (), override
     from ftclab.sim.scenario import load_scenario, resolved_dict, resolved_toml
 
     file = str(path)
-    git = _GitProbe(Path.cwd())  # runs in the background while we validate and simulate
+    git = GitProbe(Path.cwd())  # runs in the background while we validate and simulate
     try:
         sc, ctrls, _ = load_scenario(path, list(overrides))
     except ScenarioError as err:
@@ -103,80 +94,6 @@ def plan_run(path: str | os.PathLike[str], *, only: Sequence[str] = (), override
         path=file, scenario=sc, controllers=ctrls, resolved=resolved, resolved_toml=text,
         scenario_hash=f"sha256:{digest}", overrides=list(overrides), only=list(dict.fromkeys(only)), git=git,
     )
-
-
-# ----------------------------------------------------------------------------- provenance
-
-
-def _git_info(where: Path) -> dict[str, Any] | None:
-    def git(*args: str) -> str | None:
-        try:
-            p = subprocess.run(["git", "-C", str(where), *args], capture_output=True, text=True, timeout=10)
-        except (OSError, subprocess.SubprocessError):
-            return None
-        return p.stdout.strip() if p.returncode == 0 else None
-
-    top = git("rev-parse", "--show-toplevel")
-    if top is None:
-        return None
-    commit = git("rev-parse", "HEAD")
-    status = git("status", "--porcelain", "--untracked-files=no")
-    return {"root": top, "commit": commit, "dirty": None if status is None else bool(status)}
-
-
-class _GitProbe:
-    """Git commit and dirty flag of a directory (and of ftclab's source), found in a thread."""
-
-    def __init__(self, where: Path) -> None:
-        self.where = where
-        self._result: dict[str, Any] = {}
-        self._thread = threading.Thread(target=self._probe, daemon=True)
-        self._thread.start()
-
-    def _probe(self) -> None:
-        cwd = _git_info(self.where)
-        src = _git_info(Path(__file__).resolve().parent)
-        self._result = {"cwd": cwd, "ftclab": src if src and (not cwd or src["root"] != cwd["root"]) else None}
-
-    def get(self) -> dict[str, Any]:
-        self._thread.join(timeout=15)
-        return self._result
-
-
-def _versions() -> dict[str, str | None]:
-    """Versions of ftclab and its dependencies (from loaded modules; else package metadata)."""
-    out: dict[str, str | None] = {"ftclab": __version__}
-    for dist, module in DEPENDENCIES.items():
-        mod = sys.modules.get(module) if module else None
-        version = getattr(mod, "__version__", None)
-        if not isinstance(version, str):
-            from importlib import metadata
-
-            try:
-                version = metadata.version(dist)
-            except metadata.PackageNotFoundError:
-                version = None
-        out[dist] = version
-    return out
-
-
-def _environment() -> dict[str, Any]:
-    return {
-        "versions": _versions(),
-        "python": {
-            "version": platform.python_version(),
-            "implementation": platform.python_implementation(),
-            "executable": sys.executable,
-        },
-        "platform": {
-            "system": platform.system(),
-            "release": platform.release(),
-            "machine": platform.machine(),
-            "node": platform.node(),
-            "platform": platform.platform(),
-            "cpus": os.cpu_count(),
-        },
-    }
 
 
 # ----------------------------------------------------------------------------- executing
@@ -234,9 +151,8 @@ def execute(
     """
     # Heavy imports first: a failure here must not leave a directory behind.
     from ftclab.sim.build import build
-    from ftclab.sim.engine import simulate
+    from ftclab.sim.session import simulate_all
     from ftclab.store.mcaplog import LogWriter
-    from ftclab.sim.metrics import result_metrics
 
     rep = reporter or Reporter()
     stop = should_stop or (lambda: False)
@@ -274,7 +190,7 @@ def execute(
                 for c, s in zip(plan.controllers, specs)
             },
         }
-        manifest.update(_environment())
+        manifest.update(environment())
         rs.write_text_atomic(pending.path(rs.SCENARIO_FILE), plan.resolved_toml, fsync=False)
         rs.write_json_atomic(pending.path(rs.MANIFEST_FILE), manifest, fsync=False)
         rep.run_started(pending.run_id, pending.tmp_dir, plan)
@@ -297,24 +213,23 @@ def execute(
                 log.flush()
                 rep.controller_progress(spec.label, float(result.t[i1 - 1]), spec.duration)
 
+            def on_start(spec: Any, i: int, total: int) -> None:
+                rep.controller_started(spec.label, i, total, spec.duration)
+
             interrupted = False
-            for i, spec in enumerate(specs):
-                entry = manifest["controllers"][spec.label]
-                if interrupted or stop():
+            for out in simulate_all(specs, chunk_time=chunk_time, on_chunk=on_chunk, should_stop=stop,
+                                    on_start=on_start):
+                entry = manifest["controllers"][out.label]
+                metrics[out.label] = out.metrics
+                if out.result is None:
                     interrupted = True
                     entry["status"] = "not run"
-                    metrics[spec.label] = {"status": "not run", "t_stop": 0.0, "duration": spec.duration,
-                                           "samples": 0, "wall_time": None}
-                    rep.controller_skipped(spec.label)
+                    rep.controller_skipped(out.label)
                     continue
-                rep.controller_started(spec.label, i, len(specs), spec.duration)
-                result = simulate(spec, chunk_time=chunk_time, on_chunk=on_chunk, should_stop=stop)
-                entry.update(status=result.status, t_stop=result.t_stop, wall_time=result.wall_time)
-                m = result_metrics(result, spec)
-                m["wall_time"] = result.wall_time
-                metrics[spec.label] = m
-                rep.controller_finished(spec.label, result.status, result.t_stop, result.wall_time)
-                if result.status == "interrupted":
+                r = out.result
+                entry.update(status=r.status, t_stop=r.t_stop, wall_time=r.wall_time)
+                rep.controller_finished(out.label, r.status, r.t_stop, r.wall_time)
+                if r.status == "interrupted":
                     interrupted = True
 
             manifest["status"] = "interrupted" if interrupted else "complete"

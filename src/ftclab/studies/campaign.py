@@ -44,6 +44,7 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from ftclab.store import runstore as rs
+from ftclab.store.provenance import environment, git_state
 from ftclab.errors import FtclabError, RunError
 
 CAMPAIGN_FILE = "campaign.json"
@@ -342,20 +343,17 @@ def _run_batch(ctx: WorkerContext, batch: list[tuple]) -> list[dict[str, Any]]:
 
 def _run_metrics(task: tuple) -> dict[str, Any]:
     from ftclab.sim.build import build
-    from ftclab.sim.engine import simulate
-    from ftclab.sim.metrics import result_metrics
+    from ftclab.sim.session import simulate_all
 
     _, _, scenario, ctrls, _, _ = task
     metrics: dict[str, Any] = {}
     sim = 0.0
-    for spec in build(scenario, ctrls):
-        r = simulate(spec, chunk_time=METRICS_CHUNK, should_stop=_stop_requested if _STOP is not None else None)
-        if r.status == "interrupted":
+    for out in simulate_all(build(scenario, ctrls), chunk_time=METRICS_CHUNK,
+                            should_stop=_stop_requested if _STOP is not None else None):
+        if out.result is None or out.result.status == "interrupted":
             return {"status": "interrupted"}
-        m = result_metrics(r, spec)
-        m["wall_time"] = r.wall_time
-        metrics[spec.label] = m
-        sim += r.wall_time
+        metrics[out.label] = out.metrics
+        sim += out.result.wall_time
     return {"status": "complete", "metrics": metrics, "sim_time": sim, "run_id": None}
 
 
@@ -639,28 +637,6 @@ class CampaignOutcome:
 from ftclab.store.stopper import Stopper as _Stopper  # noqa: E402
 
 
-def _environment() -> dict[str, Any]:
-    try:
-        from ftclab.store.runner import _environment as env
-
-        return env()
-    except Exception:  # pragma: no cover - the runner's private helper changed
-        import platform
-
-        return {"python": {"version": platform.python_version()}, "platform": {"cpus": os.cpu_count()}}
-
-
-def _git() -> dict[str, Any]:
-    try:
-        from ftclab.store.runner import _git_info
-
-        cwd = _git_info(Path.cwd())
-        src = _git_info(Path(__file__).resolve().parent)
-        return {"cwd": cwd, "ftclab": src if src and (not cwd or src["root"] != cwd["root"]) else None}
-    except Exception:  # pragma: no cover
-        return {}
-
-
 def _axes_json(sw: Any) -> list[dict[str, Any]]:
     out = []
     for a in sw.axes:
@@ -743,8 +719,8 @@ def run_campaign(
             distinct = len({p.hash for p in points})
             skipped = len(points) - len(todo)
             changed = old is not None and (old.get("sweep") or {}).get("hash") != sw.text_hash
-            env = _environment()
-            git = _git()
+            env = environment()
+            git = git_state(Path.cwd())
             manifest = dict(old or {})
             session = {"started_at": rs.now_iso(), "ended_at": None, "wall_time": None, "command": argv,
                        "executor": None, "executed": 0, "skipped": skipped, "failed": 0, "interrupted": 0,

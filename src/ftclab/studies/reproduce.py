@@ -1603,7 +1603,7 @@ def reproduce(out: str | os.PathLike[str] = DEFAULT_OUT, runs_dir: str | os.Path
     ``jobs``: a subset of :data:`JOB_KEYS` (default all); claims whose runs are missing are
     reported as not evaluated.
     """
-    from ftclab import __version__
+    from ftclab.version import __version__
     from ftclab.store import runstore as rs
     from ftclab.errors import FtclabError
     from ftclab.store.runner import execute
