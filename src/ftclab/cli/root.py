@@ -20,6 +20,7 @@ import typer
 from ftclab.version import __version__
 from ftclab.store import runstore as rs
 from ftclab.errors import FtclabError
+from ftclab.cli.progress import isatty, run_reporter
 from ftclab.store.stopper import Stopper
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -82,19 +83,12 @@ JsonOpt = Annotated[bool, typer.Option("--json", help="Print machine-readable JS
 # ----------------------------------------------------------------------------- output helpers
 
 
-def _isatty(stream: Any) -> bool:
-    try:
-        return bool(stream.isatty())
-    except (AttributeError, ValueError):
-        return False
-
-
 def _console(stderr: bool = False) -> "Console":
     from rich.console import Console
 
     stream = sys.stderr if stderr else sys.stdout
     width = None
-    if not _isatty(stream):
+    if not isatty(stream):
         width = int(os.environ.get("COLUMNS", 0) or 100)
     return Console(file=stream, highlight=False, width=width, soft_wrap=False)
 
@@ -105,13 +99,13 @@ def _print_json(data: Any) -> None:
 
 
 def _warn(message: str) -> None:
-    prefix = "\x1b[33mwarning:\x1b[0m " if _isatty(sys.stderr) else "warning: "
+    prefix = "\x1b[33mwarning:\x1b[0m " if isatty(sys.stderr) else "warning: "
     sys.stderr.write(f"{prefix}{message}\n")
     sys.stderr.flush()
 
 
 def _error_line(message: str) -> None:
-    prefix = "\x1b[1;31merror:\x1b[0m " if _isatty(sys.stderr) else "error: "
+    prefix = "\x1b[1;31merror:\x1b[0m " if isatty(sys.stderr) else "error: "
     sys.stderr.write(f"{prefix}{' '.join(message.split())}\n")
     sys.stderr.flush()
 
@@ -244,110 +238,6 @@ class _Stopper(Stopper):
         return self.signum is not None
 
 
-def _make_reporter(plan: "Plan", quiet: bool, console: "Console") -> Any:
-    from ftclab.store.runner import Reporter
-
-    if quiet:
-        return Reporter()
-    if _isatty(sys.stderr) and os.environ.get("TERM") != "dumb":
-        return _BarReporter(console)
-    return _LineReporter()
-
-
-class _BarReporter:
-    """rich progress bars on stderr, one per controller, over simulated time."""
-
-    def __init__(self, console: "Console") -> None:
-        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-
-        self.console = console
-        self.progress = Progress(
-            TextColumn("{task.fields[label]}", style="bold"),
-            BarColumn(bar_width=28),
-            TextColumn("{task.fields[t]}"),
-            TimeElapsedColumn(),
-            TextColumn("eta"),
-            TimeRemainingColumn(),
-            TextColumn("{task.fields[status]}"),
-            console=console,
-            transient=True,
-        )
-        self.tasks: dict[str, Any] = {}
-        self.width = 12
-
-    def run_started(self, run_id: str, run_dir: Path, plan: "Plan") -> None:
-        self.width = max(12, *(len(x) for x in plan.labels))
-        d = plan.scenario.sim.duration
-        for lab in plan.labels:
-            self.tasks[lab] = self.progress.add_task(
-                lab, total=d, start=False, label=lab.ljust(self.width), t=f"{0:>7.2f}/{d:g} s", status="[dim]waiting"
-            )
-        self.progress.start()
-
-    def controller_started(self, label: str, index: int, total: int, duration: float) -> None:
-        self.progress.start_task(self.tasks[label])
-        self.progress.update(self.tasks[label], status="")
-
-    def controller_progress(self, label: str, t: float, duration: float) -> None:
-        self.progress.update(self.tasks[label], completed=t, t=f"{t:>7.2f}/{duration:g} s")
-
-    def controller_finished(self, label: str, status: str, t_stop: float, wall_time: float) -> None:
-        style = {"ok": "green", "diverged": "red", "interrupted": "yellow"}.get(status, "")
-        self.progress.update(self.tasks[label], status=f"[{style}]{status}[/]" if style else status)
-        self.progress.stop_task(self.tasks[label])
-
-    def controller_skipped(self, label: str) -> None:
-        self.progress.update(self.tasks[label], status="[dim]not run")
-
-    def notice(self, text: str) -> None:
-        self.console.print(f"[yellow]{text}[/]")
-
-    def close(self) -> None:
-        self.progress.stop()
-
-
-class _LineReporter:
-    """Plain progress lines on stderr when it is not a terminal (logs, CI, pipes)."""
-
-    every = 2.0  # s of wall time between progress lines
-
-    def __init__(self) -> None:
-        self.n = 0
-        self.index: dict[str, int] = {}
-        self.last = 0.0
-
-    def _out(self, text: str) -> None:
-        sys.stderr.write(text + "\n")
-        sys.stderr.flush()
-
-    def run_started(self, run_id: str, run_dir: Path, plan: "Plan") -> None:
-        self.n = len(plan.labels)
-        self.index = {lab: i + 1 for i, lab in enumerate(plan.labels)}
-        self._out(f"ftclab: run {run_id}: {self.n} controller(s), {plan.scenario.sim.duration:g} s simulated each")
-
-    def controller_started(self, label: str, index: int, total: int, duration: float) -> None:
-        self._out(f"  [{index + 1}/{total}] {label}: running")
-        self.last = 0.0
-
-    def controller_progress(self, label: str, t: float, duration: float) -> None:
-        now = time.monotonic()
-        if now - self.last >= self.every:
-            self.last = now
-            self._out(f"  [{self.index[label]}/{self.n}] {label}: t = {t:.1f} / {duration:g} s")
-
-    def controller_finished(self, label: str, status: str, t_stop: float, wall_time: float) -> None:
-        self._out(f"  [{self.index[label]}/{self.n}] {label}: {status}, {t_stop:g} s simulated in {wall_time:.2f} s")
-
-    def controller_skipped(self, label: str) -> None:
-        self._out(f"  [{self.index[label]}/{self.n}] {label}: not run")
-
-    def notice(self, text: str) -> None:
-        self._out(f"ftclab: {text}")
-
-    def close(self) -> None:
-        pass
-
-
 @app.command()
 def run(
     scenario: Annotated[str, typer.Argument(metavar="SCENARIO.toml", help="The scenario file.", show_default=False)],
@@ -394,7 +284,7 @@ def run(
         if not quiet and not kernel_cached(len(plan.scenario.plant.q0)):
             err_console.print("[dim]first run: compiling the simulation kernel for this number of joints "
                               "(10-20 s, cached afterwards)[/]")
-        reporter = _make_reporter(plan, quiet, err_console)
+        reporter = run_reporter(quiet, err_console)
         stopper.notice = getattr(reporter, "notice", None)
         outcome = execute(
             plan, root, reporter=reporter, should_stop=stopper.should_stop, argv=_State.argv,
@@ -504,7 +394,7 @@ def validate(
         sys.stdout.write(plan.resolved_toml)
         return
     faults = f", {len(sc.faults)} fault(s)" if sc.faults else ", no faults"
-    ok = "\x1b[32m✓\x1b[0m" if _isatty(sys.stdout) else "OK"
+    ok = "\x1b[32m✓\x1b[0m" if isatty(sys.stdout) else "OK"
     sys.stdout.write(
         f"{ok} {scenario}: {sc.name}, {len(plan.controllers)} controller(s) ({', '.join(plan.labels)}), "
         f"{sc.sim.duration:g} s at step {sc.sim.step:g} s, {sc.plant.n} joints{faults}\n"
