@@ -10,8 +10,10 @@ import pytest
 from numba import njit
 
 from ftclab.sim import expr as expr_mod
+from ftclab.sim import opcodes
 from ftclab.errors import ScenarioError
-from ftclab.sim.expr import MAX_DEPTH, MAX_TEXT_LENGTH, Program, compile_expressions, eval_expr, evaluate
+from ftclab.sim.expr import MAX_DEPTH, MAX_TEXT_LENGTH, Program, compile_expressions, evaluate
+from ftclab.sim.exprvm import eval_expr
 
 FILE = "scenarios/demo.toml"
 FIELD = "faults.0.expression"
@@ -367,6 +369,21 @@ def test_leading_whitespace_and_newlines_are_fine():
     assert "(column 8)" in str(_reject("  q1 + [2]"))  # '[' is character 8, counting the spaces
 
 
+
+def test_compiling_needs_no_numba_and_the_interpreter_no_compiler():
+    import subprocess
+    import sys
+
+    # Validation imports the compiler only; the interpreter depends on the opcode table, not on the
+    # compiler, so the two are not an import circle.
+    code = (
+        "import sys, ftclab.sim.expr; assert 'numba' not in sys.modules, 'numba'\n"
+        "del sys.modules['ftclab.sim.expr']\n"
+        "import ftclab.sim.exprvm; assert 'ftclab.sim.expr' not in sys.modules, 'expr'"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+
 # --- native code (ftclab.sim.exprgen): the kernel's path; the interpreter above is its reference ---
 
 
@@ -414,7 +431,7 @@ def test_native_code_is_bit_identical_to_the_interpreter():
     interp = _eval_batch(prog.code, prog.consts, prog.starts, samples, stack)
     assert _same_bits(_native_eval(prog, samples), interp)
     # Every opcode the compiler knows took part, so every template of the generator was checked.
-    assert set(prog.code[:, 0].tolist()) == set(expr_mod.OPCODE_NAMES)
+    assert set(prog.code[:, 0].tolist()) == set(opcodes.OPCODE_NAMES)
 
 
 def test_native_code_is_shared_by_formulas_that_differ_in_constants_only():

@@ -5,7 +5,8 @@ They are **never** ``eval``'d: the text is parsed with :func:`ast.parse` in ``"e
 every node is checked against a small whitelist, sub-expressions without variables are
 constant-folded in float64, and the rest is compiled to a flat postfix program. The simulation
 kernel runs it as native code generated from that program (:mod:`ftclab.sim.exprgen`); the
-allocation-free numba stack interpreter :func:`eval_expr` is the reference it is tested against.
+allocation-free numba stack interpreter :func:`ftclab.sim.exprvm.eval_expr` is the reference it is
+tested against. The opcodes are listed in :mod:`ftclab.sim.opcodes`.
 
 Variables vector (float64, length ``1 + 3n`` for ``n`` joints)::
 
@@ -19,8 +20,9 @@ the top of the stack with an operand in one step (``MUL_C``: ``top * consts[arg]
 computes exactly the same IEEE operations. Expression ``j`` is ``code[starts[j]:starts[j + 1]]``
 and needs at most ``stack_size`` stack slots.
 
-Calling from another jitted function::
+Calling the interpreter from another jitted function::
 
+    from ftclab.sim.exprvm import eval_expr
     stack = np.empty(prog.stack_size)          # once, outside the hot loop
     ...
     f = eval_expr(code, consts, starts[j], starts[j + 1], vars, stack)
@@ -41,15 +43,19 @@ from dataclasses import dataclass
 import numpy as np
 
 from ftclab.errors import ScenarioError
+from ftclab.sim.opcodes import (
+    ABS, ACOS, ADD, ADD_C, ADD_V, ASIN, ATAN, ATAN2, CEIL, CONST_OPERAND, COS, COSH, DIV, DIV_C, DIV_V, EXP,
+    FLOOR, LOG, LOG10, MAX, MIN, MUL, MUL_C, MUL_V, NEG, OPCODE_NAMES, POW, POW_C, POW_V, PUSH_CONST, PUSH_VAR,
+    RDIV_C, RDIV_V, RPOW_C, RPOW_V, RSUB_C, RSUB_V, SAT, SIGN, SIN, SINH, SQR, SQRT, STACK_EFFECT, SUB, SUB_C,
+    SUB_V, TAN, TANH, VAR_OPERAND,
+)
 
 __all__ = [
     "MAX_DEPTH",
     "MAX_INSTRUCTIONS",
     "MAX_TEXT_LENGTH",
-    "OPCODE_NAMES",
     "Program",
     "compile_expressions",
-    "eval_expr",
     "evaluate",
 ]
 
@@ -61,83 +67,11 @@ MAX_DEPTH = 100
 MAX_INSTRUCTIONS = 1000
 
 # ---------------------------------------------------------------------------------------------
-# Opcodes. Module-level ints are frozen into the jitted interpreter as compile-time constants;
-# numba/LLVM turns the if/elif chain into a jump table.
-# ---------------------------------------------------------------------------------------------
-PUSH_VAR = 0  # push vars[arg]
-PUSH_CONST = 1  # push consts[arg]
-# binary on the two top entries: a b -> a op b
-ADD = 2
-SUB = 3
-MUL = 4
-DIV = 5
-POW = 6
-# top op vars[arg]
-ADD_V = 7
-SUB_V = 8
-MUL_V = 9
-DIV_V = 10
-POW_V = 11
-# top op consts[arg]
-ADD_C = 12
-SUB_C = 13
-MUL_C = 14
-DIV_C = 15
-POW_C = 16
-# vars[arg] op top / consts[arg] op top (non-commutative operators only)
-RSUB_V = 17
-RDIV_V = 18
-RPOW_V = 19
-RSUB_C = 20
-RDIV_C = 21
-RPOW_C = 22
-# unary on top
-NEG = 23
-SQR = 24  # x**2 computed as x*x (bit-identical to pow(x, 2))
-SIN = 30
-COS = 31
-TAN = 32
-ASIN = 33
-ACOS = 34
-ATAN = 35
-SINH = 36
-COSH = 37
-TANH = 38
-EXP = 39
-LOG = 40
-LOG10 = 41
-SQRT = 42
-ABS = 43
-SIGN = 44
-FLOOR = 45
-CEIL = 46
-SAT = 47
-# two-argument functions on the two top entries: a b -> f(a, b)
-ATAN2 = 50
-MIN = 51
-MAX = 52
-
-_LIMITS = ("MAX_TEXT_LENGTH", "MAX_DEPTH", "MAX_INSTRUCTIONS")
-OPCODE_NAMES: dict[int, str] = {
-    value: name
-    for name, value in dict(globals()).items()
-    if name.isupper() and type(value) is int and name not in _LIMITS
-}
-"""Opcode number -> name, for listings and debugging."""
-
-_VAR_OPERAND = frozenset({PUSH_VAR, ADD_V, SUB_V, MUL_V, DIV_V, POW_V, RSUB_V, RDIV_V, RPOW_V})
-_CONST_OPERAND = frozenset({PUSH_CONST, ADD_C, SUB_C, MUL_C, DIV_C, POW_C, RSUB_C, RDIV_C, RPOW_C})
-# net stack change of each opcode (0 when absent)
-_STACK_EFFECT = {PUSH_VAR: 1, PUSH_CONST: 1, ADD: -1, SUB: -1, MUL: -1, DIV: -1, POW: -1}
-_STACK_EFFECT.update({ATAN2: -1, MIN: -1, MAX: -1})
-
-
-# ---------------------------------------------------------------------------------------------
 # Program
 # ---------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Program:
-    """Compiled expressions, ready for :func:`eval_expr`. Treat the arrays as read-only."""
+    """Compiled expressions, ready for :func:`ftclab.sim.exprvm.eval_expr`. Treat the arrays as read-only."""
 
     code: np.ndarray
     """int64 ``(m, 2)``: ``(opcode, argument)`` rows of all expressions, concatenated."""
@@ -164,9 +98,9 @@ class Program:
         out = []
         for op, arg in self.code[self.starts[j] : self.starts[j + 1]]:
             name = OPCODE_NAMES.get(int(op), f"?{int(op)}")
-            if op in _CONST_OPERAND:
+            if op in CONST_OPERAND:
                 out.append(f"{name} {float(self.consts[arg])!r}")
-            elif op in _VAR_OPERAND:
+            elif op in VAR_OPERAND:
                 out.append(f"{name} vars[{int(arg)}]")
             else:
                 out.append(name)
@@ -176,7 +110,8 @@ class Program:
 def evaluate(program: Program, j: int, vars: np.ndarray) -> float:  # noqa: A002
     """Evaluate expression ``j`` of ``program`` at ``vars = [t, q, qd, u]`` (from Python).
 
-    Allocates a fresh stack on every call; inside jitted code call :func:`eval_expr` directly.
+    Allocates a fresh stack on every call; inside jitted code call
+    :func:`ftclab.sim.exprvm.eval_expr` directly.
     Raises ``IndexError``/``ValueError`` (programming errors) for a bad ``j`` or ``vars``.
     """
     if not 0 <= j < program.n_expr:
@@ -186,22 +121,13 @@ def evaluate(program: Program, j: int, vars: np.ndarray) -> float:  # noqa: A002
         raise ValueError(f"vars must be one-dimensional, got shape {v.shape}")
     start, stop = int(program.starts[j]), int(program.starts[j + 1])
     seg = program.code[start:stop]
-    used = [int(arg) for op, arg in seg if int(op) in _VAR_OPERAND]
+    used = [int(arg) for op, arg in seg if int(op) in VAR_OPERAND]
     if used and max(used) >= v.shape[0]:
         raise ValueError(f"vars has length {v.shape[0]}, expression {j} reads vars[{max(used)}]")
-    from ftclab.sim.exprvm import eval_expr
+    from ftclab.sim.exprvm import eval_expr  # here, so that validating a scenario does not import numba
 
     stack = np.empty(program.stack_size, dtype=np.float64)
     return float(eval_expr(program.code, program.consts, start, stop, v, stack))
-
-
-def __getattr__(name: str):
-    # The interpreter lives in ftclab.sim.exprvm so that validating a scenario does not import numba.
-    if name == "eval_expr":
-        from ftclab.sim.exprvm import eval_expr
-
-        return eval_expr
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -327,10 +253,10 @@ def _snippet(node: ast.AST) -> str:
 
 
 def _stack_need(rows: Rows) -> int:
-    """Stack slots used by ``rows`` in :func:`eval_expr` (= the maximum logical depth)."""
+    """Stack slots used by ``rows`` in the interpreter (= the maximum logical depth)."""
     depth = deepest = 0
     for op, _ in rows:
-        depth += _STACK_EFFECT.get(op, 0)
+        depth += STACK_EFFECT.get(op, 0)
         deepest = max(deepest, depth)
     return max(deepest, 1)
 
@@ -574,7 +500,7 @@ def compile_expressions(
             raise ScenarioError(str(ex), file=file, field=fields[j] if fields is not None else None) from None
         rows.extend(expr_rows)
         starts.append(len(rows))
-        uses_u.append(any(op in _VAR_OPERAND and arg >= first_u for op, arg in expr_rows))
+        uses_u.append(any(op in VAR_OPERAND and arg >= first_u for op, arg in expr_rows))
         stack_size = max(stack_size, _stack_need(expr_rows))
     return Program(
         code=np.ascontiguousarray(np.array(rows, dtype=np.int64).reshape(-1, 2)),

@@ -37,7 +37,7 @@ from numba import types
 from numba.extending import intrinsic
 
 import ftclab.sim._jit  # noqa: F401  (cache location; before any @njit)
-from ftclab.sim import expr as E
+from ftclab.sim import opcodes as E
 from ftclab.sim.expr import Program
 
 SIGNATURE = types.void(types.CPointer(types.float64), types.CPointer(types.float64), types.CPointer(types.float64))

@@ -1,6 +1,8 @@
 """The jitted stack interpreter of compiled expressions (see :mod:`ftclab.sim.expr` for the format).
 
-Kept apart from the compiler so that parsing and validating scenarios never imports numba.
+Kept apart from the compiler so that parsing and validating scenarios never imports numba. It reads
+the instruction set from :mod:`ftclab.sim.opcodes` and nothing from the compiler, so the compiler can
+call it (:func:`ftclab.sim.expr.evaluate`) without an import circle.
 """
 
 from __future__ import annotations
@@ -11,10 +13,13 @@ import numpy as np
 from numba import njit
 
 import ftclab.sim._jit  # noqa: F401  (cache location; before any @njit)
-from ftclab.sim import expr as _expr
 
-# The opcodes as module globals: numba freezes them into the compiled interpreter.
-globals().update({k: v for k, v in vars(_expr).items() if k.isupper() and isinstance(v, int)})
+# Module globals: numba freezes them into the compiled interpreter as constants.
+from ftclab.sim.opcodes import (
+    ABS, ACOS, ADD, ADD_C, ADD_V, ASIN, ATAN, ATAN2, CEIL, COS, COSH, DIV, DIV_C, DIV_V, EXP, FLOOR, LOG, LOG10,
+    MAX, MIN, MUL, MUL_C, MUL_V, NEG, POW, POW_C, POW_V, PUSH_CONST, PUSH_VAR, RDIV_C, RDIV_V, RPOW_C, RPOW_V,
+    RSUB_C, RSUB_V, SAT, SIGN, SIN, SINH, SQR, SQRT, SUB, SUB_C, SUB_V, TAN, TANH,
+)
 
 
 @njit(cache=True, error_model="numpy", nogil=True, _nrt=False)
