@@ -4,21 +4,19 @@
 * Several runs: for each controller, the runs side by side (the first run is the reference),
   then the resolved scenario keys whose values differ between the runs.
 
-Signals are read from each run's ``signals.mcap`` through :func:`ftclab.store.mcaplog.read_log` (never
-from in-memory state); metrics come from ``metrics.json`` and are recomputed from the log when
-that file is missing (e.g. a run whose process was killed).
+Runs are read by :mod:`ftclab.store.reader` (:class:`RunData`, :func:`load_run`, re-exported here):
+signals from each run's ``signals.mcap``, metrics from ``metrics.json`` or recomputed from the log.
 """
 
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ftclab.store import runstore as rs
 from ftclab.errors import FtclabError, LogError, RunError
+from ftclab.store.reader import RunData, load_run, read_scenario, recompute_metrics  # noqa: F401 (re-exported)
 
 # (key in metrics["overall"] or top level, label, unit, lower-is-better, scientific notation)
 METRICS: tuple[tuple[str, str, str, bool, bool], ...] = (
@@ -38,100 +36,6 @@ METRICS: tuple[tuple[str, str, str, bool, bool], ...] = (
 TOP: tuple[tuple[str, str, str], ...] = (("status", "status", ""), ("t_stop", "simulated", "s"),
                                         ("wall_time", "wall time", "s"))
 PER_JOINT = ("rmse", "rmse_late", "max_abs_e_after_fault", "settling_time", "peak_u")
-
-
-@dataclass
-class RunData:
-    """A run as read from disk."""
-
-    info: rs.RunInfo
-    resolved: dict[str, Any]
-    metrics: dict[str, Any]
-    log: Any = None  # ftclab.store.mcaplog.LogData
-    warnings: list[str] = field(default_factory=list)
-    recomputed: bool = False
-
-    @property
-    def run_id(self) -> str:
-        return self.info.run_id
-
-    @property
-    def labels(self) -> list[str]:
-        order = list((self.resolved.get("controllers") or {}).keys())
-        return order or list(self.metrics)
-
-
-def read_scenario(run_dir: Path) -> dict[str, Any]:
-    path = run_dir / rs.SCENARIO_FILE
-    try:
-        return tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise RunError("missing: the run is incomplete", file=str(path)) from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise RunError(f"cannot read: {err}", file=str(path)) from None
-    except tomllib.TOMLDecodeError as err:
-        raise RunError(f"corrupt TOML: {err}", file=str(path)) from None
-
-
-def load_run(info: rs.RunInfo, *, signals: bool = True) -> RunData:
-    """Read a run's scenario, metrics and (with ``signals``) its log; recompute missing metrics."""
-    resolved = read_scenario(info.path)
-    metrics = rs.read_metrics(info.path)
-    rd = RunData(info, resolved, metrics or {})
-    if signals or metrics is None:
-        from ftclab.store.mcaplog import read_log
-
-        log = read_log(info.path / rs.SIGNALS_FILE)
-        rd.log = log
-        if log.truncated and not info.unfinished:
-            # a finalised run always closes its log: a missing footer means the file was damaged
-            raise LogError(
-                f"truncated: the log has no footer, but run {info.run_id} was finalised (the file is damaged)",
-                file=str(log.path),
-            )
-        if log.truncated:
-            ends = ", ".join(f"{k} t ≤ {v['t'][-1]:g} s" if v["t"].size else f"{k} empty"
-                             for k, v in log.controllers.items())
-            rd.warnings.append(
-                f"{log.path}: the log has no footer (its writer was killed); "
-                f"read up to the last complete chunk: {ends or 'no messages'}"
-            )
-    if metrics is None:
-        rd.metrics = recompute_metrics(rd)
-        rd.recomputed = True
-        rd.warnings.append(f"{info.path / rs.METRICS_FILE}: missing; metrics recomputed from the log")
-    return rd
-
-
-def recompute_metrics(rd: RunData) -> dict[str, Any]:
-    """Metrics of every controller of a run from its log (ftclab.sim.metrics.compute_metrics)."""
-    from ftclab.sim.metrics import compute_metrics
-
-    sc = rd.resolved
-    sim = sc.get("sim") or {}
-    met = sc.get("metrics") or {}
-    starts = tuple(float(f.get("start", 0.0)) for f in sc.get("faults") or [])
-    duration = float(sim.get("duration", 0.0))
-    ctrl_status = rd.info.manifest.get("controllers") or {}
-    out: dict[str, Any] = {}
-    for label, sig in rd.log.controllers.items():
-        t = sig["t"]
-        status = (ctrl_status.get(label) or {}).get("status", "?")
-        if status in ("pending", "running", "?"):
-            status = "interrupted"
-        if "e" not in sig:
-            out[label] = {"status": "not run" if t.size == 0 else status, "t_stop": 0.0, "duration": duration,
-                          "samples": int(t.size)}
-            continue
-        signals = {k: v for k, v in sig.items() if k not in ("t", "faults_active")}
-        m = compute_metrics(
-            t, signals, status=status, t_stop=float(t[-1]) if t.size else 0.0, duration=duration,
-            fault_starts=starts, late_window=float(met.get("late_window", 5.0)),
-            settle_band=float(met.get("settle_band", 1e-2)),
-        )
-        m["wall_time"] = (ctrl_status.get(label) or {}).get("wall_time")
-        out[label] = m
-    return out
 
 
 # ----------------------------------------------------------------------------- comparison

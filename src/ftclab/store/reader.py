@@ -1,0 +1,236 @@
+"""Reading a stored run back: its resolved scenario, manifest, metrics and signal log.
+
+This is the one reader of run directories: ``ftclab compare`` and ``ftclab show`` work on
+:class:`RunData`, notebooks and scripts on :class:`Run` (``ftclab.open_run``), which wraps it.
+Signals are read from ``signals.mcap`` through :func:`ftclab.store.mcaplog.read_log` (never from
+in-memory state); metrics come from ``metrics.json`` and are recomputed from the log when that
+file is missing (e.g. a run whose process was killed).
+
+Light at import (standard library only): numpy and the MCAP reader are loaded with the first log.
+"""
+
+from __future__ import annotations
+
+import os
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+from typing import TYPE_CHECKING, Any, Mapping
+
+from ftclab.errors import LogError, RunError
+from ftclab.store import runstore as rs
+
+if TYPE_CHECKING:  # pragma: no cover
+    import numpy as np
+
+    from ftclab.store.mcaplog import LogData
+
+
+@dataclass
+class RunData:
+    """A run as read from disk."""
+
+    info: rs.RunInfo
+    resolved: dict[str, Any]
+    metrics: dict[str, Any]
+    log: "LogData | None" = None  # read by load_log
+    warnings: list[str] = field(default_factory=list)
+    recomputed: bool = False
+
+    @property
+    def run_id(self) -> str:
+        return self.info.run_id
+
+    @property
+    def labels(self) -> list[str]:
+        order = list((self.resolved.get("controllers") or {}).keys())
+        return order or list(self.metrics)
+
+
+def read_scenario(run_dir: Path) -> dict[str, Any]:
+    path = run_dir / rs.SCENARIO_FILE
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise RunError("missing: the run is incomplete", file=str(path)) from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise RunError(f"cannot read: {err}", file=str(path)) from None
+    except tomllib.TOMLDecodeError as err:
+        raise RunError(f"corrupt TOML: {err}", file=str(path)) from None
+
+
+def load_run(info: rs.RunInfo, *, signals: bool = True) -> RunData:
+    """Read a run's scenario, metrics and (with ``signals``) its log; recompute missing metrics."""
+    resolved = read_scenario(info.path)
+    metrics = rs.read_metrics(info.path)
+    rd = RunData(info, resolved, metrics or {})
+    if signals or metrics is None:
+        load_log(rd)
+    if metrics is None:
+        rd.metrics = recompute_metrics(rd)
+        rd.recomputed = True
+        rd.warnings.append(f"{info.path / rs.METRICS_FILE}: missing; metrics recomputed from the log")
+    return rd
+
+
+def load_log(rd: RunData) -> "LogData":
+    """The run's signal log, read once (then kept in ``rd.log``); a truncated log adds a warning.
+
+    Raises LogError when the log is unreadable, or has no footer although the run was finalised.
+    """
+    if rd.log is not None:
+        return rd.log
+    from ftclab.store.mcaplog import read_log
+
+    info = rd.info
+    log = read_log(info.path / rs.SIGNALS_FILE)
+    if log.truncated and not info.unfinished:
+        # a finalised run always closes its log: a missing footer means the file was damaged
+        raise LogError(
+            f"truncated: the log has no footer, but run {info.run_id} was finalised (the file is damaged)",
+            file=str(log.path),
+        )
+    if log.truncated:
+        ends = ", ".join(f"{k} t ≤ {v['t'][-1]:g} s" if v["t"].size else f"{k} empty"
+                         for k, v in log.controllers.items())
+        rd.warnings.append(
+            f"{log.path}: the log has no footer (its writer was killed); "
+            f"read up to the last complete chunk: {ends or 'no messages'}"
+        )
+    rd.log = log
+    return log
+
+
+def recompute_metrics(rd: RunData) -> dict[str, Any]:
+    """Metrics of every controller of a run from its log (ftclab.sim.metrics.compute_metrics)."""
+    from ftclab.sim.metrics import compute_metrics
+
+    log = load_log(rd)
+    sc = rd.resolved
+    sim = sc.get("sim") or {}
+    met = sc.get("metrics") or {}
+    starts = tuple(float(f.get("start", 0.0)) for f in sc.get("faults") or [])
+    duration = float(sim.get("duration", 0.0))
+    ctrl_status = rd.info.manifest.get("controllers") or {}
+    out: dict[str, Any] = {}
+    for label, sig in log.controllers.items():
+        t = sig["t"]
+        status = (ctrl_status.get(label) or {}).get("status", "?")
+        if status in ("pending", "running", "?"):
+            status = "interrupted"
+        if "e" not in sig:
+            out[label] = {"status": "not run" if t.size == 0 else status, "t_stop": 0.0, "duration": duration,
+                          "samples": int(t.size)}
+            continue
+        signals = {k: v for k, v in sig.items() if k not in ("t", "faults_active")}
+        m = compute_metrics(
+            t, signals, status=status, t_stop=float(t[-1]) if t.size else 0.0, duration=duration,
+            fault_starts=starts, late_window=float(met.get("late_window", 5.0)),
+            settle_band=float(met.get("settle_band", 1e-2)),
+        )
+        m["wall_time"] = (ctrl_status.get(label) or {}).get("wall_time")
+        out[label] = m
+    return out
+
+
+# ----------------------------------------------------------------------------- the public face
+
+
+class Run:
+    """A stored run (``ftclab.open_run``, ``ftclab.run_scenario``): files read on demand.
+
+    The scenario, manifest and metrics are read when the Run is made; the signal log with the
+    first :meth:`signals` call, once. The underlying :class:`RunData` (what ``ftclab compare``
+    works on) is :attr:`data`.
+    """
+
+    __slots__ = ("data",)
+
+    def __init__(self, data: RunData) -> None:
+        self.data = data
+
+    @property
+    def id(self) -> str:
+        """The run id, ``YYYYMMDD-HHMMSS-<scenario>-<hex>``."""
+        return self.data.run_id
+
+    @property
+    def path(self) -> Path:
+        """The run directory."""
+        return self.data.info.path
+
+    @property
+    def info(self) -> rs.RunInfo:
+        return self.data.info
+
+    @property
+    def scenario(self) -> dict[str, Any]:
+        """The resolved scenario (scenario.toml): every value the run used, re-runnable as is."""
+        return self.data.resolved
+
+    @property
+    def manifest(self) -> dict[str, Any]:
+        """manifest.json: versions, git, hash, seed, command line, times, statuses."""
+        return self.data.info.manifest
+
+    @property
+    def metrics(self) -> dict[str, Any]:
+        """metrics.json: controller label → metrics (recomputed from the log if the file is missing)."""
+        return self.data.metrics
+
+    @property
+    def status(self) -> str:
+        """``complete`` or ``interrupted`` (``unfinished`` for a killed run read by its path)."""
+        return "unfinished" if self.data.info.unfinished else self.data.info.status
+
+    @property
+    def controllers(self) -> list[str]:
+        """The controller labels, in scenario order."""
+        return self.data.labels
+
+    @property
+    def warnings(self) -> list[str]:
+        """What reading noticed: metrics recomputed, a log without footer."""
+        return self.data.warnings
+
+    @property
+    def log(self) -> "LogData":
+        """The whole signal log (read on first use, once)."""
+        return load_log(self.data)
+
+    def signals(self, label: str) -> Mapping[str, "np.ndarray"]:
+        """One controller's logged signals: name → array (read-only mapping).
+
+        ``t``: (T,) float64 [s]; every signal the controller logged (``q``, ``q_dot``, ``q_ref``,
+        ``q_dot_ref``, ``e``, ``e_dot``, ``u``, ``tau``, and per law ``theta1``, ``theta2``,
+        ``lambda_hat``, ``rho_hat``): (T, n) float64; ``faults_active``: (T, m) bool when the
+        scenario has faults. Raises RunError for a label the run does not have.
+        """
+        sig = self.log.controllers.get(label)
+        if sig is None:
+            raise RunError(f"no controller {label!r}; its controllers: {', '.join(self.log.controllers)}",
+                           run=self.id)
+        return MappingProxyType(sig)
+
+    def __repr__(self) -> str:
+        name = self.data.resolved.get("name") or self.data.info.scenario_name
+        return (f"Run({self.id!r}, scenario={name!r}, status={self.status!r}, "
+                f"controllers={self.controllers!r}, path={str(self.path)!r})")
+
+
+def open_run(ref: str | os.PathLike[str], runs_dir: str | os.PathLike[str] | None = None) -> Run:
+    """A stored run by id, unique id prefix, ``latest``, ``latest~N`` or run directory path.
+
+    ``runs_dir``: where ids are looked up; default ``$FTCLAB_RUNS_DIR``, else ``./runs`` (like
+    the CLI). A ``pathlib.Path`` is always taken as a run directory. Raises RunError (unknown,
+    ambiguous or incomplete run) or LogError (its log is unreadable and metrics.json missing).
+    """
+    text = os.fspath(ref)
+    if not isinstance(ref, str) and not os.path.dirname(text):
+        text = os.path.join(os.curdir, text)  # a bare Path("name") is a directory, not an id
+    info = rs.resolve_run(text, rs.runs_dir(runs_dir))
+    return Run(load_run(info, signals=False))
+
+
+__all__ = ["RunData", "Run", "open_run", "load_run", "load_log", "read_scenario", "recompute_metrics"]
