@@ -20,9 +20,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ftclab.studies import reproduce as R
+from ftclab.studies.paper import reproduce as R
 from ftclab.store import runstore as rs
-from ftclab.studies import theory
+from ftclab.studies.paper import theory
 from ftclab.errors import FtclabError, ScenarioError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -309,6 +309,6 @@ def test_register_adds_a_working_reproduce_command(tmp_path):
 
 
 def test_importing_the_command_module_stays_light():
-    code = "import sys, ftclab.studies.reproduce; print(sorted(m for m in ('numpy', 'matplotlib', 'numba', 'pydantic') if m in sys.modules))"
+    code = "import sys, ftclab.studies.paper.reproduce; print(sorted(m for m in ('numpy', 'matplotlib', 'numba', 'pydantic') if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == "[]"

@@ -1,4 +1,4 @@
-"""The ``ftclab reproduce`` command: its options only; the work is in :mod:`ftclab.studies.reproduce`.
+"""The ``ftclab reproduce`` command: its options only; the work is in :mod:`ftclab.studies.paper`.
 
 Kept apart so that registering the command costs the CLI's start-up nothing.
 """
@@ -49,7 +49,7 @@ def register(app: "typer.Typer") -> None:
             sys.stderr.write(text + "\n")
             sys.stderr.flush()
 
-        from ftclab.studies.reproduce import reproduce, verdict
+        from ftclab.studies.paper.reproduce import reproduce, verdict
 
         res = reproduce(out, runs_dir, scenarios=scenarios, overrides=set_ or (), jobs=job or None,
                         progress=None if quiet else say)

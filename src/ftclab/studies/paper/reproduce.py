@@ -733,7 +733,7 @@ def theory_case(case: str, fine: Run | None, coarse: Run | None) -> TheoryCase |
     """
     import numpy as np
 
-    from ftclab.studies import theory
+    from ftclab.studies.paper import theory
 
     src = fine if fine is not None and fine.label("inftsmc") else coarse
     if src is None or not src.label("inftsmc"):
