@@ -202,10 +202,12 @@ class Run:
     def signals(self, label: str) -> Mapping[str, "np.ndarray"]:
         """One controller's logged signals: name → array (read-only mapping).
 
-        ``t``: (T,) float64 [s]; every signal the controller logged (``q``, ``q_dot``, ``q_ref``,
-        ``q_dot_ref``, ``e``, ``e_dot``, ``u``, ``tau``, and per law ``theta1``, ``theta2``,
-        ``lambda_hat``, ``rho_hat``): (T, n) float64; ``faults_active``: (T, m) bool when the
-        scenario has faults. Raises RunError for a label the run does not have.
+        ``t``: (T,) float64 [s]. Every signal the controller logged, (T, k) float64: ``q``,
+        ``q_dot``, ``q_ref``, ``q_dot_ref``, ``e``, ``e_dot``, ``u``, ``tau`` with k = n joints
+        (SI units: rad, rad/s, N m), and per law the estimates ``theta1``, ``theta2``,
+        ``lambda_hat``, ``rho_hat`` (k as the law defines). ``faults_active``: (T, m) bool, one
+        column per fault, when the scenario has faults. Raises RunError for a label the run
+        does not have.
         """
         sig = self.log.controllers.get(label)
         if sig is None:
