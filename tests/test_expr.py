@@ -370,6 +370,21 @@ def test_leading_whitespace_and_newlines_are_fine():
 
 
 
+def test_every_bad_expression_is_reported_each_as_it_would_be_alone():
+    texts = ["q1 +", "0.5*sin(t)", "x2", "1/0"]
+    fields = ["disturbance.torque.0", "disturbance.torque.1", "faults.0.expression", "faults.1.expression"]
+    with pytest.raises(ScenarioError) as info:
+        compile_expressions(texts, 2, file=FILE, fields=fields)
+    alone = []
+    for text, field in zip(texts, fields):
+        try:
+            compile_expressions([text], 2, file=FILE, fields=[field])
+        except ScenarioError as err:
+            alone.append(str(err))
+    assert len(alone) == 3  # the good formula in between is not an error
+    assert info.value.lines() == alone
+    assert [e.field for e in info.value.errors] == [fields[0], fields[2], fields[3]]
+
 def test_compiling_needs_no_numba_and_the_interpreter_no_compiler():
     import subprocess
     import sys

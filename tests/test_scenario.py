@@ -128,3 +128,74 @@ def test_shipped_scenarios_are_valid():
         names.append((sc.name, [c.label for c in ctrls]))
     assert names == [("fault", ["inftsmc", "nftsmc", "ntsmc"]), ("normal", ["inftsmc", "nftsmc", "ntsmc"]),
                      ("tloe", ["inftsmc", "inftsmc_redundant"])]
+
+
+# --- several errors at once: each reported as it would be alone, one line each ---------------------
+
+# Independent mistakes, one per check: the schema (pydantic), the cross-field shapes, a controller
+# gain and an expression. The schema ones are reported without the others, which need a valid model.
+# Listed in the order they are reported: the schema's field order, unknown keys after the fields.
+SCHEMA_EDITS = [("duration = 10.0", "duration = -1.0"), ('mode = "continuous"', 'mode = "fast"'),
+                ("seed = 0", "seed = 0\nsteps = 3")]
+CHECK_EDITS = [("q0 = [0.0, 0.0]", "q0 = [0.0, 0.0, 0.0]"),
+               ("[controllers.inftsmc]", "[controllers.inftsmc]\nzeta = -1\np = 9"),
+               ('expression = "-0.2*u2"', 'expression = "-0.2*x2"')]
+
+
+def _alone(tmp_path, change, name: str) -> list[str]:
+    """The error lines of fault.toml with this one change only."""
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(write(tmp_path, edit(fault_text(), *change), name))
+    return info.value.lines()
+
+
+@pytest.mark.parametrize("edits", [SCHEMA_EDITS, CHECK_EDITS], ids=["schema", "checks"])
+def test_every_error_is_reported_as_it_would_be_alone(tmp_path, edits):
+    text = fault_text()
+    for change in edits:
+        text = edit(text, *change)
+    p = write(tmp_path, text)
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(p)
+    # The same path for every file, so that the lines of the single-error files compare as they are.
+    expected = [line for change in edits for line in _alone(tmp_path, change, "s.toml")]
+    assert info.value.lines() == expected
+    assert str(info.value) == "\n".join(expected)
+    assert len(info.value.errors) == len(expected) >= len(edits)  # zeta and p: two errors in one table
+    assert (info.value.file, info.value.field) == (str(p), info.value.errors[0].field)
+
+
+def test_a_single_error_is_one_line_as_before(tmp_path):
+    p = write(tmp_path, edit(fault_text(), "duration = 10.0", "duration = -1.0"))
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(p)
+    assert info.value.errors == (info.value,)
+    assert info.value.lines() == [str(info.value)] == [f"{p}: sim.duration: -1.0 is outside its valid range: must be > 0.0"]
+
+
+def test_many_errors_are_cut_after_ten(tmp_path):
+    # 15 tables with an out-of-range gain: 15 errors, all of the same kind.
+    tables = "\n".join(f"[controllers.c{i:02d}]\ntype = \"inftsmc\"\nzeta = -{i + 1}" for i in range(15))
+    text = fault_text().split("[controllers.inftsmc]")[0] + tables + "\n"
+    p = write(tmp_path, text)
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(p)
+    lines = info.value.lines()
+    assert len(info.value.errors) == 15
+    assert len(lines) == ScenarioError.MAX_LINES + 1 == 11
+    assert lines[0].startswith(f"{p}: controllers.c00.zeta: zeta = -1 is outside")
+    assert lines[9].startswith(f"{p}: controllers.c09.zeta: zeta = -10 is outside")
+    assert lines[10] == f"{p}: and 5 more errors"
+
+
+def test_the_cli_prints_one_error_line_per_error(tmp_path, capsys):
+    from ftclab.cli.root import main
+
+    text = fault_text()
+    for change in CHECK_EDITS:
+        text = edit(text, *change)
+    p = write(tmp_path, text)
+    assert main(["validate", str(p)]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 4  # q0, zeta, p, the expression
+    assert all(line.startswith(f"error: {p}: ") for line in err), err

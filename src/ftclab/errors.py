@@ -1,6 +1,8 @@
-"""The exceptions ftclab raises for user errors; the CLI turns them into one-line messages."""
+"""The exceptions ftclab raises for user errors; the CLI prints each as one line (see :meth:`FtclabError.lines`)."""
 
 from __future__ import annotations
+
+from collections.abc import Sequence
 
 
 class FtclabError(Exception):
@@ -31,9 +33,60 @@ class FtclabError(Exception):
         prefix = ": ".join(where)
         return f"{prefix}: {self.message}" if prefix else self.message
 
+    def lines(self) -> list[str]:
+        """What the user is told, one entry per line: this error's ``str()``."""
+        return [str(self)]
+
 
 class ScenarioError(FtclabError):
-    """A scenario file (or an override) is malformed, has unknown keys, or a value out of range."""
+    """A scenario file (or an override) is malformed, has unknown keys, or a value out of range.
+
+    One instance may stand for several errors found in one pass (:meth:`of`): :attr:`errors` holds
+    them all, ``message``, ``file`` and ``field`` are the first one's, and ``str()`` is one line per
+    error, at most :attr:`MAX_LINES` of them and then "and N more errors".
+    """
+
+    MAX_LINES = 10
+    """Errors listed before the rest are only counted: the first ones are usually the cause."""
+
+    def __init__(
+        self,
+        message: str,
+        *,
+        file: str | None = None,
+        field: str | None = None,
+        run: str | None = None,
+    ) -> None:
+        super().__init__(message, file=file, field=field, run=run)
+        self.errors: tuple[ScenarioError, ...] = (self,)
+        """Every error this one stands for, in the order found (just itself unless made by :meth:`of`)."""
+
+    @classmethod
+    def of(cls, errors: Sequence[ScenarioError]) -> ScenarioError:
+        """One exception for ``errors`` (at least one): the error itself when there is only one."""
+        flat = tuple(e for err in errors for e in err.errors)
+        if not flat:
+            raise ValueError("ScenarioError.of needs at least one error")
+        if len(flat) == 1:
+            return flat[0]
+        first = flat[0]
+        combined = cls(first.message, file=first.file, field=first.field, run=first.run)
+        combined.errors = flat
+        return combined
+
+    def lines(self) -> list[str]:
+        if len(self.errors) == 1:
+            return [FtclabError.__str__(self)]
+        shown = [str(e) for e in self.errors[: self.MAX_LINES]]
+        more = len(self.errors) - len(shown)
+        if more:
+            files = {e.file for e in self.errors}
+            where = f"{self.file}: " if self.file and len(files) == 1 else ""
+            shown.append(f"{where}and {more} more error{'s' if more > 1 else ''}")
+        return shown
+
+    def __str__(self) -> str:
+        return "\n".join(self.lines())
 
 
 class RunError(FtclabError):

@@ -473,9 +473,9 @@ def compile_expressions(
 
     ``fields[j]`` is the dotted path of expression ``j`` in the scenario (e.g.
     ``faults.0.expression``) and ``file`` the scenario path; both go into the error.
-    Raises :class:`~ftclab.errors.ScenarioError` with a one-line message for any text that is
+    Raises :class:`~ftclab.errors.ScenarioError` with a one-line message for each text that is
     not a whitelisted arithmetic formula, that is too long or too deep, or whose constant
-    parts do not fold to finite numbers. An empty ``texts`` gives a program with no expressions.
+    parts do not fold to finite numbers (one exception for all of them). An empty ``texts`` gives a program with no expressions.
     """
     texts = tuple(texts)
     if isinstance(n_joints, bool) or not isinstance(n_joints, (int, np.integer)) or n_joints < 1:
@@ -493,15 +493,19 @@ def compile_expressions(
     uses_u = []
     stack_size = 1
     first_u = 1 + 2 * n_joints
+    errors: list[ScenarioError] = []
     for j, text in enumerate(texts):
         try:
             expr_rows = _compile_one(comp, text)
-        except _Reject as ex:
-            raise ScenarioError(str(ex), file=file, field=fields[j] if fields is not None else None) from None
+        except _Reject as ex:  # check the other texts too: all errors are reported at once
+            errors.append(ScenarioError(str(ex), file=file, field=fields[j] if fields is not None else None))
+            continue
         rows.extend(expr_rows)
         starts.append(len(rows))
         uses_u.append(any(op in VAR_OPERAND and arg >= first_u for op, arg in expr_rows))
         stack_size = max(stack_size, _stack_need(expr_rows))
+    if errors:
+        raise ScenarioError.of(errors)
     return Program(
         code=np.ascontiguousarray(np.array(rows, dtype=np.int64).reshape(-1, 2)),
         consts=np.array(comp.consts if comp.consts else [0.0], dtype=np.float64),

@@ -3,7 +3,7 @@
 This is the only place where pydantic is used. Everything a scenario can say is declared here with
 its unit, range, default and source equation (the ``description`` of each field), so the docs can
 be generated from the models. Errors become :class:`ftclab.errors.ScenarioError` naming the file
-and the dotted field.
+and the dotted field; validation reports every error it finds, not just the first.
 """
 
 from __future__ import annotations
@@ -242,69 +242,93 @@ def _close(name: str, options: list[str]) -> str:
 
 
 def resolve_controllers(sc: Scenario, file: str | None) -> list[ControllerConfig]:
-    """Validate every controller table against the registry and fill in defaults."""
+    """Validate every controller table against the registry and fill in defaults.
+
+    Raises one :class:`ScenarioError` carrying every problem found (see :meth:`ScenarioError.of`).
+    """
     if not sc.controllers:
         raise ScenarioError("no controllers: add at least one [controllers.NAME] table", file=file, field="controllers")
     out = []
+    errors: list[ScenarioError] = []
     for label, table in sc.controllers.items():
-        if not isinstance(table, dict):
-            raise ScenarioError("must be a table of gains", file=file, field=f"controllers.{label}")
-        if not label or not all(c.isalnum() or c in "-_" for c in label):
-            raise ScenarioError("a controller label uses only letters, digits, '-', '_'", file=file, field=f"controllers.{label}")
-        ctype = table.get("type", label)
-        if not isinstance(ctype, str) or ctype not in CONTROLLERS:
-            raise ScenarioError(
-                f"unknown controller {ctype!r}{_close(str(ctype), list(CONTROLLERS))}; "
-                f"known: {', '.join(sorted(CONTROLLERS))}",
-                file=file,
-                field=f"controllers.{label}.type" if "type" in table else f"controllers.{label}",
-            )
-        spec = CONTROLLERS[ctype]
-        params: dict[str, float | bool] = {}
-        for key in table:
-            if key != "type" and key not in spec.param_names:
-                raise ScenarioError(
-                    f"unknown parameter {key!r} for {ctype}{_close(key, list(spec.param_names))}; "
-                    f"valid: {', '.join(spec.param_names) or '(none)'}",
-                    file=file,
-                    field=f"controllers.{label}.{key}",
-                )
-        for p in spec.params:
-            fld = f"controllers.{label}.{p.name}"
-            value = table.get(p.name, p.default)
-            if p.boolean:
-                if not isinstance(value, bool):
-                    raise ScenarioError(f"must be true or false, got {value!r}", file=file, field=fld)
-                params[p.name] = value
-                continue
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ScenarioError(f"must be a number, got {value!r}", file=file, field=fld)
-            value = float(value)
-            if not p.contains(value):
-                eq = f"; source: {p.source}" if p.source else ""
-                raise ScenarioError(
-                    f"{p.name} = {value:g} is outside its valid range {p.range_text()}{eq}", file=file, field=fld
-                )
-            params[p.name] = value
-        for a, op, b in spec.checks:
-            if not (params[a] > params[b] if op == ">" else params[a] < params[b]):
-                raise ScenarioError(
-                    f"{a} = {params[a]:g} must be {op} {b} = {params[b]:g}", file=file, field=f"controllers.{label}.{a}"
-                )
-        if spec.needs_backup and not sc.actuators.backup:
-            raise ScenarioError(
-                f"{ctype} needs the backup actuators (actuators.backup = true)", file=file, field=f"controllers.{label}"
-            )
-        out.append(ControllerConfig(label=label, type=ctype, params=params))
+        found = _controller_errors(sc, label, table, file)
+        if isinstance(found, ControllerConfig):
+            out.append(found)
+        else:
+            errors += found
+    if errors:
+        raise ScenarioError.of(errors)
     return out
 
 
-def _check_shapes(sc: Scenario, file: str | None) -> None:
+def _controller_errors(
+    sc: Scenario, label: str, table: Any, file: str | None
+) -> ControllerConfig | list[ScenarioError]:
+    """One controller table resolved, or its errors (all of them, as far as they are independent)."""
+    if not isinstance(table, dict):
+        return [ScenarioError("must be a table of gains", file=file, field=f"controllers.{label}")]
+    if not label or not all(c.isalnum() or c in "-_" for c in label):
+        return [ScenarioError("a controller label uses only letters, digits, '-', '_'", file=file,
+                              field=f"controllers.{label}")]
+    ctype = table.get("type", label)
+    if not isinstance(ctype, str) or ctype not in CONTROLLERS:
+        return [ScenarioError(
+            f"unknown controller {ctype!r}{_close(str(ctype), list(CONTROLLERS))}; "
+            f"known: {', '.join(sorted(CONTROLLERS))}",
+            file=file,
+            field=f"controllers.{label}.type" if "type" in table else f"controllers.{label}",
+        )]
+    spec = CONTROLLERS[ctype]
+    errors: list[ScenarioError] = []
+    for key in table:
+        if key != "type" and key not in spec.param_names:
+            errors.append(ScenarioError(
+                f"unknown parameter {key!r} for {ctype}{_close(key, list(spec.param_names))}; "
+                f"valid: {', '.join(spec.param_names) or '(none)'}",
+                file=file,
+                field=f"controllers.{label}.{key}",
+            ))
+    params: dict[str, float | bool] = {}
+    for p in spec.params:
+        fld = f"controllers.{label}.{p.name}"
+        value = table.get(p.name, p.default)
+        if p.boolean:
+            if not isinstance(value, bool):
+                errors.append(ScenarioError(f"must be true or false, got {value!r}", file=file, field=fld))
+            else:
+                params[p.name] = value
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            errors.append(ScenarioError(f"must be a number, got {value!r}", file=file, field=fld))
+            continue
+        value = float(value)
+        if not p.contains(value):
+            eq = f"; source: {p.source}" if p.source else ""
+            errors.append(ScenarioError(
+                f"{p.name} = {value:g} is outside its valid range {p.range_text()}{eq}", file=file, field=fld
+            ))
+            continue
+        params[p.name] = value
+    for a, op, b in spec.checks:
+        if a in params and b in params and not (params[a] > params[b] if op == ">" else params[a] < params[b]):
+            errors.append(ScenarioError(
+                f"{a} = {params[a]:g} must be {op} {b} = {params[b]:g}", file=file, field=f"controllers.{label}.{a}"
+            ))
+    if spec.needs_backup and not sc.actuators.backup:
+        errors.append(ScenarioError(
+            f"{ctype} needs the backup actuators (actuators.backup = true)", file=file, field=f"controllers.{label}"
+        ))
+    return errors or ControllerConfig(label=label, type=ctype, params=params)
+
+
+def _shape_errors(sc: Scenario, file: str | None) -> list[ScenarioError]:
+    """Checks across sections: lengths per joint, limits, fault joints, periods as multiples of step."""
     n = sc.plant.n
+    errors: list[ScenarioError] = []
 
     def need(field: str, values: list | None, what: str = "entries") -> None:
         if values is not None and len(values) != n:
-            raise ScenarioError(f"has {len(values)} {what}, the plant has {n} joints", file=file, field=field)
+            errors.append(ScenarioError(f"has {len(values)} {what}, the plant has {n} joints", file=file, field=field))
 
     need("plant.q0", sc.plant.q0)
     need("plant.qd0", sc.plant.qd0)
@@ -319,27 +343,34 @@ def _check_shapes(sc: Scenario, file: str | None) -> None:
     for key in ("torque_limit", "backup_limit"):
         lim = getattr(sc.actuators, key)
         if lim is not None and any(not (v > 0) for v in lim):
-            raise ScenarioError("limits must be > 0", file=file, field=f"actuators.{key}")
+            errors.append(ScenarioError("limits must be > 0", file=file, field=f"actuators.{key}"))
     if sc.disturbance.kind == "paper_eq40" and n != 2:
-        raise ScenarioError(f"(40) is written for 2 joints, the plant has {n}", file=file, field="disturbance.kind")
+        errors.append(ScenarioError(f"(40) is written for 2 joints, the plant has {n}", file=file,
+                                    field="disturbance.kind"))
     if sc.disturbance.kind == "expression":
         need("disturbance.torque", sc.disturbance.torque, "expressions")
     for i, f in enumerate(sc.faults):
         if f.joint > n:
-            raise ScenarioError(
+            errors.append(ScenarioError(
                 f"joint {f.joint} does not exist: the plant has joints 1..{n}", file=file, field=f"faults.{i}.joint"
-            )
+            ))
     sim = sc.sim
     for name in ("duration", "control_period", "log_period"):
         value = getattr(sim, name)
         ratio = value / sim.step
         if not math.isfinite(ratio) or abs(ratio - round(ratio)) > 1e-6 * max(1.0, ratio) or round(ratio) < 1:
-            raise ScenarioError(f"{value:g} s must be a whole multiple of step = {sim.step:g} s",
-                                file=file, field=f"sim.{name}")
+            errors.append(ScenarioError(f"{value:g} s must be a whole multiple of step = {sim.step:g} s",
+                                        file=file, field=f"sim.{name}"))
+    return errors
 
 
-def _pydantic_error(err: ValidationError, file: str | None) -> ScenarioError:
-    e = err.errors()[0]
+def _pydantic_errors(err: ValidationError, file: str | None) -> ScenarioError:
+    """Every error pydantic found, in its order (the fields' order in the schema)."""
+    return ScenarioError.of([_pydantic_error(e, file) for e in err.errors()])
+
+
+def _pydantic_error(e: Any, file: str | None) -> ScenarioError:
+    """One pydantic error (an ``ErrorDetails`` mapping) in ftclab's words, naming the dotted field."""
     loc = [str(x) for x in e.get("loc", ())]
     # Drop pydantic's union tags (e.g. 'two_link_tool') from the dotted path.
     loc = [x for x in loc if x not in ("two_link_tool", "planar", "sinusoid", "setpoint")]
@@ -409,13 +440,24 @@ def parse_scenario(data: dict[str, Any], file: str | None = None) -> tuple[Scena
     try:
         sc = Scenario.model_validate(data)
     except ValidationError as err:
-        raise _pydantic_error(err, file) from None
-    _check_shapes(sc, file)
-    ctrls = resolve_controllers(sc, file)
+        raise _pydantic_errors(err, file) from None
+    # The checks below need a model that passed the schema; each collects all its errors, and all
+    # are reported together, in the order shapes, controllers, expressions.
+    errors = _shape_errors(sc, file)
+    ctrls: list[ControllerConfig] = []
+    try:
+        ctrls = resolve_controllers(sc, file)
+    except ScenarioError as err:
+        errors.append(err)
     from ftclab.sim.expr import compile_expressions  # validates every expression now, not at run time
 
     texts, fields = expression_fields(sc)
-    compile_expressions(texts, sc.plant.n, file=file, fields=fields)
+    try:
+        compile_expressions(texts, sc.plant.n, file=file, fields=fields)
+    except ScenarioError as err:
+        errors.append(err)
+    if errors:
+        raise ScenarioError.of(errors)
     return sc, ctrls
 
 

@@ -53,6 +53,8 @@ def _override_key(assignment: str) -> str:
 
 def _blame_override(err: ScenarioError, overrides: Sequence[str]) -> ScenarioError:
     """Say which --set produced a bad value (the file itself does not contain it)."""
+    if len(err.errors) > 1:  # several errors of one scenario: blame each
+        return ScenarioError.of([_blame_override(e, overrides) for e in err.errors])
     if not err.field:
         return err
     for ov in reversed(overrides):
