@@ -112,9 +112,19 @@ def main(argv: list[str] | None = None) -> int:
     from ftclab.dev.benchcli import cli_bench
 
     print("\nCLI:")
-    for name, value, unit in cli_bench():
+    cli = cli_bench()
+    for name, value, unit in cli:
         print(f"  {name:<44} {value:>10.3f} {unit}")
     _bench_replay()
+
+    # Should the `mcap` library write the container? docs/mcap.md: yes if it costs < 10% of a run.
+    from ftclab.dev.mcapbench import mcap_bench
+
+    run_wall = next(value for name, value, _ in cli if name == "cli.run_fault_warm")
+    print("\nMCAP log of the fault run: the mcap library vs mcaplog, best of 5,"
+          " shares of cli.run_fault_warm:")
+    for name, value, unit in mcap_bench(run_wall):
+        print(f"  {name:<44} {value:>10.3f} {unit}")
 
     from ftclab.studies.sweep import sweep_bench
 
