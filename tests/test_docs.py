@@ -92,3 +92,23 @@ def test_sources_of():
     assert docsgen.sources_of("paper_eq40: F(q̇) + τ_d of (40), entering as Δ") == ["(40)"]
     assert docsgen.sources_of("Overrides e2 = g / l1, 1/s² (Table 1: 9.81).") == ["Table 1"]
     assert docsgen.sources_of("Onset T_f, s (3).") == ["(3)"]
+    assert docsgen.sources_of("the rigid arm (docs/paper.md, § Plant (Table 1)).") == ["docs/paper.md, § Plant (Table 1)"]
+    assert docsgen.sources_of("regularised (docs/paper.md, § Errata, 2); (30)") == ["docs/paper.md, § Errata, 2", "(30)"]
+
+
+def test_every_cited_section_of_paper_md_exists():
+    import re
+    from pathlib import Path
+
+    paper = (Path(docsgen.DOC_PATH).parent / "paper.md").read_text(encoding="utf-8")
+    headings = set(re.findall(r"^## (.+)$", paper, flags=re.M))
+    errata = paper.split("\n## Errata\n", 1)[1].split("\n## ", 1)[0]
+    texts = [f.description or "" for model in MODELS.values() for f in model.model_fields.values()]
+    texts += [t for spec in CONTROLLERS.values() for p in spec.params for t in (p.doc, p.source)]
+    cites = [c for t in texts for c in docsgen.sources_of(t) if c.startswith("docs/paper.md")]
+    assert len(cites) >= 7  # gravity, p, eps_s, eps_alpha, lambda_deadzone, lambda_per_joint, projection
+    for cite in cites:
+        m = re.fullmatch(r"docs/paper\.md, § (.+?)(?:, (\d+))?", cite)
+        assert m and m.group(1) in headings, (cite, sorted(headings))
+        if m.group(2):  # a numbered point of the section
+            assert re.search(rf"^{m.group(2)}\. ", errata, flags=re.M), cite

@@ -123,11 +123,14 @@ def unit_of(description: str) -> str | None:
     return None
 
 
-_SOURCE_RE = re.compile(r"\((\d+)\)|Table \d+|NOTES\.md")
+# A section of docs/paper.md is cited as "docs/paper.md, § Errata, 2" or "docs/paper.md, § Plant (Table 1)".
+_SOURCE_RE = re.compile(
+    r"\((\d+)\)|Table \d+|docs/paper\.md(?:, § [A-Z][A-Za-z ]*[a-z](?: \(Table \d+\))?(?:, \d+)?)?"
+)
 
 
 def sources_of(description: str) -> list[str]:
-    """Equation numbers ``(39)``, tables ``Table 1`` and ``NOTES.md`` cited by a description, in order."""
+    """Equation numbers ``(39)``, tables ``Table 1`` and ``docs/paper.md`` sections cited by a description, in order."""
     out: list[str] = []
     for m in _SOURCE_RE.finditer(description):
         if m.group(0) not in out:
@@ -326,7 +329,9 @@ def generate() -> str:
         EXAMPLE.rstrip("\n"),
         "```",
         "",
-        "`ftclab validate FILE` checks a file without running it. `--set KEY=VALUE` (on `ftclab run`) overrides "
+        "`ftclab validate FILE` checks a file without running it and reports every error, one line each (the first "
+        "10, then how many more); the checks across sections (lengths per joint, controller gains, expressions) run "
+        "once the file passes the schema. `--set KEY=VALUE` (on `ftclab run`) overrides "
         "any key with a TOML value, validated like the file: `--set sim.duration=2`, "
         "`--set controllers.inftsmc.zeta=90`, `--set faults.0.start=2` (lists of tables are indexed from 0); "
         "a bare word is a string. The run stores the fully resolved scenario (every default written out) as "

@@ -3,7 +3,8 @@
 Two models share one numeric interface so that the simulation kernel can dispatch on an integer:
 
 - ``two_link_tool`` (kind 0): the paper's two-link arm holding a tool (Table 1, Slotine & Li 1987),
-  in the ``a1..a4, e1, e2`` parametrisation of NOTES.md. ``pp = [a1, a2, a3, a4, e1, e2, l1, l2]``.
+  in the ``a1..a4, e1, e2`` parametrisation of docs/paper.md, § Plant (Table 1).
+  ``pp = [a1, a2, a3, a4, e1, e2, l1, l2]``.
 - ``planar`` (kind 1): an n-link planar arm with revolute joints, relative angles, q measured from +x,
   gravity along -y. Written in absolute link angles θ = T q (T lower-triangular ones), where the
   kinetic energy is ½ ωᵀ D(θ) ω with D_jk = A_jk cos(θ_j - θ_k) and A constant, so that
@@ -99,7 +100,7 @@ def two_link_tool(
     e2: float,
     tool_length: float,
 ) -> PlantModel:
-    """The paper's arm from the Table 1 parameters (NOTES.md gives a1..a4)."""
+    """The paper's arm from the Table 1 parameters (docs/paper.md, § Plant (Table 1) gives a1..a4)."""
     a1 = I1 + m1 * lc1**2 + Ie + me * lce**2 + me * l1**2
     a2 = Ie + me * lce**2
     a3 = me * l1 * lce * math.cos(de)

@@ -86,7 +86,7 @@ NONNEG = dict(low=0.0)
 _INFTSMC_PARAMS: tuple[Param, ...] = (
     Param("k1", 1.0, "1/s", "gain of s = ė + k1 e", "(7)", **POS),
     Param("k2", 0.8, "(rad/s)^p / rad", "gain of σ2 = s^[p] + k2 e", "(7)", **POS),
-    Param("p", 9 / 7, "1", "exponent of s^[p]; the paper's '9' is read as 9/7 (NOTES.md)", "(7)",
+    Param("p", 9 / 7, "1", "exponent of s^[p]; the paper's '9' is read as 9/7 (docs/paper.md, § Gains)", "(7)",
           low=1.0, high=2.0, low_open=True, high_open=True),
     Param("zeta", 180.0, "1/s", "ζ, linear gain of the virtual control α1 and of ϑ2", "(16), (19)", **POS),
     Param("beta", 60.0, "1", "β, gain of the fractional-power terms", "(16), (19)", **POS),
@@ -96,21 +96,22 @@ _INFTSMC_PARAMS: tuple[Param, ...] = (
     Param("delta", 0.5, "1", "δ, adaptation law Λ̂̇ = ‖ϑ2‖₁ / δ", "(23)", **POS),
     Param("omega", 0.15, "1", "ω, boundary layer of sat(ϑ2)", "(29)", **POS),
     Param("eps_s", 1e-3, "rad/s", "ε_s, Ξ_i = p max(|s_i|, ε_s)^(p-1) (regularises Ξ⁻¹)",
-          "NOTES erratum 2", **POS),
+          "docs/paper.md, § Errata, 2", **POS),
     Param("eps_alpha", 1e-2, "rad s", "ε_α, floor of |ϑ1| in |ϑ1|^(γ-1) of α̇1",
-          "(30), NOTES erratum 3", **POS),
+          "(30), docs/paper.md, § Errata, 3", **POS),
     Param("lambda0", 0.0, "1", "Λ̂(0)", "(23)", **NONNEG),
     Param("lambda_deadzone", 0.0, "1", "Λ̂ is frozen while ‖ϑ2‖₁ is below this (0: the paper's law)",
-          "NOTES erratum 6", **NONNEG),
+          "docs/paper.md, § Errata, 6", **NONNEG),
     Param("lambda_per_joint", False, "", "one Λ̂_i per joint driven by |ϑ2_i| instead of one Λ̂",
-          "NOTES erratum 6", boolean=True),
+          "docs/paper.md, § Errata, 6", boolean=True),
 )
 
 _REDUNDANT_PARAMS: tuple[Param, ...] = _INFTSMC_PARAMS + (
     Param("rho_gain", 1.0, "1", "adaptation gain of ρ̂̇_i = gain (M⁻ᵀ Ξ ϑ2)_i u_ci", "(36)-(37)", **NONNEG),
     Param("rho0", 1.0, "1", "ρ̂(0), initial effectiveness estimate", "(34)", low=0.0, high=1.0),
-    Param("projection", True, "", "project ρ̂ onto [0, 1] (the literal law diverges: NOTES.md)",
-          "NOTES, redundant controller", boolean=True),
+    Param("projection", True, "",
+          "project ρ̂ onto [0, 1] (the literal law diverges: docs/paper.md, § Redundant controller)",
+          "docs/paper.md, § Redundant controller", boolean=True),
 )
 
 CONTROLLERS: dict[str, ControllerSpec] = {

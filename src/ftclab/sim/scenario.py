@@ -58,7 +58,7 @@ class TwoLinkToolPlant(Strict):
     gravity: Literal["paper", "rigid_body"] = Field(
         "paper",
         description="paper: e1 = -7/12 as printed in Table 1; rigid_body: e1 = m1 l1 lc1 - I1 - m1 lc1² "
-        "(+1/6 with Table 1), the gravity of the rigid arm (NOTES.md).",
+        "(+1/6 with Table 1), the gravity of the rigid arm (docs/paper.md, § Plant (Table 1)).",
     )
     e1: float | None = Field(None, description="Overrides e1 of G(q) (Table 1); default set by gravity.")
     e2: float | None = Field(None, description="Overrides e2 = g / l1, 1/s² (Table 1: 9.81).")
