@@ -20,7 +20,6 @@ import numpy as np
 import pytest
 
 import ftclab
-from ftclab.cli import main as cli_main
 from ftclab.errors import FtclabError, LogError, RunError, ScenarioError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -77,6 +76,8 @@ def test_import_is_light() -> None:
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, ftclab.Run, Path]:
     """(runs dir, the API's run, the CLI's run directory): the CLI run is the later, ``latest``."""
+    from ftclab.cli import main as cli_main
+
     root = tmp_path_factory.mktemp("api") / "runs"
     run = ftclab.run_scenario(FAULT, overrides=SHORT, runs_dir=root)
     before = {p.name for p in root.iterdir()}
@@ -119,7 +120,7 @@ def test_run_exposes_the_files(runs: tuple[Path, ftclab.Run, Path]) -> None:
     assert run.scenario == tomllib.loads((run.path / "scenario.toml").read_text())
     assert run.scenario["sim"]["duration"] == 0.3
     assert run.controllers == LABELS
-    assert run.status == "complete" and run.warnings == []
+    assert run.status == "complete" and run.warnings == [] and not run.recomputed
     assert repr(run) == (f"Run({run.id!r}, scenario='fault', status='complete', "
                          f"controllers={LABELS!r}, path={str(run.path)!r})")
 
@@ -203,6 +204,17 @@ def test_a_damaged_log_is_a_log_error(runs: tuple[Path, ftclab.Run, Path], tmp_p
     assert damaged.metrics == run.metrics
     with pytest.raises(LogError, match="truncated"):
         damaged.signals("inftsmc")
+
+
+def test_missing_metrics_are_recomputed_from_the_log(runs: tuple[Path, ftclab.Run, Path], tmp_path: Path) -> None:
+    _, run, _ = runs
+    copy = tmp_path / run.id
+    shutil.copytree(run.path, copy)
+    (copy / "metrics.json").unlink()
+    again = ftclab.open_run(copy)
+    assert again.recomputed and again.warnings == [f"{copy / 'metrics.json'}: missing; metrics recomputed from the log"]
+    # the same compute_metrics on the logged signals: the stored numbers exactly
+    assert again.metrics["inftsmc"]["overall"] == run.metrics["inftsmc"]["overall"]
 
 
 # ----------------------------------------------------------------------------- plans

@@ -195,6 +195,11 @@ class Run:
         return self.data.warnings
 
     @property
+    def recomputed(self) -> bool:
+        """True when metrics.json was missing and :attr:`metrics` were recomputed from the log."""
+        return self.data.recomputed
+
+    @property
     def log(self) -> "LogData":
         """The whole signal log (read on first use, once)."""
         return load_log(self.data)
