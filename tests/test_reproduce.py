@@ -20,9 +20,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ftclab.studies.paper import reproduce as R
+from ftclab.cli.reproduce import JobProgress, register
 from ftclab.store import runstore as rs
-from ftclab.studies.paper import theory
+from ftclab.studies.paper import claims, jobs, theory, theory_cases
+from ftclab.studies.paper.reproduce import reproduce
 from ftclab.errors import FtclabError, ScenarioError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -122,38 +123,38 @@ def _m(tail, settling=1.0, status="ok"):
 
 
 def test_claim_checks_are_functions_of_the_metrics():
-    holds, n = R.check_claim2(_m([1e-7, 1e-7]), {"ntsmc": _m([1e-2, 1e-2]), "nftsmc": _m([1e-6, 1e-2])})
+    holds, n = claims.check_claim2(_m([1e-7, 1e-7]), {"ntsmc": _m([1e-2, 1e-2]), "nftsmc": _m([1e-6, 1e-2])})
     assert holds and n["min_ratio"] == pytest.approx(10.0)
-    holds, _ = R.check_claim2(_m([1e-7, 1e-7]), {"ntsmc": _m([1e-2, 1e-2]), "nftsmc": _m([9e-7, 1e-2])})
+    holds, _ = claims.check_claim2(_m([1e-7, 1e-7]), {"ntsmc": _m([1e-2, 1e-2]), "nftsmc": _m([9e-7, 1e-2])})
     assert holds is False
-    holds, n = R.check_claim1(_m([1e-9, 1e-9], 1.0), _m([1e-8, 1e-8], 0.9), _m([1e-8, 1e-8], 1.2))
+    holds, n = claims.check_claim1(_m([1e-9, 1e-9], 1.0), _m([1e-8, 1e-8], 0.9), _m([1e-8, 1e-8], 1.2))
     assert holds and n["faster"] and all(n["lowest"])
-    holds, n = R.check_claim1(_m([1e-9, 1e-7], 1.0), _m([1e-8, 1e-8], 0.9), _m([1e-8, 1e-8], 1.2))
+    holds, n = claims.check_claim1(_m([1e-9, 1e-7], 1.0), _m([1e-8, 1e-8], 0.9), _m([1e-8, 1e-8], 1.2))
     assert holds is False and n["lowest"] == [True, False]
     flat = {"final": [0.1], "change": [0.0], "relative": [0.0], "rate": [0.0], "window": 5.0, "status": "ok"}
     creep = {**flat, "final": [0.2], "change": [0.01], "relative": [0.05]}
-    assert R.check_claim3(flat, {**flat, "final": [0.2]})[0] is True
-    assert R.check_claim3(flat, creep)[0] is False  # 5 % over the late window: not settled
-    assert R.check_claim3(flat, {**flat, "final": [0.05]})[0] is False  # not larger with faults
+    assert claims.check_claim3(flat, {**flat, "final": [0.2]})[0] is True
+    assert claims.check_claim3(flat, creep)[0] is False  # 5 % over the late window: not settled
+    assert claims.check_claim3(flat, {**flat, "final": [0.05]})[0] is False  # not larger with faults
 
 
 def test_extra_overrides_apply_only_where_they_make_sense():
     normal = {"controllers": {"inftsmc": {}, "ntsmc": {}}}
-    assert R._applies("sim.duration=4", "normal", normal) == "sim.duration=4"
-    assert R._applies("controllers.inftsmc_redundant.rho_gain=0", "normal", normal) is None
-    assert R._applies("controllers.inftsmc.zeta=1", "normal", normal) == "controllers.inftsmc.zeta=1"
-    assert R._applies("fault:controllers.inftsmc.zeta=1", "normal", normal) is None
-    assert R._applies("normal: sim.duration=2", "normal", normal) == "sim.duration=2"
+    assert jobs.override_for("sim.duration=4", "normal", normal) == "sim.duration=4"
+    assert jobs.override_for("controllers.inftsmc_redundant.rho_gain=0", "normal", normal) is None
+    assert jobs.override_for("controllers.inftsmc.zeta=1", "normal", normal) == "controllers.inftsmc.zeta=1"
+    assert jobs.override_for("fault:controllers.inftsmc.zeta=1", "normal", normal) is None
+    assert jobs.override_for("normal: sim.duration=2", "normal", normal) == "sim.duration=2"
 
 
 def test_plan_errors_come_before_any_run(tmp_path):
     runs = tmp_path / "runs"
     with pytest.raises(ScenarioError, match="sim.duration"):
-        R.reproduce(tmp_path / "out", runs, scenarios=SCENARIOS, overrides=["sim.duration=-1"])
+        reproduce(tmp_path / "out", runs, scenarios=SCENARIOS, overrides=["sim.duration=-1"])
     with pytest.raises(FtclabError, match="unknown"):
-        R.reproduce(tmp_path / "out", runs, scenarios=SCENARIOS, jobs=["nope"])
+        reproduce(tmp_path / "out", runs, scenarios=SCENARIOS, jobs=["nope"])
     with pytest.raises(FtclabError, match="scenarios"):
-        R.reproduce(tmp_path / "out", runs, scenarios=tmp_path / "missing")
+        reproduce(tmp_path / "out", runs, scenarios=tmp_path / "missing")
     assert not runs.exists()
 
 
@@ -162,7 +163,7 @@ def test_plan_errors_come_before_any_run(tmp_path):
 
 def test_disturbance_model_of_the_report_matches_the_kernel():
     # A free arm (zero torque) under (40): the logged q̇ differentiated numerically must equal
-    # M⁻¹(τ - h - F) with F from reproduce.EQ40, i.e. the Λ of the report uses the kernel's (40).
+    # M⁻¹(τ - h - F) with F from theory_cases.EQ40, i.e. the Λ of the report uses the kernel's (40).
     from helpers import minimal, run_data
 
     from ftclab.sim.build import build_plant
@@ -174,7 +175,7 @@ def test_disturbance_model_of_the_report_matches_the_kernel():
     sc, _ = parse_scenario(data)
     plant = build_plant(sc)
     t, q, qd, tau = r.t, r.signals["q"], r.signals["q_dot"], r.signals["tau"]
-    F = R.disturbance_torque({"disturbance": {"kind": "paper_eq40"}}, t, q, qd)
+    F = theory_cases.disturbance_torque({"disturbance": {"kind": "paper_eq40"}}, t, q, qd)
     model = np.array([np.linalg.solve(plant.mass_matrix(q[k]), tau[k] - plant.bias(q[k], qd[k]) - F[k])
                       for k in range(t.size)])
     fd = np.gradient(qd, t, axis=0)
@@ -190,7 +191,8 @@ def test_disturbance_model_of_the_report_matches_the_kernel():
 def short(tmp_path_factory):
     base = tmp_path_factory.mktemp("reproduce")
     lines: list[str] = []
-    res = R.reproduce(base / "out", base / "runs", scenarios=SCENARIOS, overrides=SHORT, progress=lines.append)
+    res = reproduce(base / "out", base / "runs", scenarios=SCENARIOS, overrides=SHORT, progress=lines.append,
+                    reporter=lambda i, n, job: JobProgress(i, n, job, lines.append))
     return res, base, lines
 
 
@@ -218,7 +220,7 @@ def test_report_numbers_come_from_the_logs_and_the_cited_runs_exist(short):
     ids = set(re.findall(r"\d{8}-\d{6}-[A-Za-z0-9_.-]+-[0-9a-f]{4}", report))
     stored = {r.run_id for r in rs.list_runs(base / "runs")}
     assert ids and ids <= stored
-    assert len(stored) == len(R.JOBS)
+    assert len(stored) == len(jobs.JOBS)
     # Metrics recomputed from the MCAP log equal those the runner stored (the log is lossless).
     fault = res.runs["fault"]
     stored_m = json.loads((fault.data.info.path / rs.METRICS_FILE).read_text())
@@ -228,7 +230,7 @@ def test_report_numbers_come_from_the_logs_and_the_cited_runs_exist(short):
     c2 = next(c for c in res.claims if c.number == 2)
     assert c2.numbers["tail"]["inftsmc"] == pytest.approx(stored_m["inftsmc"]["per_joint"]["rmse_late"], rel=1e-12)
     # progress: one line per run, plus the start and the end
-    assert sum(1 for ln in lines if re.match(r"\[\d+/\d+\] ", ln)) == len(R.JOBS)
+    assert sum(1 for ln in lines if re.match(r"\[\d+/\d+\] ", ln)) == len(jobs.JOBS)
 
 
 def test_theory_section_uses_the_logged_initial_values(short):
@@ -262,7 +264,7 @@ def test_figures_and_audit(short):
 
 
 def test_a_gain_that_breaks_claim_2_is_reported_as_not_holding(tmp_path):
-    res = R.reproduce(tmp_path / "out", tmp_path / "runs", scenarios=SCENARIOS, jobs=["fault"], figures=False,
+    res = reproduce(tmp_path / "out", tmp_path / "runs", scenarios=SCENARIOS, jobs=["fault"], figures=False,
                       overrides=[*SHORT, "fault:controllers.inftsmc.zeta=1", "fault:controllers.inftsmc.beta=1"])
     c2 = next(c for c in res.claims if c.number == 2)
     assert c2.holds is False
@@ -272,7 +274,7 @@ def test_a_gain_that_breaks_claim_2_is_reported_as_not_holding(tmp_path):
 
 
 def test_total_loss_without_rho_adaptation_breaks_claim_4(tmp_path):
-    res = R.reproduce(tmp_path / "out", tmp_path / "runs", scenarios=SCENARIOS, jobs=["tloe"], figures=False,
+    res = reproduce(tmp_path / "out", tmp_path / "runs", scenarios=SCENARIOS, jobs=["tloe"], figures=False,
                       overrides=[*SHORT, "controllers.inftsmc_redundant.rho_gain=0"])
     c4 = next(c for c in res.claims if c.number == 4)
     assert c4.holds is False and c4.numbers["redundant_status"] == "diverged"
@@ -292,7 +294,7 @@ def test_register_adds_a_working_reproduce_command(tmp_path):
     def other() -> None:  # a second command, so that "reproduce" is a subcommand as in ftclab
         pass
 
-    R.register(app)
+    register(app)
     runner = CliRunner()
     help_ = runner.invoke(app, ["reproduce", "--help"])
     assert help_.exit_code == 0 and "--out" in help_.output and "--runs-dir" in help_.output
@@ -309,6 +311,6 @@ def test_register_adds_a_working_reproduce_command(tmp_path):
 
 
 def test_importing_the_command_module_stays_light():
-    code = "import sys, ftclab.studies.paper.reproduce; print(sorted(m for m in ('numpy', 'matplotlib', 'numba', 'pydantic') if m in sys.modules))"
+    code = "import sys, ftclab.cli.reproduce, ftclab.studies.paper.reproduce; print(sorted(m for m in ('numpy', 'matplotlib', 'numba', 'pydantic') if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == "[]"

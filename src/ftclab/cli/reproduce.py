@@ -1,4 +1,4 @@
-"""The ``ftclab reproduce`` command: its options only; the work is in :mod:`ftclab.studies.paper`.
+"""The ``ftclab reproduce`` command: its options and its progress lines; the work is in :mod:`ftclab.studies.paper`.
 
 Kept apart so that registering the command costs the CLI's start-up nothing.
 """
@@ -6,14 +6,44 @@ Kept apart so that registering the command costs the CLI's start-up nothing.
 from __future__ import annotations
 
 import sys
-from typing import Annotated, Optional
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated, Any, Callable, Optional
 
 import typer
 
 from ftclab.store.runstore import ENV_RUNS_DIR
+from ftclab.studies.paper import DEFAULT_OUT, DEFAULT_SCENARIOS
 
-DEFAULT_OUT = "reports/paper"
-DEFAULT_SCENARIOS = "scenarios"
+if TYPE_CHECKING:  # pragma: no cover
+    from ftclab.studies.paper.jobs import Job
+
+
+class JobProgress:
+    """Progress lines of one job of the reproduction: one per run and per controller.
+
+    A Reporter of :func:`ftclab.store.runner.execute`; ``write`` takes one line without its newline.
+    """
+
+    def __init__(self, index: int, total: int, job: "Job", write: Callable[[str], None]) -> None:
+        self.index, self.total, self.job, self.write = index, total, job, write
+
+    def run_started(self, run_id: str, run_dir: Path, plan: Any) -> None:
+        sim = plan.scenario.sim
+        self.write(f"[{self.index}/{self.total}] {self.job.key}: {self.job.purpose} "
+                   f"({sim.mode}, {sim.duration:g} s) -> run {run_id}")
+
+    def controller_started(self, label: str, index: int, total: int, duration: float) -> None:
+        pass
+
+    def controller_progress(self, label: str, t: float, duration: float) -> None:
+        pass
+
+    def controller_finished(self, label: str, status: str, t_stop: float, wall_time: float) -> None:
+        extra = "" if status == "ok" else f" at t = {t_stop:.3g} s"
+        self.write(f"      {label}: {status}{extra} ({wall_time:.2f} s)")
+
+    def controller_skipped(self, label: str) -> None:
+        self.write(f"      {label}: not run")
 
 
 def register(app: "typer.Typer") -> None:
@@ -49,10 +79,12 @@ def register(app: "typer.Typer") -> None:
             sys.stderr.write(text + "\n")
             sys.stderr.flush()
 
-        from ftclab.studies.paper.reproduce import reproduce, verdict
+        from ftclab.studies.paper.claims import verdict
+        from ftclab.studies.paper.reproduce import reproduce
 
         res = reproduce(out, runs_dir, scenarios=scenarios, overrides=set_ or (), jobs=job or None,
-                        progress=None if quiet else say)
+                        progress=None if quiet else say,
+                        reporter=None if quiet else (lambda i, n, j: JobProgress(i, n, j, say)))
         w = max(len(verdict(c.holds)) for c in res.claims)
         for c in res.claims:
             typer.echo(f"claim {c.number}: {verdict(c.holds):<{w}}  {c.statement}")

@@ -4,11 +4,11 @@ Li, Yang, Chen, Lai (2022) prove two finite times, both from Lemma 2 (for V̇ �
 a, b > 0, 0 < c < 1, V reaches 0 by t0 + ln((a V(t0)^(1-c) + b) / b) / (a (1 - c))):
 
 * the reaching time t_r of the backstepping variables ϑ1 = σ1, ϑ2 = σ2 - α1, bound (22), with the
-  corrected (21) of NOTES.md erratum 5: V̇2 ≤ -2ζ V2 - 2^((1+γ)/2) β V2^((1+γ)/2), where
+  corrected (21) of docs/paper.md, § Errata, 5: V̇2 ≤ -2ζ V2 - 2^((1+γ)/2) β V2^((1+γ)/2), where
   V2 = ½(‖ϑ1‖² + ‖ϑ2‖²). It holds from the moment t0 at which Λ̂ + ς exceeds the true bound Λ of
   ‖Ξ Δ‖ (Theorem 1), so t0 is not necessarily 0;
-* the convergence time t_c on the sliding surface σ2 = 0, bound (13) as re-derived in NOTES.md:
-  there ė = -k1 e - k2^(1/p) e^[1/p], and with W = ‖e‖² Lemma 1 gives
+* the convergence time t_c on the sliding surface σ2 = 0, bound (13) as re-derived in docs/paper.md,
+  § Errata, 5: there ė = -k1 e - k2^(1/p) e^[1/p], and with W = ‖e‖² Lemma 1 gives
   Ẇ ≤ -2 k1 W - 2 k2^(1/p) W^((1+1/p)/2).
 
 :func:`surface_time` is the exact time of that surface dynamics for one joint (a scalar ODE with a
@@ -35,7 +35,7 @@ def lemma2_time(a: float, b: float, c: float, v0: float) -> float:
     """Time for V to reach 0 under V̇ ≤ -a V - b V^c (Lemma 2, eq. 12), from V(t0) = v0.
 
     Returns ``ln((a v0^(1-c) + b) / b) / (a (1 - c))`` (the bound minus t0).
-    Needs a > 0, b > 0 (the paper's "β < 0" is a typo: NOTES.md erratum 5), 0 < c < 1, v0 ≥ 0.
+    Needs a > 0, b > 0 (the paper's "β < 0" is a typo: docs/paper.md, § Errata, 5), 0 < c < 1, v0 ≥ 0.
     """
     if not (a > 0 and b > 0 and 0 < c < 1 and v0 >= 0):
         raise ValueError(f"Lemma 2 needs a > 0, b > 0, 0 < c < 1, V(t0) ≥ 0; got a={a}, b={b}, c={c}, V={v0}")
@@ -48,7 +48,7 @@ def v2(theta1: Iterable[float], theta2: Iterable[float]) -> float:
 
 
 def reaching_time_bound(v2_t0: float, zeta: float, beta: float, gamma: float, t0: float = 0.0) -> float:
-    """Upper bound of the reaching time t_r, eq. (22) with the corrected (21) (NOTES.md erratum 5).
+    """Upper bound of the reaching time t_r, eq. (22) with the corrected (21) (docs/paper.md, § Errata, 5).
 
         t_r ≤ t0 + ln((2ζ V2(t0)^((1-γ)/2) + 2^((1+γ)/2) β) / (2^((1+γ)/2) β)) / (ζ (1 - γ))
 
@@ -66,7 +66,7 @@ def convergence_time_bound(e_tr: Sequence[float], k1: float, k2: float, p: float
 
         t_c ≤ p / (k1 (p - 1)) · ln((k1 S + k2^(1/p)) / k2^(1/p)),  S = (Σ e_i(t_r)²)^((1 - 1/p)/2)
 
-    (the paper prints the factor as "p k1 (p - 1)"; NOTES.md erratum 5). e_tr: e(t_r) per joint,
+    (the paper prints the factor as "p k1 (p - 1)"; docs/paper.md, § Errata, 5). e_tr: e(t_r) per joint,
     rad; k1: 1/s; k2 > 0; p in (1, 2). Returns s.
     """
     if not 1 < p < 2:

@@ -1,0 +1,344 @@
+"""The paper's figures 3-9, and ρ̂, the bounds and the sampled-mode audit, drawn from the runs (PNG).
+
+matplotlib (Agg) and numpy are imported inside the functions that draw.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+from ftclab.studies.paper.claims import Claim, lambda_drift, true_effectiveness, verdict
+from ftclab.studies.paper.jobs import BASELINES, DEADZONE
+from ftclab.studies.paper.notation import NAMES, e_
+from ftclab.studies.paper.runs import Run, controller_metrics
+from ftclab.studies.paper.theory_cases import CONVERGED_RAD, REACH_FRACTION, TheoryCase, v2_series
+
+#: One colour per controller type, the same in every figure.
+COLORS = {"inftsmc": "tab:red", "nftsmc": "tab:blue", "ntsmc": "tab:green", "inftsmc_redundant": "tab:purple"}
+
+_SUB = "₀₁₂₃₄₅₆₇₈₉"
+
+
+def _sub(i: int) -> str:
+    return "".join(_SUB[int(c)] for c in str(i))
+
+
+def _onsets(run: Run, label: str) -> list[float]:
+    import numpy as np
+
+    sig = run.sig(label)
+    fa = sig.get("faults_active")
+    if fa is None or not sig["t"].size:
+        return sorted(set(run.fault_starts()))
+    out = set()
+    for j in range(fa.shape[1]):
+        col = fa[:, j].astype(bool)
+        rise = np.nonzero(col & ~np.concatenate([[False], col[:-1]]))[0]
+        out.update(float(sig["t"][i]) for i in rise)
+    return sorted(out) or sorted(set(run.fault_starts()))
+
+
+def _mark_onsets(ax: Any, onsets: list[float], label: bool) -> None:
+    for t0 in onsets:
+        ax.axvline(t0, color="crimson", ls="--", lw=1.0, alpha=0.85, zorder=0)
+        if label:
+            ax.annotate(f"fault t = {t0:g} s", xy=(t0, 1.0), xycoords=("data", "axes fraction"), xytext=(3, -3),
+                        textcoords="offset points", va="top", fontsize=8, color="crimson", zorder=10,
+                        bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.85))
+
+
+def _plt() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plt.rcParams.update({"font.size": 9, "axes.titlesize": 10, "legend.fontsize": 8, "axes.grid": True,
+                         "grid.alpha": 0.3})
+    return plt
+
+
+def _series(run: Run, labels: list[str], key: str) -> list[tuple[str, str, Any, Any, dict[str, Any]]]:
+    out = []
+    for lab in labels:
+        if lab not in run.labels():
+            continue
+        sig = run.sig(lab)
+        ctype = run.params(lab).get("type", lab)
+        out.append((lab, ctype, sig["t"], sig[key], controller_metrics(run, lab)))
+    return out
+
+
+def error_figure(run: Run, labels: list[str], key: str, path: Path, title: str,
+                 names: dict[str, str] | None = None) -> Path:
+    """A paper-style figure: (a) joint 1, (b) joint 2; top row the signal, bottom row |signal| on a log axis."""
+    import numpy as np
+
+    plt = _plt()
+    series = _series(run, labels, key)
+    n = series[0][3].shape[1]
+    sym, unit = ("e", "rad") if key == "e" else ("ė", "rad/s")
+    fig, axes = plt.subplots(2, n, figsize=(5.6 * n, 6.6), sharex=True, squeeze=False,
+                             gridspec_kw={"height_ratios": [1, 1.15]})
+    onsets = _onsets(run, series[0][0])
+    notes = []
+    for j in range(n):
+        ax, axl = axes[0, j], axes[1, j]
+        lo_v, hi_v, lo_a, hi_a = math.inf, -math.inf, math.inf, -math.inf
+        for lab, ctype, t, y, m in series:
+            col = COLORS.get(ctype, None)
+            name = (names or {}).get(lab) or NAMES.get(ctype, lab)
+            diverged = m.get("status") == "diverged"
+            if diverged:
+                name += f" — diverges at {m.get('t_stop', 0):.3g} s"
+            z = 1 if diverged else 3  # a diverging trace must not hide the others
+            ax.plot(t, y[:, j], lw=0.8 if diverged else 1.1, color=col, label=name, zorder=z,
+                    alpha=0.7 if diverged else 1.0)
+            axl.semilogy(t, np.clip(np.abs(y[:, j]), 1e-12, None), lw=0.9, color=col, label=name, zorder=z)
+            if not diverged:
+                late = t >= min(0.05, t[-1] / 20)
+                lo_a, hi_a = min(lo_a, float(np.min(y[:, j]))), max(hi_a, float(np.max(y[:, j])))
+                if late.any():
+                    lo_v, hi_v = min(lo_v, float(np.min(y[late, j]))), max(hi_v, float(np.max(y[late, j])))
+            if diverged:
+                axl.plot([t[-1]], [max(abs(y[-1, j]), 1e-12)], marker="x", color=col, ms=8)
+        if math.isfinite(lo_a):
+            # The whole range, unless a spike in the first 50 ms would flatten everything else.
+            lo_v, hi_v = (lo_a, hi_a) if not math.isfinite(lo_v) else (min(lo_v, 0.0), max(hi_v, 0.0))
+            lo_a, hi_a = min(lo_a, 0.0), max(hi_a, 0.0)
+            if (hi_a - lo_a) <= 1.5 * (hi_v - lo_v):
+                lo_v, hi_v = lo_a, hi_a
+            else:
+                peak = hi_a if abs(hi_a) >= abs(lo_a) else lo_a
+                notes.append(f"joint {j + 1}: off scale: {sym}{_sub(j + 1)} reaches {peak:.3g} {unit} in the first "
+                             "50 ms (see the log panel)")
+            pad = 0.06 * (hi_v - lo_v) or 1e-12
+            ax.set_ylim(lo_v - pad, hi_v + pad)
+        lo = 1e-11
+        axl.set_ylim(bottom=lo)
+        ax.set_ylabel(f"{sym}{_sub(j + 1)} [{unit}]")
+        axl.set_ylabel(f"|{sym}{_sub(j + 1)}| [{unit}], log")
+        axl.set_xlabel("t [s]")
+        ax.set_title(f"({'ab'[j] if j < 2 else j + 1}) joint {j + 1}")
+        ax.axhline(0.0, color="0.4", lw=0.6)
+        _mark_onsets(ax, onsets, True)
+        _mark_onsets(axl, onsets, False)
+        axl.grid(True, which="both", alpha=0.25)
+    handles, leg = axes[0, 0].get_legend_handles_labels()
+    fig.suptitle(f"{title}\nrun {run.id}", fontsize=10)
+    fig.legend(handles, leg, loc="lower center", ncol=min(len(leg), 4), frameon=False)
+    foot = "; ".join(notes)
+    if foot:
+        fig.text(0.5, 0.045, foot, ha="center", fontsize=7.5, color="0.35")
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def lambda_figure(normal: Run, fault: Run, normal_dz: Run | None, fault_dz: Run | None, path: Path,
+                  claim: Claim | None) -> Path:
+    """Figure 7: Λ̂ (a) without and (b) with faults; the paper's law, and the dead-zone option dashed."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(11.2, 4.4), squeeze=False)
+    for j, (run, dz, name) in enumerate(((normal, normal_dz, "normal"), (fault, fault_dz, "fault"))):
+        ax = axes[0, j]
+        lab = run.label("inftsmc")
+        sig = run.sig(lab)
+        d = lambda_drift(run, lab)
+        ax.plot(sig["t"], sig["lambda_hat"][:, 0], color="tab:red", lw=1.4,
+                label=f"paper's law (23): late drift {e_(d['rate'][0])} /s ({d['relative'][0]:.1%} over the last "
+                      f"{d['window']:.3g} s)")
+        if dz is not None and dz.label("inftsmc"):
+            s2 = dz.sig(dz.label("inftsmc"))
+            d2 = lambda_drift(dz, dz.label("inftsmc"))
+            ax.plot(s2["t"], s2["lambda_hat"][:, 0], color="black", ls="--", lw=1.2,
+                    label=f"ftclab option lambda_deadzone = {DEADZONE:g}: late drift {e_(d2['rate'][0])} /s")
+        _mark_onsets(ax, _onsets(run, lab), True)
+        ax.axvspan(d["t_end"] - d["window"], d["t_end"], color="0.85", alpha=0.5, zorder=0, label="late window")
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel("Λ̂ [-]")
+        ax.set_ylim(bottom=0)
+        ax.set_title(f"({'ab'[j]}) {'normal situation' if name == 'normal' else 'fault situation'} — run {run.id}")
+        ax.legend(loc="lower right")
+    sub = "Figure 7 — adaptive parameter Λ̂ of INFTSMC"
+    if claim is not None:
+        sub += f" (claim 3 with the paper's law: {verdict(claim.holds)})"
+    fig.suptitle(sub, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def rho_figure(run: Run, path: Path) -> Path:
+    """ρ̂_i(t) of the redundant controller under total loss, beside the true effectiveness ρ_i(t)."""
+    import numpy as np
+
+    plt = _plt()
+    lab = run.label("inftsmc_redundant")
+    sig = run.sig(lab)
+    t, rh = sig["t"], sig["rho_hat"]
+    rho = true_effectiveness(run.resolved, t, rh.shape[1])
+    n = rh.shape[1]
+    fig, axes = plt.subplots(1, n, figsize=(5.6 * n, 4.0), squeeze=False)
+    for j in range(n):
+        ax = axes[0, j]
+        ax.plot(t, rh[:, j], color="tab:purple", lw=1.4, label=f"ρ̂{_sub(j + 1)} (estimate, (36)-(37))")
+        ax.plot(t, rho[:, j], color="black", ls="--", lw=1.1, label=f"ρ{_sub(j + 1)} (true, scenario)")
+        ax.set_ylim(-0.05, 1.1)
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel(f"ρ̂{_sub(j + 1)} [-]")
+        ax.set_title(f"({'ab'[j] if j < 2 else j + 1}) joint {j + 1}: ρ̂(T) = {rh[-1, j]:.3f}")
+        _mark_onsets(ax, _onsets(run, lab), True)
+        ax.legend(loc="center right")
+    fig.suptitle(f"Total loss of joint 2: effectiveness estimated online by the redundant controller — run {run.id}",
+                 fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def sampled_figure(cont: Run, samp: Run, path: Path) -> Path:
+    """The audit: INFTSMC continuous vs sampled (|e| per joint, Λ̂), the baselines sampled in light."""
+    import numpy as np
+
+    plt = _plt()
+    lab = cont.label("inftsmc")
+    n = cont.sig(lab)["e"].shape[1]
+    fig, axes = plt.subplots(1, n + 1, figsize=(5.0 * (n + 1), 4.4), squeeze=False)
+    for j in range(n):
+        ax = axes[0, j]
+        for b in BASELINES:
+            if samp.label(b):
+                s = samp.sig(samp.label(b))
+                ax.semilogy(s["t"], np.clip(np.abs(s["e"][:, j]), 1e-12, None), color=COLORS[b], lw=0.7, alpha=0.45,
+                            label=f"{NAMES[b]}, sampled 1 kHz")
+        for run, style, mode in ((cont, "-", "continuous"), (samp, "-", "sampled 1 kHz")):
+            s = run.sig(run.label("inftsmc"))
+            ax.semilogy(s["t"], np.clip(np.abs(s["e"][:, j]), 1e-12, None), lw=1.0,
+                        color="tab:red" if mode == "continuous" else "darkorange", ls=style, label=f"INFTSMC, {mode}")
+        ax.set_ylim(bottom=1e-11)
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel(f"|e{_sub(j + 1)}| [rad], log")
+        ax.set_title(f"({'abc'[j]}) joint {j + 1}")
+        ax.grid(True, which="both", alpha=0.25)
+        _mark_onsets(ax, _onsets(cont, lab), j == 0)
+    ax = axes[0, n]
+    for run, mode, col in ((cont, "continuous", "tab:red"), (samp, "sampled 1 kHz", "darkorange")):
+        s = run.sig(run.label("inftsmc"))
+        ax.semilogy(s["t"], np.clip(s["lambda_hat"][:, 0], 1e-6, None), color=col, lw=1.3, label=f"INFTSMC, {mode}")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("Λ̂ [-], log")
+    ax.set_ylim(bottom=1e-3)
+    ax.set_title(f"({'abc'[n]}) adaptive parameter Λ̂")
+    ax.grid(True, which="major", alpha=0.3)
+    _mark_onsets(ax, _onsets(cont, lab), False)
+    h, lg = axes[0, 0].get_legend_handles_labels()
+    h2, lg2 = ax.get_legend_handles_labels()
+    fig.legend(h, lg, loc="lower center", ncol=4, frameon=False)
+    ax.legend(h2, lg2, loc="lower right")
+    sim = samp.resolved.get("sim") or {}
+    fig.suptitle(f"Fault scenario: controller evaluated at every RK4 stage (continuous, run {cont.id}) versus a "
+                 f"digital controller every {sim.get('control_period', 0) * 1e3:g} ms, torque held (run {samp.id})",
+                 fontsize=10)
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def theory_figure(cases: list[tuple[TheoryCase, Run | None, Run | None]], path: Path) -> Path:
+    """(a) V2(t) in the reaching phase with the bound (22); (b) max|e| with the bound (13)."""
+    import numpy as np
+
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(11.6, 4.6), squeeze=False)
+    ax, bx = axes[0, 0], axes[0, 1]
+    cols = {"normal": "tab:red", "fault": "tab:orange"}
+    horizon = 0.0
+    for case, _, _ in cases:
+        n = case.numbers
+        b = n.get("reach_bound") if n.get("reach_bound") is not None else n.get("reach_bound_t0_0")
+        horizon = max(horizon, 2.5 * (b or 0.0), 1.5 * (n.get("reach_measured") or 0.0))
+    horizon = horizon or 0.1
+    for k, (case, fine, coarse) in enumerate(cases):
+        nums = case.numbers
+        col = cols.get(case.case, None)
+        src = fine if fine is not None else coarse
+        s = src.sig(src.label("inftsmc"))
+        V = v2_series(s)
+        sel = s["t"] <= horizon
+        ax.semilogy(s["t"][sel] * 1e3, V[sel], color=col, lw=1.3 if k == 0 else 1.0, zorder=3 - k,
+                    label=f"V2, {case.case}")
+        if nums.get("reach_measured") is not None:
+            ax.axvline(nums["reach_measured"] * 1e3, color=col, lw=0.8, ls=":")
+        b = nums.get("reach_bound") if nums.get("reach_bound") is not None else nums.get("reach_bound_t0_0")
+        ax.axvline(b * 1e3, color=col, ls="--", lw=1.0,
+                   label=f"bound (22), {case.case}: {b * 1e3:.1f} ms" + ("" if nums.get("reach_bound") is not None
+                                                                       else " (precondition not met)"))
+        if coarse is not None and coarse.label("inftsmc"):
+            c = coarse.sig(coarse.label("inftsmc"))
+            bx.semilogy(c["t"], np.clip(np.max(np.abs(c["e"]), axis=1), 1e-12, None), color=col, lw=1.0,
+                        label=f"max|eᵢ|, {case.case}")
+            if nums.get("converge_bound") is not None:
+                bx.axvline(nums["converge_bound"], color=col, ls="--", lw=1.0,
+                           label=f"t_r + bound (13), {case.case}: {nums['converge_bound']:.2f} s")
+            if nums.get("measured") is not None:
+                bx.axvline(nums["measured"], color=col, ls=":", lw=0.9)
+    v0 = cases[0][0].numbers["v2_0"]
+    ax.axhline(REACH_FRACTION * v0, color="0.3", lw=0.8, ls="-.", label=f"'reached': V2 = {REACH_FRACTION:g}·V2(0)")
+    ax.set_xlim(0, horizon * 1e3)
+    ax.set_xlabel("t [ms]")
+    ax.set_ylabel("V2 = ½(‖ϑ1‖² + ‖ϑ2‖²), log")
+    ax.set_title("(a) reaching phase (dotted: measured reaching time)")
+    ax.legend(loc="upper right")
+    ax.grid(True, which="both", alpha=0.25)
+    bx.axhline(CONVERGED_RAD, color="0.3", lw=0.8, ls="-.", label=f"'converged': {CONVERGED_RAD:g} rad")
+    bx.set_xlabel("t [s]")
+    bx.set_ylabel("max_i |e_i| [rad], log")
+    bx.set_title("(b) convergence on the surface (dotted: measured)")
+    bx.set_ylim(bottom=1e-11)
+    bx.legend(loc="upper right")
+    bx.grid(True, which="both", alpha=0.25)
+    fig.suptitle("Finite-time bounds of the paper beside the measured times (INFTSMC)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def make_figures(out: Path, runs: dict[str, Run], claims: list[Claim], cases: list[TheoryCase]) -> list[Path]:
+    """Draw every figure whose runs are present into ``out``; returns their paths."""
+    g = runs.get
+    figs: list[Path] = []
+    trio = ["inftsmc", "nftsmc", "ntsmc"]
+    if g("normal"):
+        figs.append(error_figure(g("normal"), trio, "e", out / "fig3.png",
+                                 "Figure 3 — position error, normal situation (no disturbance, no fault)"))
+        figs.append(error_figure(g("normal"), trio, "e_dot", out / "fig4.png", "Figure 4 — velocity error, normal situation"))
+    if g("fault"):
+        figs.append(error_figure(g("fault"), trio, "e", out / "fig5.png",
+                                 "Figure 5 — position error, disturbance (40) and faults (41) from t = 1 s"))
+        figs.append(error_figure(g("fault"), trio, "e_dot", out / "fig6.png",
+                                 "Figure 6 — velocity error, disturbance (40) and faults (41)"))
+    if g("normal") and g("fault") and g("normal").label("inftsmc") and g("fault").label("inftsmc"):
+        figs.append(lambda_figure(g("normal"), g("fault"), g("normal_deadzone"), g("fault_deadzone"), out / "fig7.png",
+                                  next((c for c in claims if c.number == 3), None)))
+    if g("tloe"):
+        names = {"inftsmc": "controller (32) without redundancy", "inftsmc_redundant": "redundant controller (32)-(37)"}
+        labs = g("tloe").labels()
+        figs.append(error_figure(g("tloe"), labs, "e", out / "fig8.png",
+                                 "Figure 8 — position error, total loss of joint 2 at t = 1 s (TLOE)", names))
+        figs.append(error_figure(g("tloe"), labs, "e_dot", out / "fig9.png", "Figure 9 — velocity error, TLOE", names))
+        if g("tloe").label("inftsmc_redundant"):
+            figs.append(rho_figure(g("tloe"), out / "fig_rho.png"))
+    if cases:
+        src = {"normal": (g("normal_reach"), g("normal")), "fault": (g("fault_reach"), g("fault"))}
+        figs.append(theory_figure([(c, *src[c.case]) for c in cases], out / "fig_theory.png"))
+    if g("fault") and g("fault_sampled") and g("fault").label("inftsmc") and g("fault_sampled").label("inftsmc"):
+        figs.append(sampled_figure(g("fault"), g("fault_sampled"), out / "fig_sampled.png"))
+    return figs

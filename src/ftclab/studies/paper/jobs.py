@@ -1,0 +1,130 @@
+"""The tracked runs of the paper's reproduction: the jobs, their overrides, and their planning.
+
+A job is one ``ftclab run`` of a paper scenario (``normal``, ``fault``, ``tloe``) with the
+overrides of what it is for: the scenario itself, or a variant a claim needs (other baseline gains,
+a finer RK4 step, the Λ̂ dead zone, a finely logged reaching phase, the 1 kHz sampled controller).
+Only the standard library at import time.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+#: The dead zone of the Λ̂ law used for the claim-3 variant (controllers.X.lambda_deadzone).
+DEADZONE = 0.005
+#: The alternative baseline gains of the claim-1/2 sensitivity runs: a slower sliding surface
+#: (half the NTSMC β of s = e + β⁻¹ ė^[p/q]; twice the NFTSMC k2 of s = e + k1 e^[γ1] + k2 ė^[γ2]).
+ALT_GAINS: dict[str, dict[str, float]] = {"ntsmc": {"beta": 0.5}, "nftsmc": {"k2": 1.0}}
+#: Length of the finely logged reaching-phase runs, s (logged at every RK4 step).
+REACH_WINDOW = 0.5
+#: The RK4 step of the claim-1 step-sensitivity runs, s (the scenarios use 1e-4 s): with an exact
+#: model the steady-state errors of the normal case are numerical floors that shrink with the step.
+FINE_STEP = 2e-5
+#: The controller types of the paper's scenarios: the proposed INFTSMC, its redundant form, the baselines.
+PROPOSED, REDUNDANT, BASELINES = "inftsmc", "inftsmc_redundant", ("nftsmc", "ntsmc")
+
+
+@dataclass(frozen=True)
+class Job:
+    """One tracked run of the reproduction: a scenario file, its overrides, what it is for."""
+
+    key: str
+    scenario: str  # file stem in the scenarios directory
+    purpose: str
+    overrides: tuple[str, ...] = ()
+    only: tuple[str, ...] = ()
+
+
+def _alt_overrides() -> tuple[str, ...]:
+    return tuple(f"controllers.{c}.{k}={v:g}" for c, gains in ALT_GAINS.items() for k, v in gains.items())
+
+
+JOBS: tuple[Job, ...] = (
+    Job("normal", "normal", "Figs 3-4, 7a; claim 1"),
+    Job("fault", "fault", "Figs 5-6, 7b; claims 2-3"),
+    Job("tloe", "tloe", "Figs 8-9, ρ̂; claim 4"),
+    Job("fault_sampled", "fault", "audit: 1 kHz sampled controller", ("sim.mode=sampled",)),
+    Job("tloe_sampled", "tloe", "audit: 1 kHz sampled controller", ("sim.mode=sampled",)),
+    Job("normal_alt", "normal", "claim 1 with the alternative baseline gains", _alt_overrides(), BASELINES),
+    Job("fault_alt", "fault", "claim 2 with the alternative baseline gains", _alt_overrides(), BASELINES),
+    Job("normal_fine", "normal", f"claim 1 with the RK4 step {FINE_STEP:g} s", (f"sim.step={FINE_STEP!r}",)),
+    Job("normal_alt_fine", "normal", f"claim 1 with the alternative baseline gains and the step {FINE_STEP:g} s",
+        (*_alt_overrides(), f"sim.step={FINE_STEP!r}"), BASELINES),
+    Job("normal_deadzone", "normal", "claim 3 with the Λ̂ dead zone",
+        (f"controllers.inftsmc.lambda_deadzone={DEADZONE:g}",), (PROPOSED,)),
+    Job("fault_deadzone", "fault", "claim 3 with the Λ̂ dead zone",
+        (f"controllers.inftsmc.lambda_deadzone={DEADZONE:g}",), (PROPOSED,)),
+    Job("normal_reach", "normal", "theory: reaching phase logged at every step", (), (PROPOSED,)),
+    Job("fault_reach", "fault", "theory: reaching phase logged at every step", (), (PROPOSED,)),
+)
+JOB_KEYS = tuple(j.key for j in JOBS)
+
+
+def override_for(assignment: str, stem: str, data: dict[str, Any]) -> str | None:
+    """An extra override as it applies to one scenario, or None.
+
+    ``stem:key=value`` applies to that scenario only; ``controllers.X.key=value`` only to the
+    scenarios that have a controller X (so it cannot add a controller); anything else to all.
+    """
+    text = assignment.strip()
+    head, sep, rest = text.partition(":")
+    if sep and "=" not in head and "." not in head:
+        if head != stem:
+            return None
+        text = rest.strip()
+    key = text.partition("=")[0].strip()
+    parts = key.split(".")
+    if parts[0] == "controllers" and len(parts) >= 2 and parts[1] not in (data.get("controllers") or {}):
+        return None
+    return text
+
+
+@dataclass
+class Planned:
+    """A job validated and planned, not started: its plan, scenario file and the overrides it runs with."""
+
+    job: Job
+    plan: Any  # ftclab.store.runner.Plan
+    path: Path
+    overrides: list[str]
+
+
+def plan_jobs(scenarios: Path, extra: Sequence[str] = (), jobs: Sequence[str] | None = None) -> list[Planned]:
+    """Validate every run of the reproduction before any is started (raises FtclabError)."""
+    from ftclab.errors import FtclabError
+    from ftclab.store.runner import plan_run
+    from ftclab.sim.scenario import read_toml
+
+    wanted = list(JOB_KEYS) if not jobs else list(dict.fromkeys(jobs))
+    for k in wanted:
+        if k not in JOB_KEYS:
+            raise FtclabError(f"--job {k}: unknown; the jobs are {', '.join(JOB_KEYS)}")
+    if not scenarios.is_dir():
+        raise FtclabError("no such scenarios directory (run from the project root or pass --scenarios DIR)",
+                          file=str(scenarios))
+    out = []
+    for job in JOBS:
+        if job.key not in wanted:
+            continue
+        path = scenarios / f"{job.scenario}.toml"
+        if not path.exists():
+            raise FtclabError(f"missing: reproduce needs {job.scenario}.toml of the paper's scenarios "
+                              "(pass --scenarios DIR)", file=str(path))
+        data = read_toml(path)
+        ov = [a for a in (override_for(x, job.scenario, data) for x in extra) if a is not None]
+        ov += list(job.overrides)
+        labels = list((data.get("controllers") or {}).keys())
+        only = [c for c in job.only if c in labels]
+        if job.only and not only:
+            continue  # the scenario lacks the controllers this variant is about
+        if job.key.endswith("_reach"):
+            base = plan_run(path, only=only, overrides=ov)
+            step = base.scenario.sim.step
+            window = min(REACH_WINDOW, base.scenario.sim.duration)
+            window = max(step, round(window / step) * step)
+            ov += [f"sim.duration={window!r}", f"sim.log_period={step!r}"]
+        plan = plan_run(path, only=only, overrides=ov)
+        out.append(Planned(job, plan, path, ov))
+    return out
