@@ -1,7 +1,8 @@
-"""The paper's claims (NOTES.md, "What the paper claims") on the shipped scenarios, continuous mode.
+"""The paper's claims (docs/paper.md, § Claims) on the shipped scenarios, continuous mode.
 
-Margins are stated against what was measured here (the closing note of the core issue lists them):
-the numbers in the asserts are the claim's threshold, not the measurement.
+Margins are stated against what was measured here (in the comment beside each assert; docs/paper.md,
+§ Reference values, has an independent implementation's numbers): the numbers in the asserts are the
+claim's threshold, not the measurement.
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ def test_claim2_baselines_keep_larger_steady_state_errors_under_faults(fault):
 def test_claim3_lambda_hat_is_larger_with_faults_and_drifts_inside_the_boundary_layer(normal, fault):
     # With the paper's law (23), Λ̂ is larger with faults (measured 0.081 against 0.021 at 10 s;
     # we require 2x). It does not strictly settle: inside the boundary layer ϑ2 never vanishes, so
-    # Λ̂ keeps creeping up (NOTES erratum 6). Measured late drift: 1.5e-4 /s (normal), 4.5e-3 /s
+    # Λ̂ keeps creeping up (docs/paper.md, § Errata, 6). Measured late drift: 1.5e-4 /s (normal), 4.5e-3 /s
     # (fault, ‖ϑ2‖₁ ≈ 2.3e-3 from the persistent fault). The normal case slows by > 50x after its
     # transient (0.019 in the first second); we pin that, and the fault case's drift below 1e-2 /s.
     rate = {}
@@ -62,7 +63,7 @@ def test_claim3_lambda_hat_is_larger_with_faults_and_drifts_inside_the_boundary_
 
 
 def test_claim3_holds_exactly_with_the_lambda_dead_zone():
-    # The dead-zone option (lambda_deadzone, NOTES erratum 6) freezes Λ̂ once ‖ϑ2‖₁ is inside it:
+    # The dead-zone option (lambda_deadzone, docs/paper.md, § Errata, 6) freezes Λ̂ once ‖ϑ2‖₁ is inside it:
     # then Λ̂ settles to a constant (no change at all over the last 5 s) and is larger with faults
     # (measured 0.042 against 0.019), and tracking is unchanged (tail within 1% of the paper law's).
     finals = {}
@@ -80,7 +81,7 @@ def test_claim3_holds_exactly_with_the_lambda_dead_zone():
 def test_claim4_total_loss_needs_the_redundant_controller(tloe):
     plain, _ = tloe["inftsmc"]
     red, m = tloe["inftsmc_redundant"]
-    # (32) alone loses stability after joint 2 is lost at 1 s: measured 1.68 s (NOTES: ≈ 2.1 s).
+    # (32) alone loses stability after joint 2 is lost at 1 s: measured 1.68 s (docs/paper.md, § Reference values: ≈ 2.1 s).
     # The exact time moves with rounding (1.87 s before a pow was rewritten), hence 1.2-3 s.
     assert plain.status == "diverged" and 1.2 < plain.t_stop < 3.0
     # The redundant controller tracks (measured tail ≈ 1e-7 rad; we require < 1e-5 rad) and ρ̂
@@ -92,10 +93,11 @@ def test_claim4_total_loss_needs_the_redundant_controller(tloe):
     assert np.all((red.signals["rho_hat"] >= 0) & (red.signals["rho_hat"] <= 1))
 
 
-def test_claim1_as_measured_with_the_notes_baseline_gains(normal):
+def test_claim1_as_measured_with_the_scenario_baseline_gains(normal):
     # Claim 1 (proposed and NFTSMC converge faster than NTSMC; proposed has the lowest steady-state
-    # error) depends on baseline gains the paper does not give. With NOTES.md's gains it does NOT
-    # hold, and this test pins what was measured rather than re-tuning the baselines:
+    # error) depends on baseline gains the paper does not give. With the gains of docs/paper.md,
+    # § Baseline controllers, it does NOT hold, and this test pins what was measured rather than
+    # re-tuning the baselines:
     # all three reach the integrator's floor (tail < 1e-6 rad), NFTSMC settles first (≈ 0.92 s
     # into |e| < 1e-2), NTSMC (≈ 1.50 s) before INFTSMC (≈ 1.56 s), and NTSMC's tail is lowest.
     settle = {c: normal[c][1]["overall"]["settling_time"] for c in normal}
