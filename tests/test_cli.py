@@ -509,3 +509,15 @@ def test_two_runs_at_once_both_complete(warm: Path, tmp_path: Path) -> None:
     assert len(ids) == 2
     assert {p.name for p in run_dirs(tmp_path / "runs")} == ids
     assert not list((tmp_path / "runs").glob(".tmp-*"))
+
+
+@pytest.mark.parametrize("command", [[], ["run"], ["replay"], ["validate"], ["runs"], ["show"], ["compare"],
+                                     ["reproduce"], ["sweep"]])
+def test_help_shows_no_value_placeholder_after_plain_flags(command: list[str]) -> None:
+    """typer's rich help would print ``--json <bool>`` as if the flag took a value."""
+    p = subprocess.run([sys.executable, "-m", "ftclab", *command, "--help"], capture_output=True, text=True,
+                       env={**os.environ, "COLUMNS": "120"}, timeout=60)
+    assert p.returncode == 0, p.stderr
+    assert "--help" in p.stdout and "<bool>" not in p.stdout
+    if command in (["run"], ["runs"], ["compare"]):
+        assert "--json" in p.stdout  # a plain flag is listed, only its placeholder is gone

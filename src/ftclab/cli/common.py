@@ -1,0 +1,162 @@
+"""What the commands share: the common options, the consoles, and how numbers and tables are printed."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from typing import TYPE_CHECKING, Annotated, Any, Optional
+
+import typer
+
+from ftclab.cli.progress import isatty
+from ftclab.store import runstore as rs
+
+if TYPE_CHECKING:  # pragma: no cover
+    from rich.console import Console
+
+
+RunsDir = Annotated[
+    Optional[str],
+    typer.Option(
+        "--runs-dir", metavar="DIR", envvar=rs.ENV_RUNS_DIR, show_envvar=True,
+        help="Directory of the runs \\[default: ./runs].",
+    ),
+]
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print machine-readable JSON on stdout.")]
+
+
+def console(stderr: bool = False) -> "Console":
+    from rich.console import Console
+
+    stream = sys.stderr if stderr else sys.stdout
+    width = None
+    if not isatty(stream):
+        width = int(os.environ.get("COLUMNS", 0) or 100)
+    return Console(file=stream, highlight=False, width=width, soft_wrap=False)
+
+
+def print_json(data: Any) -> None:
+    sys.stdout.write(json.dumps(data, indent=2, ensure_ascii=False, default=str) + "\n")
+    sys.stdout.flush()
+
+
+def warn(message: str) -> None:
+    prefix = "\x1b[33mwarning:\x1b[0m " if isatty(sys.stderr) else "warning: "
+    sys.stderr.write(f"{prefix}{message}\n")
+    sys.stderr.flush()
+
+
+def error_line(message: str) -> None:
+    prefix = "\x1b[1;31merror:\x1b[0m " if isatty(sys.stderr) else "error: "
+    sys.stderr.write(f"{prefix}{' '.join(message.split())}\n")
+    sys.stderr.flush()
+
+
+def fmt(x: Any, sci: bool = False) -> str:
+    """A number for a table: scientific for errors and very small or large values."""
+    if x is None:
+        return "—"
+    if isinstance(x, bool):
+        return "true" if x else "false"
+    if isinstance(x, (list, tuple)):
+        return ", ".join(fmt(v, sci) for v in x) if x else "—"
+    if isinstance(x, (int, float)):
+        if x != x:
+            return "nan"
+        if x == 0:
+            return "0"
+        a = abs(x)
+        if sci or a < 1e-2 or a >= 1e5:
+            return f"{x:.2e}"
+        return f"{x:.4g}"
+    return str(x)
+
+
+def compact(x: Any) -> str:
+    """A number for the narrow metrics table: 3 significant digits, scientific outside [0.01, 1e5)."""
+    if isinstance(x, (list, tuple)):
+        return ", ".join(compact(v) for v in x) if x else "—"
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        return fmt(x)
+    a = abs(x)
+    if x == 0 or x != x:
+        return fmt(x)
+    if a < 1e-2 or a >= 1e5:
+        return f"{x:.2e}"
+    return f"{x:.3g}" if a < 1e4 else f"{x:.0f}"
+
+
+def status_text(m: dict[str, Any]) -> str:
+    status = m.get("status", "?")
+    t_stop = m.get("t_stop")
+    if status == "ok":
+        return "[green]ok[/]"
+    if status == "diverged":
+        return f"[bold red]diverged[/] {compact(t_stop)} s"
+    if status == "interrupted":
+        return f"[yellow]interrupted[/] {compact(t_stop)} s"
+    if status == "not run":
+        return "[dim]not run[/]"
+    return status
+
+
+def when(iso: str | None) -> str:
+    if not iso:
+        return "—"
+    return iso[:19].replace("T", " ")
+
+
+def duration(s: float | None) -> str:
+    if s is None:
+        return "—"
+    if s < 60:
+        return f"{s:.2f} s" if s < 10 else f"{s:.1f} s"
+    m, sec = divmod(int(round(s)), 60)
+    return f"{m} min {sec:02d} s" if m < 60 else f"{m // 60} h {m % 60:02d} min"
+
+
+def metrics_table(metrics: dict[str, Any], title: str | None = None, late_window: float | None = None,
+                  settle_band: float | None = None) -> Any:
+    """The compact per-controller table of run and show (fits 100 columns)."""
+    from rich import box
+    from rich.table import Table
+
+    ov = {k: (v.get("overall") or {}) for k, v in metrics.items()}
+    has_fault = any("max_abs_e_after_fault" in o for o in ov.values())
+    has_rho = any("rho_hat_final" in o for o in ov.values())
+    has_lam = any("lambda_hat_final" in o for o in ov.values())
+    late = f"the last {late_window:g} s" if late_window else "the late window"
+    band = f"|e| < {settle_band:g} rad" if settle_band else "|e| in the band"
+    caption = (f"RMSE over all joints; late: over {late}; max|e| fault: after the first fault onset; "
+               f"settle: {band} for good (— never); peak|u|: commanded torque; Λ̂, ρ̂: final estimates")
+    table = Table(box=box.SIMPLE_HEAD, show_edge=False, padding=0)  # the box puts one space between columns
+    table.add_column("controller", style="bold", no_wrap=True)
+    table.add_column("status", no_wrap=True)
+    num = dict(justify="right", no_wrap=True)
+    table.add_column("RMSE\nrad", **num)
+    table.add_column("late\nrad", **num)
+    if has_fault:
+        table.add_column("max|e|\nfault", **num)
+    table.add_column("settle\ns", **num)
+    table.add_column("peak|u|\nN m", **num)
+    if has_lam:
+        table.add_column("Λ̂\nend", **num)
+    if has_rho:
+        table.add_column("ρ̂\nend", **num)
+    for label, m in metrics.items():
+        o = ov[label]
+        row = [label, status_text(m), fmt(o.get("rmse"), True), fmt(o.get("rmse_late"), True)]
+        if has_fault:
+            row.append(fmt(o.get("max_abs_e_after_fault"), True))
+        row += [compact(o.get("settling_time")), compact(o.get("peak_u"))]
+        if has_lam:
+            row.append(compact(o.get("lambda_hat_final")))
+        if has_rho:
+            row.append(compact(o.get("rho_hat_final")))
+        table.add_row(*row)
+    from rich.console import Group
+    from rich.text import Text
+
+    parts: list[Any] = [Text.from_markup(title)] if title else []
+    return Group(*parts, table, Text(caption, style="dim"))

@@ -1,0 +1,381 @@
+"""The commands of single runs: run, replay, validate, runs, show."""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated, Any, Optional
+
+import typer
+
+from ftclab.cli.app import State, app
+from ftclab.cli.common import (JsonOpt, RunsDir, console, duration, metrics_table, print_json,
+                               warn, when)
+from ftclab.cli.progress import isatty, run_reporter
+from ftclab.errors import FtclabError
+from ftclab.store import runstore as rs
+from ftclab.store.stopper import Stopper
+
+if TYPE_CHECKING:  # pragma: no cover
+    from rich.console import Console
+
+
+class _Stopper(Stopper):
+    """The run's stopper: tells the user once that the run is stopping."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.notice: Any = None  # callable(str)
+        self._told = False
+
+    def should_stop(self) -> bool:
+        if self.signum is not None and not self._told:
+            self._told = True
+            if self.notice is not None:
+                self.notice(f"{self.name}: stopping; the run is kept with everything simulated so far")
+        return self.signum is not None
+
+
+@app.command()
+def run(
+    scenario: Annotated[str, typer.Argument(metavar="SCENARIO.toml", help="The scenario file.", show_default=False)],
+    only: Annotated[
+        Optional[list[str]],
+        typer.Option("--only", "-o", metavar="NAME", help="Run only this controller (repeatable).", show_default=False),
+    ] = None,
+    set_: Annotated[
+        Optional[list[str]],
+        typer.Option(
+            "--set", "-s", metavar="KEY=VALUE", show_default=False,
+            help="Override a scenario value, validated like the file (repeatable), e.g. "
+            "--set sim.duration=2 --set controllers.inftsmc.zeta=90.",
+        ),
+    ] = None,
+    runs_dir: RunsDir = None,
+    json_out: JsonOpt = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress output.")] = False,
+    replay: Annotated[bool, typer.Option("--replay", help="Write the run's Rerun recording (replay.rrd) after it.")] = False,
+) -> None:
+    """Run every controller of a scenario (or those named) and store the run.
+
+    Prints a metrics table and the run id. The run directory holds the resolved scenario, a manifest, the metrics and the MCAP signal log. Ctrl-C (or SIGTERM) stops the run and keeps everything simulated so far (exit 130, 143 for SIGTERM).
+    """
+    stopper = _Stopper()
+    stopper.install()
+    reporter: Any = None
+    import gc
+
+    gc.disable()  # startup imports (numba, pydantic) create no garbage worth collecting: ~5% faster
+    try:
+        from ftclab.store.runner import execute, plan_run
+
+        plan = plan_run(scenario, only=only or (), overrides=set_ or ())
+        root = rs.runs_dir(runs_dir)
+        if root.exists() and not root.is_dir():
+            raise FtclabError("is not a directory", file=str(root))
+        if stopper.signum is not None:
+            warn(f"{stopper.name} before the run started: nothing was written")
+            raise typer.Exit(stopper.exit_code)
+        err_console = console(stderr=True)
+        from ftclab.sim.engine import kernel_cached
+
+        if not quiet and not kernel_cached(len(plan.scenario.plant.q0)):
+            err_console.print("[dim]first run: compiling the simulation kernel for this number of joints "
+                              "(10-20 s, cached afterwards)[/]")
+        reporter = run_reporter(quiet, err_console)
+        stopper.notice = getattr(reporter, "notice", None)
+        outcome = execute(
+            plan, root, reporter=reporter, should_stop=stopper.should_stop, argv=State.argv,
+            stop_reason=lambda: stopper.name or None,
+        )
+    finally:
+        gc.enable()
+        if reporter is not None and hasattr(reporter, "close"):
+            reporter.close()
+        stopper.restore()
+    State.fast_exit = True
+    code = stopper.exit_code if stopper.signum is not None else 0
+    if json_out:
+        print_json({
+            "run_id": outcome.run_id,
+            "run_dir": str(outcome.run_dir),
+            "status": outcome.status,
+            "interrupted_by": outcome.manifest.get("interrupted_by"),
+            "controllers": outcome.manifest["controllers"],
+            "metrics": outcome.metrics,
+        })
+        raise typer.Exit(code)
+    con = console()
+    sc = plan.scenario
+    faults = f", {len(sc.faults)} fault(s)" if sc.faults else ""
+    title = f"[bold]{sc.name}[/]  [dim]{sc.description}  ({sc.sim.duration:g} s{faults})[/]"
+    con.print(metrics_table(outcome.metrics, title=title, late_window=sc.metrics.late_window,
+                            settle_band=sc.metrics.settle_band))
+    con.print()
+    status = "[green]complete[/]" if outcome.status == "complete" else f"[yellow]{outcome.status}[/]"
+    con.print(f"run [bold cyan]{outcome.run_id}[/]  {status} in {duration(outcome.manifest.get('wall_time'))}"
+              f"  → {outcome.run_dir}")
+    if outcome.status == "interrupted":
+        got = [f"{k} to t = {v['t_stop']:g} s" for k, v in outcome.manifest["controllers"].items()
+               if v["status"] != "not run"]
+        notrun = [k for k, v in outcome.manifest["controllers"].items() if v["status"] == "not run"]
+        con.print(f"[yellow]interrupted by {outcome.manifest.get('interrupted_by') or 'a signal'}[/]: kept "
+                  f"{', '.join(got) or 'nothing simulated'}" + (f"; not run: {', '.join(notrun)}" if notrun else ""))
+    short = outcome.run_id
+    if replay:
+        _replay(outcome.run_dir, None, con)
+    con.print(f"[dim]next:[/] ftclab show {short}\n      ftclab compare {short} --plot {sc.name}.png")
+    raise typer.Exit(code)
+
+
+# ----------------------------------------------------------------------------- replay
+
+
+def _replay(run_dir: Path, out: Optional[Path], con: "Console") -> Path:
+
+    from ftclab.views.replay import replay_run
+
+    t0 = time.perf_counter()
+    path = replay_run(Path(run_dir), out)
+    con.print(f"replay written in {time.perf_counter() - t0:.2f} s → {path}", soft_wrap=True)
+    con.print(f"open it with: rerun {path}", soft_wrap=True, highlight=False)
+    return path
+
+
+@app.command("replay")
+def replay_cmd(
+    run_: Annotated[str, typer.Argument(metavar="RUN", help="Run id, unique prefix, run directory or 'latest'.",
+                                        show_default=False)],
+    out: Annotated[Optional[str], typer.Option("--output", "-o", metavar="FILE.rrd",
+                                               help="Where to write the recording (default: RUN/replay.rrd).",
+                                               show_default=False)] = None,
+    runs_dir: RunsDir = None,
+) -> None:
+    """Replay a run's MCAP log into a Rerun recording: the arms moving beside their error traces."""
+    info = rs.resolve_run(run_, rs.runs_dir(runs_dir))
+    target = None
+    if out is not None:
+        if not out.endswith(".rrd"):
+            raise FtclabError("the output file must end in .rrd", file=out)
+        target = Path(out)
+    _replay(info.path, target, console())
+
+
+# ----------------------------------------------------------------------------- validate
+
+
+@app.command()
+def validate(
+    scenario: Annotated[str, typer.Argument(metavar="SCENARIO.toml", help="The scenario file.", show_default=False)],
+    set_: Annotated[
+        Optional[list[str]],
+        typer.Option("--set", "-s", metavar="KEY=VALUE", help="Override a value, as for run.", show_default=False),
+    ] = None,
+    only: Annotated[
+        Optional[list[str]], typer.Option("--only", "-o", metavar="NAME", help="As for run.", show_default=False)
+    ] = None,
+    print_resolved: Annotated[
+        bool, typer.Option("--print", "-p", help="Print the resolved scenario (every default written out).")
+    ] = False,
+    json_out: JsonOpt = False,
+) -> None:
+    """Check a scenario file without running it."""
+    from ftclab.store.runner import plan_run
+
+    plan = plan_run(scenario, only=only or (), overrides=set_ or ())
+    sc = plan.scenario
+    if json_out:
+        print_json({"file": scenario, "valid": True, "hash": plan.scenario_hash, "scenario": plan.resolved})
+        return
+    if print_resolved:
+        sys.stdout.write(plan.resolved_toml)
+        return
+    faults = f", {len(sc.faults)} fault(s)" if sc.faults else ", no faults"
+    ok = "\x1b[32m✓\x1b[0m" if isatty(sys.stdout) else "OK"
+    sys.stdout.write(
+        f"{ok} {scenario}: {sc.name}, {len(plan.controllers)} controller(s) ({', '.join(plan.labels)}), "
+        f"{sc.sim.duration:g} s at step {sc.sim.step:g} s, {sc.plant.n} joints{faults}\n"
+    )
+
+
+# ----------------------------------------------------------------------------- runs / show
+
+
+@app.command("runs")
+def runs_cmd(
+    runs_dir: RunsDir = None,
+    limit: Annotated[
+        Optional[int], typer.Option("--limit", "-n", metavar="N", help="Only the N most recent runs.", show_default=False)
+    ] = None,
+    json_out: JsonOpt = False,
+) -> None:
+    """List the runs (oldest first): id, scenario, controllers, status, time."""
+    root = rs.runs_dir(runs_dir)
+    if root.exists() and not root.is_dir():
+        raise FtclabError("is not a directory", file=str(root))
+    runs = rs.list_runs(root)
+    pending = rs.list_pending(root)
+    if limit is not None:
+        runs = runs[-limit:] if limit > 0 else []
+    if json_out:
+        print_json([
+            {
+                "id": r.run_id,
+                "path": str(r.path),
+                "scenario": r.scenario_name,
+                "status": r.status,
+                "started_at": r.manifest.get("started_at"),
+                "wall_time": r.manifest.get("wall_time"),
+                "controllers": {k: v.get("status") for k, v in r.controllers().items()},
+                "error": r.error,
+            }
+            for r in runs
+        ])
+        return
+    con = console()
+    if not runs:
+        con.print(f"no runs in {root}/ yet: start one with  ftclab run SCENARIO.toml")
+    else:
+        from rich import box
+        from rich.table import Table
+
+        table = Table(box=box.SIMPLE_HEAD, show_edge=False, padding=(0, 1, 0, 0))
+        table.add_column("run", style="cyan", no_wrap=True)
+        table.add_column("scenario")
+        table.add_column("controllers", overflow="fold")
+        table.add_column("status")
+        table.add_column("started", no_wrap=True)
+        table.add_column("wall", justify="right", no_wrap=True)
+        for r in runs:
+            ctrls = []
+            for k, v in r.controllers().items():
+                st = v.get("status")
+                ctrls.append({"ok": k, "diverged": f"[red]{k}✗[/]", "interrupted": f"[yellow]{k}⏸[/]",
+                              "not run": f"[dim]{k}–[/]"}.get(st, f"{k}({st})"))
+            status = r.status
+            style = {"complete": "green", "interrupted": "yellow", "unreadable": "red"}.get(status, "")
+            table.add_row(r.run_id, r.scenario_name, ", ".join(ctrls) or "—",
+                          f"[{style}]{status}[/]" if style else status,
+                          when(r.manifest.get("started_at"))[5:16], duration(r.manifest.get("wall_time")))
+        con.print(table)
+        if any(r.status == "interrupted" for r in runs) or any("diverged" in str(r.controllers()) for r in runs):
+            con.print("[dim]✗ diverged  ⏸ interrupted  – not run[/]")
+    for p in pending:
+        state = f"in progress (pid {p.pid})" if p.alive else "unfinished, its process is gone"
+        con.print(f"[dim]{p.path}: {state}[/]")
+
+
+@app.command()
+def show(
+    run_: Annotated[str, typer.Argument(metavar="RUN", help="Run id, unique prefix, run directory or 'latest'.",
+                                        show_default=False)],
+    runs_dir: RunsDir = None,
+    json_out: JsonOpt = False,
+) -> None:
+    """Print a run's manifest and metrics."""
+    info = rs.resolve_run(run_, rs.runs_dir(runs_dir))
+    metrics = rs.read_metrics(info.path)
+    warnings: list[str] = []
+    if metrics is None:
+        from ftclab.views.compare import load_run
+
+        rd = load_run(info, signals=False)
+        metrics, warnings = rd.metrics, rd.warnings
+    for w in warnings:
+        warn(w)
+    if json_out:
+        print_json({"run_id": info.run_id, "path": str(info.path), "manifest": info.manifest, "metrics": metrics})
+        return
+    from rich.table import Table
+
+    m = info.manifest
+    con = console()
+    status = m.get("status", "?")
+    if info.unfinished:
+        status = "unfinished (process killed)"
+    style = {"complete": "green", "interrupted": "yellow"}.get(status, "red")
+    con.print(f"run [bold cyan]{info.run_id}[/]  [{style}]{status}[/]"
+              + (f" by {m['interrupted_by']}" if m.get("interrupted_by") else ""))
+    grid = Table.grid(padding=(0, 2))
+    grid.add_column(style="dim", no_wrap=True)
+    grid.add_column()
+    sc = m.get("scenario") or {}
+    grid.add_row("scenario", f"[bold]{sc.get('name', '?')}[/]  {sc.get('description', '')}")
+    grid.add_row("file", f"{sc.get('file', '?')}  (hash {str(sc.get('hash', '?'))[:19]}…)")
+    if sc.get("overrides"):
+        grid.add_row("overrides", "  ".join(sc["overrides"]))
+    if sc.get("only"):
+        grid.add_row("only", ", ".join(sc["only"]))
+    grid.add_row("seed", str(m.get("seed")))
+    ctrl = m.get("controllers") or {}
+    if ctrl:
+        grid.add_row("controllers", ",  ".join(
+            f"{k} ({v.get('type', '?')}) {v.get('status', '?')}"
+            + (f" {duration(v['wall_time'])}" if isinstance(v.get("wall_time"), (int, float)) else "")
+            for k, v in ctrl.items()))
+    grid.add_row("command", str(m.get("command", "?")))
+    grid.add_row("started", f"{when(m.get('started_at'))}   ended {when(m.get('ended_at'))}   "
+                 f"wall {duration(m.get('wall_time'))}")
+    g = m.get("git")
+    if g:
+        dirty = " [yellow](dirty)[/]" if g.get("dirty") else ""
+        grid.add_row("git", f"{(g.get('commit') or '?')[:12]}{dirty}  {g.get('root', '')}")
+    fg = m.get("ftclab_git")
+    if fg:
+        dirty = " [yellow](dirty)[/]" if fg.get("dirty") else ""
+        grid.add_row("ftclab git", f"{(fg.get('commit') or '?')[:12]}{dirty}  {fg.get('root', '')}")
+    v = m.get("versions") or {}
+    py = (m.get("python") or {}).get("version", "?")
+    plat = m.get("platform") or {}
+    grid.add_row("versions", ", ".join(f"{k} {val}" for k, val in v.items() if val) + f", Python {py}")
+    grid.add_row("platform", f"{plat.get('system', '?')} {plat.get('release', '')} {plat.get('machine', '')}, "
+                 f"{plat.get('cpus', '?')} CPUs, host {plat.get('node', '?')}")
+    files = []
+    for name in (rs.SCENARIO_FILE, rs.MANIFEST_FILE, rs.METRICS_FILE, rs.SIGNALS_FILE):
+        p = info.path / name
+        if p.exists():
+            size = p.stat().st_size
+            note = ""
+            if name == rs.SIGNALS_FILE:
+                note = "" if _has_footer(p) else " [red](no footer: writer killed)[/]"
+            files.append(f"{name} {_size(size)}{note}")
+        else:
+            files.append(f"[red]{name} missing[/]")
+    grid.add_row("files", "  ".join(files))
+    grid.add_row("path", str(info.path))
+    con.print(grid)
+    met = _scenario_metrics(info.path)
+    con.print(metrics_table(metrics, late_window=met.get("late_window"), settle_band=met.get("settle_band")))
+
+
+def _scenario_metrics(run_dir: Path) -> dict[str, Any]:
+    import tomllib
+
+    try:
+        data = tomllib.loads((run_dir / rs.SCENARIO_FILE).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+    m = data.get("metrics")
+    return m if isinstance(m, dict) else {}
+
+
+def _size(n: int) -> str:
+    for unit in ("B", "kB", "MB", "GB"):
+        if n < 1000 or unit == "GB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1000
+    return f"{n} B"  # pragma: no cover
+
+
+def _has_footer(path: Path) -> bool:
+    try:
+        with open(path, "rb") as f:
+            f.seek(0, os.SEEK_END)
+            if f.tell() < 16:
+                return False
+            f.seek(-8, os.SEEK_END)
+            return f.read(8) == b"\x89MCAP0\r\n"
+    except OSError:
+        return False
