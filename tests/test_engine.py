@@ -136,7 +136,7 @@ def test_effectiveness_bias_and_profiles_act_on_the_applied_torque():
 def test_torque_limit_clips_the_applied_torque():
     data = minimal(actuators={"torque_limit": [50.0, 20.0]}, controllers={"inftsmc": {}})
     _, r = one(data)
-    assert np.abs(r.signals["u"]).max() > 1000  # the command spikes (NOTES erratum 7)
+    assert np.abs(r.signals["u"]).max() > 1000  # the command spikes (docs/paper.md, § Errata, 7)
     assert np.abs(r.signals["tau"][:, 0]).max() <= 50.0
     assert np.abs(r.signals["tau"][:, 1]).max() <= 20.0
 

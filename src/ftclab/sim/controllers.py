@@ -168,10 +168,10 @@ def _control(kind, n, cp, q, qd, qr, qdr, qddr, M, h, z, u, ub, dz, th1, th2, w,
             g1 = abs1**gam if abs1 > 0.0 else 0.0
             alpha1 = -zeta * sig1 - beta * math.copysign(g1, sig1)
             t2 = sig2 - alpha1
-            # Remark 3 with |ϑ1| floored at ε_α (NOTES erratum 3); ϑ̇1 = σ2 is known exactly.
+            # Remark 3 with |ϑ1| floored at ε_α (docs/paper.md, § Errata, 3); ϑ̇1 = σ2 is known exactly.
             fl = g1 / abs1 if abs1 >= eps_a else floor_a
             dalpha1 = -zeta * sig2 - gam * beta * fl * sig2
-            # Ξ_i = p max(|s_i|, ε_s)^(p-1) (NOTES erratum 2).
+            # Ξ_i = p max(|s_i|, ε_s)^(p-1) (docs/paper.md, § Errata, 2).
             xi[i] = p * (sp / abs_s if abs_s >= eps_s else floor_s)
             lam = z[n + i] if per_joint else z[n]
             v = (
