@@ -25,11 +25,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ftclab.studies import campaign as cp
-from ftclab.studies import campaign_report as cr
-from ftclab.store import runstore as rs
 from ftclab.cli import app, main
-from ftclab.studies.sweep import load_sweep, register
+from ftclab.cli.sweep import register
+from ftclab.store import runstore as rs
+from ftclab.studies import campaign as cp
+from ftclab.studies import campaign_layout as cl
+from ftclab.studies import campaign_report as cr
+from ftclab.studies.sweep import load_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 FAULT = ROOT / "scenarios" / "fault.toml"
@@ -81,6 +83,28 @@ def comparable(rows: list[dict]) -> list[dict]:
     """Rows without the volatile columns, every column present (a table fills absent ones with null)."""
     keys = {k for r in rows for k in r if k not in VOLATILE}
     return sorted(({k: r.get(k) for k in keys} for r in rows), key=lambda r: (r["point"], r["controller"]))
+
+
+# ----------------------------------------------------------------------------- metric names
+
+
+def test_metric_table_names_every_metric_a_run_computes() -> None:
+    """The table of names covers exactly what compute_metrics returns (a fault, Λ̂ and ρ̂ logged: every
+    optional metric present), and the sweep-able names are its scalar overall values."""
+    from ftclab.sim.metrics import METRICS, OVERALL_METRICS, PER_JOINT, compute_metrics
+
+    t = np.linspace(0.0, 2.0, 201)
+    e = np.stack([0.1 * np.exp(-5 * t), -0.05 * np.exp(-5 * t)], axis=1)  # settles: a settling time too
+    signals = {"e": e, "e_dot": np.gradient(e, t, axis=0), "u": 3.0 * e,
+               "lambda_hat": np.ones((t.size, 2)), "rho_hat": np.ones((t.size, 2))}
+    m = compute_metrics(t, signals, status="ok", t_stop=2.0, duration=2.0, fault_starts=(1.0,), late_window=1.0)
+    assert set(m["overall"]) == {k for k, i in METRICS.items() if i.scope == "overall"}
+    assert {k for k, i in METRICS.items() if i.scope == "top"} <= set(m) | {"wall_time"}  # wall_time: the engine's
+    assert {k for k, v in m["overall"].items() if isinstance(v, float)} == set(OVERALL_METRICS)
+    assert set(PER_JOINT) <= set(m["per_joint"])
+    # the two names of the tail RMSE both stay: compare's row and the campaign reports'
+    assert (METRICS["rmse_late"].label, METRICS["rmse_late"].campaign_label) == ("RMSE late", "tail RMSE")
+    assert cr.metric_label("rmse_late.j2") == ("tail RMSE joint 2", "rad")
 
 
 # ----------------------------------------------------------------------------- expansion
@@ -271,7 +295,7 @@ def full_campaign(kernel: None, tmp_path_factory: pytest.TempPathFactory) -> tup
     assert code == 0
     dirs = [p for p in (d / "runs").iterdir()]
     assert len(dirs) == 1
-    return f, dirs[0], json.loads((dirs[0] / cp.CAMPAIGN_FILE).read_text())
+    return f, dirs[0], json.loads((dirs[0] / cl.CAMPAIGN_FILE).read_text())
 
 
 def test_campaign_end_to_end_tracked_runs_table_and_summary(full_campaign: tuple[Path, Path, dict]) -> None:
@@ -282,7 +306,7 @@ def test_campaign_end_to_end_tracked_runs_table_and_summary(full_campaign: tuple
     f, cdir, man = full_campaign
     sw, pts = load_sweep(f)
     assert man["status"] == "complete" and man["points"] == 4 and man["counts"]["done"] == 4
-    for name in (cp.CAMPAIGN_FILE, cp.POINTS_FILE, cp.SWEEP_COPY, cp.BASE_COPY, cp.TABLE_PARQUET, cp.SUMMARY_FILE):
+    for name in (cl.CAMPAIGN_FILE, cl.POINTS_FILE, cl.SWEEP_COPY, cl.BASE_COPY, cl.TABLE_PARQUET, cl.SUMMARY_FILE):
         assert (cdir / name).is_file(), name
     # every point is an ordinary tracked run, addressed by the hash of its resolved scenario
     runs = rs.list_runs(cdir)
@@ -320,12 +344,12 @@ def test_campaign_end_to_end_tracked_runs_table_and_summary(full_campaign: tuple
         assert row["rmse"] == m["overall"]["rmse"] and row["peak_u"] == m["overall"]["peak_u"]
         assert row["rmse_late.j2"] == m["per_joint"]["rmse_late"][1]
     # summary.md: paired statistics against the reference (the first controller) and the plots
-    text = (cdir / cp.SUMMARY_FILE).read_text()
+    text = (cdir / cl.SUMMARY_FILE).read_text()
     for s in ("## Paired statistics against inftsmc", "bootstrap", "t-interval", "Wilcoxon", "### tail RMSE",
               "| nftsmc |", "| ntsmc |", "## By axis", "### Against onset", "![onset](plots/onset.png)"):
         assert s in text, s
-    assert (cdir / cp.PLOTS_DIR / "onset.png").stat().st_size > 10_000
-    assert (cdir / cp.PLOTS_DIR / "plant.q0.0.png").is_file()
+    assert (cdir / cl.PLOTS_DIR / "onset.png").stat().st_size > 10_000
+    assert (cdir / cl.PLOTS_DIR / "plant.q0.0.png").is_file()
     # a campaign is not a run: ftclab runs does not list it
     assert rs.list_runs(cdir.parent) == []
 
@@ -356,19 +380,19 @@ def test_paired_statistics_and_compare_campaign(full_campaign: tuple[Path, Path,
     cr.compare_campaign(cdir, json_out=True, metrics=["rmse"], controllers=["inftsmc", "ntsmc"])
     js = json.loads(capsys.readouterr().out)
     assert list(js["statistics"]["metrics"]) == ["rmse"] and js["statistics"]["controllers"] == ["inftsmc", "ntsmc"]
-    assert cp.find_campaign(cdir.name, cdir.parent) == cdir
-    assert cp.find_campaign(str(cdir), cdir.parent) == cdir
-    assert cp.find_campaign(cdir.name[:17], cdir.parent) == cdir
+    assert cl.find_campaign(cdir.name, cdir.parent) == cdir
+    assert cl.find_campaign(str(cdir), cdir.parent) == cdir
+    assert cl.find_campaign(cdir.name[:17], cdir.parent) == cdir
     mixed = tmp_path / "mixed"  # a runs directory holding the campaign and a run with the same prefix
     mixed.mkdir()
     (mixed / cdir.name).symlink_to(cdir)
     (mixed / f"{cdir.name[:17]}run-0000").mkdir()
     (mixed / f"{cdir.name[:17]}run-0000" / rs.MANIFEST_FILE).write_text('{"status": "complete"}')
-    assert cp.find_campaign(cdir.name[:17], mixed) is None  # ambiguous with a run: runs win
-    assert cp.find_campaign(cdir.name, mixed) == mixed / cdir.name
-    assert cp.find_campaign("latest", cdir.parent) is None  # 'latest' is a run for compare
-    assert cp.resolve_campaign("latest", cdir.parent) == cdir  # ... and the campaign for --resume
-    assert cp.find_campaign("20000101-000000-x-0000", cdir.parent) is None
+    assert cl.find_campaign(cdir.name[:17], mixed) is None  # ambiguous with a run: runs win
+    assert cl.find_campaign(cdir.name, mixed) == mixed / cdir.name
+    assert cl.find_campaign("latest", cdir.parent) is None  # 'latest' is a run for compare
+    assert cl.resolve_campaign("latest", cdir.parent) == cdir  # ... and the campaign for --resume
+    assert cl.find_campaign("20000101-000000-x-0000", cdir.parent) is None
     # exactly known statistics on made-up pairs: b = 2 a, c = a + 1
     rng = np.random.default_rng(0)
     a = rng.uniform(1, 2, 50)
@@ -393,7 +417,7 @@ def test_csv_fallback_without_pyarrow(full_campaign: tuple[Path, Path, dict], tm
         m.setitem(sys.modules, "pyarrow", None)
         m.setitem(sys.modules, "pyarrow.parquet", None)
         path = cr.write_table(rows, copy)
-    assert path.name == cp.TABLE_CSV and not (copy / cp.TABLE_PARQUET).exists()
+    assert path.name == cl.TABLE_CSV and not (copy / cl.TABLE_PARQUET).exists()
     back = cr.load_table(copy)
     assert comparable(back) == comparable(rows)  # numbers round-trip exactly (repr)
     assert cr.compare_campaign(copy, show=False)["statistics"] == cr.compare_campaign(cdir, show=False)["statistics"]
@@ -418,7 +442,7 @@ def test_resume_skips_done_points_and_runs_only_new_ones(kernel: None, tmp_path:
     cdir = first.dir
     complete = [r for r in rs.list_runs(cdir) if r.status == "complete"]
     assert len(complete) == first.executed
-    assert json.loads((cdir / cp.CAMPAIGN_FILE).read_text())["status"] == "interrupted"
+    assert json.loads((cdir / cl.CAMPAIGN_FILE).read_text())["status"] == "interrupted"
     assert len(cr.load_table(cdir)) == 8 * 2  # the table has every point; those not run say so
     assert {r["status"] for r in cr.load_table(cdir)} == {"ok", "not run"}
 
@@ -441,7 +465,7 @@ def test_resume_skips_done_points_and_runs_only_new_ones(kernel: None, tmp_path:
     fourth = json.loads(out)
     assert (fourth["points"], fourth["executed"], fourth["skipped"]) == (16, 8, 8)
     assert len([r for r in rs.list_runs(cdir) if r.status == "complete"]) == 16
-    man = json.loads((cdir / cp.CAMPAIGN_FILE).read_text())
+    man = json.loads((cdir / cl.CAMPAIGN_FILE).read_text())
     assert len(man["sessions"]) == 4 and man["sessions"][-1]["sweep_changed"] is True
 
 
@@ -449,7 +473,7 @@ def test_sigint_to_the_process_group_stops_and_the_campaign_resumes(kernel: None
     f = write_sweep(tmp_path, '[set]\n"sim.duration" = 4.0\n[grid]\n"faults.0.start" = '
                     '{linspace = [0.1, 3.9, 40]}', head='log = "metrics"\nonly = ["inftsmc"]')
     script = tmp_path / "ftc.py"
-    script.write_text("import sys\nfrom ftclab.cli import app, main\nfrom ftclab.studies.sweep import register\n"
+    script.write_text("import sys\nfrom ftclab.cli import app, main\nfrom ftclab.cli.sweep import register\n"
                       "register(app)\nif __name__ == '__main__':\n    sys.exit(main())\n")
     env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
     env.pop("FTCLAB_RUNS_DIR", None)
@@ -459,7 +483,7 @@ def test_sigint_to_the_process_group_stops_and_the_campaign_resumes(kernel: None
     deadline = time.monotonic() + 60
     points = None
     while time.monotonic() < deadline:
-        found = list((tmp_path / "runs").glob(f"*/{cp.POINTS_FILE}")) if (tmp_path / "runs").exists() else []
+        found = list((tmp_path / "runs").glob(f"*/{cl.POINTS_FILE}")) if (tmp_path / "runs").exists() else []
         if found and len(found[0].read_text().splitlines()) >= 3:
             points = found[0]
             break
@@ -469,10 +493,10 @@ def test_sigint_to_the_process_group_stops_and_the_campaign_resumes(kernel: None
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
     cdir = points.parent
-    man = json.loads((cdir / cp.CAMPAIGN_FILE).read_text())
+    man = json.loads((cdir / cl.CAMPAIGN_FILE).read_text())
     assert man["status"] == "interrupted" and man["interrupted_by"] == "SIGINT"
     assert "--resume" in err
-    done = len(cp.read_records(cdir))
+    done = len(cl.read_records(cdir))
     assert 3 <= done < 40
     p = subprocess.run(cmd + ["--resume", cdir.name, "--json", "-q"], cwd=tmp_path, env=env,
                        capture_output=True, text=True, timeout=120)
@@ -498,7 +522,7 @@ def test_dask_local_cluster_gives_identical_metrics(full_campaign: tuple[Path, P
     assert res["executor"].startswith(f"Dask cluster {addr}") and res["executed"] == 4
     rows_dask = cr.load_table(Path(res["dir"]))
     rows_full = cr.load_table(cdir)
-    rows_local = cr.build_rows("x", _metrics_sweep(f)[1], cp.read_records(local.dir))
+    rows_local = cr.build_rows("x", _metrics_sweep(f)[1], cl.read_records(local.dir))
     assert comparable(rows_dask) == comparable(rows_local)
     # and both equal the full-log campaign (other chunking, MCAP streaming), but for the run ids
     assert comparable(rows_dask) == comparable(rows_full)

@@ -1,7 +1,9 @@
 """Progress on stderr: rich bars on a terminal, plain lines in logs and pipes.
 
-The library reports through small reporter interfaces (``ftclab.store.runner.Reporter``); these are
-the command line's implementations of them.
+The library reports through small reporter interfaces (``ftclab.store.runner.Reporter`` for a run,
+``ftclab.studies.campaign.Reporter`` for a campaign); these are the command line's implementations
+of them. Both kinds share how they are chosen (:func:`progress_style`), the bars' console and
+notices (:class:`_Bars`) and the line writer (:class:`_Lines`).
 """
 
 from __future__ import annotations
@@ -26,25 +28,80 @@ def isatty(stream: Any) -> bool:
         return False
 
 
+def progress_style(quiet: bool) -> str:
+    """"quiet" (--quiet), "bars" (stderr is a terminal that can draw them) or "lines"."""
+    if quiet:
+        return "quiet"
+    if isatty(sys.stderr) and os.environ.get("TERM") != "dumb":
+        return "bars"
+    return "lines"
+
+
 def run_reporter(quiet: bool, console: "Console") -> Any:
     """The progress of ``ftclab run``: bars on a terminal, lines otherwise, nothing with --quiet."""
     from ftclab.store.runner import Reporter
 
-    if quiet:
+    style = progress_style(quiet)
+    if style == "quiet":
         return Reporter()
-    if isatty(sys.stderr) and os.environ.get("TERM") != "dumb":
-        return RunBars(console)
-    return RunLines()
+    return RunBars(console) if style == "bars" else RunLines()
 
 
-class RunBars:
+def campaign_reporter(quiet: bool, console: "Console | None" = None) -> Any:
+    """The progress of ``ftclab sweep``: bars on a terminal, lines otherwise, nothing with --quiet.
+
+    ``console``: where the bars are drawn (default: a console on stderr)."""
+    from ftclab.studies.campaign import Reporter
+
+    style = progress_style(quiet)
+    if style == "quiet":
+        return Reporter()
+    if style == "lines":
+        return CampaignLines()
+    if console is None:
+        from rich.console import Console
+
+        console = Console(file=sys.stderr, highlight=False)
+    return CampaignBars(console)
+
+
+class _Bars:
+    """What the bar reporters share: a rich Progress on a console, notices printed above it."""
+
+    def __init__(self, console: "Console", progress: Any) -> None:
+        self.console = console
+        self.progress = progress
+
+    def notice(self, text: str) -> None:
+        from rich.markup import escape
+
+        self.console.print(f"[yellow]{escape(text)}[/]")
+
+    def close(self) -> None:
+        self.progress.stop()
+
+
+class _Lines:
+    """What the line reporters share: one flushed line on stderr at a time, notices prefixed ftclab:."""
+
+    def _out(self, text: str) -> None:
+        sys.stderr.write(text + "\n")
+        sys.stderr.flush()
+
+    def notice(self, text: str) -> None:
+        self._out(f"ftclab: {text}")
+
+    def close(self) -> None:
+        pass
+
+
+class RunBars(_Bars):
     """rich progress bars on stderr, one per controller, over simulated time."""
 
     def __init__(self, console: "Console") -> None:
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-        self.console = console
-        self.progress = Progress(
+        super().__init__(console, Progress(
             TextColumn("{task.fields[label]}", style="bold"),
             BarColumn(bar_width=28),
             TextColumn("{task.fields[t]}"),
@@ -54,7 +111,7 @@ class RunBars:
             TextColumn("{task.fields[status]}"),
             console=console,
             transient=True,
-        )
+        ))
         self.tasks: dict[str, Any] = {}
         self.width = 12
 
@@ -82,14 +139,8 @@ class RunBars:
     def controller_skipped(self, label: str) -> None:
         self.progress.update(self.tasks[label], status="[dim]not run")
 
-    def notice(self, text: str) -> None:
-        self.console.print(f"[yellow]{text}[/]")
 
-    def close(self) -> None:
-        self.progress.stop()
-
-
-class RunLines:
+class RunLines(_Lines):
     """Plain progress lines on stderr when it is not a terminal (logs, CI, pipes)."""
 
     every = 2.0  # s of wall time between progress lines
@@ -98,10 +149,6 @@ class RunLines:
         self.n = 0
         self.index: dict[str, int] = {}
         self.last = 0.0
-
-    def _out(self, text: str) -> None:
-        sys.stderr.write(text + "\n")
-        sys.stderr.flush()
 
     def run_started(self, run_id: str, run_dir: Path, plan: "Plan") -> None:
         self.n = len(plan.labels)
@@ -124,8 +171,67 @@ class RunLines:
     def controller_skipped(self, label: str) -> None:
         self._out(f"  [{self.index[label]}/{self.n}] {label}: not run")
 
-    def notice(self, text: str) -> None:
-        self._out(f"ftclab: {text}")
 
-    def close(self) -> None:
-        pass
+class CampaignBars(_Bars):
+    """A rich progress bar on stderr over a campaign's points: done / failed / remaining, elapsed and ETA."""
+
+    def __init__(self, console: "Console") -> None:
+        from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
+                                   TimeRemainingColumn)
+
+        super().__init__(console, Progress(
+            TextColumn("[bold]{task.description}"), BarColumn(bar_width=30), MofNCompleteColumn(),
+            TextColumn("[green]done {task.fields[done]}[/] · [red]failed {task.fields[failed]}[/] · "
+                       "remaining {task.fields[remaining]}"),
+            TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn(),
+            console=console, transient=False,
+        ))
+        self.task: Any = None
+        self.done = self.failed = self.total = 0
+
+    def started(self, campaign_id: str, cdir: Path, total: int, todo: int, skipped: int, executor: str) -> None:
+        self.total = todo
+        self.console.print(f"[dim]campaign[/] [bold cyan]{campaign_id}[/]: {total} points, {todo} to run"
+                           + (f", {skipped} done before" if skipped else "") + f", on {executor}")
+        # the bar's name: the campaign's name, without the id's time stamp and random tail
+        self.task = self.progress.add_task(campaign_id.split("-", 2)[-1].rsplit("-", 1)[0], total=todo, done=0,
+                                           failed=0, remaining=todo)
+        self.progress.start()
+
+    def point_done(self, ok: bool) -> None:
+        if ok:
+            self.done += 1
+        else:
+            self.failed += 1
+        self.progress.update(self.task, advance=1, done=self.done, failed=self.failed,
+                             remaining=self.total - self.done - self.failed)
+
+
+class CampaignLines(_Lines):
+    """Plain progress lines over a campaign's points when stderr is not a terminal (logs, CI)."""
+
+    every = 5.0  # s of wall time between progress lines
+
+    def __init__(self) -> None:
+        self.done = self.failed = self.total = 0
+        self.t0 = self.last = time.monotonic()
+
+    def started(self, campaign_id: str, cdir: Path, total: int, todo: int, skipped: int, executor: str) -> None:
+        self.total = todo
+        self.t0 = self.last = time.monotonic()
+        self._out(f"ftclab: campaign {campaign_id}: {total} points, {todo} to run"
+                  + (f", {skipped} done before" if skipped else "") + f", on {executor}")
+
+    def point_done(self, ok: bool) -> None:
+        if ok:
+            self.done += 1
+        else:
+            self.failed += 1
+        now = time.monotonic()
+        n = self.done + self.failed
+        if now - self.last >= self.every or n == self.total:
+            self.last = now
+            rate = n / max(now - self.t0, 1e-9)
+            eta = (self.total - n) / rate if rate > 0 else float("nan")
+            self._out(f"  {n}/{self.total}: done {self.done}, failed {self.failed}, remaining {self.total - n}, "
+                      f"elapsed {now - self.t0:.0f} s, eta {eta:.0f} s")

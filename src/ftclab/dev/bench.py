@@ -126,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
     for name, value, unit in mcap_bench(run_wall):
         print(f"  {name:<44} {value:>10.3f} {unit}")
 
-    from ftclab.studies.sweep import sweep_bench
+    from ftclab.dev.sweepbench import sweep_bench
 
     print("\nsweep: 200 points of fault.toml, INFTSMC, 10 s, metrics only:")
     for name, value, unit in sweep_bench():

@@ -7,9 +7,53 @@ Integrals use the trapezoid rule on the log grid. Per-joint values are lists ind
 from __future__ import annotations
 
 import math
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, Literal
 
 import numpy as np
+
+
+@dataclass(frozen=True)
+class MetricInfo:
+    """How a metric is named and shown wherever metrics are printed, plotted or chosen."""
+
+    label: str  # as ``ftclab compare`` names its row
+    unit: str  # as printed after the value ("" when it has none)
+    lower_better: bool  # a lower value is better (False also when there is no better: status, estimates)
+    sci: bool = False  # shown in scientific notation (values span decades)
+    scope: Literal["overall", "top"] = "overall"  # in metrics["overall"], or at the top of a controller's metrics
+    report_label: str = ""  # the campaign reports' name when it is not ``label`` (they say "tail RMSE")
+
+    @property
+    def campaign_label(self) -> str:
+        """The name in a campaign's summary.md, plots and statistics tables."""
+        return self.report_label or self.label
+
+
+#: Every metric of a controller's run, in the order ``ftclab compare`` shows them.
+METRICS: dict[str, MetricInfo] = {
+    "status": MetricInfo("status", "", False, scope="top"),
+    "t_stop": MetricInfo("simulated", "s", False, scope="top"),
+    "rmse": MetricInfo("RMSE", "rad", True, True),
+    "rmse_late": MetricInfo("RMSE late", "rad", True, True, report_label="tail RMSE"),
+    "max_abs_e": MetricInfo("max |e|", "rad", True, True),
+    "max_abs_e_after_fault": MetricInfo("max |e| after fault", "rad", True, True),
+    "iae": MetricInfo("IAE", "rad s", True, True),
+    "ise": MetricInfo("ISE", "rad² s", True, True),
+    "settling_time": MetricInfo("settling time", "s", True),
+    "peak_u": MetricInfo("peak |u|", "N m", True),
+    "energy": MetricInfo("∫u² dt", "N² m² s", True),
+    "chattering": MetricInfo("chattering", "N m/s", True),
+    "lambda_hat_final": MetricInfo("Λ̂ final", "", False),  # one value per joint
+    "rho_hat_final": MetricInfo("ρ̂ final", "", False),
+    "wall_time": MetricInfo("wall time", "s", True, scope="top"),
+}
+#: The scalar metrics of metrics["overall"] a sweep may summarise, in the column order of a
+#: campaign's table (a file format: append, never reorder).
+OVERALL_METRICS = ("rmse", "rmse_late", "iae", "ise", "max_abs_e", "max_abs_e_after_fault", "settling_time",
+                   "peak_u", "energy", "chattering")
+#: Metrics also given per joint (metrics["per_joint"][key][j]) in tables and campaign columns.
+PER_JOINT = ("rmse", "rmse_late", "max_abs_e_after_fault", "settling_time", "peak_u")
 
 
 def _trapz(y: np.ndarray, t: np.ndarray) -> np.ndarray:

@@ -193,6 +193,21 @@ def reserve_run(root: Path, scenario_name: str, *, attempts: int = 64) -> Pendin
     raise RunError("could not find a free run id", file=str(root))  # pragma: no cover
 
 
+def reserve_dir(root: Path, name: str, *, kind: str = "run", attempts: int = 64) -> Path:
+    """Create ``root/<new id>`` (see :func:`new_run_id`) and return it; ``mkdir`` is atomic, so
+    concurrent callers get distinct ids. ``kind`` names the directory in errors ("campaign")."""
+    for _ in range(attempts):
+        d = root / new_run_id(name)
+        try:
+            d.mkdir()
+        except FileExistsError:
+            continue
+        except OSError as err:
+            raise RunError(f"cannot create the {kind} directory: {err.strerror or err}", file=str(root)) from None
+        return d
+    raise RunError(f"could not find a free {kind} id", file=str(root))  # pragma: no cover
+
+
 # ----------------------------------------------------------------------------- reading
 
 
@@ -234,8 +249,9 @@ class RunInfo:
         return (self.started or stamp, self.run_id)
 
 
-def _read_json(path: Path) -> dict[str, Any]:
-    """A JSON object from a run's file; FileNotFoundError passes through, the rest is RunError."""
+def read_json(path: Path) -> dict[str, Any]:
+    """A JSON object from a file of the store (a manifest, metrics, a campaign's manifest);
+    FileNotFoundError passes through, the rest is RunError."""
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
@@ -252,7 +268,7 @@ def _read_json(path: Path) -> dict[str, Any]:
 def read_manifest(run_dir: Path) -> dict[str, Any]:
     """manifest.json of a run directory."""
     try:
-        return _read_json(run_dir / MANIFEST_FILE)
+        return read_json(run_dir / MANIFEST_FILE)
     except FileNotFoundError:
         raise RunError("has no manifest.json: not a run directory", file=str(run_dir)) from None
 
@@ -260,7 +276,7 @@ def read_manifest(run_dir: Path) -> dict[str, Any]:
 def read_metrics(run_dir: Path) -> dict[str, Any] | None:
     """metrics.json of a run, or None when it is missing."""
     try:
-        return _read_json(run_dir / METRICS_FILE)
+        return read_json(run_dir / METRICS_FILE)
     except FileNotFoundError:
         return None
 
@@ -309,12 +325,13 @@ def list_pending(root: Path) -> list[PendingInfo]:
             pid = int(json.loads((path / MANIFEST_FILE).read_text()).get("pid"))
         except (OSError, ValueError, TypeError, AttributeError):
             pass
-        out.append(PendingInfo(entry.name[len(TMP_PREFIX):], path, pid, pid is not None and _pid_alive(pid)))
+        out.append(PendingInfo(entry.name[len(TMP_PREFIX):], path, pid, pid is not None and pid_alive(pid)))
     out.sort(key=lambda p: p.run_id)
     return out
 
 
-def _pid_alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
+    """Whether a process ``pid`` exists (one of another user counts: it cannot be signalled but is there)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -362,7 +379,7 @@ def resolve_run(spec: str, root: Path) -> RunInfo:
         info.manifest = read_manifest(p)
         if name.startswith(TMP_PREFIX):
             pid = info.manifest.get("pid")
-            if isinstance(pid, int) and _pid_alive(pid) and pid != os.getpid():
+            if isinstance(pid, int) and pid_alive(pid) and pid != os.getpid():
                 raise RunError(f"is a run still in progress (pid {pid})", file=text)
             info.run_id = name[len(TMP_PREFIX):]
             info.unfinished = True

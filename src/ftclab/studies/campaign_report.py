@@ -20,25 +20,22 @@ import shlex
 from pathlib import Path
 from typing import Any, Sequence
 
-#: key -> (label, unit)
-METRIC_INFO = {
-    "rmse": ("RMSE", "rad"), "rmse_late": ("tail RMSE", "rad"), "iae": ("IAE", "rad s"), "ise": ("ISE", "rad² s"),
-    "max_abs_e": ("max |e|", "rad"), "max_abs_e_after_fault": ("max |e| after fault", "rad"),
-    "settling_time": ("settling time", "s"), "peak_u": ("peak |u|", "N m"), "energy": ("∫u² dt", "N² m² s"),
-    "chattering": ("chattering", "N m/s"), "t_stop": ("simulated", "s"), "wall_time": ("wall time", "s"),
-}
-PER_JOINT = ("rmse", "rmse_late", "max_abs_e_after_fault", "settling_time", "peak_u")
+from ftclab.errors import RunError
+from ftclab.sim.metrics import METRICS, OVERALL_METRICS, PER_JOINT
+from ftclab.studies.campaign_layout import (CAMPAIGN_FILE, SUMMARY_FILE, TABLE_CSV, TABLE_PARQUET, is_campaign,
+                                            read_campaign)
+
 BOOTSTRAP = 2000
 BOOT_SEED = 20240
 
 
 def metric_label(key: str) -> tuple[str, str]:
-    if key in METRIC_INFO:
-        return METRIC_INFO[key]
+    """(label, unit) of a metric in the reports: ``rmse_late`` -> ("tail RMSE", "rad"), ``.jN``: joint N."""
+    if key in METRICS:
+        return METRICS[key].campaign_label, METRICS[key].unit
     base, _, j = key.rpartition(".j")
-    if base in METRIC_INFO:
-        lab, unit = METRIC_INFO[base]
-        return f"{lab} joint {j}", unit
+    if base in METRICS:
+        return f"{METRICS[base].campaign_label} joint {j}", METRICS[base].unit
     return key, ""
 
 
@@ -47,8 +44,6 @@ def metric_label(key: str) -> tuple[str, str]:
 
 def build_rows(campaign_id: str, points: Sequence[Any], records: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
     """One row per point × controller: ids, the axes' values, status, metrics (see the module doc)."""
-    from ftclab.studies.sweep import OVERALL_METRICS
-
     rows = []
     for p in points:
         rec = records.get(p.hash)
@@ -115,8 +110,6 @@ def _column_kind(values: list[Any]) -> str:
 
 def write_table(rows: list[dict[str, Any]], cdir: Path, *, parquet: bool | None = None) -> Path:
     """campaign.parquet (pyarrow), else campaign.csv; the other one is removed. Returns the path."""
-    from ftclab.studies.campaign import TABLE_CSV, TABLE_PARQUET
-
     if parquet is None:
         try:
             import pyarrow  # noqa: F401
@@ -163,9 +156,6 @@ def write_table(rows: list[dict[str, Any]], cdir: Path, *, parquet: bool | None 
 
 def load_table(cdir: Path) -> list[dict[str, Any]]:
     """The rows of a campaign's table (parquet or CSV; CSV numbers come back as numbers)."""
-    from ftclab.studies.campaign import TABLE_CSV, TABLE_PARQUET
-    from ftclab.errors import RunError
-
     pq_path, csv_path = cdir / TABLE_PARQUET, cdir / TABLE_CSV
     if pq_path.exists():
         try:
@@ -523,8 +513,6 @@ def _level_tables(rows: list[dict[str, Any]], sw: Any, labels: Sequence[str], re
 def write_summary(cdir: Path, manifest: dict[str, Any], rows: list[dict[str, Any]], sw: Any,
                   labels: Sequence[str], reference: str | None, stats: dict[str, Any],
                   plots: Sequence[Path]) -> Path:
-    from ftclab.studies.campaign import SUMMARY_FILE
-
     counts = manifest.get("counts") or {}
     lines = [f"# Campaign {manifest.get('campaign_id')}: {sw.name}", ""]
     if sw.description:
@@ -613,13 +601,10 @@ def compare_campaign(path: str | Path, *, metrics: Sequence[str] | None = None, 
     """
     import sys
 
-    from ftclab.studies.campaign import CAMPAIGN_FILE, _read_campaign
-    from ftclab.errors import RunError
-
     cdir = Path(path)
-    if not (cdir / CAMPAIGN_FILE).is_file():
+    if not is_campaign(cdir):
         raise RunError(f"is not a campaign directory (no {CAMPAIGN_FILE})", file=str(cdir))
-    man = _read_campaign(cdir)
+    man = read_campaign(cdir)
     rows = load_table(cdir)
     labels = list(man.get("controllers") or dict.fromkeys(r["controller"] for r in rows))
     if controllers:

@@ -13,8 +13,8 @@ import gc
 
 
 def _warm() -> None:
-    from ftclab.studies import campaign
     from ftclab.sim.scenario import parse_scenario
+    from ftclab.studies.campaign_workers import prepare
 
     data = {
         "name": "preload",
@@ -27,7 +27,7 @@ def _warm() -> None:
         "controllers": {"inftsmc": {}},
     }
     sc, ctrls = parse_scenario(data)
-    campaign._prepare((sc, ctrls), full=True)
+    prepare((sc, ctrls), full=True)
 
 
 try:

@@ -1,11 +1,12 @@
-"""Sweeps and Monte Carlo campaigns: many points of one base scenario, their metrics in one table.
+"""Sweep files: the axes of many points of one base scenario, and the validated points they make.
 
 ``ftclab sweep SWEEP.toml [--workers N] [--scheduler tcp://host:8786] [--resume CAMPAIGN]``
 
 A *sweep file* names a base scenario and the axes to vary; a *campaign* runs every *point* (the
 base scenario with the point's overrides, every controller on it) and gathers the metrics into
-``campaign.parquet`` and ``summary.md`` (see :mod:`ftclab.studies.campaign` for the directory and the
-execution, :mod:`ftclab.studies.campaign_report` for the statistics).
+``campaign.parquet`` and ``summary.md``. This module only reads sweep files and makes points; see
+:mod:`ftclab.studies.campaign` for the execution, :mod:`ftclab.studies.campaign_layout` for the
+directory, :mod:`ftclab.studies.campaign_report` for the statistics.
 
 The sweep file
 --------------
@@ -73,20 +74,14 @@ import hashlib
 import math
 import os
 import string
-import sys
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any, Literal, Optional, Sequence
+from typing import Any, Literal, Sequence
 
 from ftclab.errors import FtclabError, ScenarioError
+from ftclab.sim.metrics import OVERALL_METRICS
 
-if TYPE_CHECKING:  # pragma: no cover
-    import typer
-
-#: Metrics a sweep may summarise: keys of metrics["overall"] (ftclab.sim.metrics).
-OVERALL_METRICS = ("rmse", "rmse_late", "iae", "ise", "max_abs_e", "max_abs_e_after_fault", "settling_time",
-                   "peak_u", "energy", "chattering")
+#: Metrics of summary.md and the plots when the sweep file names none.
 DEFAULT_METRICS = ("rmse_late", "rmse", "max_abs_e_after_fault", "peak_u")
 MAX_POINTS = 200_000
 
@@ -672,255 +667,3 @@ def _select(sw: Sweep, ctrls: list[Any]) -> list[Any]:
 
 def controller_labels(points: list[Point]) -> list[str]:
     return [c.label for c in points[0].controllers] if points else []
-
-
-# ----------------------------------------------------------------------------- compare
-
-
-def find_campaign(spec: str, root: str | os.PathLike[str] | None = None) -> Path | None:
-    """The campaign ``ftclab compare SPEC`` means, or None for runs (see ftclab.studies.campaign.find_campaign)."""
-    from ftclab.studies import campaign as cp
-    from ftclab.store import runstore as rs
-
-    return cp.find_campaign(spec, rs.runs_dir(root) if not isinstance(root, Path) else root)
-
-
-def compare_campaign(path: str | os.PathLike[str], **kw: Any) -> dict[str, Any]:
-    """Print and return the paired comparison of a campaign (ftclab.studies.campaign_report.compare_campaign)."""
-    from ftclab.studies.campaign_report import compare_campaign as cmp
-
-    return cmp(path, **kw)
-
-
-# ----------------------------------------------------------------------------- the command
-
-
-def _isatty(stream: Any) -> bool:
-    try:
-        return bool(stream.isatty())
-    except (AttributeError, ValueError):
-        return False
-
-
-def register(app: "typer.Typer") -> None:
-    """Add the ``sweep`` command to a Typer app (idempotent)."""
-    import typer
-
-    # the command's annotations are strings (from __future__ import annotations): typer evaluates
-    # them in this module's namespace
-    globals().setdefault("typer", typer)
-    for info in getattr(app, "registered_commands", []):
-        if info.name == "sweep":
-            return
-
-    @app.command("sweep")
-    def sweep_cmd(
-        sweep_file: Annotated[str, typer.Argument(metavar="SWEEP.toml", help="The sweep file.", show_default=False)],
-        workers: Annotated[
-            Optional[int],
-            typer.Option("--workers", "-w", metavar="N", show_default=False,
-                         help="Local worker processes \\[default: the number of cores]."),
-        ] = None,
-        scheduler: Annotated[
-            Optional[str],
-            typer.Option("--scheduler", metavar="ADDRESS", show_default=False,
-                         help="Run the points on a Dask distributed cluster, e.g. tcp://host:8786 "
-                         "(pip install 'ftclab\\[dask]')."),
-        ] = None,
-        resume: Annotated[
-            Optional[str],
-            typer.Option("--resume", "-r", metavar="CAMPAIGN", show_default=False,
-                         help="Continue a campaign: its id, a unique prefix, its directory or 'latest'; "
-                         "points already done are skipped."),
-        ] = None,
-        set_: Annotated[
-            Optional[list[str]],
-            typer.Option("--set", "-s", metavar="KEY=VALUE", show_default=False,
-                         help="Override a value of the base scenario for every point (repeatable)."),
-        ] = None,
-        log: Annotated[
-            Optional[str],
-            typer.Option("--log", metavar="full|metrics", show_default=False,
-                         help="Override the sweep file's log: full (tracked runs with MCAP logs) or metrics."),
-        ] = None,
-        runs_dir: Annotated[
-            Optional[str],
-            typer.Option("--runs-dir", metavar="DIR", envvar="FTCLAB_RUNS_DIR", show_envvar=True,
-                         help="Directory of the runs \\[default: ./runs]."),
-        ] = None,
-        dry_run: Annotated[bool, typer.Option("--dry-run", help="Validate every point and print the plan; run nothing.")] = False,
-        quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress output.")] = False,
-        json_out: Annotated[bool, typer.Option("--json", help="Print machine-readable JSON on stdout.")] = False,
-    ) -> None:
-        """Run a sweep or Monte Carlo campaign: every point of SWEEP.toml, in parallel.
-
-        Points run on local worker processes (or a Dask cluster with --scheduler) under runs/<campaign>/; the metrics land in campaign.parquet (CSV without pyarrow) and summary.md, with paired statistics against the reference controller and plots against each axis. Ctrl-C (or SIGTERM) stops the campaign and keeps every point finished (exit 130, 143); --resume CAMPAIGN continues it, skipping the points done.
-        """
-        code = run_command(sweep_file, workers=workers, scheduler=scheduler, resume=resume, overrides=set_ or (),
-                           log=log, runs_dir=runs_dir, dry_run=dry_run, quiet=quiet, json_out=json_out)
-        if code:
-            raise typer.Exit(code)
-
-
-def run_command(sweep_file: str, *, workers: int | None = None, scheduler: str | None = None,
-                resume: str | None = None, overrides: Sequence[str] = (), log: str | None = None,
-                runs_dir: str | None = None, dry_run: bool = False, quiet: bool = False,
-                json_out: bool = False, argv: Sequence[str] | None = None) -> int:
-    """The body of ``ftclab sweep``: returns the exit code (FtclabError for user errors)."""
-    import json
-
-    from ftclab.studies import campaign as cp
-    from ftclab.store import runstore as rs
-
-    if workers is not None and workers < 1:
-        raise FtclabError(f"--workers {workers}: must be ≥ 1")
-    if log is not None and log not in ("full", "metrics"):
-        raise FtclabError(f"--log {log}: expected full or metrics")
-    if scheduler is not None and workers is not None:
-        raise FtclabError("--workers is for local processes; the cluster's workers are its own (drop --workers)")
-    root = rs.runs_dir(runs_dir)
-    if root.exists() and not root.is_dir():
-        raise FtclabError("is not a directory", file=str(root))
-    resume_dir = cp.resolve_campaign(resume, root) if resume else None
-    t0 = time.perf_counter()
-    if not dry_run and scheduler is None:
-        cp.prestart_workers()  # the workers' preload overlaps the validation of the points
-    sw, points = load_sweep(sweep_file, overrides)
-    if log is not None:
-        sw.log = log
-    t_expand = time.perf_counter() - t0
-    if dry_run:
-        plan = {"file": sweep_file, "name": sw.name, "base": str(sw.base), "points": len(points),
-                "controllers": controller_labels(points), "log": sw.log,
-                "axes": [{"name": a.name, "kind": a.kind, "keys": a.keys, "levels": a.size} for a in sw.axes]
-                + ([{"name": "random", "kind": "random", "keys": sw.random.keys, "samples": sw.samples}]
-                   if sw.random else []),
-                "distinct": len({p.hash for p in points}), "validated_in": t_expand}
-        if json_out:
-            sys.stdout.write(json.dumps(plan, indent=2) + "\n")
-        else:
-            axes = ", ".join(f"{a['name']} ({a.get('levels', a.get('samples'))})" for a in plan["axes"]) or "none"
-            sys.stdout.write(f"{sweep_file}: {len(points)} points × {len(plan['controllers'])} controllers "
-                             f"({', '.join(plan['controllers'])}); axes: {axes}; log = {sw.log}; "
-                             f"all valid ({t_expand:.2f} s)\n")
-        return 0
-    reporter = cp.make_reporter(quiet)
-    outcome = cp.run_campaign(sw, points, root, workers=workers, scheduler=scheduler, resume=resume_dir,
-                              reporter=reporter, argv=argv if argv is not None else ["ftclab", *sys.argv[1:]],
-                              cli_overrides=list(overrides), handle_signals=True)
-    if json_out:
-        sys.stdout.write(json.dumps(cp.outcome_json(outcome), indent=2, ensure_ascii=False, default=str) + "\n")
-    else:
-        cp.print_outcome(outcome)
-    return outcome.exit_code
-
-
-# ----------------------------------------------------------------------------- bench
-
-
-ROOT = Path(__file__).resolve().parents[3]
-
-
-def bench_sweep_file(directory: Path, points: int = 200, duration: float = 10.0) -> Path:
-    """The bench's sweep: fault onset of both faults over ``points`` values, INFTSMC only, metrics only."""
-    fault = ROOT / "scenarios" / "fault.toml"
-    text = (
-        "[sweep]\n"
-        'name = "bench"\n'
-        f'base = "{fault.as_posix()}"\n'
-        'only = ["inftsmc"]\n'
-        'log = "metrics"\n'
-        "[set]\n"
-        f'"sim.duration" = {duration!r}\n'
-        "[zip.onset]\n"
-        f'"faults.0.start" = {{linspace = [0.5, 5.0, {points}]}}\n'
-        f'"faults.1.start" = {{linspace = [0.5, 5.0, {points}]}}\n'
-    )
-    p = directory / "bench_sweep.toml"
-    p.write_text(text)
-    return p
-
-
-def sweep_bench(points: int = 200, workers: int | None = None, dask: bool = True) -> list[tuple[str, float, str]]:
-    """Rows (name, value, unit) for ``make bench``: a 200-point campaign of scenarios/fault.toml
-    (INFTSMC, 10 s each, metrics only) on local worker processes, then on a two-worker LocalCluster.
-
-    - ``sweep.single_run``: one point simulated in a warm process (mean over 5 points), s;
-    - ``sweep.local.wall``: the campaign's wall time, as ``ftclab sweep`` spends it: starting the
-      workers, validating the points, running them (not writing the report), s;
-    - ``sweep.local.efficiency``: points × single_run / (cores × wall), %;
-    - ``sweep.local.overhead_per_point``: worker time not spent in the simulation, per point
-      ((wall × workers − Σ simulation) / points: start-up, dispatch, build, metrics, records, idle tail), ms;
-    - ``sweep.local.task_overhead``: the same inside the tasks only (task − simulation), ms;
-    - ``sweep.report``: writing campaign.parquet, summary.md and the plots, s;
-    - the same ``sweep.dask.*`` on a LocalCluster of 2 single-threaded worker processes on 127.0.0.1
-      (``sweep.dask.cluster_start``: starting it, not in the wall time; the workers import ftclab
-      and load the kernel in the campaign), then ``sweep.dask_warm.*``: a second campaign on the
-      same workers (a long-lived cluster).
-    """
-    import tempfile
-
-    from ftclab.studies import campaign as cp
-    from ftclab.sim.build import build
-    from ftclab.sim.engine import simulate
-
-    cores = os.cpu_count() or 1
-    workers = workers or cores
-    rows: list[tuple[str, float, str]] = []
-    with tempfile.TemporaryDirectory() as tmp:
-        tmpd = Path(tmp)
-        sweep_file = bench_sweep_file(tmpd, points)
-        sw, pts = load_sweep(sweep_file)
-        # single-run time, warm, in this process (kernel loaded by the first call)
-        specs0 = build(pts[0].scenario, pts[0].controllers)
-        simulate(specs0[0])
-        sample = [pts[int(i)] for i in (0, points // 4, points // 2, 3 * points // 4, points - 1)]
-        times = []
-        for p in sample:
-            spec = build(p.scenario, p.controllers)[0]
-            t = time.perf_counter()
-            simulate(spec, chunk_time=cp.METRICS_CHUNK)
-            times.append(time.perf_counter() - t)
-        single = sum(times) / len(times)
-        rows.append(("sweep.single_run", single, "s"))
-
-        def figures(prefix: str, out: Any, n_workers: int, wall: float) -> None:
-            rows.append((f"{prefix}.wall", wall, "s"))
-            rows.append((f"{prefix}.efficiency", 100.0 * points * single / (n_workers * wall), "%"))
-            rows.append((f"{prefix}.overhead_per_point", 1e3 * (wall * n_workers - out.sim_time) / points, "ms"))
-            rows.append((f"{prefix}.task_overhead", 1e3 * (out.task_time - out.sim_time) / points, "ms"))
-
-        # as `ftclab sweep` does it: start the workers, validate the points, run them
-        t = time.perf_counter()
-        cp.prestart_workers()
-        sw, pts = load_sweep(sweep_file)
-        out = cp.run_campaign(sw, pts, tmpd / "local", workers=workers, reporter=cp.Reporter())
-        figures("sweep.local", out, workers, time.perf_counter() - t - out.report_wall)
-        rows.append(("sweep.report", out.report_wall, "s"))
-        if dask:
-            try:
-                from distributed import LocalCluster
-            except ImportError:
-                rows.append(("sweep.dask (not installed)", float("nan"), ""))
-                return rows
-            t = time.perf_counter()
-            with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                              dashboard_address=None) as cluster:
-                rows.append(("sweep.dask.cluster_start", time.perf_counter() - t, "s"))
-                for prefix in ("sweep.dask", "sweep.dask_warm"):  # fresh workers, then the same ones again
-                    t = time.perf_counter()
-                    sw, pts = load_sweep(sweep_file)
-                    out = cp.run_campaign(sw, pts, tmpd / prefix, scheduler=cluster.scheduler_address,
-                                          reporter=cp.Reporter())
-                    figures(prefix, out, 2, time.perf_counter() - t - out.report_wall)
-    return rows
-
-
-def _bench_main() -> int:  # python -m ftclab.studies.sweep: print the bench rows
-    for name, value, unit in sweep_bench():
-        print(f"  {name:<36} {value:>10.3f} {unit}")
-    return 0
-
-
-if __name__ == "__main__":  # pragma: no cover
-    raise SystemExit(_bench_main())

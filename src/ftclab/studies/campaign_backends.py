@@ -1,0 +1,144 @@
+"""Where a campaign's batches run: persistent local worker processes, or a Dask distributed cluster.
+
+Local workers are persistent processes that import the numeric stack and load the cached kernel
+once, on the campaign's first point; they ignore SIGINT (the parent handles it). They are forked by
+a forkserver that preloaded :mod:`ftclab.studies.preload` (a fresh single-threaded process: safe
+to fork with numba), or spawned where there is no forkserver; never forked from the campaign's own
+process, which has threads. With a scheduler address the same :func:`run_batch` runs on a Dask
+cluster; its workers must have ftclab installed and, for ``log = "full"``, see the runs directory
+at the same path (a shared file system).
+
+Both backends offer ``workers``, ``label``, ``submit(ctx, batch) -> future``,
+``wait(futures, timeout) -> the done ones``, ``request_stop()`` and ``close(abandon)``.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any, Sequence
+
+from ftclab.errors import FtclabError
+from ftclab.studies.campaign_workers import PointTask, WorkerContext, init_worker, run_batch, warm_dask
+
+
+def _mp_context() -> Any:
+    """forkserver (preloading ftclab.studies.preload: the numeric stack and the kernel), else spawn."""
+    import multiprocessing as mp
+
+    if os.environ.get("FTCLAB_SWEEP_START") != "spawn" and "forkserver" in mp.get_all_start_methods():
+        ctx = mp.get_context("forkserver")
+        ctx.set_forkserver_preload(["ftclab.studies.preload"])
+        return ctx
+    return mp.get_context("spawn")
+
+
+def prestart_workers() -> None:
+    """Start the forkserver now (it preloads the kernel while the caller validates the points)."""
+    ctx = _mp_context()
+    if ctx.get_start_method() == "forkserver":
+        try:
+            from multiprocessing import forkserver
+
+            forkserver.ensure_running()
+        except (OSError, ValueError):  # pragma: no cover - the pool will start it
+            pass
+
+
+class LocalBackend:
+    """Persistent worker processes (concurrent.futures), the kernel loaded once."""
+
+    def __init__(self, workers: int, warm: Any, full: bool) -> None:
+        from concurrent.futures import ProcessPoolExecutor
+
+        ctx = _mp_context()
+        self.stop_event = ctx.Event()
+        self.workers = workers
+        self.label = f"{workers} local worker process{'es' if workers > 1 else ''}"
+        self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=init_worker,
+                                        initargs=(self.stop_event, warm, full))
+
+    def submit(self, ctx: WorkerContext, batch: list[PointTask]) -> Any:
+        return self.pool.submit(run_batch, ctx, batch)
+
+    def wait(self, futures: Sequence[Any], timeout: float) -> set[Any]:
+        from concurrent.futures import FIRST_COMPLETED, wait
+
+        done, _ = wait(futures, timeout=timeout, return_when=FIRST_COMPLETED)
+        return set(done)
+
+    def request_stop(self) -> None:
+        self.stop_event.set()
+
+    def close(self, abandon: bool = False) -> None:
+        procs = list(getattr(self.pool, "_processes", {}).values()) if abandon else []
+        self.pool.shutdown(wait=not abandon, cancel_futures=True)
+        for p in procs:  # our own worker processes, by handle
+            try:
+                p.terminate()
+            except (OSError, AttributeError):
+                pass
+
+
+class DaskBackend:
+    """The same batches on a Dask distributed cluster."""
+
+    def __init__(self, address: str, warm: Any, full: bool) -> None:
+        try:
+            from distributed import Client
+        except ImportError:
+            raise FtclabError("--scheduler needs Dask distributed: pip install 'ftclab[dask]'") from None
+        timeout = float(os.environ.get("FTCLAB_SCHEDULER_TIMEOUT", "15"))
+        try:
+            self.client = Client(address, timeout=f"{timeout}s", set_as_default=False)
+        except (OSError, TimeoutError) as err:
+            raise FtclabError(f"--scheduler {address}: cannot connect: {err}") from None
+        except ValueError as err:
+            raise FtclabError(f"--scheduler {address}: {err}") from None
+        try:
+            self.client.wait_for_workers(1, timeout=30)
+        except Exception:
+            self.client.close()
+            raise FtclabError(f"--scheduler {address}: the cluster has no workers") from None
+        import queue
+
+        self._done: "queue.Queue[Any]" = queue.Queue()
+        nthreads = self.client.nthreads()
+        self.workers = max(1, sum(nthreads.values()))
+        self.label = f"Dask cluster {address} ({len(nthreads)} workers, {self.workers} threads)"
+        futs = [self.client.submit(warm_dask, warm, full, workers=[w], allow_other_workers=False, pure=False)
+                for w in nthreads]
+        try:
+            self.client.gather(futs)
+        except Exception as err:
+            self.client.close()
+            raise FtclabError(f"--scheduler {address}: the workers cannot run ftclab points: "
+                              f"{type(err).__name__}: {err}") from None
+
+    def submit(self, ctx: WorkerContext, batch: list[PointTask]) -> Any:
+        fut = self.client.submit(run_batch, ctx, batch, pure=False)
+        fut.add_done_callback(self._done.put)
+        return fut
+
+    def wait(self, futures: Sequence[Any], timeout: float) -> set[Any]:
+        import queue
+
+        live = set(futures)
+        out: set[Any] = set()
+        try:
+            f = self._done.get(timeout=timeout)
+            while True:
+                if f in live:
+                    out.add(f)
+                f = self._done.get_nowait()
+        except queue.Empty:
+            pass
+        return out | {f for f in live if f.done()}
+
+    def request_stop(self) -> None:
+        pass  # running tasks finish; the rest are cancelled by close()
+
+    def close(self, abandon: bool = False) -> None:
+        try:
+            self.client.close()
+        except Exception:  # pragma: no cover - a cluster going away
+            pass

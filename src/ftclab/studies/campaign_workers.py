@@ -1,0 +1,170 @@
+"""The worker side of a campaign: what a worker process loads once, and the batch of points it runs.
+
+The same :func:`run_batch` runs in a local pool's process and on a Dask worker. Its arguments
+(:class:`WorkerContext`, a list of :class:`PointTask`) are pickled to the worker: they are plain
+frozen dataclasses of scenario models, defined at module level.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ftclab.errors import FtclabError
+
+#: Simulated seconds between two polls of the stop flag in metrics-only points.
+METRICS_CHUNK = 1.0
+
+
+@dataclass(frozen=True)
+class WorkerContext:
+    """What every task of a campaign shares (small: sent with each batch)."""
+
+    log: str  # "full" | "metrics"
+    root: str  # the campaign directory (full logs: the runs are written there)
+    base_file: str
+    argv: list[str]
+    git: dict[str, Any] | None
+
+
+@dataclass(frozen=True)
+class PointTask:
+    """One point to run: its address and validated scenario (with full logs, what the run records)."""
+
+    index: int
+    hash: str  # "sha256:<hex>" of resolved_toml
+    scenario: Any  # ftclab.sim.scenario.Scenario
+    controllers: list[Any]  # ftclab.sim.scenario.ControllerConfig
+    resolved_toml: str | None = None  # log = "full" only: the run's scenario.toml
+    overrides: list[str] | None = None  # log = "full" only: the run manifest's overrides
+
+    @classmethod
+    def of(cls, point: Any, full: bool) -> "PointTask":
+        """The task of a :class:`ftclab.studies.sweep.Point` (metrics only: without the run's texts)."""
+        return cls(point.index, point.hash, point.scenario, point.controllers,
+                   point.resolved_toml if full else None, point.overrides if full else None)
+
+
+class _FixedGit:
+    """Plan.git for runs made by a campaign: the git state probed once by the parent."""
+
+    def __init__(self, info: dict[str, Any] | None) -> None:
+        self.info = info or {}
+
+    def get(self) -> dict[str, Any]:
+        return self.info
+
+
+_STOP: Any = None  # the local pool's stop event (a multiprocessing Event), None on Dask
+_READY = False
+_INIT: dict[str, float] = {}  # the local worker's start-up times (epoch s), sent with its first result
+
+
+def _stop_requested() -> bool:
+    return _STOP is not None and _STOP.is_set()
+
+
+def prepare(warm: Any = None, full: bool = False) -> None:
+    """Import the numeric stack and load the kernel (once per process).
+
+    ``warm``: (scenario, controllers) whose first controller is simulated for 10 steps, so the
+    kernel is loaded before the first point; ``full``: also import what a logged run needs.
+    """
+    global _READY
+    import dataclasses
+    import gc
+
+    from ftclab.sim.build import build
+    from ftclab.sim.engine import simulate
+    from ftclab.sim.metrics import result_metrics  # noqa: F401
+
+    if full:
+        import ftclab.store.mcaplog  # noqa: F401
+        import ftclab.store.runner  # noqa: F401
+    if not _READY and warm is not None:
+        scenario, ctrls = warm
+        for spec in build(scenario, ctrls)[:1]:
+            simulate(dataclasses.replace(spec, n_steps=min(spec.n_steps, 10)))
+        gc.freeze()  # the imported modules are not garbage: later collections skip them
+    _READY = True
+
+
+def init_worker(stop_event: Any, warm: Any, full: bool) -> None:
+    """Initializer of the local pool's processes."""
+    global _STOP
+    _INIT["t0"] = time.time()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops the campaign
+    _STOP = stop_event
+    prepare(warm, full)
+    _INIT["t1"] = time.time()
+
+
+def warm_dask(warm: Any, full: bool) -> int:
+    """Prepare a Dask worker; returns its pid."""
+    prepare(warm, full)
+    return os.getpid()
+
+
+def run_batch(ctx: WorkerContext, batch: list[PointTask]) -> list[dict[str, Any]]:
+    """Run a batch of points; one result per point (never raises for a point's own failure)."""
+    prepare(None, ctx.log == "full")
+    out: list[dict[str, Any]] = []
+    if _INIT.get("t0") and not _INIT.get("sent"):
+        _INIT["sent"] = 1.0
+        out_init = {"init": [_INIT["t0"], _INIT["t1"], time.time()]}
+    else:
+        out_init = None
+    for task in batch:
+        t0 = time.perf_counter()
+        try:
+            if _stop_requested():
+                res = {"status": "interrupted"}
+            elif ctx.log == "full":
+                res = _run_full(ctx, task)
+            else:
+                res = _run_metrics(task)
+        except FtclabError as err:
+            res = {"status": "failed", "error": str(err)}
+        except Exception as err:  # an internal error of this point: record it, go on
+            res = {"status": "failed", "error": f"{type(err).__name__}: {err}"}
+        res.update(index=task.index, hash=task.hash, task_time=time.perf_counter() - t0, pid=os.getpid(),
+                   t_end=time.time())
+        if out_init:
+            res.update(out_init)
+            out_init = None
+        out.append(res)
+    return out
+
+
+def _run_metrics(task: PointTask) -> dict[str, Any]:
+    from ftclab.sim.build import build
+    from ftclab.sim.session import simulate_all
+
+    metrics: dict[str, Any] = {}
+    sim = 0.0
+    for out in simulate_all(build(task.scenario, task.controllers), chunk_time=METRICS_CHUNK,
+                            should_stop=_stop_requested if _STOP is not None else None):
+        if out.result is None or out.result.status == "interrupted":
+            return {"status": "interrupted"}
+        metrics[out.label] = out.metrics
+        sim += out.result.wall_time
+    return {"status": "complete", "metrics": metrics, "sim_time": sim, "run_id": None}
+
+
+def _run_full(ctx: WorkerContext, task: PointTask) -> dict[str, Any]:
+    from ftclab.sim.scenario import resolved_dict
+    from ftclab.store.runner import Plan, execute
+
+    plan = Plan(path=ctx.base_file, scenario=task.scenario, controllers=task.controllers,
+                resolved=resolved_dict(task.scenario, task.controllers), resolved_toml=task.resolved_toml,
+                scenario_hash=task.hash, overrides=list(task.overrides or ()), only=[],
+                git=_FixedGit(ctx.git))  # type: ignore[arg-type]
+    outcome = execute(plan, Path(ctx.root), should_stop=_stop_requested, argv=ctx.argv)
+    sim = sum(float(v.get("wall_time") or 0.0) for v in outcome.manifest["controllers"].values())
+    if outcome.status != "complete":
+        return {"status": "interrupted", "run_id": outcome.run_id}
+    return {"status": "complete", "metrics": outcome.metrics, "sim_time": sim, "run_id": outcome.run_id}
