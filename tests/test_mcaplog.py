@@ -539,3 +539,19 @@ def test_official_typescript_reader(node_check: Path, tmp_path: Path) -> None:
     }
     assert prefix.truncated and prefix.controllers["pd"]["t"].shape == (300,)
 
+
+
+def test_library_never_imports_mcap() -> None:
+    """docs/mcap.md: ftclab writes and reads the container itself; `mcap` is a dev dependency
+    (tests, and the bench in ftclab.dev that measured the decision), so no other module may import it."""
+    import ast
+
+    found = []
+    for path in sorted((SRC_DIR / "ftclab").rglob("*.py")):
+        if path.parent.name == "dev":
+            continue
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module or ""] if isinstance(node, ast.ImportFrom) and node.level == 0 else [])
+            found += [f"{path.relative_to(SRC_DIR)}: {n}" for n in names if n.split(".")[0] in ("mcap", "mcap_protobuf")]
+    assert found == []

@@ -17,7 +17,7 @@ from ftclab.version import __version__
 
 #: Dependencies whose versions go into the manifest: distribution name -> module name.
 DEPENDENCIES = {"numpy": "numpy", "numba": "numba", "llvmlite": "llvmlite", "scipy": "scipy",
-                "pydantic": "pydantic", "mcap": "mcap", "protobuf": "google.protobuf",
+                "pydantic": "pydantic", "protobuf": "google.protobuf",
                 "zstandard": "zstandard", "tomli-w": "tomli_w", "typer": "typer", "rich": None}
 
 
