@@ -13,7 +13,7 @@ import math
 import numpy as np
 from numba import njit
 
-import ftclab.sim._jit  # noqa: F401  (cache location)
+import ftclab.sim.jit  # noqa: F401  (cache location)
 
 A1 = 1 / 12 + 0.25 + 0.4 + 3.0 + 3.0
 A2 = 0.4 + 3.0

@@ -16,7 +16,7 @@ import math
 import numpy as np
 from numba import njit
 
-import ftclab.sim._jit  # noqa: F401  (cache location; before any @njit)
+import ftclab.sim.jit  # noqa: F401  (cache location; before any @njit)
 
 from ftclab.sim.registry import (
     COMPUTED_TORQUE,

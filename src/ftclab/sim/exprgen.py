@@ -14,7 +14,7 @@ order, so both give bit-identical results (tested).
 
 Sharing: the source depends on the opcodes, the variable indices and the constant *indices*, not on
 the constant values, so a sweep over the coefficients of one formula compiles once. Functions are
-kept per process and on disk under numba's cache directory (which :mod:`ftclab.sim._jit` keys by the
+kept per process and on disk under numba's cache directory (which :mod:`ftclab.sim.jit` keys by the
 numeric sources), so a change of this generator never meets a stale compiled file.
 
 Calling convention (:data:`SIGNATURE`)::
@@ -36,7 +36,7 @@ import numba
 from numba import types
 from numba.extending import intrinsic
 
-import ftclab.sim._jit  # noqa: F401  (cache location; before any @njit)
+import ftclab.sim.jit  # noqa: F401  (cache location; before any @njit)
 from ftclab.sim import opcodes as E
 from ftclab.sim.expr import Program
 

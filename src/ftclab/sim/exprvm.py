@@ -12,7 +12,7 @@ import math
 import numpy as np
 from numba import njit
 
-import ftclab.sim._jit  # noqa: F401  (cache location; before any @njit)
+import ftclab.sim.jit  # noqa: F401  (cache location; before any @njit)
 
 # Module globals: numba freezes them into the compiled interpreter as constants.
 from ftclab.sim.opcodes import (

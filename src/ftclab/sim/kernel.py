@@ -21,7 +21,7 @@ import math
 import numpy as np
 from numba import njit
 
-import ftclab.sim._jit  # noqa: F401  (cache location; before any @njit)
+import ftclab.sim.jit  # noqa: F401  (cache location; before any @njit)
 
 from ftclab.sim.controllers import chol_solve, control, control_inline, project_state
 from ftclab.sim.exprgen import data_ptr

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-import ftclab.sim._jit  # noqa: F401  (cache location; before any @njit)
+import ftclab.sim.jit  # noqa: F401  (cache location; before any @njit)
 
 TWO_LINK_TOOL = 0
 PLANAR = 1
