@@ -16,26 +16,15 @@ from pathlib import Path
 from typing import Any
 
 from ftclab.errors import FtclabError, LogError, RunError
+from ftclab.sim.metrics import METRICS, PER_JOINT
 from ftclab.store.reader import RunData, load_run, read_scenario, recompute_metrics  # noqa: F401 (re-exported)
 
-# (key in metrics["overall"] or top level, label, unit, lower-is-better, scientific notation)
-METRICS: tuple[tuple[str, str, str, bool, bool], ...] = (
-    ("rmse", "RMSE", "rad", True, True),
-    ("rmse_late", "RMSE late", "rad", True, True),
-    ("max_abs_e", "max |e|", "rad", True, True),
-    ("max_abs_e_after_fault", "max |e| after fault", "rad", True, True),
-    ("iae", "IAE", "rad s", True, True),
-    ("ise", "ISE", "rad² s", True, True),
-    ("settling_time", "settling time", "s", True, False),
-    ("peak_u", "peak |u|", "N m", True, False),
-    ("energy", "∫u² dt", "N² m² s", True, False),
-    ("chattering", "chattering", "N m/s", True, False),
-    ("lambda_hat_final", "Λ̂ final", "", False, False),
-    ("rho_hat_final", "ρ̂ final", "", False, False),
-)
-TOP: tuple[tuple[str, str, str], ...] = (("status", "status", ""), ("t_stop", "simulated", "s"),
-                                        ("wall_time", "wall time", "s"))
-PER_JOINT = ("rmse", "rmse_late", "max_abs_e_after_fault", "settling_time", "peak_u")
+# The rows of a comparison, from the one metric table: status and simulated time first, the
+# overall metrics (key, label, unit, lower-is-better, scientific notation), then the wall time.
+TOP: tuple[tuple[str, str, str], ...] = tuple((k, METRICS[k].label, METRICS[k].unit)
+                                             for k in ("status", "t_stop", "wall_time"))
+ROWS: tuple[tuple[str, str, str, bool, bool], ...] = tuple(
+    (k, i.label, i.unit, i.lower_better, i.sci) for k, i in METRICS.items() if i.scope == "overall")
 
 
 # ----------------------------------------------------------------------------- comparison
@@ -119,7 +108,7 @@ def _rows(runs: list[RunData], columns: list[Column], joints: bool) -> list[Row]
     ms = [runs[c.run].metrics.get(c.label) for c in columns]
     rows = [Row(k, lab, unit, [_metric(m, k) for m in ms]) for k, lab, unit in TOP[:2]]
     n = 0
-    for key, lab, unit, low, sci in METRICS:
+    for key, lab, unit, low, sci in ROWS:
         values = [_metric(m, key) for m in ms]
         if all(v is None for v in values):
             continue
