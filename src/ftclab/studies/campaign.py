@@ -144,6 +144,24 @@ def _batches(todo: list[Point], workers: int) -> list[list[Point]]:
     return [todo[i:i + size] for i in range(0, len(todo), size)]
 
 
+def _start_backend(todo: list[Point], full: bool, workers: int | None, scheduler: str | None) -> Any:
+    """The executor of the points to run (None when every point is done). It starts before anything
+    is written, so a bad --scheduler leaves nothing behind; its workers warm up on the first point."""
+    if not todo:
+        return None
+    warm = (todo[0].scenario, todo[0].controllers)
+    if scheduler:
+        return DaskBackend(scheduler, warm, full)
+    return LocalBackend(min(workers or os.cpu_count() or 1, len(todo)), warm, full)
+
+
+def _session(argv: list[str], skipped: int, changed: bool) -> dict[str, Any]:
+    """This session's entry of campaign.json, completed when it ends."""
+    return {"started_at": rs.now_iso(), "ended_at": None, "wall_time": None, "command": argv,
+            "executor": None, "executed": 0, "skipped": skipped, "failed": 0, "interrupted": 0,
+            "sweep_changed": bool(changed)}
+
+
 def _axes_json(sw: Sweep) -> list[dict[str, Any]]:
     out = []
     for a in sw.axes:
@@ -386,13 +404,7 @@ def run_campaign(
         todo = _to_run(points, done)
         t_exec0 = time.perf_counter()
         t_epoch0 = time.time()
-        if todo:  # start the executor before writing anything: a bad --scheduler leaves nothing behind
-            warm = (todo[0].scenario, todo[0].controllers)
-            full = sw.log == "full"
-            if scheduler:
-                backend = DaskBackend(scheduler, warm, full)
-            else:
-                backend = LocalBackend(min(workers or os.cpu_count() or 1, len(todo)), warm, full)
+        backend = _start_backend(todo, sw.log == "full", workers, scheduler)
         if resume is None:
             root.mkdir(parents=True, exist_ok=True)
             cdir = rs.reserve_dir(root, sw.name, kind="campaign")
@@ -404,9 +416,7 @@ def run_campaign(
         skipped = len(points) - len(todo)
         changed = old is not None and (old.get("sweep") or {}).get("hash") != sw.text_hash
         git = git_state(Path.cwd())
-        session = {"started_at": rs.now_iso(), "ended_at": None, "wall_time": None, "command": argv,
-                   "executor": None, "executed": 0, "skipped": skipped, "failed": 0, "interrupted": 0,
-                   "sweep_changed": bool(changed)}
+        session = _session(argv, skipped, changed)
         manifest = _manifest(old, sw, points, campaign_id, labels, reference, cli_overrides, session, git)
         _write_start(cdir, sw, cli_overrides, manifest, recovered)
         if changed:
