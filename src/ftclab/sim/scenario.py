@@ -560,6 +560,19 @@ def resolved_dict(sc: Scenario, ctrls: list[ControllerConfig]) -> dict[str, Any]
 
 
 def resolved_toml(sc: Scenario, ctrls: list[ControllerConfig]) -> str:
+    return dump_toml(resolved_dict(sc, ctrls))
+
+
+def dump_toml(data: dict[str, Any]) -> str:
+    """The one TOML writer of scenario data (resolved scenarios, a campaign's base, ``--set`` values).
+
+    Floats are written with ``repr``, so they read back bit for bit.
+    """
     import tomli_w
 
-    return tomli_w.dumps(resolved_dict(sc, ctrls))
+    return tomli_w.dumps(data)
+
+
+def toml_value(v: Any) -> str:
+    """One value in TOML syntax, as the right-hand side of a ``--set key=value`` override."""
+    return dump_toml({"v": v}).partition("=")[2].strip()

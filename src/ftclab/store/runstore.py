@@ -322,8 +322,8 @@ def list_pending(root: Path) -> list[PendingInfo]:
         path = Path(entry.path)
         pid = None
         try:
-            pid = int(json.loads((path / MANIFEST_FILE).read_text()).get("pid"))
-        except (OSError, ValueError, TypeError, AttributeError):
+            pid = int(read_json(path / MANIFEST_FILE).get("pid"))  # type: ignore[arg-type]
+        except (OSError, RunError, ValueError, TypeError):
             pass
         out.append(PendingInfo(entry.name[len(TMP_PREFIX):], path, pid, pid is not None and pid_alive(pid)))
     out.sort(key=lambda p: p.run_id)

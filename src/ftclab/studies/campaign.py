@@ -197,13 +197,13 @@ def _manifest(old: dict[str, Any] | None, sw: Sweep, points: list[Point], campai
 def _write_start(cdir: Path, sw: Sweep, cli_overrides: Sequence[str], manifest: dict[str, Any],
                  recovered: list[dict[str, Any]]) -> None:
     """The copies of the sweep and base scenario, campaign.json, and the recovered runs' records."""
-    import tomli_w
+    from ftclab.sim.scenario import dump_toml
 
     try:
         rs.write_text_atomic(cdir / SWEEP_COPY, Path(sw.file).read_text(encoding="utf-8"), fsync=False)
     except OSError:
         pass
-    rs.write_text_atomic(cdir / BASE_COPY, tomli_w.dumps(base_data(sw, cli_overrides)), fsync=False)
+    rs.write_text_atomic(cdir / BASE_COPY, dump_toml(base_data(sw, cli_overrides)), fsync=False)
     rs.write_json_atomic(cdir / CAMPAIGN_FILE, manifest, fsync=False)
     with open(cdir / POINTS_FILE, "a", encoding="utf-8") as jf:
         for rec in recovered:

@@ -80,6 +80,7 @@ from typing import Any, Literal, Sequence
 
 from ftclab.errors import FtclabError, ScenarioError
 from ftclab.sim.metrics import OVERALL_METRICS
+from ftclab.sim.scenario import toml_value
 
 #: Metrics of summary.md and the plots when the sweep file names none.
 DEFAULT_METRICS = ("rmse_late", "rmse", "max_abs_e_after_fault", "peak_u")
@@ -544,17 +545,10 @@ class Point:
                 for i, x in enumerate(v):
                     out[f"{k}.{i}"] = x
             elif isinstance(v, (list, dict)):
-                out[k] = _toml_value(v)
+                out[k] = toml_value(v)
             else:
                 out[k] = v
         return out
-
-
-def _toml_value(v: Any) -> str:
-    """A value in TOML syntax (floats round-trip exactly: repr)."""
-    import tomli_w
-
-    return tomli_w.dumps({"v": v}).partition("=")[2].strip()
 
 
 def _format_var(v: Any) -> str:
@@ -580,7 +574,7 @@ def _blame(err: ScenarioError, sw: Sweep, point: int, values: dict[str, Any], cl
             where = sw.where.get(key, key)
             if key in values:
                 shown = values[key]
-                shown = _toml_value(shown) if not isinstance(shown, str) else repr(shown)
+                shown = toml_value(shown) if not isinstance(shown, str) else repr(shown)
                 tail = f" (point {point}: {key} = {shown})"
             else:
                 tail = f" ({key})"
@@ -601,7 +595,7 @@ def base_data(sw: Sweep, cli: Sequence[str] = ()) -> dict[str, Any]:
     for ov in cli:
         set_override(data, ov, file=bfile)
     for k, v in sw.fixed.items():
-        set_override(data, f"{k}={_toml_value(v)}", file=bfile)
+        set_override(data, f"{k}={toml_value(v)}", file=bfile)
     try:
         parse_scenario(copy.deepcopy(data), file=bfile)
     except ScenarioError as err:
@@ -621,7 +615,7 @@ def expand(sw: Sweep, cli: Sequence[str] = ()) -> list[Point]:
     levels = list(itertools.product(*[range(a.size) for a in sw.axes]))
     samples: list[int | None] = list(range(sw.samples)) if sw.random is not None else [None]
     points: list[Point] = []
-    fixed = [f"{k}={_toml_value(v)}" for k, v in sw.fixed.items()]
+    fixed = [f"{k}={toml_value(v)}" for k, v in sw.fixed.items()]
     cli = list(cli)
     for lev in levels:
         for s in samples:
@@ -634,7 +628,7 @@ def expand(sw: Sweep, cli: Sequence[str] = ()) -> list[Point]:
                     values[k] = _plain(arr[s])
             for k, tpl in sw.templates.items():
                 values[k] = tpl.format_map({n: _format_var(v) for n, v in values.items() if "." not in n})
-            overrides = [f"{k}={_toml_value(v)}" for k, v in values.items() if "." in k]
+            overrides = [f"{k}={toml_value(v)}" for k, v in values.items() if "." in k]
             index = len(points)
             data = copy.deepcopy(data0)
             try:
