@@ -10,7 +10,6 @@ import tomllib
 import typing
 
 import pytest
-from pydantic import BaseModel
 
 from ftclab.dev import docsgen
 from ftclab.sim import scenario as S

@@ -20,7 +20,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ftclab.cli.reproduce import JobProgress, register
+from ftclab.cli.progress import JobLines
+from ftclab.cli.reproduce import register
 from ftclab.store import runstore as rs
 from ftclab.studies.paper import claims, jobs, theory, theory_cases
 from ftclab.studies.paper.reproduce import reproduce
@@ -192,7 +193,7 @@ def short(tmp_path_factory):
     base = tmp_path_factory.mktemp("reproduce")
     lines: list[str] = []
     res = reproduce(base / "out", base / "runs", scenarios=SCENARIOS, overrides=SHORT, progress=lines.append,
-                    reporter=lambda i, n, job: JobProgress(i, n, job, lines.append))
+                    reporter=lambda i, n, job: JobLines(i, n, job, lines.append))
     return res, base, lines
 
 

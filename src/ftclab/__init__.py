@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from ftclab.errors import FtclabError, LogError, RunError, ScenarioError
+from ftclab.errors import FtclabError, LogError, RunError, ScenarioError, SweepError
 from ftclab.version import __version__
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -23,7 +23,6 @@ if TYPE_CHECKING:  # pragma: no cover
 
     from ftclab.store.reader import Run, open_run
     from ftclab.store.runner import Plan
-    from ftclab.studies.sweep import SweepError
 
 __all__ = [
     "__version__",
@@ -44,7 +43,6 @@ _LAZY = {
     "open_run": "ftclab.store.reader",
     "Run": "ftclab.store.reader",
     "Plan": "ftclab.store.runner",
-    "SweepError": "ftclab.studies.sweep",
 }
 
 

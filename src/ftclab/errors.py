@@ -1,4 +1,13 @@
-"""The exceptions ftclab raises for user errors; the CLI prints each as one line (see :meth:`FtclabError.lines`)."""
+"""The exceptions ftclab raises for user errors; the CLI prints each as one line (see :meth:`FtclabError.lines`).
+
+::
+
+    FtclabError          a user-facing error: .message, .file, .field, .run
+    ├── ScenarioError    a scenario file or override: malformed, unknown key, value out of range (several at once)
+    ├── SweepError       a sweep file, or a point it makes
+    ├── RunError         a run id or directory: unknown, ambiguous, incomplete; a controller the run lacks
+    └── LogError         a signal log: missing, corrupt, truncated beyond use
+"""
 
 from __future__ import annotations
 
@@ -49,15 +58,8 @@ class ScenarioError(FtclabError):
     MAX_LINES = 10
     """Errors listed before the rest are only counted: the first ones are usually the cause."""
 
-    def __init__(
-        self,
-        message: str,
-        *,
-        file: str | None = None,
-        field: str | None = None,
-        run: str | None = None,
-    ) -> None:
-        super().__init__(message, file=file, field=field, run=run)
+    def __init__(self, message: str, **where: str | None) -> None:
+        super().__init__(message, **where)
         self.errors: tuple[ScenarioError, ...] = (self,)
         """Every error this one stands for, in the order found (just itself unless made by :meth:`of`)."""
 
@@ -87,6 +89,10 @@ class ScenarioError(FtclabError):
 
     def __str__(self) -> str:
         return "\n".join(self.lines())
+
+
+class SweepError(FtclabError):
+    """A sweep file (or a point it makes) is malformed or invalid."""
 
 
 class RunError(FtclabError):

@@ -1,9 +1,10 @@
 """Progress on stderr: rich bars on a terminal, plain lines in logs and pipes.
 
-The library reports through small reporter interfaces (``ftclab.store.runner.Reporter`` for a run,
-``ftclab.studies.campaign.Reporter`` for a campaign); these are the command line's implementations
-of them. Both kinds share how they are chosen (:func:`progress_style`), the bars' console and
-notices (:class:`_Bars`) and the line writer (:class:`_Lines`).
+The library reports through two small interfaces, :class:`ftclab.store.runner.Reporter` (a run)
+and :class:`ftclab.studies.campaign_reporter.Reporter` (a campaign), whose methods are no-ops;
+the classes here are the command line's implementations of them. They share how they are chosen
+(:func:`progress_style`), the bars' console and notices (:class:`_Bars`) and the line writer
+(:class:`_Lines`).
 """
 
 from __future__ import annotations
@@ -12,12 +13,16 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Callable
+
+from ftclab.store.runner import Reporter as RunReporter
+from ftclab.studies.campaign_reporter import Reporter as CampaignReporter
 
 if TYPE_CHECKING:  # pragma: no cover
     from rich.console import Console
 
     from ftclab.store.runner import Plan
+    from ftclab.studies.paper.jobs import Job
 
 
 def isatty(stream: Any) -> bool:
@@ -37,25 +42,21 @@ def progress_style(quiet: bool) -> str:
     return "lines"
 
 
-def run_reporter(quiet: bool, console: "Console") -> Any:
+def run_reporter(quiet: bool, console: "Console") -> RunReporter:
     """The progress of ``ftclab run``: bars on a terminal, lines otherwise, nothing with --quiet."""
-    from ftclab.store.runner import Reporter
-
     style = progress_style(quiet)
     if style == "quiet":
-        return Reporter()
+        return RunReporter()
     return RunBars(console) if style == "bars" else RunLines()
 
 
-def campaign_reporter(quiet: bool, console: "Console | None" = None) -> Any:
+def campaign_reporter(quiet: bool, console: "Console | None" = None) -> CampaignReporter:
     """The progress of ``ftclab sweep``: bars on a terminal, lines otherwise, nothing with --quiet.
 
     ``console``: where the bars are drawn (default: a console on stderr)."""
-    from ftclab.studies.campaign import Reporter
-
     style = progress_style(quiet)
     if style == "quiet":
-        return Reporter()
+        return CampaignReporter()
     if style == "lines":
         return CampaignLines()
     if console is None:
@@ -95,7 +96,7 @@ class _Lines:
         pass
 
 
-class RunBars(_Bars):
+class RunBars(_Bars, RunReporter):
     """rich progress bars on stderr, one per controller, over simulated time."""
 
     def __init__(self, console: "Console") -> None:
@@ -140,7 +141,7 @@ class RunBars(_Bars):
         self.progress.update(self.tasks[label], status="[dim]not run")
 
 
-class RunLines(_Lines):
+class RunLines(_Lines, RunReporter):
     """Plain progress lines on stderr when it is not a terminal (logs, CI, pipes)."""
 
     every = 2.0  # s of wall time between progress lines
@@ -172,7 +173,7 @@ class RunLines(_Lines):
         self._out(f"  [{self.index[label]}/{self.n}] {label}: not run")
 
 
-class CampaignBars(_Bars):
+class CampaignBars(_Bars, CampaignReporter):
     """A rich progress bar on stderr over a campaign's points: done / failed / remaining, elapsed and ETA."""
 
     def __init__(self, console: "Console") -> None:
@@ -207,7 +208,7 @@ class CampaignBars(_Bars):
                              remaining=self.total - self.done - self.failed)
 
 
-class CampaignLines(_Lines):
+class CampaignLines(_Lines, CampaignReporter):
     """Plain progress lines over a campaign's points when stderr is not a terminal (logs, CI)."""
 
     every = 5.0  # s of wall time between progress lines
@@ -235,3 +236,25 @@ class CampaignLines(_Lines):
             eta = (self.total - n) / rate if rate > 0 else float("nan")
             self._out(f"  {n}/{self.total}: done {self.done}, failed {self.failed}, remaining {self.total - n}, "
                       f"elapsed {now - self.t0:.0f} s, eta {eta:.0f} s")
+
+
+class JobLines(RunReporter):
+    """Progress lines of one job of ``ftclab reproduce``: one per run and per controller.
+
+    ``write`` takes one line without its newline.
+    """
+
+    def __init__(self, index: int, total: int, job: "Job", write: Callable[[str], None]) -> None:
+        self.index, self.total, self.job, self.write = index, total, job, write
+
+    def run_started(self, run_id: str, run_dir: Path, plan: Any) -> None:
+        sim = plan.scenario.sim
+        self.write(f"[{self.index}/{self.total}] {self.job.key}: {self.job.purpose} "
+                   f"({sim.mode}, {sim.duration:g} s) -> run {run_id}")
+
+    def controller_finished(self, label: str, status: str, t_stop: float, wall_time: float) -> None:
+        extra = "" if status == "ok" else f" at t = {t_stop:.3g} s"
+        self.write(f"      {label}: {status}{extra} ({wall_time:.2f} s)")
+
+    def controller_skipped(self, label: str) -> None:
+        self.write(f"      {label}: not run")

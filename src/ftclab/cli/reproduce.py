@@ -1,4 +1,4 @@
-"""The ``ftclab reproduce`` command: its options and its progress lines; the work is in :mod:`ftclab.studies.paper`.
+"""The ``ftclab reproduce`` command: its options; the work is in :mod:`ftclab.studies.paper`.
 
 Kept apart so that registering the command costs the CLI's start-up nothing.
 """
@@ -6,44 +6,16 @@ Kept apart so that registering the command costs the CLI's start-up nothing.
 from __future__ import annotations
 
 import sys
-from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any, Callable, Optional
+from typing import TYPE_CHECKING, Annotated, Optional
 
 import typer
 
+from ftclab.cli.progress import JobLines
 from ftclab.store.runstore import ENV_RUNS_DIR
 from ftclab.studies.paper import DEFAULT_OUT, DEFAULT_SCENARIOS
 
 if TYPE_CHECKING:  # pragma: no cover
-    from ftclab.studies.paper.jobs import Job
-
-
-class JobProgress:
-    """Progress lines of one job of the reproduction: one per run and per controller.
-
-    A Reporter of :func:`ftclab.store.runner.execute`; ``write`` takes one line without its newline.
-    """
-
-    def __init__(self, index: int, total: int, job: "Job", write: Callable[[str], None]) -> None:
-        self.index, self.total, self.job, self.write = index, total, job, write
-
-    def run_started(self, run_id: str, run_dir: Path, plan: Any) -> None:
-        sim = plan.scenario.sim
-        self.write(f"[{self.index}/{self.total}] {self.job.key}: {self.job.purpose} "
-                   f"({sim.mode}, {sim.duration:g} s) -> run {run_id}")
-
-    def controller_started(self, label: str, index: int, total: int, duration: float) -> None:
-        pass
-
-    def controller_progress(self, label: str, t: float, duration: float) -> None:
-        pass
-
-    def controller_finished(self, label: str, status: str, t_stop: float, wall_time: float) -> None:
-        extra = "" if status == "ok" else f" at t = {t_stop:.3g} s"
-        self.write(f"      {label}: {status}{extra} ({wall_time:.2f} s)")
-
-    def controller_skipped(self, label: str) -> None:
-        self.write(f"      {label}: not run")
+    pass
 
 
 def register(app: "typer.Typer") -> None:
@@ -84,7 +56,7 @@ def register(app: "typer.Typer") -> None:
 
         res = reproduce(out, runs_dir, scenarios=scenarios, overrides=set_ or (), jobs=job or None,
                         progress=None if quiet else say,
-                        reporter=None if quiet else (lambda i, n, j: JobProgress(i, n, j, say)))
+                        reporter=None if quiet else (lambda i, n, j: JobLines(i, n, j, say)))
         w = max(len(verdict(c.holds)) for c in res.claims)
         for c in res.claims:
             typer.echo(f"claim {c.number}: {verdict(c.holds):<{w}}  {c.statement}")

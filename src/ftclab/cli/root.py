@@ -54,9 +54,8 @@ def main(argv: list[str] | None = None) -> int:
         State.debug = True
         args = [a for i, a in enumerate(args) if not (a == "--debug" and i < cut)]
     State.argv = ["ftclab", *args]
-    command = typer.main.get_command(app)
     try:
-        rv = command.main(args=args, prog_name="ftclab", standalone_mode=False)
+        rv = app(args=args, prog_name="ftclab", standalone_mode=False)
         code = rv if isinstance(rv, int) else 0
         if argv is None and State.fast_exit:
             _exit_now(code)
@@ -66,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
             _error_line(line)
         return EXIT_USER
     except typer.TyperException as err:  # click's usage errors, as typer exports them
-        if type(err).__name__ == "NoArgsIsHelpError":  # the help was printed while raising it
+        if not args:  # no command given: typer printed the help while raising this
             return EXIT_USER
         msg = err.format_message()
         ctx = getattr(err, "ctx", None)

@@ -13,7 +13,7 @@ import typer
 from ftclab.cli.app import State, app
 from ftclab.cli.common import (JsonOpt, RunsDir, console, duration, metrics_table, print_json,
                                warn, when)
-from ftclab.cli.progress import isatty, run_reporter
+from ftclab.cli.progress import RunReporter, isatty, run_reporter
 from ftclab.errors import FtclabError
 from ftclab.store import runstore as rs
 from ftclab.store.stopper import Stopper
@@ -64,7 +64,7 @@ def run(
     """
     stopper = _Stopper()
     stopper.install()
-    reporter: Any = None
+    reporter: RunReporter | None = None
     import gc
 
     gc.disable()  # startup imports (numba, pydantic) create no garbage worth collecting: ~5% faster
@@ -85,14 +85,14 @@ def run(
             err_console.print("[dim]first run: compiling the simulation kernel for this number of joints "
                               "(10-20 s, cached afterwards)[/]")
         reporter = run_reporter(quiet, err_console)
-        stopper.notice = getattr(reporter, "notice", None)
+        stopper.notice = reporter.notice
         outcome = execute(
             plan, root, reporter=reporter, should_stop=stopper.should_stop, argv=State.argv,
             stop_reason=lambda: stopper.name or None,
         )
     finally:
         gc.enable()
-        if reporter is not None and hasattr(reporter, "close"):
+        if reporter is not None:
             reporter.close()
         stopper.restore()
     State.fast_exit = True

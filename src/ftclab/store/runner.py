@@ -102,7 +102,7 @@ def plan_run(path: str | os.PathLike[str], *, only: Sequence[str] = (), override
 
 
 class Reporter:
-    """Progress of a run; the CLI draws it. All methods are optional no-ops here."""
+    """Progress of a run; the command line draws it (``ftclab.cli.progress``). Every method is a no-op here."""
 
     def run_started(self, run_id: str, run_dir: Path, plan: Plan) -> None: ...
 
@@ -113,6 +113,12 @@ class Reporter:
     def controller_finished(self, label: str, status: str, t_stop: float, wall_time: float) -> None: ...
 
     def controller_skipped(self, label: str) -> None: ...
+
+    def notice(self, text: str) -> None:
+        """Something the user should know now (e.g. the run is stopping)."""
+
+    def close(self) -> None:
+        """The run is over: release the display."""
 
 
 @dataclass

@@ -34,23 +34,12 @@ from ftclab.studies import campaign_report as cr
 from ftclab.studies.campaign_backends import DaskBackend, LocalBackend
 from ftclab.studies.campaign_layout import (BASE_COPY, CAMPAIGN_FILE, CAMPAIGN_FORMAT, PLOTS_DIR, POINTS_FILE,
                                             SWEEP_COPY, CampaignLock, read_campaign, read_records)
+from ftclab.studies.campaign_reporter import Reporter
 from ftclab.studies.campaign_workers import PointTask, WorkerContext
 from ftclab.studies.sweep import Point, Sweep, base_data, controller_labels
 
 #: RK4 steps (× controllers) per batch: one 10 s point of the paper's arm at h = 1e-4 s.
 BATCH_STEPS = 100_000
-
-
-class Reporter:
-    """Progress of a campaign; the methods are no-ops here (the command line draws it: ftclab.cli.progress)."""
-
-    def started(self, campaign_id: str, cdir: Path, total: int, todo: int, skipped: int, executor: str) -> None: ...
-
-    def point_done(self, ok: bool) -> None: ...
-
-    def notice(self, text: str) -> None: ...
-
-    def close(self) -> None: ...
 
 
 @dataclass

@@ -78,17 +78,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Sequence
 
-from ftclab.errors import FtclabError, ScenarioError
+from ftclab.errors import FtclabError, ScenarioError, SweepError
 from ftclab.sim.metrics import OVERALL_METRICS
 from ftclab.sim.scenario import toml_value
 
 #: Metrics of summary.md and the plots when the sweep file names none.
 DEFAULT_METRICS = ("rmse_late", "rmse", "max_abs_e_after_fault", "peak_u")
 MAX_POINTS = 200_000
-
-
-class SweepError(FtclabError):
-    """A sweep file (or a point it makes) is malformed or invalid."""
 
 
 # ----------------------------------------------------------------------------- schema

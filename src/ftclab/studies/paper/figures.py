@@ -175,7 +175,6 @@ def lambda_figure(normal: Run, fault: Run, normal_dz: Run | None, fault_dz: Run 
 
 def rho_figure(run: Run, path: Path) -> Path:
     """ρ̂_i(t) of the redundant controller under total loss, beside the true effectiveness ρ_i(t)."""
-    import numpy as np
 
     plt = _plt()
     lab = run.label("inftsmc_redundant")

@@ -117,7 +117,6 @@ def theory_case(case: str, fine: Run | None, coarse: Run | None) -> TheoryCase |
     """
     import numpy as np
 
-    from ftclab.studies.paper import theory
 
     src = fine if fine is not None and fine.label("inftsmc") else coarse
     if src is None or not src.label("inftsmc"):
@@ -159,7 +158,7 @@ def theory_case(case: str, fine: Run | None, coarse: Run | None) -> TheoryCase |
                      "noise), so Λ = 0 < ς ≤ Λ̂ + ς from t = 0: t0 = 0 exactly.")
     elif ok[in_reach].all():
         t0, bound, how = 0.0, b0, "holds"
-        notes.append(f"Λ̂ + ς ≥ Λ = ‖ΞΔ‖∞ at every logged sample up to the measured reaching time: t0 = 0.")
+        notes.append("Λ̂ + ς ≥ Λ = ‖ΞΔ‖∞ at every logged sample up to the measured reaching time: t0 = 0.")
     else:
         bad = np.nonzero(~ok & in_reach)[0]
         i0 = int(bad[-1]) + 1
