@@ -21,7 +21,6 @@ import numpy as np
 import pytest
 
 from ftclab.cli.progress import JobLines
-from ftclab.cli.reproduce import register
 from ftclab.store import runstore as rs
 from ftclab.studies.paper import claims, jobs, theory, theory_cases
 from ftclab.studies.paper.reproduce import reproduce
@@ -285,17 +284,11 @@ def test_total_loss_without_rho_adaptation_breaks_claim_4(tmp_path):
 # ----------------------------------------------------------------------------- the command
 
 
-def test_register_adds_a_working_reproduce_command(tmp_path):
-    import typer
+def test_the_reproduce_command_works(tmp_path):
     from typer.testing import CliRunner
 
-    app = typer.Typer()
+    from ftclab.cli import app
 
-    @app.command()
-    def other() -> None:  # a second command, so that "reproduce" is a subcommand as in ftclab
-        pass
-
-    register(app)
     runner = CliRunner()
     help_ = runner.invoke(app, ["reproduce", "--help"])
     assert help_.exit_code == 0 and "--out" in help_.output and "--runs-dir" in help_.output
@@ -308,7 +301,7 @@ def test_register_adds_a_working_reproduce_command(tmp_path):
     assert re.search(r"^claim 4: holds ", r.output, re.M), r.output
     assert (out / "report.md").exists() and (out / "fig8.png").exists()
     bad = runner.invoke(app, ["reproduce", "--scenarios", str(tmp_path / "nope"), "--runs-dir", str(tmp_path / "r")])
-    assert isinstance(bad.exception, FtclabError)  # ftclab.cli.main turns it into one line, exit 2
+    assert isinstance(bad.exception, FtclabError)  # ftclab.cli.root.main turns it into one line, exit 2
 
 
 def test_importing_the_command_module_stays_light():

@@ -25,8 +25,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ftclab.cli import app, main
-from ftclab.cli.sweep import register
+from ftclab.cli import main
 from ftclab.store import runstore as rs
 from ftclab.studies import campaign as cp
 from ftclab.studies import campaign_layout as cl
@@ -35,7 +34,6 @@ from ftclab.studies.sweep import load_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 FAULT = ROOT / "scenarios" / "fault.toml"
-register(app)
 
 # metrics compared for identity (wall_time is a measurement, campaign/run ids differ)
 VOLATILE = {"wall_time", "campaign", "run_id"}
@@ -473,8 +471,7 @@ def test_sigint_to_the_process_group_stops_and_the_campaign_resumes(kernel: None
     f = write_sweep(tmp_path, '[set]\n"sim.duration" = 4.0\n[grid]\n"faults.0.start" = '
                     '{linspace = [0.1, 3.9, 40]}', head='log = "metrics"\nonly = ["inftsmc"]')
     script = tmp_path / "ftc.py"
-    script.write_text("import sys\nfrom ftclab.cli import app, main\nfrom ftclab.cli.sweep import register\n"
-                      "register(app)\nif __name__ == '__main__':\n    sys.exit(main())\n")
+    script.write_text("import sys\nfrom ftclab.cli import main\nif __name__ == '__main__':\n    sys.exit(main())\n")
     env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
     env.pop("FTCLAB_RUNS_DIR", None)
     cmd = [sys.executable, str(script), "sweep", str(f), "--runs-dir", str(tmp_path / "runs"), "--workers", "2"]

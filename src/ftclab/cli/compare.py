@@ -38,6 +38,7 @@ def compare(
     json_out: JsonOpt = False,
 ) -> None:
     """Compare metrics side by side with differences, then the scenario keys that differ."""
+    from ftclab.store.reader import load_run
     from ftclab.views import compare as cmp
 
     if plot is not None:
@@ -56,7 +57,7 @@ def compare(
             compare_campaign(camp, controllers=only or None, json_out=json_out, console=console())
             return
     infos = [rs.resolve_run(r, root) for r in runs]
-    data = [cmp.load_run(i, signals=True) for i in infos]
+    data = [load_run(i, signals=True) for i in infos]
     comp = cmp.build_comparison(data, controllers=only or None, joints=joints)
     for rd in data:
         for w in rd.warnings:

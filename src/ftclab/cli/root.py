@@ -28,11 +28,8 @@ EXIT_INTERNAL = 1
 # The command modules register on the app as they are imported, in the order of the help.
 from ftclab.cli import runs as _runs  # noqa: E402,F401  (run, replay, validate, runs, show)
 from ftclab.cli import compare as _compare  # noqa: E402,F401
-from ftclab.cli.reproduce import register as _register_reproduce  # noqa: E402
-from ftclab.cli.sweep import register as _register_sweep  # noqa: E402
-
-_register_reproduce(app)
-_register_sweep(app)
+from ftclab.cli import reproduce as _reproduce  # noqa: E402,F401
+from ftclab.cli import sweep as _sweep  # noqa: E402,F401
 
 
 def _exit_now(code: int) -> None:

@@ -11,10 +11,10 @@ from typing import TYPE_CHECKING, Annotated, Any, Optional
 import typer
 
 from ftclab.cli.app import State, app
-from ftclab.cli.common import (JsonOpt, RunsDir, console, duration, metrics_table, print_json,
+from ftclab.cli.common import (JsonOpt, QuietOpt, RunsDir, console, duration, metrics_table, print_json,
                                warn, when)
 from ftclab.cli.progress import RunReporter, isatty, run_reporter
-from ftclab.errors import FtclabError
+from ftclab.errors import FtclabError, RunError
 from ftclab.store import runstore as rs
 from ftclab.store.stopper import Stopper
 
@@ -55,7 +55,7 @@ def run(
     ] = None,
     runs_dir: RunsDir = None,
     json_out: JsonOpt = False,
-    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress output.")] = False,
+    quiet: QuietOpt = False,
     replay: Annotated[bool, typer.Option("--replay", help="Write the run's Rerun recording (replay.rrd) after it.")] = False,
 ) -> None:
     """Run every controller of a scenario (or those named) and store the run.
@@ -279,7 +279,7 @@ def show(
     metrics = rs.read_metrics(info.path)
     warnings: list[str] = []
     if metrics is None:
-        from ftclab.views.compare import load_run
+        from ftclab.store.reader import load_run
 
         rd = load_run(info, signals=False)
         metrics, warnings = rd.metrics, rd.warnings
@@ -351,11 +351,11 @@ def show(
 
 
 def _scenario_metrics(run_dir: Path) -> dict[str, Any]:
-    import tomllib
+    from ftclab.store.reader import read_scenario
 
     try:
-        data = tomllib.loads((run_dir / rs.SCENARIO_FILE).read_text(encoding="utf-8"))
-    except (OSError, ValueError):
+        data = read_scenario(run_dir)
+    except RunError:  # show prints what it has; the table then uses its defaults
         return {}
     m = data.get("metrics")
     return m if isinstance(m, dict) else {}
@@ -370,6 +370,7 @@ def _size(n: int) -> str:
 
 
 def _has_footer(path: Path) -> bool:
+    """Whether an MCAP file ends with its magic (its writer closed it); reads 8 bytes, not the log."""
     try:
         with open(path, "rb") as f:
             f.seek(0, os.SEEK_END)

@@ -14,6 +14,8 @@ from typing import TYPE_CHECKING, Annotated, Optional, Sequence
 
 import typer
 
+from ftclab.cli.app import app
+from ftclab.cli.common import JsonOpt, QuietOpt, RunsDir
 from ftclab.cli.progress import campaign_reporter, isatty
 from ftclab.errors import FtclabError, RunError
 
@@ -21,6 +23,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from ftclab.studies.campaign import CampaignOutcome
 
 
+@app.command("sweep")
 def sweep_cmd(
     sweep_file: Annotated[str, typer.Argument(metavar="SWEEP.toml", help="The sweep file.", show_default=False)],
     workers: Annotated[
@@ -50,14 +53,10 @@ def sweep_cmd(
         typer.Option("--log", metavar="full|metrics", show_default=False,
                      help="Override the sweep file's log: full (tracked runs with MCAP logs) or metrics."),
     ] = None,
-    runs_dir: Annotated[
-        Optional[str],
-        typer.Option("--runs-dir", metavar="DIR", envvar="FTCLAB_RUNS_DIR", show_envvar=True,
-                     help="Directory of the runs \\[default: ./runs]."),
-    ] = None,
+    runs_dir: RunsDir = None,
     dry_run: Annotated[bool, typer.Option("--dry-run", help="Validate every point and print the plan; run nothing.")] = False,
-    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress output.")] = False,
-    json_out: Annotated[bool, typer.Option("--json", help="Print machine-readable JSON on stdout.")] = False,
+    quiet: QuietOpt = False,
+    json_out: JsonOpt = False,
 ) -> None:
     """Run a sweep or Monte Carlo campaign: every point of SWEEP.toml, in parallel.
 
@@ -67,14 +66,6 @@ def sweep_cmd(
                        log=log, runs_dir=runs_dir, dry_run=dry_run, quiet=quiet, json_out=json_out)
     if code:
         raise typer.Exit(code)
-
-
-def register(app: typer.Typer) -> None:
-    """Add the ``sweep`` command to a Typer app (idempotent)."""
-    for info in getattr(app, "registered_commands", []):
-        if info.name == "sweep":
-            return
-    app.command("sweep")(sweep_cmd)
 
 
 def run_command(sweep_file: str, *, workers: int | None = None, scheduler: str | None = None,

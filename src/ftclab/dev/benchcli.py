@@ -62,6 +62,7 @@ def cli_bench(repeat: int = 3, scenario: str | os.PathLike[str] | None = None) -
     - ``cli.mcap_write`` / ``cli.mcap_read``: LogWriter (blocks of 100 messages, flushed after
       each, as a run writes) and read_log throughput on that log's arrays, in messages/s and MB/s.
     """
+    from ftclab.store import runstore as rs
     from ftclab.store.mcaplog import LogWriter, read_log
 
     path = Path(scenario) if scenario is not None else FAULT
@@ -74,13 +75,13 @@ def cli_bench(repeat: int = 3, scenario: str | os.PathLike[str] | None = None) -
         t_run, proc = _time(["run", str(path), "--json", "-q"], d, repeat)
         out = json.loads(proc.stdout)
         run_dir = d / out["run_dir"]
-        manifest = json.loads((run_dir / "manifest.json").read_text())
+        manifest = rs.read_manifest(run_dir)
         rows.append(("cli.run_fault_warm", t_run, "s"))
         rows.append(("cli.run_fault_internal", float(manifest["wall_time"]), "s"))
         t_runs, _ = _time(["runs"], d, repeat)
         rows.append(("cli.runs", t_runs, "s"))
 
-        log_path = run_dir / "signals.mcap"
+        log_path = run_dir / rs.SIGNALS_FILE
         size = log_path.stat().st_size
         t0 = time.perf_counter()
         log = read_log(log_path)

@@ -4,7 +4,7 @@
 * Several runs: for each controller, the runs side by side (the first run is the reference),
   then the resolved scenario keys whose values differ between the runs.
 
-Runs are read by :mod:`ftclab.store.reader` (:class:`RunData`, :func:`load_run`, re-exported here):
+Runs are read by :mod:`ftclab.store.reader` (:class:`RunData`, :func:`load_run`):
 signals from each run's ``signals.mcap``, metrics from ``metrics.json`` or recomputed from the log.
 """
 
@@ -15,9 +15,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ftclab.errors import FtclabError, LogError, RunError
+from ftclab.errors import FtclabError, RunError
 from ftclab.sim.metrics import METRICS, PER_JOINT
-from ftclab.store.reader import RunData, load_run, read_scenario, recompute_metrics  # noqa: F401 (re-exported)
+from ftclab.store.reader import RunData
 
 # The rows of a comparison, from the one metric table: status and simulated time first, the
 # overall metrics (key, label, unit, lower-is-better, scientific notation), then the wall time.
@@ -401,4 +401,4 @@ def _sub(i: int) -> str:
     return "".join("₀₁₂₃₄₅₆₇₈₉"[int(c)] for c in str(i))
 
 
-__all__ = ["RunData", "Comparison", "load_run", "build_comparison", "to_json", "plot", "scenario_diff", "LogError"]
+__all__ = ["Comparison", "build_comparison", "to_json", "plot", "scenario_diff"]

@@ -57,6 +57,7 @@ from typing import Any
 import numpy as np
 
 from ftclab.errors import LogError, RunError
+from ftclab.store import runstore as rs
 
 __all__ = ["ARM_RATE", "PLOT_SIGNALS", "TIMELINE", "replay_run", "series_name", "arm_color"]
 
@@ -150,10 +151,10 @@ def _load(run_dir: Path) -> tuple[Any, np.ndarray, Any]:
         raise RunError("run directory not found", file=str(run_dir))
     if not run_dir.is_dir():
         raise RunError("not a run directory", file=str(run_dir))
-    scenario_path = run_dir / "scenario.toml"
+    scenario_path = run_dir / rs.SCENARIO_FILE
     if not scenario_path.is_file():
-        raise RunError("incomplete run: scenario.toml is missing", file=str(scenario_path))
-    log = mcaplog.read_log(run_dir / "signals.mcap")
+        raise RunError(f"incomplete run: {rs.SCENARIO_FILE} is missing", file=str(scenario_path))
+    log = mcaplog.read_log(run_dir / rs.SIGNALS_FILE)
     if not any(c["t"].shape[0] for c in log.controllers.values()):
         what = "is truncated before its first step" if log.truncated else "holds no steps"
         raise LogError(f"signal log {what}: nothing to replay", file=str(log.path))

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from typing import Any
 
-from ftclab.studies.paper.runs import Run, controller_metrics, status_text, tail
+from ftclab.studies.paper.runs import JobRun, controller_metrics, status_text, tail
 
 
-def audit(cont: Run | None, samp: Run | None) -> dict[str, Any] | None:
+def audit(cont: JobRun | None, samp: JobRun | None) -> dict[str, Any] | None:
     """Continuous versus sampled mode of one scenario: per controller, the error metrics side by side."""
     if cont is None or samp is None:
         return None

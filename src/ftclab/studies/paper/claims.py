@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any
 
 from ftclab.studies.paper.jobs import ALT_GAINS, BASELINES, DEADZONE, FINE_STEP
 from ftclab.studies.paper.notation import NAMES, e_, g_, s_
-from ftclab.studies.paper.runs import Run, controller_metrics, settle, tail
+from ftclab.studies.paper.runs import JobRun, controller_metrics, settle, tail
 
 if TYPE_CHECKING:  # pragma: no cover
     import numpy as np
@@ -113,7 +113,7 @@ def _claim1_text(nums: dict[str, Any]) -> str:
     return "; ".join(parts)
 
 
-def claim1(normal: Run | None, alt: Run | None = None, fine: Run | None = None, alt_fine: Run | None = None) -> Claim:
+def claim1(normal: JobRun | None, alt: JobRun | None = None, fine: JobRun | None = None, alt_fine: JobRun | None = None) -> Claim:
     """Claim 1 from the normal run; variants: the alternative baseline gains, a finer RK4 step, both."""
     if normal is None:
         return _not_evaluated(1, CRITERION1, "the normal run is missing")
@@ -129,7 +129,7 @@ def claim1(normal: Run | None, alt: Run | None = None, fine: Run | None = None, 
                      f"and RK4 step {step:g} s.")
     alt_text = ", ".join(f"{b}.{k} = {v:g}" for b, g in ALT_GAINS.items() for k, v in g.items())
 
-    def variant(key: str, label: str, prop_run: Run | None, base_run: Run | None) -> None:
+    def variant(key: str, label: str, prop_run: JobRun | None, base_run: JobRun | None) -> None:
         if prop_run is None or base_run is None or not prop_run.label("inftsmc") or not all(
                 base_run.label(b) for b in BASELINES):
             return
@@ -176,12 +176,12 @@ def _claim2_text(nums: dict[str, Any]) -> str:
     return "; ".join(parts)
 
 
-def claim2(fault: Run | None, alt: Run | None = None, sampled: Run | None = None) -> Claim:
+def claim2(fault: JobRun | None, alt: JobRun | None = None, sampled: JobRun | None = None) -> Claim:
     """Claim 2 from the fault run (variants: the alternative baseline gains, the sampled mode)."""
     if fault is None or not fault.label("inftsmc"):
         return _not_evaluated(2, CRITERION2, "the fault run (with INFTSMC) is missing")
 
-    def bases(run: Run) -> dict[str, dict]:
+    def bases(run: JobRun) -> dict[str, dict]:
         return {b: controller_metrics(run, run.label(b)) for b in BASELINES if run.label(b)}
 
     prop = controller_metrics(fault, fault.label("inftsmc"))
@@ -207,7 +207,7 @@ CRITERION3 = (f"*settles*: over the late window (the last metrics.late_window s)
               "Holds if both runs settle and the fault value is larger.")
 
 
-def lambda_drift(run: Run, label: str) -> dict[str, Any]:
+def lambda_drift(run: JobRun, label: str) -> dict[str, Any]:
     """Λ̂ of a run: final value, change over the late window (absolute, per second, relative)."""
     import numpy as np
 
@@ -246,7 +246,7 @@ def _claim3_text(nums: dict[str, Any]) -> str:
     return "; ".join(out)
 
 
-def claim3(normal: Run | None, fault: Run | None, normal_dz: Run | None = None, fault_dz: Run | None = None) -> Claim:
+def claim3(normal: JobRun | None, fault: JobRun | None, normal_dz: JobRun | None = None, fault_dz: JobRun | None = None) -> Claim:
     """Claim 3 from Λ̂ of the normal and fault runs (variant: the Λ̂ dead zone)."""
     if normal is None or fault is None or not normal.label("inftsmc") or not fault.label("inftsmc"):
         return _not_evaluated(3, CRITERION3, "the normal or the fault run is missing")
@@ -293,7 +293,7 @@ def true_effectiveness(resolved: dict[str, Any], t: "np.ndarray", n: int) -> "np
     return rho
 
 
-def check_claim4(run: Run) -> tuple[bool | None, dict[str, Any]]:
+def check_claim4(run: JobRun) -> tuple[bool | None, dict[str, Any]]:
     import numpy as np
 
     plain, red = run.label("inftsmc"), run.label("inftsmc_redundant")
@@ -337,7 +337,7 @@ def _claim4_text(nums: dict[str, Any]) -> str:
     return f"{plain}; {red}; {rho}"
 
 
-def claim4(tloe: Run | None, sampled: Run | None = None) -> Claim:
+def claim4(tloe: JobRun | None, sampled: JobRun | None = None) -> Claim:
     """Claim 4 from the total-loss run (variant: sampled mode)."""
     if tloe is None:
         return _not_evaluated(4, CRITERION4, "the tloe run is missing")

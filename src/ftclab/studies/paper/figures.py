@@ -12,7 +12,7 @@ from typing import Any
 from ftclab.studies.paper.claims import Claim, lambda_drift, true_effectiveness, verdict
 from ftclab.studies.paper.jobs import BASELINES, DEADZONE
 from ftclab.studies.paper.notation import NAMES, e_
-from ftclab.studies.paper.runs import Run, controller_metrics
+from ftclab.studies.paper.runs import JobRun, controller_metrics
 from ftclab.studies.paper.theory_cases import CONVERGED_RAD, REACH_FRACTION, TheoryCase, v2_series
 
 #: One colour per controller type, the same in every figure.
@@ -25,7 +25,7 @@ def _sub(i: int) -> str:
     return "".join(_SUB[int(c)] for c in str(i))
 
 
-def _onsets(run: Run, label: str) -> list[float]:
+def _onsets(run: JobRun, label: str) -> list[float]:
     import numpy as np
 
     sig = run.sig(label)
@@ -60,7 +60,7 @@ def _plt() -> Any:
     return plt
 
 
-def _series(run: Run, labels: list[str], key: str) -> list[tuple[str, str, Any, Any, dict[str, Any]]]:
+def _series(run: JobRun, labels: list[str], key: str) -> list[tuple[str, str, Any, Any, dict[str, Any]]]:
     out = []
     for lab in labels:
         if lab not in run.labels():
@@ -71,7 +71,7 @@ def _series(run: Run, labels: list[str], key: str) -> list[tuple[str, str, Any, 
     return out
 
 
-def error_figure(run: Run, labels: list[str], key: str, path: Path, title: str,
+def error_figure(run: JobRun, labels: list[str], key: str, path: Path, title: str,
                  names: dict[str, str] | None = None) -> Path:
     """A paper-style figure: (a) joint 1, (b) joint 2; top row the signal, bottom row |signal| on a log axis."""
     import numpy as np
@@ -138,7 +138,7 @@ def error_figure(run: Run, labels: list[str], key: str, path: Path, title: str,
     return path
 
 
-def lambda_figure(normal: Run, fault: Run, normal_dz: Run | None, fault_dz: Run | None, path: Path,
+def lambda_figure(normal: JobRun, fault: JobRun, normal_dz: JobRun | None, fault_dz: JobRun | None, path: Path,
                   claim: Claim | None) -> Path:
     """Figure 7: Λ̂ (a) without and (b) with faults; the paper's law, and the dead-zone option dashed."""
     plt = _plt()
@@ -173,7 +173,7 @@ def lambda_figure(normal: Run, fault: Run, normal_dz: Run | None, fault_dz: Run 
     return path
 
 
-def rho_figure(run: Run, path: Path) -> Path:
+def rho_figure(run: JobRun, path: Path) -> Path:
     """ρ̂_i(t) of the redundant controller under total loss, beside the true effectiveness ρ_i(t)."""
 
     plt = _plt()
@@ -201,7 +201,7 @@ def rho_figure(run: Run, path: Path) -> Path:
     return path
 
 
-def sampled_figure(cont: Run, samp: Run, path: Path) -> Path:
+def sampled_figure(cont: JobRun, samp: JobRun, path: Path) -> Path:
     """The audit: INFTSMC continuous vs sampled (|e| per joint, Λ̂), the baselines sampled in light."""
     import numpy as np
 
@@ -250,7 +250,7 @@ def sampled_figure(cont: Run, samp: Run, path: Path) -> Path:
     return path
 
 
-def theory_figure(cases: list[tuple[TheoryCase, Run | None, Run | None]], path: Path) -> Path:
+def theory_figure(cases: list[tuple[TheoryCase, JobRun | None, JobRun | None]], path: Path) -> Path:
     """(a) V2(t) in the reaching phase with the bound (22); (b) max|e| with the bound (13)."""
     import numpy as np
 
@@ -310,7 +310,7 @@ def theory_figure(cases: list[tuple[TheoryCase, Run | None, Run | None]], path: 
     return path
 
 
-def make_figures(out: Path, runs: dict[str, Run], claims: list[Claim], cases: list[TheoryCase]) -> list[Path]:
+def make_figures(out: Path, runs: dict[str, JobRun], claims: list[Claim], cases: list[TheoryCase]) -> list[Path]:
     """Draw every figure whose runs are present into ``out``; returns their paths."""
     g = runs.get
     figs: list[Path] = []

@@ -12,7 +12,7 @@ from typing import Any, Sequence
 from ftclab.studies.paper.claims import Claim, verdict
 from ftclab.studies.paper.jobs import BASELINES, DEADZONE, FINE_STEP
 from ftclab.studies.paper.notation import e_, g_, s_
-from ftclab.studies.paper.runs import Run, controller_metrics, status_text, tail
+from ftclab.studies.paper.runs import JobRun, controller_metrics, status_text, tail
 from ftclab.studies.paper.theory_cases import CONVERGED_RAD, REACH_FRACTION, TheoryCase
 
 
@@ -20,7 +20,7 @@ def _md_row(cells: Sequence[Any]) -> str:
     return "| " + " | ".join(str(c).replace("|", "\\|").replace("\n", " ") for c in cells) + " |"
 
 
-def metrics_table(run: Run) -> list[str]:
+def metrics_table(run: JobRun) -> list[str]:
     labels = run.labels()
     has_fault = any("max_abs_e_after_fault" in (controller_metrics(run, lab).get("overall") or {}) for lab in labels)
     head = ["controller", "status", "RMSE [rad]", "late RMSE j1 / j2 [rad]"]
@@ -42,7 +42,7 @@ def metrics_table(run: Run) -> list[str]:
     return lines
 
 
-def _errata_lines(runs: dict[str, Run]) -> list[str]:
+def _errata_lines(runs: dict[str, JobRun]) -> list[str]:
     """The paper's ambiguous or wrong points as applied in these runs (values read from the runs)."""
     fault = runs.get("fault") or runs.get("normal") or next(iter(runs.values()))
     res = fault.resolved
@@ -164,7 +164,7 @@ def _audit_text(a: dict[str, Any]) -> list[str]:
     return out
 
 
-def write_report(out: Path, runs: dict[str, Run], claims: list[Claim], theory_cases: list[TheoryCase],
+def write_report(out: Path, runs: dict[str, JobRun], claims: list[Claim], theory_cases: list[TheoryCase],
                  audits: list[dict[str, Any]], figures: list[Path], extra: Sequence[str], meta: dict[str, Any]) -> Path:
     """Write ``out/report.md``; ``extra``: the overrides applied to every run; ``meta``: when, version, git."""
     lines: list[str] = []

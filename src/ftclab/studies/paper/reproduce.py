@@ -33,7 +33,7 @@ from ftclab.studies.paper.claims import (CLAIM2_FACTOR, RHO_TOL, SETTLE_REL, UNS
 from ftclab.studies.paper.figures import make_figures
 from ftclab.studies.paper.jobs import ALT_GAINS, DEADZONE, Job, plan_jobs
 from ftclab.studies.paper.report import write_report
-from ftclab.studies.paper.runs import Run, read_run
+from ftclab.studies.paper.runs import JobRun, read_run
 from ftclab.studies.paper.theory_cases import CONVERGED_RAD, REACH_FRACTION, TheoryCase, theory_case
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -51,7 +51,7 @@ class Reproduction:
     report: Path
     summary: Path
     figures: list[Path]
-    runs: dict[str, Run]
+    runs: dict[str, JobRun]
     claims: list[Claim]
     theory: list[TheoryCase]
     audits: list[dict[str, Any]]
@@ -71,7 +71,7 @@ def _jsonable(x: Any) -> Any:
     return x
 
 
-def analyse(runs: dict[str, Run]) -> tuple[list[Claim], list[TheoryCase], list[dict[str, Any]]]:
+def analyse(runs: dict[str, JobRun]) -> tuple[list[Claim], list[TheoryCase], list[dict[str, Any]]]:
     """The claims, the theory cases and the audits, computed from the runs."""
     g = runs.get
     claims = [claim1(g("normal"), g("normal_alt"), g("normal_fine"), g("normal_alt_fine")), claim2(g("fault"), g("fault_alt"), g("fault_sampled")),
@@ -127,7 +127,7 @@ def reproduce(out: str | os.PathLike[str] = DEFAULT_OUT, runs_dir: str | os.Path
         raise FtclabError(f"cannot create the output directory: {err.strerror or err}", file=str(out_dir)) from None
     say(f"ftclab reproduce: {len(planned)} runs into {root}/, report into {out_dir}/ "
         "(the first run after an install compiles the simulation kernel: about 15 s)")
-    runs: dict[str, Run] = {}
+    runs: dict[str, JobRun] = {}
     t_start = time.perf_counter()
     for i, p in enumerate(planned, 1):
         argv = ["ftclab", "run", str(p.path), *[a for ov in p.overrides for a in ("--set", ov)],

@@ -16,8 +16,8 @@ if TYPE_CHECKING:  # pragma: no cover
 
 
 @dataclass
-class Run:
-    """A finished run read back from disk: its log and metrics recomputed from the log."""
+class JobRun:
+    """One job's run as the reproduction reads it (through ``store.reader``): log, metrics recomputed from it."""
 
     job: Job
     data: "RunData"
@@ -65,17 +65,17 @@ class Run:
         return [float(f.get("start", 0.0)) for f in self.resolved.get("faults") or []]
 
 
-def read_run(job: Job, run_dir: Path) -> Run:
+def read_run(job: Job, run_dir: Path) -> JobRun:
     """Read a run from its directory: the MCAP log, and the metrics recomputed from it."""
     from ftclab.store import runstore as rs
     from ftclab.store.reader import load_run, recompute_metrics
 
     info = rs.RunInfo(run_dir.name, run_dir, manifest=rs.read_manifest(run_dir))
     rd = load_run(info, signals=True)
-    return Run(job, rd, recompute_metrics(rd))
+    return JobRun(job, rd, recompute_metrics(rd))
 
 
-def controller_metrics(run: Run | None, label: str | None) -> dict[str, Any]:
+def controller_metrics(run: JobRun | None, label: str | None) -> dict[str, Any]:
     if run is None or label is None:
         return {}
     return run.metrics.get(label) or {}

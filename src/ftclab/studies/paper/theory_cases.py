@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Any
 
 from ftclab.studies.paper import theory
 from ftclab.studies.paper.notation import g_, s_
-from ftclab.studies.paper.runs import Run
+from ftclab.studies.paper.runs import JobRun
 
 if TYPE_CHECKING:  # pragma: no cover
     import numpy as np
@@ -51,7 +51,7 @@ def disturbance_torque(resolved: dict[str, Any], t: "np.ndarray", q: "np.ndarray
     return out
 
 
-def uncertainty_bound(run: Run, label: str, upto: float) -> dict[str, "np.ndarray"]:
+def uncertainty_bound(run: JobRun, label: str, upto: float) -> dict[str, "np.ndarray"]:
     """The true bound Λ(t) = ‖Ξ Δ‖∞ of Theorem 1 at the logged samples with t < upto.
 
     Δ = -M(q)⁻¹ (F + τ_d) is what the controller's model does not know before the first fault
@@ -110,7 +110,7 @@ class TheoryCase:
     notes: list[str]
 
 
-def theory_case(case: str, fine: Run | None, coarse: Run | None) -> TheoryCase | None:
+def theory_case(case: str, fine: JobRun | None, coarse: JobRun | None) -> TheoryCase | None:
     """Bounds (22) and (13) from the gains and the logged initial values, beside the measured times.
 
     ``fine``: the reaching-phase run logged at every step; ``coarse``: the full run (1 ms log).
