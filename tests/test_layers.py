@@ -2,7 +2,8 @@
 
 Every module of ``src/ftclab`` is parsed (not imported) and every ``import`` statement is collected,
 including those inside functions, ``if TYPE_CHECKING:`` blocks and ``try:`` blocks: an import made
-lazily for speed is still a dependency. The layers, lowest first::
+lazily for speed is still a dependency. So is a module named in a string (a forkserver's preload
+list, ``importlib.import_module``), and so are the packages Python initialises on the way. The layers, lowest first::
 
     errors, version  →  sim  →  store  →  views  →  studies  →  ftclab (the public API)  →  cli
                                                                                    dev (beside: may import any)
@@ -54,11 +55,18 @@ def _resolve(module: str, node: ast.ImportFrom) -> str:
 
 
 def _imports(module: str) -> list[tuple[str, str | None, int]]:
-    """(imported ftclab module, imported name or None, line) for every import in the module."""
+    """(imported ftclab module, imported name or None, line) for every import in the module.
+
+    A string that names an ftclab module (``importlib.import_module("ftclab.x")``, a forkserver
+    preload list, a lazy-attribute table) counts as an import of it: it is one, made later.
+    """
     tree = ast.parse(MODULES[module].read_text(encoding="utf-8"))
     out: list[tuple[str, str | None, int]] = []
     for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
+        if (isinstance(node, ast.Constant) and isinstance(node.value, str) and node.value in MODULES
+                and "." in node.value):
+            out.append((node.value, None, node.lineno))
+        elif isinstance(node, ast.Import):
             out += [(a.name, None, node.lineno) for a in node.names if a.name.split(".")[0] == "ftclab"]
         elif isinstance(node, ast.ImportFrom):
             target = _resolve(module, node)
@@ -77,12 +85,28 @@ def _target_module(name: str) -> str:
     return name
 
 
-GRAPH = {m: sorted({_target_module(t) for t, _, _ in _imports(m)} - {m}) for m in MODULES}
+def _with_parents(module: str) -> set[str]:
+    """The module and the packages Python initialises before it (``ftclab``, ``ftclab.sim``, ...)."""
+    parts = module.split(".")
+    return {".".join(parts[:i]) for i in range(1, len(parts) + 1)} & set(MODULES)
 
 
-def test_the_walk_sees_imports_inside_functions() -> None:
-    # a known lazy import (the runner imports the signal log inside execute): the walk must see it
+def _is_ancestor(package: str, module: str) -> bool:
+    return module.startswith(package + ".")
+
+
+# Edges to the packages on the way count too (an eager import in a package's __init__ runs for
+# every module below it), except a module's own ancestors, which are initialised before it anyway.
+GRAPH = {m: sorted({p for t, _, _ in _imports(m) for p in _with_parents(_target_module(t))
+                    if p != m and not _is_ancestor(p, m)}) for m in MODULES}
+
+
+def test_the_walk_sees_imports_inside_functions_and_in_strings() -> None:
+    # known edges the walk must see: a lazy import inside a function (the runner loads the signal
+    # log in execute), a module named in a string (the forkserver's preload list), a parent package
     assert "ftclab.store.mcaplog" in GRAPH["ftclab.store.runner"]
+    assert "ftclab.studies.preload" in GRAPH["ftclab.studies.campaign_backends"]
+    assert "ftclab.store" in GRAPH["ftclab.cli.runs"]
     assert len(MODULES) > 30
 
 
@@ -152,6 +176,16 @@ def test_no_private_name_from_another_package(module: str) -> None:
     assert bad == [], f"{module} imports private names of another package: {bad}"
 
 
+def _dotted(node: ast.AST) -> str:
+    """``a.b.c`` for a Name/Attribute chain, "" otherwise."""
+    if isinstance(node, ast.Name):
+        return node.id
+    if isinstance(node, ast.Attribute):
+        head = _dotted(node.value)
+        return f"{head}.{node.attr}" if head else ""
+    return ""
+
+
 def test_private_attribute_access_across_packages_is_absent() -> None:
     """``rs._pid_alive``-style use of another module's private function through a module alias."""
     bad = []
@@ -168,10 +202,21 @@ def test_private_attribute_access_across_packages_is_absent() -> None:
                 for a in node.names:
                     if a.name in MODULES and a.asname:
                         aliases[a.asname] = a.name
+        package = module if path.name == "__init__.py" else module.rpartition(".")[0]
         for node in ast.walk(tree):
-            if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in aliases
-                    and node.attr.startswith("_") and not node.attr.startswith("__")):
-                bad.append(f"{module}:{node.lineno}: {aliases[node.value.id]}.{node.attr}")
+            if isinstance(node, ast.Attribute):  # rs._x, ftclab.store.runstore._x
+                owner, attr = _dotted(node.value), node.attr
+            elif (isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "getattr"
+                  and len(node.args) >= 2 and isinstance(node.args[1], ast.Constant)
+                  and isinstance(node.args[1].value, str)):  # getattr(rs, "_x")
+                owner, attr = _dotted(node.args[0]), node.args[1].value
+            else:
+                continue
+            if not attr.startswith("_") or attr.startswith("__"):
+                continue
+            target = aliases.get(owner, owner)
+            if target in MODULES and target.rpartition(".")[0] != package and target != package:
+                bad.append(f"{module}:{node.lineno}: {target}.{attr}")
     assert bad == [], f"private names used through a module: {bad}"
 
 
