@@ -521,3 +521,12 @@ def test_help_shows_no_value_placeholder_after_plain_flags(command: list[str]) -
     assert "--help" in p.stdout and "<bool>" not in p.stdout
     if command in (["run"], ["runs"], ["compare"]):
         assert "--json" in p.stdout  # a plain flag is listed, only its placeholder is gone
+
+
+@pytest.mark.parametrize("args", [["runs", "-n", "abc"], ["runs", "--limit", "1.5"],
+                                  ["sweep", "scenarios/sweeps/fault_time.toml", "--workers", "x", "--dry-run"]])
+def test_a_bad_whole_number_is_named_in_one_line(args: list[str], tmp_path: Path) -> None:
+    p = ftclab(*[str(ROOT / a) if a.endswith(".toml") else a for a in args], "--runs-dir", str(tmp_path), cwd=tmp_path)
+    assert p.returncode == 2 and p.stdout == ""
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and f"{args[-2] if args[-1] == '--dry-run' else args[-1]!r} is not a whole number" in lines[0]

@@ -23,6 +23,14 @@ RunsDir = Annotated[
         help="Directory of the runs \\[default: ./runs].",
     ),
 ]
+def whole_number(value: str) -> int:
+    """The parser of integer options: the message names the value (typer's own comes from pydantic)."""
+    try:
+        return int(value)
+    except (TypeError, ValueError):
+        raise typer.BadParameter(f"{value!r} is not a whole number") from None
+
+
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print machine-readable JSON on stdout.")]
 QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No progress output.")]
 

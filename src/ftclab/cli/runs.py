@@ -12,7 +12,7 @@ import typer
 
 from ftclab.cli.app import State, app
 from ftclab.cli.common import (JsonOpt, QuietOpt, RunsDir, console, duration, metrics_table, print_json,
-                               warn, when)
+                               warn, when, whole_number)
 from ftclab.cli.progress import RunReporter, isatty, run_reporter
 from ftclab.errors import FtclabError, RunError
 from ftclab.store import runstore as rs
@@ -207,7 +207,8 @@ def validate(
 def runs_cmd(
     runs_dir: RunsDir = None,
     limit: Annotated[
-        Optional[int], typer.Option("--limit", "-n", metavar="N", help="Only the N most recent runs.", show_default=False)
+        Optional[int], typer.Option("--limit", "-n", metavar="N", help="Only the N most recent runs.", show_default=False,
+                                    parser=whole_number)
     ] = None,
     json_out: JsonOpt = False,
 ) -> None:

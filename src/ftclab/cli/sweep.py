@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Annotated, Optional, Sequence
 import typer
 
 from ftclab.cli.app import app
-from ftclab.cli.common import JsonOpt, QuietOpt, RunsDir
+from ftclab.cli.common import JsonOpt, QuietOpt, RunsDir, whole_number
 from ftclab.cli.progress import campaign_reporter, isatty
 from ftclab.errors import FtclabError, RunError
 
@@ -28,7 +28,7 @@ def sweep_cmd(
     sweep_file: Annotated[str, typer.Argument(metavar="SWEEP.toml", help="The sweep file.", show_default=False)],
     workers: Annotated[
         Optional[int],
-        typer.Option("--workers", "-w", metavar="N", show_default=False,
+        typer.Option("--workers", "-w", metavar="N", show_default=False, parser=whole_number,
                      help="Local worker processes \\[default: the number of cores]."),
     ] = None,
     scheduler: Annotated[

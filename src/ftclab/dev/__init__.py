@@ -1,4 +1,4 @@
 """Developer tools: ``make bench``, the hand-written reference loop, the docs generator.
 
-Beside the layers: may import any of them; nothing in the library imports it.
+Beside the layers: may import any library layer (the CLI only as a subprocess it times); nothing imports it.
 """

@@ -173,6 +173,3 @@ CONTROLLERS: dict[str, ControllerSpec] = {
     "zero": ControllerSpec("zero", ZERO, "No torque (free arm), for model checks.", ()),
 }
 
-
-def controller_names() -> list[str]:
-    return sorted(CONTROLLERS)

@@ -1,4 +1,4 @@
 """Runs on disk: the run store, the MCAP signal log, provenance, and executing a run into the store.
 
-Imports the simulation core and ``ftclab.errors``; nothing above (views, studies, command line).
+May import the simulation core and ``ftclab.errors``; nothing above (views, studies, command line).
 """

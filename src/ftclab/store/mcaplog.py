@@ -313,7 +313,7 @@ class LogWriter:
             self._f = open(self.path, "wb")  # noqa: SIM115 - closed in close()
         except OSError as exc:
             raise LogError(f"cannot create signal log: {exc.strerror or exc}", file=str(path)) from exc
-        library = "ftclab.store.mcaplog"
+        library = "ftclab.mcaplog"  # the writer's name in every file's header: a format constant, not a module path
         self._emit(MAGIC + _record(_OP_HEADER, _string("") + _string(library)))
         self._schema_record = _record(
             _OP_SCHEMA,

@@ -80,7 +80,7 @@ def prepare(warm: Any = None, full: bool = False) -> None:
 
     from ftclab.sim.build import build
     from ftclab.sim.engine import simulate
-    from ftclab.sim.metrics import result_metrics  # noqa: F401
+    from ftclab.sim.session import simulate_all  # noqa: F401  (what a point runs)
 
     if full:
         import ftclab.store.mcaplog  # noqa: F401

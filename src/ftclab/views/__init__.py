@@ -1,4 +1,4 @@
 """Views of stored runs: comparisons (tables, plots) and Rerun replays.
 
-Imports the run store and the simulation core; never studies or the command line.
+May import the run store and the simulation core; never studies or the command line.
 """
