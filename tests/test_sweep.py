@@ -540,3 +540,17 @@ def test_dry_run_and_the_shipped_sweeps(tmp_path: Path, capsys: pytest.CaptureFi
         sw, pts = load_sweep(ROOT / "scenarios" / "sweeps" / f"{shipped}.toml")
         assert len(pts) == n and sw.log == "metrics" and sw.reference == "inftsmc"
         assert [c.label for c in pts[0].controllers] == ["inftsmc", "nftsmc", "ntsmc"]
+
+
+def test_every_bad_value_of_a_point_is_named_with_its_sweep_key(tmp_path: Path) -> None:
+    """Two bad gains of one point: two lines, each pointing at the sweep key that set it."""
+    from ftclab.errors import FtclabError
+
+    f = write_sweep(tmp_path, '[grid]\n"controllers.inftsmc.zeta" = [-1.0, 90.0]\n"controllers.nftsmc.k1" = [-2.0]')
+    with pytest.raises(FtclabError) as info:
+        load_sweep(f)
+    lines = info.value.lines()
+    assert len(lines) == 2
+    assert lines[0].startswith(f'{f}: grid."controllers.inftsmc.zeta": zeta = -1 is outside its valid range')
+    assert lines[0].endswith("(point 0: controllers.inftsmc.zeta = -1.0)")
+    assert lines[1].startswith(f'{f}: grid."controllers.nftsmc.k1": k1 = -2 is outside its valid range')

@@ -1,9 +1,9 @@
-"""The exceptions ftclab raises for user errors; the CLI prints each as one line (see :meth:`FtclabError.lines`).
+"""The exceptions ftclab raises for user errors; the CLI prints one line per error (:meth:`FtclabError.lines`).
 
 ::
 
-    FtclabError          a user-facing error: .message, .file, .field, .run
-    ├── ScenarioError    a scenario file or override: malformed, unknown key, value out of range (several at once)
+    FtclabError          a user-facing error: .message, .file, .field, .run; .errors when it holds several
+    ├── ScenarioError    a scenario file or override: malformed, unknown key, value out of range
     ├── SweepError       a sweep file, or a point it makes
     ├── RunError         a run id or directory: unknown, ambiguous, incomplete; a controller the run lacks
     └── LogError         a signal log: missing, corrupt, truncated beyond use
@@ -15,7 +15,15 @@ from collections.abc import Sequence
 
 
 class FtclabError(Exception):
-    """A user-facing error with context: the file, the field (dotted path) and/or the run id."""
+    """A user-facing error with context: the file, the field (dotted path) and/or the run id.
+
+    One instance may stand for several errors found in one pass (:meth:`of`): :attr:`errors` holds
+    them all, ``message``, ``file`` and ``field`` are the first one's, and :meth:`lines` gives one
+    line per error, at most :attr:`MAX_LINES` of them and then "and N more errors".
+    """
+
+    MAX_LINES = 10
+    """Errors listed before the rest are only counted: the first ones are usually the cause."""
 
     def __init__(
         self,
@@ -30,8 +38,23 @@ class FtclabError(Exception):
         self.file = file
         self.field = field
         self.run = run
+        self.errors: tuple[FtclabError, ...] = (self,)
+        """Every error this one stands for, in the order found (just itself unless made by :meth:`of`)."""
 
-    def __str__(self) -> str:
+    @classmethod
+    def of(cls, errors: Sequence[FtclabError]) -> FtclabError:
+        """One exception for ``errors`` (at least one), of the first one's class; the error itself if alone."""
+        flat = tuple(e for err in errors for e in err.errors)
+        if not flat:
+            raise ValueError("FtclabError.of needs at least one error")
+        if len(flat) == 1:
+            return flat[0]
+        first = flat[0]
+        combined = type(first)(first.message, file=first.file, field=first.field, run=first.run)
+        combined.errors = flat
+        return combined
+
+    def _where(self) -> str:
         where = []
         if self.file:
             where.append(str(self.file))
@@ -43,43 +66,10 @@ class FtclabError(Exception):
         return f"{prefix}: {self.message}" if prefix else self.message
 
     def lines(self) -> list[str]:
-        """What the user is told, one entry per line: this error's ``str()``."""
-        return [str(self)]
-
-
-class ScenarioError(FtclabError):
-    """A scenario file (or an override) is malformed, has unknown keys, or a value out of range.
-
-    One instance may stand for several errors found in one pass (:meth:`of`): :attr:`errors` holds
-    them all, ``message``, ``file`` and ``field`` are the first one's, and ``str()`` is one line per
-    error, at most :attr:`MAX_LINES` of them and then "and N more errors".
-    """
-
-    MAX_LINES = 10
-    """Errors listed before the rest are only counted: the first ones are usually the cause."""
-
-    def __init__(self, message: str, **where: str | None) -> None:
-        super().__init__(message, **where)
-        self.errors: tuple[ScenarioError, ...] = (self,)
-        """Every error this one stands for, in the order found (just itself unless made by :meth:`of`)."""
-
-    @classmethod
-    def of(cls, errors: Sequence[ScenarioError]) -> ScenarioError:
-        """One exception for ``errors`` (at least one): the error itself when there is only one."""
-        flat = tuple(e for err in errors for e in err.errors)
-        if not flat:
-            raise ValueError("ScenarioError.of needs at least one error")
-        if len(flat) == 1:
-            return flat[0]
-        first = flat[0]
-        combined = cls(first.message, file=first.file, field=first.field, run=first.run)
-        combined.errors = flat
-        return combined
-
-    def lines(self) -> list[str]:
+        """What the user is told, one entry per line (one per error)."""
         if len(self.errors) == 1:
-            return [FtclabError.__str__(self)]
-        shown = [str(e) for e in self.errors[: self.MAX_LINES]]
+            return [self._where()]
+        shown = [e._where() for e in self.errors[: self.MAX_LINES]]
         more = len(self.errors) - len(shown)
         if more:
             files = {e.file for e in self.errors}
@@ -90,6 +80,9 @@ class ScenarioError(FtclabError):
     def __str__(self) -> str:
         return "\n".join(self.lines())
 
+
+class ScenarioError(FtclabError):
+    """A scenario file (or an override) is malformed, has unknown keys, or a value out of range."""
 
 class SweepError(FtclabError):
     """A sweep file (or a point it makes) is malformed or invalid."""

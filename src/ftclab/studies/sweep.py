@@ -561,7 +561,13 @@ def _plain(v: Any) -> Any:
 
 
 def _blame(err: ScenarioError, sw: Sweep, point: int, values: dict[str, Any], cli: Sequence[str]) -> FtclabError:
-    """Point a scenario error at the sweep key (or --set) whose value caused it."""
+    """Point a scenario error (each of them, if it holds several) at the sweep key or --set that caused it."""
+    if len(err.errors) > 1:
+        return FtclabError.of([_blame_one(e, sw, point, values, cli) for e in err.errors])  # type: ignore[arg-type]
+    return _blame_one(err, sw, point, values, cli)
+
+
+def _blame_one(err: ScenarioError, sw: Sweep, point: int, values: dict[str, Any], cli: Sequence[str]) -> FtclabError:
     fld = err.field or ""
     msg = err.message
     keys = list(sw.fixed) + list(values)
