@@ -9,6 +9,7 @@ if needed) by one run before the timed ones.
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import subprocess
@@ -83,9 +84,11 @@ def cli_bench(repeat: int = 3, scenario: str | os.PathLike[str] | None = None) -
 
         log_path = run_dir / rs.SIGNALS_FILE
         size = log_path.stat().st_size
-        t0 = time.perf_counter()
-        log = read_log(log_path)
-        t_read = time.perf_counter() - t0
+        t_read = math.inf  # best of 5: one pass varies by 30% here
+        for _ in range(5):
+            t0 = time.perf_counter()
+            log = read_log(log_path)
+            t_read = min(t_read, time.perf_counter() - t0)
         n_msgs = sum(c["t"].shape[0] for c in log.controllers.values())
         rows.append(("cli.log_size", size / 1e6, "MB"))
         rows.append(("cli.log_bytes_per_message", size / max(n_msgs, 1), "B"))
@@ -93,18 +96,20 @@ def cli_bench(repeat: int = 3, scenario: str | os.PathLike[str] | None = None) -
         rows.append(("cli.mcap_read_bytes", size / 1e6 / t_read, "MB/s"))
 
         labels = log.fault_labels
-        t0 = time.perf_counter()
-        with LogWriter(d / "rewrite.mcap", fault_labels=labels) as w:
-            for label in log.controllers:
-                w.add_channel(label)
-            for label, data in log.controllers.items():
-                sig = {k: v for k, v in data.items() if k not in ("t", "faults_active")}
-                fa = data.get("faults_active")
-                for i in range(0, data["t"].shape[0], 100):
-                    w.write(label, data["t"][i:i + 100], {k: v[i:i + 100] for k, v in sig.items()},
-                            faults_active=None if fa is None else fa[i:i + 100])
-                    w.flush()
-        t_write = time.perf_counter() - t0
+        t_write = math.inf
+        for _ in range(5):
+            t0 = time.perf_counter()
+            with LogWriter(d / "rewrite.mcap", fault_labels=labels) as w:
+                for label in log.controllers:
+                    w.add_channel(label)
+                for label, data in log.controllers.items():
+                    sig = {k: v for k, v in data.items() if k not in ("t", "faults_active")}
+                    fa = data.get("faults_active")
+                    for i in range(0, data["t"].shape[0], 100):
+                        w.write(label, data["t"][i:i + 100], {k: v[i:i + 100] for k, v in sig.items()},
+                                faults_active=None if fa is None else fa[i:i + 100])
+                        w.flush()
+            t_write = min(t_write, time.perf_counter() - t0)
         rows.append(("cli.mcap_write", n_msgs / t_write, "msg/s"))
         rows.append(("cli.mcap_write_bytes", (d / "rewrite.mcap").stat().st_size / 1e6 / t_write, "MB/s"))
     return rows
