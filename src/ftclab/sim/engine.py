@@ -1,7 +1,13 @@
 """Run a SimSpec through the kernel in chunks; return time-major results.
 
 Chunks let the caller stream logs, show progress and stop a run between chunks; they do not change
-the numbers (the kernel keeps its whole state in arrays that persist across chunks).
+the numbers (the kernel keeps its whole state in arrays that persist across chunks, and counts its
+control and log periods from the absolute step, so a chunk may end at any step).
+
+Two cadences: ``on_chunk`` sees the rows of every ``chunk_time`` of simulated time (and, in a slow
+run, at least every :data:`CALLBACK_WALL` s of real time); ``should_stop`` is polled after every
+slice of the kernel, which is sized from the measured time per step to take about
+:data:`SLICE_WALL` s, so a stop is honoured within ~50 ms whatever the step.
 """
 
 from __future__ import annotations
@@ -19,6 +25,15 @@ from ftclab.sim.build import SimSpec
 from ftclab.sim.exprgen import native
 
 ALWAYS = ("q", "q_dot", "q_ref", "q_dot_ref", "e", "e_dot", "u", "tau")
+
+#: Real time a kernel slice aims at, s: should_stop is polled between slices (a 50 ms promise with
+#: room for a step that costs twice what it did in the slice before).
+SLICE_WALL = 0.02
+#: Steps of the first slice (before the time per step is known): ~1 ms for the paper's arm.
+FIRST_SLICE = 1000
+#: Real time after which the rows landed so far go to on_chunk even within a chunk_time, s (the
+#: runner flushes its log per call: often enough for progress, not a flush per slice).
+CALLBACK_WALL = 0.1
 
 
 @dataclass
@@ -102,7 +117,8 @@ def simulate(
 ) -> Result:
     """Simulate one controller. ``on_chunk(spec, result, i0, i1)`` sees log rows [i0, i1) as they land.
 
-    ``should_stop()`` is polled between chunks; when it returns True the run ends "interrupted".
+    ``should_stop()`` is polled between slices (every ~20 ms of real time, and at every chunk's
+    end); when it returns True the run ends "interrupted".
     """
     n = spec.n
     m = spec.f_int.shape[0]
@@ -123,12 +139,17 @@ def simulate(
     first = n not in _RAN
     status = "ok"
     k = 0
-    logged = 0
+    landed = 0  # log rows the kernel has written
+    logged = 0  # of those, the rows on_chunk has seen
     t0 = time.perf_counter()
+    t_call = t0
     result = Result(spec.label, spec.controller, t_log[:0], {}, fa[:0], spec.fault_labels, spec.fault_starts,
                     "ok", 0.0, 0.0)
+    steps = min(chunk, FIRST_SLICE)
     while k <= spec.n_steps:
-        k1 = min(k + chunk, spec.n_steps + 1)
+        boundary = (k // chunk + 1) * chunk  # the end of this chunk_time: on_chunk's cadence as before
+        k1 = min(k + steps, boundary, spec.n_steps + 1)
+        ts = time.perf_counter()
         code, k_reached = run_chunk(
             k, k1, spec.n_steps, spec.h, spec.mode, spec.ctrl_every, spec.log_every,
             spec.plant.kind, spec.plant.pp, spec.plant.pA, spec.plant.pg,
@@ -138,19 +159,30 @@ def simulate(
             spec.tau_lim, spec.backup, spec.backup_lim, spec.noise, spec.noise_every, spec.bound,
             x, z, hold, sig, ws, t_log, logs, fa,
         )
-        now = min((k_reached - 1) // spec.log_every + 1, n_log)
-        if on_chunk is not None and now > logged:
-            result.t, result.signals, result.faults_active = _views(spec, t_log, logs, fa, now)
-            on_chunk(spec, result, logged, now)
-        logged = now
+        te = time.perf_counter()
+        # The next slice from this one's time per step: at most 8x longer (one fast slice is no
+        # proof), never beyond the chunk (the normal case runs whole chunks, as it always did).
+        per_step = (te - ts) / max(1, k_reached - k)
+        steps = max(1, min(chunk, 8 * steps, int(SLICE_WALL / per_step) if per_step > 0 else chunk))
+        landed = min((k_reached - 1) // spec.log_every + 1, n_log)
+        k = k_reached
         if code == K.STATUS_DIVERGED:
             status = "diverged"
-            k = k_reached
             break
-        k = k_reached
-        if should_stop is not None and k <= spec.n_steps and should_stop():
+        if k > spec.n_steps:
+            break
+        if on_chunk is not None and landed > logged and (k >= boundary or te - t_call >= CALLBACK_WALL):
+            result.t, result.signals, result.faults_active = _views(spec, t_log, logs, fa, landed)
+            on_chunk(spec, result, logged, landed)
+            logged = landed
+            t_call = time.perf_counter()
+        if should_stop is not None and should_stop():
             status = "interrupted"
             break
+    if on_chunk is not None and landed > logged:  # the last rows (end, divergence, stop)
+        result.t, result.signals, result.faults_active = _views(spec, t_log, logs, fa, landed)
+        on_chunk(spec, result, logged, landed)
+    logged = landed
     if first:
         _RAN.add(n)
         _mark(n)
