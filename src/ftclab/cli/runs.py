@@ -133,12 +133,12 @@ def run(
 # ----------------------------------------------------------------------------- replay
 
 
-def _replay(run_dir: Path, out: Optional[Path], con: "Console") -> Path:
+def _replay(run_dir: Path, out: Optional[Path], con: "Console", runs_root: Optional[Path] = None) -> Path:
 
     from ftclab.views.replay import replay_run
 
     t0 = time.perf_counter()
-    path = replay_run(Path(run_dir), out)
+    path = replay_run(Path(run_dir), out, runs_root=runs_root, warn=warn)
     con.print(f"replay written in {time.perf_counter() - t0:.2f} s → {path}", soft_wrap=True)
     con.print(f"open it with: rerun {path}", soft_wrap=True, highlight=False)
     return path
@@ -154,13 +154,14 @@ def replay_cmd(
     runs_dir: RunsDir = None,
 ) -> None:
     """Replay a run's MCAP log into a Rerun recording: the arms moving beside their error traces."""
-    info = rs.resolve_run(run_, rs.runs_dir(runs_dir))
+    root = rs.runs_dir(runs_dir)
+    info = rs.resolve_run(run_, root)
     target = None
     if out is not None:
         if not out.endswith(".rrd"):
             raise FtclabError("the output file must end in .rrd", file=out)
         target = Path(out)
-    _replay(info.path, target, console())
+    _replay(info.path, target, console(), root)
 
 
 # ----------------------------------------------------------------------------- validate

@@ -65,6 +65,7 @@ import zstandard
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
 from ftclab.errors import LogError
+from ftclab.store.runstore import os_cause
 
 __all__ = [
     "SIGNALS",
@@ -312,22 +313,30 @@ class LogWriter:
         try:
             self._f = open(self.path, "wb")  # noqa: SIM115 - closed in close()
         except OSError as exc:
-            raise LogError(f"cannot create signal log: {exc.strerror or exc}", file=str(path)) from exc
-        library = "ftclab.mcaplog"  # the writer's name in every file's header: a format constant, not a module path
-        self._emit(MAGIC + _record(_OP_HEADER, _string("") + _string(library)))
-        self._schema_record = _record(
-            _OP_SCHEMA,
-            struct.pack("<H", 1)
-            + _string(SCHEMA_NAME)
-            + _string(SCHEMA_ENCODING)
-            + struct.pack("<I", len(SCHEMA_DATA))
-            + SCHEMA_DATA,
-        )
-        self._emit(self._schema_record)
-        if self._fault_labels is not None:
-            self.add_metadata("ftclab", {"faults": json.dumps(self._fault_labels)})
-        for name, data in (metadata or {}).items():
-            self.add_metadata(name, data)
+            raise LogError(f"cannot create signal log: {os_cause(exc)}", file=str(path)) from None
+        try:  # a failure here (a full disk) must not leave the file open
+            library = "ftclab.mcaplog"  # the writer's name in every file's header: a format constant, not a module path
+            self._emit(MAGIC + _record(_OP_HEADER, _string("") + _string(library)))
+            self._schema_record = _record(
+                _OP_SCHEMA,
+                struct.pack("<H", 1)
+                + _string(SCHEMA_NAME)
+                + _string(SCHEMA_ENCODING)
+                + struct.pack("<I", len(SCHEMA_DATA))
+                + SCHEMA_DATA,
+            )
+            self._emit(self._schema_record)
+            if self._fault_labels is not None:
+                self.add_metadata("ftclab", {"faults": json.dumps(self._fault_labels)})
+            for name, data in (metadata or {}).items():
+                self.add_metadata(name, data)
+        except BaseException:
+            self._closed = True
+            try:
+                self._f.close()
+            except OSError:  # its buffer cannot be flushed either: the error raised says why
+                pass
+            raise
 
     # -- context manager ----------------------------------------------------------------------
     def __enter__(self) -> LogWriter:
@@ -473,7 +482,7 @@ class LogWriter:
             if fsync:
                 os.fsync(self._f.fileno())
         except OSError as exc:
-            raise LogError(f"cannot write signal log: {exc.strerror or exc}", file=str(self.path)) from exc
+            raise LogError(f"cannot write signal log: {os_cause(exc)}", file=str(self.path)) from None
 
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
         """Write a metadata record ``name`` -> {key: value} (strings) now.
@@ -524,11 +533,14 @@ class LogWriter:
             self._emit(bytes(summary) + footer_head + struct.pack("<I", summary_crc) + MAGIC)
             self._f.close()
         except OSError as exc:
-            raise LogError(f"cannot write signal log: {exc.strerror or exc}", file=str(self.path)) from exc
+            raise LogError(f"cannot write signal log: {os_cause(exc)}", file=str(self.path)) from None
         finally:
             self._closed = True
             if not self._f.closed:
-                self._f.close()
+                try:
+                    self._f.close()
+                except OSError:  # the buffer of a failed write cannot be flushed: LogError says why
+                    pass
 
     # -- internals ----------------------------------------------------------------------------
     def _check_open(self) -> None:
@@ -539,7 +551,7 @@ class LogWriter:
         try:
             self._f.write(data)
         except OSError as exc:
-            raise LogError(f"cannot write signal log: {exc.strerror or exc}", file=str(self.path)) from exc
+            raise LogError(f"cannot write signal log: {os_cause(exc)}", file=str(self.path)) from None
         self._crc = zlib.crc32(data, self._crc)
         self._pos += len(data)
 

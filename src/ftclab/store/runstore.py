@@ -30,7 +30,7 @@ import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from ftclab.errors import RunError
 
@@ -69,6 +69,11 @@ def new_run_id(scenario_name: str, when: float | None = None) -> str:
     return f"{stamp}-{_slug(scenario_name)}-{secrets.token_hex(2)}"
 
 
+def looks_like_run_id(name: str) -> bool:
+    """Whether ``name`` has the form of a run id (:func:`new_run_id`)."""
+    return _ID_RE.match(name) is not None
+
+
 def now_iso() -> str:
     """The current local time, ISO 8601 with offset and microseconds."""
     return _dt.datetime.now().astimezone().isoformat(timespec="microseconds")
@@ -90,15 +95,48 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def write_text_atomic(path: Path, text: str, *, fsync: bool = True) -> None:
-    """Write ``text`` to ``path`` through a temporary file and ``os.replace``."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "w", encoding="utf-8") as f:
-        f.write(text)
-        f.flush()
+def os_cause(err: OSError) -> str:
+    """What an OSError says, as the end of a one-line error: "no space left on device",
+    "read-only file system", "permission denied"."""
+    text = err.strerror or str(err) or type(err).__name__
+    return text[:1].lower() + text[1:]
+
+
+def write_atomic(path: Path, write: Callable[[Path], None], *, what: str = "", fsync: bool = True) -> None:
+    """``write(tmp)`` to a temporary file beside ``path``, then ``os.replace`` it onto ``path``.
+
+    On failure the temporary file is removed and ``path`` is left as it was; an OSError (a full
+    disk, a read-only file system) becomes a one-line RunError naming ``path`` and the cause:
+    "cannot write{what}: no space left on device".
+    """
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(3)}.tmp")
+    try:
+        write(tmp)
         if fsync:
-            os.fsync(f.fileno())
-    os.replace(tmp, path)
+            fd = os.open(tmp, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+        os.replace(tmp, path)
+    except OSError as err:
+        _unlink_quietly(tmp)
+        raise RunError(f"cannot write{what}: {os_cause(err)}", file=str(path)) from None
+    except BaseException:
+        _unlink_quietly(tmp)
+        raise
+
+
+def _unlink_quietly(path: Path) -> None:
+    try:
+        path.unlink(missing_ok=True)
+    except OSError:
+        pass
+
+
+def write_text_atomic(path: Path, text: str, *, fsync: bool = True) -> None:
+    """Write ``text`` to ``path`` through a temporary file and ``os.replace`` (see :func:`write_atomic`)."""
+    write_atomic(path, lambda tmp: tmp.write_text(text, encoding="utf-8"), fsync=fsync)
 
 
 def write_json_atomic(path: Path, data: Any, *, fsync: bool = True) -> None:
@@ -142,7 +180,10 @@ class PendingRun:
         _fsync_dir(self.tmp_dir)
         if self.final_dir.exists():  # cannot happen: the id was reserved
             raise RunError("a run with this id already exists", run=self.run_id)
-        os.rename(self.tmp_dir, self.final_dir)
+        try:
+            os.rename(self.tmp_dir, self.final_dir)
+        except OSError as err:
+            raise RunError(f"cannot finalise the run: {os_cause(err)}", file=str(self.tmp_dir)) from None
         _fsync_dir(self.root)
         self.committed = True
         return self.final_dir
@@ -171,7 +212,7 @@ def reserve_run(root: Path, scenario_name: str, *, attempts: int = 64) -> Pendin
         except FileExistsError:
             pass
         except OSError as err:
-            raise RunError(f"cannot create the runs directory: {err.strerror or err}", file=str(root)) from None
+            raise RunError(f"cannot create the runs directory: {os_cause(err)}", file=str(root)) from None
     for _ in range(attempts):
         run_id = new_run_id(scenario_name)
         tmp = root / f"{TMP_PREFIX}{run_id}"
@@ -185,7 +226,7 @@ def reserve_run(root: Path, scenario_name: str, *, attempts: int = 64) -> Pendin
                     root.rmdir()
                 except OSError:
                     pass
-            raise RunError(f"cannot create a run directory: {err.strerror or err}", file=str(root)) from None
+            raise RunError(f"cannot create a run directory: {os_cause(err)}", file=str(root)) from None
         if (root / run_id).exists():  # an old run with this id: try another
             tmp.rmdir()
             continue
@@ -203,7 +244,7 @@ def reserve_dir(root: Path, name: str, *, kind: str = "run", attempts: int = 64)
         except FileExistsError:
             continue
         except OSError as err:
-            raise RunError(f"cannot create the {kind} directory: {err.strerror or err}", file=str(root)) from None
+            raise RunError(f"cannot create the {kind} directory: {os_cause(err)}", file=str(root)) from None
         return d
     raise RunError(f"could not find a free {kind} id", file=str(root))  # pragma: no cover
 

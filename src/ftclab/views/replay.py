@@ -52,7 +52,7 @@ from __future__ import annotations
 import os
 import uuid
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -143,9 +143,9 @@ def _fault_joints(sc: Any, fault_labels: list[str] | None, m: int, where: str) -
     )
 
 
-def _load(run_dir: Path) -> tuple[Any, np.ndarray, Any]:
+def _load(run_dir: Path, warn: Callable[[str], None]) -> tuple[Any, np.ndarray, Any]:
     """(log, link lengths, scenario) of a run directory, with one-line errors."""
-    from ftclab.store import mcaplog
+    from ftclab.store.reader import RunData, load_log
 
     if not run_dir.exists():
         raise RunError("run directory not found", file=str(run_dir))
@@ -154,7 +154,16 @@ def _load(run_dir: Path) -> tuple[Any, np.ndarray, Any]:
     scenario_path = run_dir / rs.SCENARIO_FILE
     if not scenario_path.is_file():
         raise RunError(f"incomplete run: {rs.SCENARIO_FILE} is missing", file=str(scenario_path))
-    log = mcaplog.read_log(run_dir / rs.SIGNALS_FILE)
+    # As compare reads it: a finalised run (no .tmp- prefix) whose log has no footer is damaged
+    # (LogError); the log of an unfinished run (its writer was killed) is replayed up to its last
+    # complete chunk, with a warning.
+    name = run_dir.resolve().name
+    unfinished = name.startswith(rs.TMP_PREFIX)
+    info = rs.RunInfo(name[len(rs.TMP_PREFIX):] if unfinished else name, run_dir, unfinished=unfinished)
+    rd = RunData(info, {}, {})
+    log = load_log(rd)
+    for w in rd.warnings:
+        warn(w)
     if not any(c["t"].shape[0] for c in log.controllers.values()):
         what = "is truncated before its first step" if log.truncated else "holds no steps"
         raise LogError(f"signal log {what}: nothing to replay", file=str(log.path))
@@ -167,55 +176,110 @@ def _load(run_dir: Path) -> tuple[Any, np.ndarray, Any]:
     return log, np.asarray(plant.lengths, dtype=np.float64), sc
 
 
-def replay_run(run_dir: Path, out: Path | None = None) -> Path:
+#: Where a recording never goes: kernel and device file systems.
+_SPECIAL_ROOTS = (Path("/proc"), Path("/sys"), Path("/dev"))
+
+
+def _is_run_dir(d: Path, runs_root: Path | None) -> bool:
+    """A run's directory: it holds a manifest or a signal log, or it sits in the runs directory
+    under a run id (a campaign's directory, named like one, holds campaign.json instead)."""
+    if (d / rs.MANIFEST_FILE).is_file() or (d / rs.SIGNALS_FILE).exists():
+        return True
+    if runs_root is None or d.parent != runs_root:
+        return False
+    name = d.name[len(rs.TMP_PREFIX):] if d.name.startswith(rs.TMP_PREFIX) else d.name
+    return rs.looks_like_run_id(name) and not (d / "campaign.json").exists()
+
+
+def check_output(out: Path, run_dir: Path, runs_root: Path | None = None) -> str | None:
+    """Refuse an output path a recording must not be written to; returns what replacing it means
+    (None for a new file).
+
+    Refused (RunError naming ``out``): a missing directory, a path in /proc, /sys or /dev, an
+    existing directory or special file (FIFO, device, socket), and a path inside the directory of
+    another run than ``run_dir`` (a run's directory holds that run's files only). An existing
+    ``.rrd`` file is replaced; an existing symbolic link is replaced by the new file (its target is
+    left as it is: the target may be anywhere, e.g. in another run).
+    """
+    if not out.parent.is_dir():
+        raise RunError("output directory does not exist", file=str(out.parent))
+    parent = out.parent.resolve()
+    for special in _SPECIAL_ROOTS:
+        if parent == special or special in parent.parents:
+            raise RunError(f"is on a special file system ({special}), not a place for a recording", file=str(out))
+    notice = None
+    if out.is_symlink():
+        notice = (f"replacing the symbolic link {out} (to {os.readlink(out)}) with the recording; "
+                  "its target is left as it is")
+    elif out.exists():
+        if out.is_dir():
+            raise RunError("is a directory", file=str(out))
+        if not out.is_file():
+            raise RunError("is not a regular file (a FIFO, device or socket)", file=str(out))
+        notice = f"replacing {out}"
+    own = run_dir.resolve()
+    root = runs_root.resolve() if runs_root is not None else None
+    for d in (parent, *parent.parents):
+        if d == own:
+            break
+        if _is_run_dir(d, root):
+            raise RunError(f"is inside the directory of another run ({d.name}); a run's directory holds "
+                           f"only its own files: write the recording of {own.name} elsewhere", file=str(out))
+    return notice
+
+
+def replay_run(run_dir: Path, out: Path | None = None, *, runs_root: Path | None = None,
+               warn: Callable[[str], None] | None = None) -> Path:
     """Write a Rerun recording of a stored run; returns the path written.
 
     Args:
         run_dir: the run directory (``runs/<run_id>/``) holding ``signals.mcap`` and the
             resolved ``scenario.toml``.
-        out: the ``.rrd`` file to write; default ``run_dir / "replay.rrd"``. Written to a temp
-            file in the same directory and renamed into place, so a failure leaves no partial
-            file (and an existing file untouched).
+        out: the ``.rrd`` file to write; default ``run_dir / "replay.rrd"``; checked by
+            :func:`check_output` (``runs_root``: the runs directory, whose run-id-named
+            directories count as runs). The recording is encoded in memory, written to a temp
+            file in the same directory and renamed into place, so a failure (a full disk)
+            leaves no partial file and an existing file untouched.
+        warn: receives what the user should know: a log without footer; an explicit ``out``
+            that replaces a file ("replacing FILE") or a symbolic link.
 
     Raises:
-        RunError: the run directory or its scenario.toml is missing.
-        LogError: signals.mcap is missing or corrupt, or does not match the scenario.
+        RunError: the run directory or its scenario.toml is missing; a refused output path; the
+            output cannot be written (naming the file and the cause).
+        LogError: signals.mcap is missing, corrupt, truncated (a finalised run), or does not
+            match the scenario.
         ScenarioError: scenario.toml does not validate.
-        OSError: the output cannot be written (as RunError, naming the file).
     """
+    say = warn or (lambda text: None)
     run_dir = Path(run_dir)
+    explicit = out is not None  # replacing the run's own replay.rrd goes without saying
     out = Path(out) if out is not None else run_dir / "replay.rrd"
-    log, lengths, sc = _load(run_dir)
-    if not out.parent.is_dir():
-        raise RunError("output directory does not exist", file=str(out.parent))
+    log, lengths, sc = _load(run_dir, say)
+    notice = check_output(out, run_dir, runs_root)
 
     import rerun as rr  # here, not at module level: the CLI must start fast
     from rerun.error_utils import catch_and_log_exceptions
 
-    tmp = out.with_name(f".{out.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+    rec = rr.RecordingStream(application_id="ftclab", recording_id=uuid.uuid4())
     try:
-        rec = rr.RecordingStream(application_id="ftclab", recording_id=uuid.uuid4())
-        try:
-            # strict: a rerun usage error raises here instead of becoming a logged warning
-            # (and a silently incomplete recording).
-            with catch_and_log_exceptions(strict=True):
-                rec.save(tmp)
-                rec.send_recording_name(run_dir.name)
-                rec.send_blueprint(_blueprint(log.controllers, lengths), make_active=True, make_default=True)
-                _send_run(rr, rec, log, lengths, sc)
-                rec.flush()
-        finally:
-            rec.disconnect()  # closes the file sink: footer written
-            del rec
-        if not tmp.is_file() or tmp.stat().st_size == 0:
-            raise RunError("rerun wrote no recording", file=str(out))
-        os.replace(tmp, out)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise RunError(f"cannot write the recording: {exc.strerror or exc}", file=str(out)) from None
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+        # The SDK's own file sink reports a write error only as "File-writer thread shut down
+        # prematurely": encode in memory and write the bytes here, where the OSError says why.
+        stream = rec.binary_stream()
+        # strict: a rerun usage error raises here instead of becoming a logged warning
+        # (and a silently incomplete recording).
+        with catch_and_log_exceptions(strict=True):
+            rec.send_recording_name(run_dir.name)
+            rec.send_blueprint(_blueprint(log.controllers, lengths), make_active=True, make_default=True)
+            _send_run(rr, rec, log, lengths, sc)
+        data = stream.read(flush=True)
+    finally:
+        rec.disconnect()
+        del rec
+    if not data:
+        raise RunError("rerun wrote no recording", file=str(out))
+    if notice and explicit:
+        say(notice)
+    rs.write_atomic(out, lambda tmp: tmp.write_bytes(data), what=" the recording", fsync=False)
     return out
 
 
