@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import sys
 import time
 from pathlib import Path
@@ -221,6 +220,8 @@ def runs_cmd(
     pending = rs.list_pending(root)
     if limit is not None:
         runs = runs[-limit:] if limit > 0 else []
+    for r in runs:  # cheap: the scenario's hash, the log's last 8 bytes
+        rs.check_run(r)
     if json_out:
         print_json([
             {
@@ -232,6 +233,7 @@ def runs_cmd(
                 "wall_time": r.manifest.get("wall_time"),
                 "controllers": {k: v.get("status") for k, v in r.controllers().items()},
                 "error": r.error,
+                "problems": [p.short for p in r.problems],
             }
             for r in runs
         ])
@@ -241,6 +243,7 @@ def runs_cmd(
         con.print(f"no runs in {root}/ yet: start one with  ftclab run SCENARIO.toml")
     else:
         from rich import box
+        from rich.markup import escape
         from rich.table import Table
 
         table = Table(box=box.SIMPLE_HEAD, show_edge=False, padding=(0, 1, 0, 0))
@@ -257,9 +260,14 @@ def runs_cmd(
                 ctrls.append({"ok": k, "diverged": f"[red]{k}✗[/]", "interrupted": f"[yellow]{k}⏸[/]",
                               "not run": f"[dim]{k}–[/]"}.get(st, f"{k}({st})"))
             status = r.status
-            style = {"complete": "green", "interrupted": "yellow", "unreadable": "red"}.get(status, "")
+            style = {"complete": "green", "interrupted": "yellow", "unreadable": "red", "damaged": "red",
+                     "modified": "red"}.get(status, "")
+            if r.failure is not None:
+                status = f"unreadable: {r.error_short}"
+            elif r.problems:
+                status = f"{status}: {', '.join(p.short for p in r.problems)}"
             table.add_row(r.run_id, r.scenario_name, ", ".join(ctrls) or "—",
-                          f"[{style}]{status}[/]" if style else status,
+                          f"[{style}]{escape(status)}[/]" if style else escape(status),
                           when(r.manifest.get("started_at"))[5:16], duration(r.manifest.get("wall_time")))
         con.print(table)
         if any(r.status == "interrupted" for r in runs) or any("diverged" in str(r.controllers()) for r in runs):
@@ -279,12 +287,13 @@ def show(
     """Print a run's manifest and metrics."""
     info = rs.resolve_run(run_, rs.runs_dir(runs_dir))
     metrics = rs.read_metrics(info.path)
-    warnings: list[str] = []
     if metrics is None:
         from ftclab.store.reader import load_run
 
-        rd = load_run(info, signals=False)
+        rd = load_run(info, signals=False)  # checks the files too (rd.warnings)
         metrics, warnings = rd.metrics, rd.warnings
+    else:
+        warnings = [p.warning(info.path) for p in rs.check_run(info)]
     for w in warnings:
         warn(w)
     if json_out:
@@ -339,9 +348,9 @@ def show(
         p = info.path / name
         if p.exists():
             size = p.stat().st_size
-            note = ""
-            if name == rs.SIGNALS_FILE:
-                note = "" if _has_footer(p) else " [red](no footer: writer killed)[/]"
+            note = "".join(f" [red]({pr.kind}: {pr.reason})[/]" for pr in info.problems if pr.file == name)
+            if name == rs.SIGNALS_FILE and info.unfinished and not rs.log_has_footer(p):
+                note = " [red](no footer: writer killed)[/]"
             files.append(f"{name} {_size(size)}{note}")
         else:
             files.append(f"[red]{name} missing[/]")
@@ -369,16 +378,3 @@ def _size(n: int) -> str:
             return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
         n /= 1000
     return f"{n} B"  # pragma: no cover
-
-
-def _has_footer(path: Path) -> bool:
-    """Whether an MCAP file ends with its magic (its writer closed it); reads 8 bytes, not the log."""
-    try:
-        with open(path, "rb") as f:
-            f.seek(0, os.SEEK_END)
-            if f.tell() < 16:
-                return False
-            f.seek(-8, os.SEEK_END)
-            return f.read(8) == b"\x89MCAP0\r\n"
-    except OSError:
-        return False

@@ -65,6 +65,8 @@ def load_run(info: rs.RunInfo, *, signals: bool = True) -> RunData:
     resolved = read_scenario(info.path)
     metrics = rs.read_metrics(info.path)
     rd = RunData(info, resolved, metrics or {})
+    # files edited or cut since the run: said first (a cut log is refused below when it is read)
+    rd.warnings.extend(p.warning(info.path) for p in rs.check_run(info))
     if signals or metrics is None:
         load_log(rd)
     if metrics is None:
@@ -182,7 +184,9 @@ class Run:
     @property
     def status(self) -> str:
         """``complete`` or ``interrupted`` (``unfinished`` for a killed run read by its path)."""
-        return "unfinished" if self.data.info.unfinished else self.data.info.status
+        if self.data.info.unfinished:
+            return "unfinished"
+        return str(self.data.info.manifest.get("status") or "?")  # as recorded; damage is in warnings
 
     @property
     def controllers(self) -> list[str]:
@@ -191,7 +195,7 @@ class Run:
 
     @property
     def warnings(self) -> list[str]:
-        """What reading noticed: metrics recomputed, a log without footer."""
+        """What reading noticed: files edited or cut since the run, metrics recomputed, a log without footer."""
         return self.data.warnings
 
     @property

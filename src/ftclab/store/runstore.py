@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import difflib
+import hashlib
 import json
 import os
 import re
@@ -252,6 +253,23 @@ def reserve_dir(root: Path, name: str, *, kind: str = "run", attempts: int = 64)
 # ----------------------------------------------------------------------------- reading
 
 
+@dataclass(frozen=True)
+class Problem:
+    """What a check of a finished run found wrong with one of its files."""
+
+    file: str  # the file's name in the run directory
+    kind: str  # "damaged" (cut or missing: readers refuse it) | "modified" (valid, but not what the run wrote)
+    reason: str  # short: "missing", "no footer", "hash differs"
+    message: str  # the whole sentence, for warnings
+
+    @property
+    def short(self) -> str:
+        return f"{self.file} missing" if self.reason == "missing" else f"{self.file}: {self.reason}"
+
+    def warning(self, run_dir: Path) -> str:
+        return f"{run_dir / self.file}: {self.message}"
+
+
 @dataclass
 class RunInfo:
     """A finished run found on disk (its manifest read, or the reason it could not be)."""
@@ -259,8 +277,28 @@ class RunInfo:
     run_id: str
     path: Path
     manifest: dict[str, Any] = field(default_factory=dict)
-    error: str | None = None
+    failure: RunError | None = None  # why the manifest cannot be used (it names the file and field)
     unfinished: bool = False  # a .tmp- directory whose process is gone (read only by path)
+    problems: list[Problem] = field(default_factory=list)  # filled by check_run
+
+    @property
+    def error(self) -> str | None:
+        """Why the manifest is unreadable ("started_at: must be a string, not a number"), else None."""
+        f = self.failure
+        if f is None:
+            return None
+        return f"{f.field}: {f.message}" if f.field else f.message
+
+    @property
+    def error_short(self) -> str | None:
+        """The file and field of :attr:`error`: "manifest.json: started_at", "manifest.json missing"."""
+        f = self.failure
+        if f is None:
+            return None
+        name = Path(f.file).name if f.file else MANIFEST_FILE
+        if f.field:
+            return f"{name}: {f.field}"
+        return f"{name} missing" if f.message.startswith("missing") else f"{name}: {f.message.split(':')[0]}"
 
     @property
     def started(self) -> str:
@@ -276,8 +314,12 @@ class RunInfo:
 
     @property
     def status(self) -> str:
-        if self.error:
+        """unreadable, damaged, modified (see :func:`check_run`), else the manifest's status."""
+        if self.failure is not None:
             return "unreadable"
+        for kind in ("damaged", "modified"):
+            if any(p.kind == kind for p in self.problems):
+                return kind
         return str(self.manifest.get("status") or "?")
 
     def controllers(self) -> dict[str, dict[str, Any]]:
@@ -286,7 +328,9 @@ class RunInfo:
 
     def sort_key(self) -> tuple[str, str]:
         m = _ID_RE.match(self.run_id)
-        stamp = f"{m.group(1)}-{m.group(2)}" if m else ""
+        # the id's local time written like started_at (ISO), so unreadable runs sort among the others
+        d, t = (m.group(1), m.group(2)) if m else ("", "")
+        stamp = f"{d[:4]}-{d[4:6]}-{d[6:]}T{t[:2]}:{t[2:4]}:{t[4:]}" if m else ""
         return (self.started or stamp, self.run_id)
 
 
@@ -301,29 +345,152 @@ def read_json(path: Path) -> dict[str, Any]:
         raise RunError(f"cannot read: {err}", file=str(path)) from None
     except json.JSONDecodeError as err:
         raise RunError(f"corrupt JSON at line {err.lineno}, column {err.colno}: {err.msg}", file=str(path)) from None
+    except RecursionError:
+        raise RunError("corrupt JSON: nested too deeply", file=str(path)) from None
     if not isinstance(data, dict):
         raise RunError("corrupt: not a JSON object", file=str(path))
     return data
 
 
+# The JSON types of the files ftclab reads back, checked once where they are read so that no
+# consumer meets a number where it expects an object. A spec: a tuple of Python types, a dict
+# (an object: the keys listed are checked when present, others are let through for newer
+# writers), _Each (an object of names, e.g. controller labels, each value to the spec), _List.
+
+
+@dataclass(frozen=True)
+class _Each:
+    of: Any
+
+
+@dataclass(frozen=True)
+class _List:
+    of: Any
+
+
+@dataclass(frozen=True)
+class _Opt:  # null or the spec
+    of: Any
+
+
+_STR = (str,)
+_INT = (int,)
+_NUM = (int, float)
+_OPT_STR = (str, type(None))
+_OPT_NUM = (int, float, type(None))
+_GIT = _Opt({"root": _OPT_STR, "commit": _OPT_STR, "dirty": (bool, type(None))})
+
+MANIFEST_SPEC: dict[str, Any] = {
+    "format": _INT, "run_id": _STR, "status": _STR, "pid": _INT, "interrupted_by": _OPT_STR,
+    "scenario": {"name": _STR, "description": _STR, "file": _STR, "file_abs": _STR, "hash": _STR,
+                 "overrides": _List(_STR), "only": _List(_STR)},
+    "seed": (int, type(None)), "command": _STR, "argv": _List(_STR), "cwd": _STR,
+    "started_at": _OPT_STR, "ended_at": _OPT_STR, "wall_time": _OPT_NUM,
+    "controllers": _Each({"type": _STR, "status": _STR, "duration": _NUM, "t_stop": _NUM, "wall_time": _OPT_NUM}),
+    "versions": _Each(_OPT_STR),
+    "python": {"version": _STR, "implementation": _STR, "executable": _OPT_STR},
+    "platform": {"system": _STR, "release": _STR, "machine": _STR, "node": _STR, "platform": _STR,
+                 "cpus": (int, type(None))},
+    "git": _GIT, "ftclab_git": _GIT,
+    "files": _Each(_INT),
+    "checksums": _Each(_STR),
+}
+"""manifest.json (format 1), as :mod:`ftclab.store.runner` writes it."""
+
+_VALUE = (int, float, type(None))
+METRICS_SPEC: Any = _Each({
+    "status": _STR, "t_stop": _OPT_NUM, "duration": _OPT_NUM, "samples": _INT, "wall_time": _OPT_NUM,
+    "per_joint": _Each(_List(_VALUE)),
+    "overall": _Each((int, float, type(None), list)),  # a number, or one per joint (lambda_hat_final)
+})
+"""metrics.json: controller label → metrics (:func:`ftclab.sim.metrics.compute_metrics`)."""
+
+
+def _kind(v: Any) -> str:
+    if v is None:
+        return "null"
+    if isinstance(v, bool):
+        return "true/false"
+    return {dict: "an object", list: "a list", str: "a string"}.get(type(v), "a number")
+
+
+def _expected(types: tuple[type, ...]) -> str:
+    names = {str: "a string", int: "a whole number", float: "a number", bool: "true/false", list: "a list",
+             type(None): "null"}
+    out = list(dict.fromkeys(names[t] for t in types))
+    if "a whole number" in out and "a number" in out:
+        out.remove("a whole number")
+    return " or ".join(out)
+
+
+def _type_error(value: Any, spec: Any, where: str) -> tuple[str, str] | None:
+    """(field, reason) of the first value of ``value`` that does not fit ``spec``, else None."""
+    if isinstance(spec, _Opt):
+        return None if value is None else _type_error(value, spec.of, where)
+    if isinstance(spec, tuple):
+        if isinstance(value, bool) and bool not in spec:  # JSON true is not a number here
+            return where, f"must be {_expected(spec)}, not {_kind(value)}"
+        if isinstance(value, spec):
+            if isinstance(value, list):  # a list in a tuple spec: its items are values
+                for i, x in enumerate(value):
+                    err = _type_error(x, _VALUE, f"{where}.{i}")
+                    if err:
+                        return err
+            return None
+        return where, f"must be {_expected(spec)}, not {_kind(value)}"
+    if isinstance(spec, _List):
+        if not isinstance(value, list):
+            return where, f"must be a list, not {_kind(value)}"
+        for i, x in enumerate(value):
+            err = _type_error(x, spec.of, f"{where}.{i}")
+            if err:
+                return err
+        return None
+    if not isinstance(value, dict):
+        return where, f"must be an object, not {_kind(value)}"
+    items = value.items() if isinstance(spec, _Each) else ((k, value[k]) for k in spec if k in value)
+    for k, x in items:
+        err = _type_error(x, spec.of if isinstance(spec, _Each) else spec[k], f"{where}.{k}" if where else k)
+        if err:
+            return err
+    return None
+
+
+def _checked_types(data: dict[str, Any], spec: Any, path: Path) -> dict[str, Any]:
+    err = _type_error(data, spec, "")
+    if err:
+        raise RunError(err[1], file=str(path), field=err[0] or None)
+    return data
+
+
 def read_manifest(run_dir: Path) -> dict[str, Any]:
-    """manifest.json of a run directory."""
+    """manifest.json of a run directory, its types checked (RunError naming the file and field)."""
+    path = run_dir / MANIFEST_FILE
     try:
-        return read_json(run_dir / MANIFEST_FILE)
+        return _checked_types(read_json(path), MANIFEST_SPEC, path)
     except FileNotFoundError:
         raise RunError("has no manifest.json: not a run directory", file=str(run_dir)) from None
 
 
 def read_metrics(run_dir: Path) -> dict[str, Any] | None:
-    """metrics.json of a run, or None when it is missing."""
+    """metrics.json of a run, its types checked, or None when it is missing."""
+    path = run_dir / METRICS_FILE
     try:
-        return read_json(run_dir / METRICS_FILE)
+        return _checked_types(read_json(path), METRICS_SPEC, path)
     except FileNotFoundError:
         return None
 
 
+_RUN_FILES = (SCENARIO_FILE, METRICS_FILE, SIGNALS_FILE)
+
+
 def list_runs(root: Path) -> list[RunInfo]:
-    """The finished runs under ``root``, oldest first (by start time, then id)."""
+    """The finished runs under ``root``, oldest first (by start time, then id).
+
+    A run whose manifest is unreadable is listed with :attr:`RunInfo.failure` set, and so is a
+    directory named like a run id that holds run files but no manifest (a campaign directory,
+    which holds none, is not a run).
+    """
     if not root.is_dir():
         return []
     out = []
@@ -331,16 +498,95 @@ def list_runs(root: Path) -> list[RunInfo]:
         if entry.name.startswith(".") or not entry.is_dir():
             continue
         path = Path(entry.path)
-        if not (path / MANIFEST_FILE).exists():
-            continue
         info = RunInfo(entry.name, path)
-        try:
-            info.manifest = read_manifest(path)
-        except RunError as err:
-            info.error = err.message
+        if not (path / MANIFEST_FILE).exists():
+            if not (_ID_RE.match(entry.name) and any((path / f).exists() for f in _RUN_FILES)):
+                continue
+            info.failure = RunError("missing: the run directory has its files but no manifest",
+                                    file=str(path / MANIFEST_FILE))
+        else:
+            try:
+                info.manifest = read_manifest(path)
+            except RunError as err:
+                info.failure = err
         out.append(info)
     out.sort(key=RunInfo.sort_key)
     return out
+
+
+_MCAP_MAGIC = b"\x89MCAP0\r\n"  # ftclab.store.mcaplog.MAGIC: an MCAP file starts and ends with it
+
+
+def log_has_footer(path: Path) -> bool:
+    """Whether an MCAP file ends with its magic (its writer closed it); reads 8 bytes, not the log."""
+    try:
+        with open(path, "rb") as f:
+            f.seek(0, os.SEEK_END)
+            if f.tell() < 2 * len(_MCAP_MAGIC):
+                return False
+            f.seek(-len(_MCAP_MAGIC), os.SEEK_END)
+            return f.read(len(_MCAP_MAGIC)) == _MCAP_MAGIC
+    except OSError:
+        return False
+
+
+def sha256_text(text: str) -> str:
+    """"sha256:<hex>" of a text's UTF-8 bytes: the manifest's scenario.hash and checksums."""
+    return "sha256:" + hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def check_run(info: RunInfo) -> list[Problem]:
+    """Cheap checks of a finished run's files against its manifest; sets and returns ``info.problems``.
+
+    damaged: scenario.toml or signals.mcap missing, or the log without its footer although the
+    run was finalised (it was cut). modified: scenario.toml no longer has the manifest's hash,
+    metrics.json not its checksum (runs that recorded one), signals.mcap not its size. Reads
+    scenario.toml and metrics.json (small) and the log's last 8 bytes, never the log.
+    """
+    problems: list[Problem] = []
+    if info.failure is not None:
+        info.problems = problems
+        return problems
+    m = info.manifest
+    d = info.path
+    sizes = m.get("files") or {}
+    scenario_hash = (m.get("scenario") or {}).get("hash")
+    checksums = {SCENARIO_FILE: scenario_hash, **(m.get("checksums") or {})}
+    for name in (SCENARIO_FILE, METRICS_FILE):
+        want = checksums.get(name)
+        if not isinstance(want, str):
+            continue
+        try:
+            text = (d / name).read_text(encoding="utf-8")
+        except FileNotFoundError:
+            if name == SCENARIO_FILE:
+                problems.append(Problem(name, "damaged", "missing", "missing: the run is incomplete"))
+            continue  # metrics.json missing: the reader recomputes them from the log, and says so
+        except (OSError, UnicodeDecodeError) as err:
+            problems.append(Problem(name, "damaged", "unreadable", f"cannot read: {err}"))
+            continue
+        if sha256_text(text) != want:
+            problems.append(Problem(
+                name, "modified", "hash differs",
+                f"does not match the manifest's hash ({want[:19]}…): the file was edited after the run"))
+    log = d / SIGNALS_FILE
+    if not info.unfinished:
+        try:
+            size: int | None = log.stat().st_size
+        except OSError:
+            size = None
+        if size is None:
+            problems.append(Problem(SIGNALS_FILE, "damaged", "missing", "missing: the run is incomplete"))
+        elif not log_has_footer(log):
+            problems.append(Problem(
+                SIGNALS_FILE, "damaged", "no footer",
+                f"truncated: the log has no footer, but run {info.run_id} was finalised (the file is damaged)"))
+        elif isinstance(sizes.get(SIGNALS_FILE), int) and sizes[SIGNALS_FILE] != size:
+            problems.append(Problem(
+                SIGNALS_FILE, "modified", "size differs",
+                f"{size} bytes, but the run wrote {sizes[SIGNALS_FILE]}: the file was replaced after the run"))
+    info.problems = problems
+    return problems
 
 
 @dataclass
@@ -410,10 +656,10 @@ def resolve_run(spec: str, root: Path) -> RunInfo:
         return _checked(runs[-1 - back])
     p = Path(text)
     looks_like_path = os.sep in text or text.startswith(".") or (os.altsep and os.altsep in text)
-    if looks_like_path or (p.is_dir() and not (root / text).is_dir()):
-        if not p.exists():
+    if looks_like_path or (_is_dir(p) and not _is_dir(root / text)):
+        if not _exists(p):
             raise RunError("no such run directory", file=text)
-        if not p.is_dir():
+        if not _is_dir(p):
             raise RunError("is not a run directory", file=text)
         name = p.resolve().name
         info = RunInfo(name, p)
@@ -425,7 +671,7 @@ def resolve_run(spec: str, root: Path) -> RunInfo:
             info.run_id = name[len(TMP_PREFIX):]
             info.unfinished = True
         return info
-    if text.startswith(TMP_PREFIX) or (root / f"{TMP_PREFIX}{text}").is_dir():
+    if text.startswith(TMP_PREFIX) or _is_dir(root / f"{TMP_PREFIX}{text}"):
         raise RunError(_UNFINISHED.format(path=root / (text if text.startswith(TMP_PREFIX) else TMP_PREFIX + text)),
                        run=text)
     runs = list_runs(root)
@@ -444,7 +690,8 @@ def resolve_run(spec: str, root: Path) -> RunInfo:
         raise RunError(_UNFINISHED.format(path=pending[0].path), run=pending[0].run_id)
     if not root.is_dir():
         raise RunError(f"no such run: {root}/ does not exist (set --runs-dir or ${ENV_RUNS_DIR})", run=text)
-    raise RunError(f"no such run in {root}/{_close_ids(text, ids) or ' (ftclab runs lists them)'}", run=text)
+    shown = text if len(text) <= 80 else f"{text[:60]}… ({len(text)} characters)"
+    raise RunError(f"no such run in {root}/{_close_ids(text, ids) or ' (ftclab runs lists them)'}", run=shown)
 
 
 _UNFINISHED = ("is unfinished (still running, or its process was killed); "
@@ -452,6 +699,20 @@ _UNFINISHED = ("is unfinished (still running, or its process was killed); "
 
 
 def _checked(info: RunInfo) -> RunInfo:
-    if info.error:
-        raise RunError(info.error, file=str(info.path / MANIFEST_FILE))
+    if info.failure is not None:
+        raise info.failure
     return info
+
+
+def _is_dir(p: Path) -> bool:
+    try:  # a name longer than the system allows (ENAMETOOLONG) is no directory either
+        return p.is_dir()
+    except OSError:
+        return False
+
+
+def _exists(p: Path) -> bool:
+    try:
+        return p.exists()
+    except OSError:
+        return False
