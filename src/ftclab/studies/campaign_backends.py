@@ -1,7 +1,10 @@
 """Where a campaign's batches run: persistent local worker processes, or a Dask distributed cluster.
 
 Local workers are persistent processes that import the numeric stack and load the cached kernel
-once, on the campaign's first point; they ignore SIGINT (the parent handles it). They are forked by
+once, on the campaign's first point; they ignore SIGINT (the parent handles it) and exit when the
+campaign process is gone (killed included: they read a lifeline pipe whose only writer is the
+campaign process, so its death is an EOF); then the forkserver (its "alive" pipe closed by every
+holder) and the resource tracker (likewise) exit by themselves. They are forked by
 a forkserver that preloaded :mod:`ftclab.studies.preload` (a fresh single-threaded process: safe
 to fork with numba), or spawned where there is no forkserver; never forked from the campaign's own
 process, which has threads. With a scheduler address the same :func:`run_batch` runs on a Dask
@@ -54,8 +57,11 @@ class LocalBackend:
         self.stop_event = ctx.Event()
         self.workers = workers
         self.label = f"{workers} local worker process{'es' if workers > 1 else ''}"
+        # The workers get the read end (passed to each at its start); only this process ever holds
+        # the write end (not inheritable), so the workers see EOF exactly when it dies or closes it.
+        self._life_r, self._life_w = ctx.Pipe(duplex=False)
         self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=init_worker,
-                                        initargs=(self.stop_event, warm, full))
+                                        initargs=(self.stop_event, warm, full, self._life_r))
 
     def submit(self, ctx: WorkerContext, batch: list[PointTask]) -> Any:
         return self.pool.submit(run_batch, ctx, batch)
@@ -77,6 +83,8 @@ class LocalBackend:
                 p.terminate()
             except (OSError, AttributeError):
                 pass
+        for end in (self._life_w, self._life_r):  # any worker still running exits at this EOF
+            end.close()
 
 
 class DaskBackend:

@@ -93,10 +93,24 @@ def prepare(warm: Any = None, full: bool = False) -> None:
     _READY = True
 
 
-def init_worker(stop_event: Any, warm: Any, full: bool) -> None:
-    """Initializer of the local pool's processes."""
+def _watch_lifeline(conn: Any) -> None:
+    """Block until the campaign process is gone (EOF: it held the only write end), then exit now."""
+    try:
+        while True:
+            conn.recv_bytes()  # nothing is ever sent: only EOF (or an error) ends the wait
+    except BaseException:
+        pass
+    os._exit(1)  # no cleanup to do: the points' runs are committed atomically or not at all
+
+
+def init_worker(stop_event: Any, warm: Any, full: bool, lifeline: Any = None) -> None:
+    """Initializer of the local pool's processes; ``lifeline``: the read end of the campaign's pipe."""
     global _STOP
     _INIT["t0"] = time.time()
+    if lifeline is not None:
+        import threading
+
+        threading.Thread(target=_watch_lifeline, args=(lifeline,), name="ftclab-lifeline", daemon=True).start()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops the campaign
     _STOP = stop_event
     prepare(warm, full)
