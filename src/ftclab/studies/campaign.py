@@ -20,6 +20,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import signal
 import time
 from dataclasses import dataclass, field
@@ -167,6 +168,9 @@ def _manifest(old: dict[str, Any] | None, sw: Sweep, points: list[Point], campai
               git: dict[str, Any]) -> dict[str, Any]:
     """campaign.json at the start of a session: the old one (resume) updated, this session appended."""
     manifest = dict(old or {})
+    if manifest.get("interrupted_by") == "error":  # the write error that stopped a session before this one
+        del manifest["interrupted_by"]
+    manifest.pop("error", None)
     manifest.update({
         "format": CAMPAIGN_FORMAT, "kind": "ftclab-campaign", "campaign_id": campaign_id, "name": sw.name,
         "description": sw.description,
@@ -194,9 +198,63 @@ def _write_start(cdir: Path, sw: Sweep, cli_overrides: Sequence[str], manifest: 
         pass
     rs.write_text_atomic(cdir / BASE_COPY, dump_toml(base_data(sw, cli_overrides)), fsync=False)
     rs.write_json_atomic(cdir / CAMPAIGN_FILE, manifest, fsync=False)
-    with open(cdir / POINTS_FILE, "a", encoding="utf-8") as jf:
-        for rec in recovered:
-            jf.write(json.dumps(rec, allow_nan=False) + "\n")
+    if recovered:
+        with _PointsFile(cdir) as pf:
+            for rec in recovered:
+                pf.append(rec)
+
+
+def _ends_torn(path: Path) -> bool:
+    """Whether a file's last line lacks its newline."""
+    try:
+        with open(path, "rb") as f:
+            if f.seek(0, os.SEEK_END) == 0:
+                return False
+            f.seek(-1, os.SEEK_END)
+            return f.read(1) != b"\n"
+    except FileNotFoundError:
+        return False
+
+
+class _PointsFile:
+    """points.jsonl opened for appending: a record per line, its write errors a RunError naming the file.
+
+    A line torn by an earlier failure (a full disk, a killed process) is ended first, so the next
+    record starts a line of its own (read_records skips the torn one)."""
+
+    def __init__(self, cdir: Path) -> None:
+        self.path = cdir / POINTS_FILE
+        self._f: IO[str] | None = None
+
+    def __enter__(self) -> "_PointsFile":
+        try:
+            torn = _ends_torn(self.path)
+            self._f = open(self.path, "a", encoding="utf-8")
+            if torn:
+                self._f.write("\n")
+        except OSError as err:
+            self._close_quietly()
+            raise RunError(f"cannot write: {rs.os_cause(err)}", file=str(self.path)) from None
+        return self
+
+    def append(self, rec: dict[str, Any]) -> None:
+        assert self._f is not None
+        try:
+            self._f.write(json.dumps(rec, allow_nan=False, ensure_ascii=False) + "\n")
+            self._f.flush()
+        except OSError as err:
+            raise RunError(f"cannot write: {rs.os_cause(err)}", file=str(self.path)) from None
+
+    def _close_quietly(self) -> None:
+        if self._f is not None:
+            try:
+                self._f.close()
+            except OSError:  # the buffer of a failed write: the error raised says why
+                pass
+            self._f = None
+
+    def __exit__(self, *exc: object) -> None:
+        self._close_quietly()
 
 
 @dataclass
@@ -228,7 +286,7 @@ def _batch_results(fut: Any, batch: list[Point], ex: _Execution) -> list[dict[st
         return [{"index": p.index, "hash": p.hash, "status": "failed", "error": msg} for p in batch]
 
 
-def _record(res: dict[str, Any], p: Point, ex: _Execution, jf: IO[str], done: dict[str, Any],
+def _record(res: dict[str, Any], p: Point, ex: _Execution, jf: _PointsFile, done: dict[str, Any],
             records: dict[str, Any], rep: Reporter) -> None:
     """Count a point's result and append its record to points.jsonl (not when it was interrupted)."""
     ex.timeline.append({k: res.get(k) for k in ("pid", "t_end", "task_time", "sim_time", "init", "status")})
@@ -241,8 +299,7 @@ def _record(res: dict[str, Any], p: Point, ex: _Execution, jf: IO[str], done: di
            "error": res.get("error"), "sim_time": res.get("sim_time"),
            "task_time": res.get("task_time"), "pid": res.get("pid"),
            "finished_at": rs.now_iso()}
-    jf.write(json.dumps(rec, allow_nan=False, ensure_ascii=False) + "\n")
-    jf.flush()
+    jf.append(rec)
     if st == "complete":
         ex.executed += 1
         done[p.hash] = rec
@@ -267,7 +324,7 @@ def _execute(backend: Any, ctx: WorkerContext, todo: list[Point], sw: Sweep, cdi
     pending.reverse()  # pop() from the end keeps the points in order
     window = 2 * backend.workers
     inflight: dict[Any, list[Point]] = {}
-    with open(cdir / POINTS_FILE, "a", encoding="utf-8") as jf:
+    with _PointsFile(cdir) as jf:
         while pending or inflight:
             if not ex.stopping and (stopper.signum is not None or (should_stop and should_stop())):
                 ex.stopping = True
@@ -346,6 +403,39 @@ def _conclude(cdir: Path, sw: Sweep, points: list[Point], labels: list[str], ref
     return out
 
 
+def _acquire(lock: CampaignLock) -> None:
+    try:
+        lock.acquire()
+    except OSError as err:
+        raise RunError(f"cannot write: {rs.os_cause(err)}", file=str(lock.path)) from None
+
+
+def _stopped_by(err: OSError | RunError, cdir: Path, sw: Sweep, manifest: dict[str, Any],
+                session: dict[str, Any], t_start: float) -> RunError:
+    """The error that ends a campaign whose files cannot be written (a full or read-only disk).
+
+    Every point recorded in points.jsonl stays done; campaign.json is rewritten with status
+    "interrupted" and the cause (when even that cannot be written, its status stays "running"
+    with a dead pid, which --resume takes over just the same); the error says how to continue.
+    """
+    if isinstance(err, RunError):
+        where, cause = err.file, err.message
+    else:
+        where, cause = err.filename, f"cannot write: {rs.os_cause(err)}"
+    session.update(ended_at=rs.now_iso(), wall_time=time.perf_counter() - t_start)
+    manifest.update(status="interrupted", interrupted_by="error", updated_at=rs.now_iso(),
+                    error=f"{where}: {cause}" if where else cause)
+    manifest.pop("pid", None)
+    try:
+        rs.write_json_atomic(cdir / CAMPAIGN_FILE, manifest, fsync=False)
+        kept = "campaign.json says interrupted"
+    except RunError:
+        kept = "campaign.json could not be updated either"
+    return RunError(f"{cause}; the campaign stopped, its finished points kept ({kept}); "
+                    f"continue with: ftclab sweep {sw.file} --resume {cdir.name}",
+                    file=str(where) if where else str(cdir))
+
+
 # ----------------------------------------------------------------------------- the campaign
 
 
@@ -394,11 +484,14 @@ def run_campaign(
         t_exec0 = time.perf_counter()
         t_epoch0 = time.time()
         backend = _start_backend(todo, sw.log == "full", workers, scheduler)
+        fresh: Path | None = None  # a new campaign directory: removed if its start cannot be written
         if resume is None:
-            root.mkdir(parents=True, exist_ok=True)
-            cdir = rs.reserve_dir(root, sw.name, kind="campaign")
+            try:
+                root.mkdir(parents=True, exist_ok=True)
+            except OSError as err:
+                raise RunError(f"cannot create the runs directory: {rs.os_cause(err)}", file=str(root)) from None
+            cdir = fresh = rs.reserve_dir(root, sw.name, kind="campaign")
             lock = CampaignLock(cdir)
-            lock.acquire()
         else:
             cdir = resume
         campaign_id = cdir.name
@@ -407,28 +500,42 @@ def run_campaign(
         git = git_state(Path.cwd())
         session = _session(argv, skipped, changed)
         manifest = _manifest(old, sw, points, campaign_id, labels, reference, cli_overrides, session, git)
-        _write_start(cdir, sw, cli_overrides, manifest, recovered)
+        try:
+            if fresh is not None and lock is not None:
+                _acquire(lock)
+            _write_start(cdir, sw, cli_overrides, manifest, recovered)
+        except BaseException:
+            if fresh is not None:  # nothing of it is worth keeping: no half-written campaign is left
+                if lock is not None:
+                    lock.release()
+                shutil.rmtree(fresh, ignore_errors=True)
+            raise
         if changed:
             rep.notice(f"the sweep file changed since the campaign started: {len(todo)} of its {len(points)} "
                        "points are new or not done yet")
 
-        if backend is not None:
-            session["executor"] = {"kind": "dask" if scheduler else "processes", "workers": backend.workers,
-                                   "scheduler": scheduler}
-            ctx = WorkerContext(log=sw.log, root=str(cdir.resolve()), base_file=str(sw.base), argv=argv, git=git)
-            rep.started(campaign_id, cdir, len(points), len(todo), skipped, backend.label)
-            ex = _execute(backend, ctx, todo, sw, cdir, campaign_id, done, records, rep, stopper, should_stop)
-            t_exec1 = time.perf_counter()
+        try:
+            if backend is not None:
+                session["executor"] = {"kind": "dask" if scheduler else "processes", "workers": backend.workers,
+                                       "scheduler": scheduler}
+                ctx = WorkerContext(log=sw.log, root=str(cdir.resolve()), base_file=str(sw.base), argv=argv,
+                                    git=git)
+                rep.started(campaign_id, cdir, len(points), len(todo), skipped, backend.label)
+                ex = _execute(backend, ctx, todo, sw, cdir, campaign_id, done, records, rep, stopper, should_stop)
+                t_exec1 = time.perf_counter()
+                rep.close()
+                backend.close(abandon=stopper.count > 1)
+                backend = None
+            else:
+                ex = _Execution()
+                t_exec1 = t_exec0
+                rep.started(campaign_id, cdir, len(points), 0, skipped, ex.executor)
+                rep.close()
+            out = _conclude(cdir, sw, points, labels, reference, records, done, ex, manifest, session, stopper,
+                            report, t_start)
+        except (OSError, RunError) as err:  # a full or read-only disk: the campaign stops, resumable
             rep.close()
-            backend.close(abandon=stopper.count > 1)
-            backend = None
-        else:
-            ex = _Execution()
-            t_exec1 = t_exec0
-            rep.started(campaign_id, cdir, len(points), 0, skipped, ex.executor)
-            rep.close()
-        out = _conclude(cdir, sw, points, labels, reference, records, done, ex, manifest, session, stopper,
-                        report, t_start)
+            raise _stopped_by(err, cdir, sw, manifest, session, t_start) from None
     finally:
         if backend is not None:
             backend.close(abandon=True)

@@ -22,6 +22,7 @@ from typing import Any, Sequence
 
 from ftclab.errors import RunError
 from ftclab.sim.metrics import METRICS, OVERALL_METRICS, PER_JOINT
+from ftclab.store import runstore as rs
 from ftclab.studies.campaign_layout import (CAMPAIGN_FILE, SUMMARY_FILE, TABLE_CSV, TABLE_PARQUET, is_campaign,
                                             read_campaign)
 
@@ -136,20 +137,21 @@ def write_table(rows: list[dict[str, Any]], cdir: Path, *, parquet: bool | None 
             arrays.append(pa.array(vals, type=typ))
         table = pa.Table.from_arrays(arrays, names=cols) if cols else pa.table({})
         path = cdir / TABLE_PARQUET
-        tmp = path.with_name(f".{path.name}.tmp")
-        pq.write_table(table, tmp)
-        tmp.replace(path)
+        # through a temp file (rs.write_atomic): a full disk leaves the old table and no temp file
+        rs.write_atomic(path, lambda tmp: pq.write_table(table, tmp), fsync=False)
         (cdir / TABLE_CSV).unlink(missing_ok=True)
         return path
     path = cdir / TABLE_CSV
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w", newline="", encoding="utf-8") as f:
-        w = csv.DictWriter(f, fieldnames=cols)
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: ("" if r.get(k) is None else repr(r[k]) if isinstance(r.get(k), float) else r[k])
-                        for k in cols})
-    tmp.replace(path)
+
+    def write_csv(tmp: Path) -> None:
+        with open(tmp, "w", newline="", encoding="utf-8") as f:
+            w = csv.DictWriter(f, fieldnames=cols)
+            w.writeheader()
+            for r in rows:
+                w.writerow({k: ("" if r.get(k) is None else repr(r[k]) if isinstance(r.get(k), float) else r[k])
+                            for k in cols})
+
+    rs.write_atomic(path, write_csv, fsync=False)
     (cdir / TABLE_PARQUET).unlink(missing_ok=True)
     return path
 
@@ -405,7 +407,10 @@ def plot_axes(rows: list[dict[str, Any]], sw: Any, labels: Sequence[str], outdir
     import matplotlib.pyplot as plt
     import numpy as np
 
-    outdir.mkdir(exist_ok=True)
+    try:
+        outdir.mkdir(exist_ok=True)
+    except OSError as err:
+        raise RunError(f"cannot create the plots directory: {rs.os_cause(err)}", file=str(outdir)) from None
     metrics = list(sw.metrics)
     paths = []
     colours = {lab: f"C{i % 10}" for i, lab in enumerate(labels)}
@@ -457,8 +462,10 @@ def plot_axes(rows: list[dict[str, Any]], sw: Any, labels: Sequence[str], outdir
         fig.suptitle(f"{sw.name}: metrics against {title} ({what})", fontsize=10)
         fig.tight_layout(rect=(0, 0.05, 1, 1))
         path = outdir / f"{_slug(name)}.png"
-        fig.savefig(path, dpi=100)
-        plt.close(fig)
+        try:  # the PNG writer's OSError (a full disk) becomes a RunError naming the plot
+            rs.write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=100, format="png"), fsync=False)
+        finally:
+            plt.close(fig)
         paths.append(path)
     return paths
 
@@ -583,7 +590,7 @@ def write_summary(cdir: Path, manifest: dict[str, Any], rows: list[dict[str, Any
               "- `points.jsonl`: the record of every finished point (what `--resume` reads)",
               "- `campaign.json`: the campaign's manifest", ""]
     path = cdir / SUMMARY_FILE
-    path.write_text("\n".join(lines), encoding="utf-8")
+    rs.write_text_atomic(path, "\n".join(lines), fsync=False)
     return path
 
 

@@ -388,10 +388,11 @@ def plot(comp: Comparison, path: str | Path, *, log: bool = False) -> Path:
     if fault_note:
         fig.text(0.5, 0.045, "fault onsets (dashed): " + fault_note, ha="center", fontsize=7, color="crimson")
     fig.tight_layout(rect=(0, 0.07, 1, 1))
-    try:
-        fig.savefig(out, dpi=120)
-    except OSError as err:
-        raise FtclabError(f"cannot write the plot: {err.strerror or err}", file=str(out)) from None
+    from ftclab.store.runstore import write_atomic
+
+    try:  # through a temp file: a full disk leaves neither a partial plot nor a temp file
+        write_atomic(out, lambda tmp: fig.savefig(tmp, dpi=120, format=out.suffix[1:].lower()),
+                     what=" the plot", fsync=False)
     finally:
         plt.close(fig)
     return out
