@@ -1,0 +1,269 @@
+"""Damage is never silent: cut logs, manifests and metrics of the wrong JSON type, files edited
+after the run, a deleted manifest and over-long run ids, each through the CLI.
+
+One real run (scenarios/fault.toml, 0.2 s) is made per module; each test copies it into a fresh
+runs directory beside an untouched copy, damages one file the way a user or a disk would, and
+checks what ``runs``, ``show`` and ``compare`` say: the damaged run flagged with the file (and
+field) named, exit 2 with one ``error:`` line where the run cannot be used, the other run as usual.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from ftclab.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+GOOD = "20261215-120000-fault-0001"  # the untouched copy
+BAD = "20261215-120100-fault-0002"  # the damaged one (started later: listed after GOOD)
+MAGIC = b"\x89MCAP0\r\n"  # the MCAP magic (the spec's), which starts and ends a closed log
+
+
+@pytest.fixture(scope="module")
+def made_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("made")
+    code = main(["run", str(ROOT / "scenarios" / "fault.toml"), "--set", "sim.duration=0.2",
+                 "--runs-dir", str(root), "--quiet", "--json"])
+    assert code == 0
+    (run_dir,) = [p for p in root.iterdir() if not p.name.startswith(".")]
+    return run_dir
+
+
+@pytest.fixture()
+def runs(made_run: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """A runs directory holding GOOD and BAD, two copies of the made run (ids and start times set)."""
+    monkeypatch.setenv("COLUMNS", "250")  # one table row per line
+    root = tmp_path / "runs"
+    for rid, started in ((GOOD, "2026-12-15T12:00:00.000000+00:00"), (BAD, "2026-12-15T12:01:00.000000+00:00")):
+        shutil.copytree(made_run, root / rid)
+        m = json.loads((root / rid / "manifest.json").read_text())
+        m.update(run_id=rid, started_at=started)
+        (root / rid / "manifest.json").write_text(json.dumps(m, indent=2))
+    return root
+
+
+def cli(capsys: pytest.CaptureFixture[str], root: Path, *args: str) -> tuple[int, str, list[str]]:
+    capsys.readouterr()
+    code = main([*args, "--runs-dir", str(root)])
+    out, err = capsys.readouterr()
+    return code, out, err.splitlines()
+
+
+def listing(capsys: pytest.CaptureFixture[str], root: Path) -> dict[str, dict[str, Any]]:
+    code, out, err = cli(capsys, root, "runs", "--json")
+    assert (code, err) == (0, [])
+    return {r["id"]: r for r in json.loads(out)}
+
+
+def table_row(capsys: pytest.CaptureFixture[str], root: Path, rid: str) -> str:
+    code, out, err = cli(capsys, root, "runs")
+    assert (code, err) == (0, [])
+    (row,) = [line for line in out.splitlines() if line.startswith(rid)]
+    return row
+
+
+def edit_json(path: Path, change: Callable[[dict[str, Any]], None]) -> None:
+    data = json.loads(path.read_text())
+    change(data)
+    path.write_text(json.dumps(data, indent=2))
+
+
+def one_error(code: int, err: list[str], *parts: str) -> None:
+    """Exit 2 and exactly one line, ``error: ...`` holding every part (no traceback, no internal error)."""
+    assert code == 2, err
+    assert len(err) == 1 and err[0].startswith("error: "), err
+    for part in parts:
+        assert part in err[0], err
+
+
+def test_the_made_run_is_clean(capsys: pytest.CaptureFixture[str], runs: Path) -> None:
+    """The checks agree with what the runner wrote: its hash is sha256 of scenario.toml's text,
+    and an untouched run is complete, without problems or warnings."""
+    m = json.loads((runs / GOOD / "manifest.json").read_text())
+    text = (runs / GOOD / "scenario.toml").read_text(encoding="utf-8")
+    assert m["scenario"]["hash"] == "sha256:" + hashlib.sha256(text.encode()).hexdigest()
+    assert (runs / GOOD / "signals.mcap").read_bytes()[-8:] == MAGIC
+    got = listing(capsys, runs)
+    assert [(r["status"], r["problems"], r["error"]) for r in got.values()] == [("complete", [], None)] * 2
+    for cmd in ("show", "compare"):
+        code, _, err = cli(capsys, runs, cmd, GOOD)
+        assert (code, err) == (0, [])
+
+
+# ----------------------------------------------------------------------------- 3. a cut log
+
+
+@pytest.mark.parametrize("cut", ["half", "last 100 bytes"])
+def test_a_cut_log_is_listed_damaged(capsys: pytest.CaptureFixture[str], runs: Path,
+                                     monkeypatch: pytest.MonkeyPatch, cut: str) -> None:
+    log = runs / BAD / "signals.mcap"
+    data = log.read_bytes()
+    log.write_bytes(data[: len(data) // 2] if cut == "half" else data[:-100])
+    # runs looks at the log's end only: it works with the log reader broken
+    import ftclab.store.mcaplog as mcaplog
+
+    def no_read(path: Any) -> Any:
+        raise AssertionError("ftclab runs read a whole log")
+
+    monkeypatch.setattr(mcaplog, "read_log", no_read)
+    got = listing(capsys, runs)
+    assert got[BAD]["status"] == "damaged" and got[BAD]["problems"] == ["signals.mcap: no footer"]
+    assert got[GOOD]["status"] == "complete"
+    assert "damaged: signals.mcap: no footer" in table_row(capsys, runs, BAD)
+    assert " complete " in table_row(capsys, runs, GOOD)
+    monkeypatch.undo()
+    # compare refuses it, as before; show (which does not read the log) says why
+    code, _, err = cli(capsys, runs, "compare", BAD)
+    one_error(code, err, str(log), "the file is damaged")
+    code, out, err = cli(capsys, runs, "show", BAD)
+    assert code == 0 and err == [f"warning: {log}: truncated: the log has no footer, but run {BAD} was "
+                                 "finalised (the file is damaged)"]
+    assert "(damaged: no footer)" in out and "writer killed" not in out
+
+
+# ----------------------------------------------------------------------------- 4. wrong JSON types
+
+
+def _set(*path: str, value: Any) -> Callable[[dict[str, Any]], None]:
+    def change(d: dict[str, Any]) -> None:
+        for k in path[:-1]:
+            d = d[k]
+        d[path[-1]] = value
+    return change
+
+
+MANIFEST_CASES = [  # (change, the field named)
+    (_set("started_at", value=12345), "started_at"),
+    (_set("wall_time", value="fast"), "wall_time"),
+    (_set("controllers", "inftsmc", value="ok"), "controllers.inftsmc"),
+    (_set("controllers", value=[1]), "controllers"),
+    (_set("scenario", value="x"), "scenario"),
+    (_set("controllers", "ntsmc", "wall_time", value=[]), "controllers.ntsmc.wall_time"),
+    (_set("scenario", "overrides", value=["ok", 3]), "scenario.overrides.1"),
+]
+
+
+@pytest.mark.parametrize("change,field", MANIFEST_CASES, ids=[f for _, f in MANIFEST_CASES])
+def test_a_manifest_of_wrong_types_is_one_unreadable_run(capsys: pytest.CaptureFixture[str], runs: Path,
+                                                         change: Callable[[dict[str, Any]], None],
+                                                         field: str) -> None:
+    path = runs / BAD / "manifest.json"
+    edit_json(path, change)
+    got = listing(capsys, runs)
+    assert got[BAD]["status"] == "unreadable" and got[BAD]["error"].startswith(f"{field}: must be ")
+    assert got[GOOD]["status"] == "complete"
+    assert f"unreadable: manifest.json: {field} " in table_row(capsys, runs, BAD) + " "
+    assert " complete " in table_row(capsys, runs, GOOD)
+    for cmd in ("show", "compare"):
+        code, _, err = cli(capsys, runs, cmd, BAD)
+        one_error(code, err, f"{path}: {field}: must be ")
+    # by its path too (not through the listing)
+    code, _, err = cli(capsys, runs, "show", str(runs / BAD))
+    one_error(code, err, f"{path}: {field}: must be ")
+
+
+METRICS_CASES = [
+    (_set("inftsmc", "overall", value=3), "inftsmc.overall"),
+    (_set("nftsmc", "overall", "rmse", value="small"), "nftsmc.overall.rmse"),
+    (_set("ntsmc", value="ok"), "ntsmc"),
+    (_set("inftsmc", "per_joint", "rmse", value=[0.1, "x"]), "inftsmc.per_joint.rmse.1"),
+    (_set("inftsmc", "status", value=1), "inftsmc.status"),
+]
+
+
+@pytest.mark.parametrize("change,field", METRICS_CASES, ids=[f for _, f in METRICS_CASES])
+def test_metrics_of_wrong_types_are_one_error(capsys: pytest.CaptureFixture[str], runs: Path,
+                                              change: Callable[[dict[str, Any]], None], field: str) -> None:
+    path = runs / BAD / "metrics.json"
+    edit_json(path, change)
+    for args in (("show", BAD), ("compare", BAD), ("compare", GOOD, BAD), ("show", "--json", BAD)):
+        code, _, err = cli(capsys, runs, *args)
+        one_error(code, err, f"{path}: {field}: must be ")
+
+
+# ----------------------------------------------------------------------------- 10. tampering
+
+
+def test_an_edited_scenario_is_marked_modified(capsys: pytest.CaptureFixture[str], runs: Path) -> None:
+    path = runs / BAD / "scenario.toml"
+    text = path.read_text()
+    assert "zeta = " in text
+    path.write_text(text.replace("zeta = ", "zeta = 9", 1))  # still valid: a bigger gain
+    got = listing(capsys, runs)
+    assert got[BAD]["status"] == "modified" and got[BAD]["problems"] == ["scenario.toml: hash differs"]
+    assert got[GOOD]["status"] == "complete"
+    assert "modified: scenario.toml: hash differs" in table_row(capsys, runs, BAD)
+    warning = f"warning: {path}: does not match the manifest's hash"
+    code, out, err = cli(capsys, runs, "show", BAD)
+    assert code == 0 and len(err) == 1 and err[0].startswith(warning)
+    assert "(modified: hash differs)" in out
+    code, out, err = cli(capsys, runs, "compare", GOOD, BAD)
+    assert code == 0 and len(err) == 1 and err[0].startswith(warning)
+    assert "controllers.inftsmc.zeta" in out  # the edit itself shows in the scenario keys that differ
+    code, out, _ = cli(capsys, runs, "compare", "--json", BAD)
+    assert code == 0 and json.loads(out)["warnings"][0].startswith(warning[len("warning: "):])
+
+
+def test_metrics_times_7_are_marked_modified(capsys: pytest.CaptureFixture[str], runs: Path) -> None:
+    path = runs / BAD / "metrics.json"
+
+    def times_7(m: dict[str, Any]) -> None:
+        for ctrl in m.values():
+            ctrl["overall"] = {k: v * 7 if isinstance(v, float) else v for k, v in ctrl["overall"].items()}
+
+    edit_json(path, times_7)
+    got = listing(capsys, runs)
+    assert got[BAD]["status"] == "modified" and got[BAD]["problems"] == ["metrics.json: hash differs"]
+    for args in (("show", BAD), ("compare", GOOD, BAD)):
+        code, _, err = cli(capsys, runs, *args)
+        assert code == 0 and len(err) == 1 and err[0].startswith(f"warning: {path}: does not match"), err
+
+
+def test_a_run_without_checksums_is_not_modified(capsys: pytest.CaptureFixture[str], runs: Path) -> None:
+    """Runs made before the manifest had checksums (the key is optional): metrics unchecked, no noise."""
+    edit_json(runs / BAD / "manifest.json", lambda m: m.pop("checksums"))
+    edit_json(runs / BAD / "metrics.json", lambda m: m["inftsmc"]["overall"].update(rmse=7.0))
+    assert listing(capsys, runs)[BAD]["status"] == "complete"
+    code, _, err = cli(capsys, runs, "show", BAD)
+    assert (code, err) == (0, [])
+
+
+def test_a_replaced_log_is_marked_modified(capsys: pytest.CaptureFixture[str], runs: Path) -> None:
+    """A log that still ends in the magic but is not the size the run wrote (manifest "files")."""
+    log = runs / BAD / "signals.mcap"
+    log.write_bytes(log.read_bytes() + bytes(16) + MAGIC)
+    got = listing(capsys, runs)
+    assert got[BAD]["status"] == "modified" and got[BAD]["problems"] == ["signals.mcap: size differs"]
+
+
+def test_a_run_without_manifest_is_listed_unreadable(capsys: pytest.CaptureFixture[str], runs: Path) -> None:
+    (runs / BAD / "manifest.json").unlink()
+    campaign = runs / "20261215-120200-fault_time-0003"  # a campaign: run-like name, no run files
+    campaign.mkdir()
+    (campaign / "campaign.json").write_text("{}")
+    got = listing(capsys, runs)
+    assert list(got) == [GOOD, BAD]  # still sorted by time (from the id), the campaign not a run
+    assert got[BAD]["status"] == "unreadable"
+    assert "unreadable: manifest.json missing" in table_row(capsys, runs, BAD)
+    for cmd in ("show", "compare"):
+        code, _, err = cli(capsys, runs, cmd, BAD)
+        one_error(code, err, f"{runs / BAD / 'manifest.json'}: missing")
+
+
+# ----------------------------------------------------------------------------- 6. long run ids
+
+
+@pytest.mark.parametrize("n", [251, 256, 5000])
+def test_a_very_long_run_id_is_no_such_run(capsys: pytest.CaptureFixture[str], runs: Path, n: int) -> None:
+    """Longer than a file name may be (255 bytes on Linux), as an id and as a path."""
+    code, _, err = cli(capsys, runs, "show", "2" * n)
+    one_error(code, err, f"({n} characters): no such run in {runs}/")
+    code, _, err = cli(capsys, runs, "show", "./" + "2" * n)
+    one_error(code, err, ": no such run directory")
