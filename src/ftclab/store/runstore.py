@@ -5,7 +5,8 @@ Layout of a runs directory (``./runs`` by default, ``$FTCLAB_RUNS_DIR``, or ``--
     runs/
       20261212-153000-fault-3f9a/     a finished run (complete or interrupted)
         scenario.toml                 the fully resolved scenario, re-runnable as is
-        manifest.json                 versions, git, hash, seed, command line, times, statuses
+        manifest.json                 versions, git, hash, seed, command line, times, statuses,
+                                      sizes of the log and scenario, checksum of the metrics
         metrics.json                  {controller label: metrics}
         signals.mcap                  every signal of every controller (ftclab.store.mcaplog)
       .tmp-20261212-153001-fault-a01c/  a run in progress (or one whose process was killed)
