@@ -11,7 +11,7 @@ Layout of a campaign directory, ``runs/<campaign_id>/`` (the id: ``<date>-<time>
     campaign.parquet     one row per point × controller (campaign.csv without pyarrow)
     summary.md           paired statistics against the reference controller, tables by axis
     plots/<axis>.png     the summary metrics against each axis
-    .lock                the pid of the process running the campaign
+    .lock                flock'ed by the process running the campaign: its pid and host
     <run_id>/            log = "full": an ordinary tracked run per point (ftclab.store.runner); list them
                          with  ftclab runs --runs-dir runs/<campaign_id>
 
@@ -20,10 +20,12 @@ A campaign directory has no ``manifest.json``, so ``ftclab runs`` does not list 
 
 from __future__ import annotations
 
+import errno
 import json
 import os
+import socket
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from ftclab.errors import RunError
 from ftclab.store import runstore as rs
@@ -142,39 +144,139 @@ def read_records(cdir: Path) -> dict[str, dict[str, Any]]:
 
 
 class CampaignLock:
-    """One process at a time per campaign directory (a pid file; a dead owner's lock is taken over)."""
+    """One process at a time per campaign directory: an exclusive ``flock`` on ``.lock``.
+
+    The kernel holds the flock for the holder's life and drops it when the holder dies (kill -9
+    included), so taking it is atomic and a dead holder needs no guess. The file records
+    ``<pid> <host>`` for the messages, and as a second check: a lock whose recorded process is
+    alive on this host (a holder that does not flock: an older ftclab, a file system without
+    flock) or that names another host (a shared file system) is refused even when the flock is
+    free; a free lock whose file is empty, garbled or names a dead pid of this host is taken over,
+    with a notice.
+    """
 
     def __init__(self, cdir: Path) -> None:
         self.path = cdir / LOCK_FILE
         self.held = False
+        self._fd: int | None = None
 
-    def acquire(self) -> None:
-        for _ in range(3):
-            try:
-                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
-            except FileExistsError:
-                try:
-                    pid = int(self.path.read_text().strip() or 0)
-                except (OSError, ValueError):
-                    pid = 0
-                if pid and pid != os.getpid() and rs.pid_alive(pid):
-                    raise RunError(f"the campaign is in progress in another process (pid {pid})",
-                                   file=str(self.path.parent))
-                try:
-                    self.path.unlink()
-                except FileNotFoundError:
-                    pass
+    def acquire(self, notice: Callable[[str], None] | None = None) -> None:
+        """Take the lock or raise RunError naming the holder; ``notice(text)`` hears of a takeover."""
+        for _ in range(20):  # a retry per file released (unlinked) between our open and our flock
+            fd, created = self._open()
+            if fd is None:
                 continue
-            with os.fdopen(fd, "w") as f:
-                f.write(str(os.getpid()))
+            try:
+                locked = _flock(fd)
+                text = _read_all(fd)
+                if not locked:
+                    raise RunError(f"the campaign is in progress in another process ({_holder(text)})",
+                                   file=str(self.path.parent))
+                if not _same_file(fd, self.path):  # its holder released it meanwhile: lock the new file
+                    os.close(fd)
+                    continue
+                said = None if created else self._check_stale(text)
+                data = f"{os.getpid()} {_HOST}\n".encode()
+                os.ftruncate(fd, 0)
+                os.pwrite(fd, data, 0)
+            except OSError as err:
+                os.close(fd)
+                raise RunError(f"cannot lock the campaign: {rs.os_cause(err)}", file=str(self.path)) from None
+            except BaseException:
+                os.close(fd)
+                raise
+            self._fd = fd
             self.held = True
+            if said and notice is not None:
+                notice(said)
             return
-        raise RunError("cannot lock the campaign", file=str(self.path.parent))  # pragma: no cover
+        raise RunError("cannot lock the campaign (its lock file keeps being replaced)",
+                       file=str(self.path))  # pragma: no cover
+
+    def _open(self) -> tuple[int | None, bool]:
+        """(fd, created by us); fd None when the file went away between two tries."""
+        try:
+            try:
+                return os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o644), True
+            except FileExistsError:
+                return os.open(self.path, os.O_RDWR), False
+        except FileNotFoundError:
+            return None, False
+        except OSError as err:
+            raise RunError(f"cannot lock the campaign: {rs.os_cause(err)}", file=str(self.path)) from None
+
+    def _check_stale(self, text: str) -> str | None:
+        """The flock was free: the notice of taking over the file's holder, or RunError if it may live."""
+        where = f"{self.path}"
+        if not text.strip():
+            return f"{where}: an empty lock file that no process holds: taken over"
+        pid, host = _parse(text)
+        if pid is None:
+            return f"{where}: a garbled lock file that no process holds: taken over"
+        if host is not None and host != _HOST:
+            raise RunError(f"the campaign is locked by pid {pid} on host {host}; if that process is gone, "
+                           f"delete {self.path}", file=str(self.path.parent))
+        if pid == os.getpid():
+            return None  # this process's own earlier lock, since released (its flock is free)
+        if rs.pid_alive(pid):
+            raise RunError(f"the campaign is in progress in another process (pid {pid})",
+                           file=str(self.path.parent))
+        return f"{where}: the lock of pid {pid}, which is no longer running: taken over"
 
     def release(self) -> None:
-        if self.held:
+        if self.held and self._fd is not None:
             try:
-                self.path.unlink()
-            except FileNotFoundError:
+                if _same_file(self._fd, self.path):  # never remove a lock file that another holds
+                    self.path.unlink()
+            except OSError:
                 pass
-            self.held = False
+            os.close(self._fd)  # drops the flock
+            self._fd = None
+        self.held = False
+
+
+_HOST = socket.gethostname()
+
+
+def _flock(fd: int) -> bool:
+    """An exclusive flock without waiting: False when another holds it (True where flock is missing)."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX: the recorded pid is the only check
+        return True
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return False
+    except OSError as err:
+        if err.errno in (errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOSYS, errno.EINVAL):
+            return True  # a file system without flock: the recorded pid is the only check
+        raise
+    return True
+
+
+def _read_all(fd: int) -> str:
+    return os.pread(fd, 4096, 0).decode("utf-8", "replace")
+
+
+def _same_file(fd: int, path: Path) -> bool:
+    try:
+        a, b = os.fstat(fd), os.stat(path)
+    except FileNotFoundError:
+        return False
+    return (a.st_dev, a.st_ino) == (b.st_dev, b.st_ino)
+
+
+def _parse(text: str) -> tuple[int | None, str | None]:
+    """(pid, host) of a lock file: ``<pid> <host>``, or an older ftclab's ``<pid>`` (host None)."""
+    parts = text.split()
+    if not 1 <= len(parts) <= 2 or not parts[0].isdigit() or int(parts[0]) <= 0:
+        return None, None
+    return int(parts[0]), parts[1] if len(parts) == 2 else None
+
+
+def _holder(text: str) -> str:
+    pid, host = _parse(text)
+    if pid is None:
+        return "its lock is held"
+    return f"pid {pid}" if host in (None, _HOST) else f"pid {pid} on host {host}"
