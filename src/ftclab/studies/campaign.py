@@ -475,7 +475,7 @@ def run_campaign(
         if resume is not None:
             old = read_campaign(resume)
             lock = CampaignLock(resume)
-            lock.acquire()
+            lock.acquire(rep.notice)
         records = read_records(resume) if resume is not None else {}
         recovered = _recover_runs(resume, records) if resume is not None else []
         done = {h: r for h, r in records.items() if r.get("status") == "complete"}
