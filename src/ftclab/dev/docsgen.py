@@ -337,6 +337,8 @@ def generate() -> str:
         "a bare word is a string. The run stores the fully resolved scenario (every default written out) as "
         "`scenario.toml`.",
         "",
+        S.INPUT_LIMITS_DOC,
+        "",
         "Columns: *range* is the interval the validator accepts (`(` open, `[` closed); *unit* and *source* are "
         "those stated in the field's description; list values have one entry per joint unless said otherwise.",
         "",

@@ -9,9 +9,12 @@ and the dotted field; validation reports every error it finds, not just the firs
 from __future__ import annotations
 
 import math
+import os
+import re
+import stat
 import tomllib
 from pathlib import Path
-from typing import Annotated, Any, Literal, Union
+from typing import Annotated, Any, Callable, Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
@@ -34,7 +37,8 @@ class SimConfig(Strict):
         "(σ1, Λ̂, ρ̂) are integrated with the plant, like the paper's simulation; sampled: a digital "
         "controller runs every control_period, its torque held (ZOH) and its states advanced by Euler.",
     )
-    step: float = Field(1e-4, gt=0, le=0.1, description="RK4 step of the plant, s.")
+    step: float = Field(1e-4, gt=0, le=0.1, description="RK4 step of the plant, s; duration / step is at most "
+                        "1e10 steps (the paper's 10 s run is 1e5).")
     control_period: float = Field(1e-3, gt=0, description="Sampled mode: controller period, s (a multiple of step).")
     log_period: float = Field(1e-3, gt=0, description="Signals are recorded at this period, s (a multiple of step).")
     seed: int = Field(0, ge=0, description="Seed of every random draw of the run (sensor noise).")
@@ -321,6 +325,13 @@ def _controller_errors(
     return errors or ControllerConfig(label=label, type=ctype, params=params)
 
 
+MAX_STEPS = 1e10
+"""Most RK4 steps in a run (and in a control or log period): 1e10 steps take hours (about 1e6 steps/s),
+far past any useful run. It also keeps the kernel's int64 step counters and its time t = k step
+exact enough: a step is then at least 1e-10 of the duration, far above float64's 2.2e-16."""
+MAX_STEPS_TEXT = "1e10"
+
+
 def _shape_errors(sc: Scenario, file: str | None) -> list[ScenarioError]:
     """Checks across sections: lengths per joint, limits, fault joints, periods as multiples of step."""
     n = sc.plant.n
@@ -355,9 +366,18 @@ def _shape_errors(sc: Scenario, file: str | None) -> list[ScenarioError]:
                 f"joint {f.joint} does not exist: the plant has joints 1..{n}", file=file, field=f"faults.{i}.joint"
             ))
     sim = sc.sim
+    if sim.duration / sim.step > MAX_STEPS:  # the periods would say so too: name the step once
+        errors.append(ScenarioError(
+            f"{sim.step:g} s makes {sim.duration / sim.step:.3g} steps over duration = {sim.duration:g} s, more "
+            f"than the {MAX_STEPS_TEXT} a run may take (the paper's 10 s run takes 1e5)", file=file, field="sim.step"))
+        return errors
     for name in ("duration", "control_period", "log_period"):
         value = getattr(sim, name)
         ratio = value / sim.step
+        if ratio > MAX_STEPS:  # before the multiple test: a float this large is always "whole"
+            errors.append(ScenarioError(f"{value:g} s is {ratio:.3g} steps of {sim.step:g} s, more than {MAX_STEPS_TEXT}",
+                                        file=file, field=f"sim.{name}"))
+            continue
         if not math.isfinite(ratio) or abs(ratio - round(ratio)) > 1e-6 * max(1.0, ratio) or round(ratio) < 1:
             errors.append(ScenarioError(f"{value:g} s must be a whole multiple of step = {sim.step:g} s",
                                         file=file, field=f"sim.{name}"))
@@ -484,61 +504,242 @@ def _deep_copy(x: Any) -> Any:
     return x
 
 
-def read_toml(path: str | Path) -> dict[str, Any]:
-    """Read a TOML file; syntax errors carry line and column."""
+MAX_FILE_BYTES = 1 << 20
+"""Most bytes read from a scenario or sweep file (a scenario of the paper is about 2 kB)."""
+MAX_DEPTH = 32
+"""Most levels a TOML text nests (tables, arrays, inline tables, dotted-key parts); a scenario needs 4.
+tomllib recurses per level and its dotted keys cost parts² memory, so deeper input is refused first."""
+
+INPUT_LIMITS_DOC = (
+    f"Limits: a scenario or sweep file is a regular file (not a FIFO, device or directory) of at most "
+    f"{MAX_FILE_BYTES >> 20} MiB, nesting at most {MAX_DEPTH} levels (tables, arrays, inline tables and the parts "
+    f"of dotted keys), and a `--set` key has at most {MAX_DEPTH} parts; `duration / step` is at most "
+    f"{MAX_STEPS_TEXT} steps, as are `control_period / step` and `log_period / step`."
+)
+"""The input limits, as docs/scenarios.md states them."""
+
+_FILE_TYPES = (
+    (stat.S_ISDIR, "a directory"),
+    (stat.S_ISFIFO, "a FIFO"),
+    (stat.S_ISCHR, "a character device"),
+    (stat.S_ISBLK, "a block device"),
+    (stat.S_ISSOCK, "a socket"),
+)
+
+
+def _not_regular(mode: int, kind: str) -> str | None:
+    """Why a file of this mode cannot be read as ``kind`` (None for a regular file)."""
+    if stat.S_ISREG(mode):
+        return None
+    for test, what in _FILE_TYPES:
+        if test(mode):
+            return f"is {what}, not a {kind}"
+    return f"is not a regular file, not a {kind}"
+
+
+def read_input(path: str | Path, kind: str = "scenario file") -> bytes:
+    """The bytes of a regular file of at most MAX_FILE_BYTES, read without blocking.
+
+    Stat first, so a FIFO, a device or a socket is refused unopened (opening a FIFO with no writer
+    blocks, reading /dev/zero never ends); O_NONBLOCK and a second stat on the open descriptor cover
+    a file swapped in between.
+    """
     p = Path(path)
     file = str(path)
-    if not p.exists():
-        raise ScenarioError("no such file", file=file)
-    if p.is_dir():
-        raise ScenarioError("is a directory, not a scenario file", file=file)
     try:
-        raw = p.read_bytes()
+        st = os.stat(p)
+    except OSError as err:
+        if isinstance(err, (FileNotFoundError, NotADirectoryError)):
+            raise ScenarioError("no such file", file=file) from None
+        raise ScenarioError(f"cannot read: {err.strerror}", file=file) from None
+    why = _not_regular(st.st_mode, kind)
+    if why is None and st.st_size > MAX_FILE_BYTES:
+        why = _too_large(st.st_size, kind)
+    if why is not None:
+        raise ScenarioError(why, file=file)
+    try:
+        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC | getattr(os, "O_NOCTTY", 0))
     except OSError as err:
         raise ScenarioError(f"cannot read: {err.strerror}", file=file) from None
+    try:
+        why = _not_regular(os.fstat(fd).st_mode, kind)
+        if why is not None:
+            raise ScenarioError(why, file=file)
+        chunks: list[bytes] = []
+        total = 0
+        while True:  # each pass reads ≥ 1 byte of at most MAX_FILE_BYTES + 1
+            chunk = os.read(fd, MAX_FILE_BYTES + 1 - total)
+            if not chunk:
+                break
+            chunks.append(chunk)
+            total += len(chunk)
+            if total > MAX_FILE_BYTES:  # the file grew after the stat
+                raise ScenarioError(_too_large(total, kind, at_least=True), file=file)
+    except OSError as err:
+        raise ScenarioError(f"cannot read: {err.strerror}", file=file) from None
+    finally:
+        os.close(fd)
+    return b"".join(chunks)
+
+
+def _too_large(size: int, kind: str, at_least: bool = False) -> str:
+    got = f"{'at least ' if at_least else ''}{size} bytes"
+    return f"is larger than {MAX_FILE_BYTES >> 20} MiB ({got}), the most ftclab reads from a {kind}"
+
+
+# Outside strings and comments, the characters that open or close a level or end a key. Every string
+# pattern also matches an unterminated string (to the end of its line or of the text): no pattern
+# fails after scanning far, so the scan is linear on any input (tomllib reports the syntax error).
+_TOML_TOKEN = re.compile(
+    r'"""(?:\\.|[^\\]|\\\Z)*?(?:"""(?!")|\Z)'  # multi-line basic string (up to two quotes before the end)
+    r"|'''.*?(?:'''(?!')|\Z)"  # multi-line literal string
+    r'|"(?:\\.|[^"\\\n])*"?'  # basic string
+    r"|'[^'\n]*'?"  # literal string
+    r"|#[^\n]*"  # comment
+    r"|[\[\]{}=,\n.]",
+    re.S,
+)
+
+
+def toml_limit_error(text: str) -> tuple[int, str] | None:
+    """Where (line) and why ``text`` nests too deeply for tomllib (brackets, a dotted key's parts), or None.
+
+    A linear scan before parsing: tomllib recurses once per bracket and a dotted key of n parts
+    costs it n² memory. Dots are counted between separators (``=``, ``,``, brackets, newlines):
+    there a value holds at most one (``1.5``), a key one less than its parts.
+    """
+    depth = 0
+    dots = 0
+    for m in _TOML_TOKEN.finditer(text):
+        c = m.group()
+        if c == ".":
+            dots += 1
+            if dots >= MAX_DEPTH:
+                return _line(text, m.start()), f"a dotted key of more than {MAX_DEPTH} parts"
+            continue
+        if c in "[{":
+            depth += 1
+            if depth > MAX_DEPTH:
+                return _line(text, m.start()), f"nests more than {MAX_DEPTH} levels deep"
+        elif c in "]}":
+            depth -= 1
+        elif c not in "=,\n":
+            continue  # a string or a comment
+        dots = 0
+    return None
+
+
+def _line(text: str, pos: int) -> int:
+    return text.count("\n", 0, pos) + 1
+
+
+def _data_too_deep(data: Any) -> bool:
+    """Whether parsed TOML nests more than MAX_DEPTH levels (headers, dotted keys and brackets add up)."""
+    todo: list[tuple[Any, int]] = [(data, 0)]
+    while todo:  # iterative: the data may be deeper than the recursion limit allows
+        node, depth = todo.pop()
+        if depth > MAX_DEPTH:
+            return True
+        if isinstance(node, dict):
+            todo += [(v, depth + 1) for v in node.values()]
+        elif isinstance(node, list):
+            todo += [(v, depth + 1) for v in node]
+    return False
+
+
+def parse_toml(raw: bytes, file: str) -> dict[str, Any]:
+    """A TOML document read by :func:`read_input`: UTF-8, within the nesting limits, valid TOML.
+
+    Syntax errors carry line and column.
+    """
     if not raw.strip():
         raise ScenarioError("the file is empty", file=file)
     try:
-        return tomllib.loads(raw.decode("utf-8"))
+        text = raw.decode("utf-8")
     except UnicodeDecodeError:
         raise ScenarioError("is not UTF-8 text", file=file) from None
+    try:
+        data = _loads(text, file, lambda line, why: f"line {line}: {why}")
     except tomllib.TOMLDecodeError as err:
         raise ScenarioError(f"TOML syntax error: {err}", file=file) from None
+    if _data_too_deep(data):
+        raise ScenarioError(f"nests more than {MAX_DEPTH} levels deep (tables, arrays and dotted keys)",
+                            file=file)
+    return data
+
+
+def _loads(text: str, file: str | None, word: Callable[[int | str, str], str]) -> dict[str, Any]:
+    """tomllib.loads within the limits; ``word(line, why)`` is the message of a limit error.
+
+    A TOMLDecodeError passes through.
+    """
+    found = toml_limit_error(text)
+    if found is not None:
+        raise ScenarioError(word(*found), file=file)
+    try:
+        return tomllib.loads(text)
+    except RecursionError:  # the scan should have caught it; never let one escape
+        raise ScenarioError(word("?", "nests too deeply for the TOML reader"), file=file) from None
+
+
+def read_toml(path: str | Path, kind: str = "scenario file") -> dict[str, Any]:
+    """Read a TOML file (see :func:`read_input` for the limits); syntax errors carry line and column."""
+    return parse_toml(read_input(path, kind), str(path))
+
+
+def _short(key: str, width: int = 60) -> str:
+    return key if len(key) <= width else key[: width - 1] + "…"
 
 
 def set_override(data: dict[str, Any], assignment: str, file: str | None = None) -> None:
-    """Apply one ``key.path=value`` override (value in TOML syntax; bare words are strings)."""
+    """Apply one ``key.path=value`` override (value in TOML syntax; bare words are strings).
+
+    List elements are addressed by their index from 0; a key has at most MAX_DEPTH parts.
+    """
     if "=" not in assignment:
-        raise ScenarioError(f"--set {assignment!r}: expected key=value", file=file)
+        raise ScenarioError(f"--set {_short(assignment)!r}: expected key=value", file=file)
     key, _, text = assignment.partition("=")
     key = key.strip()
     text = text.strip()
     if not key:
-        raise ScenarioError(f"--set {assignment!r}: empty key", file=file)
+        raise ScenarioError(f"--set {_short(assignment)!r}: empty key", file=file)
+    parts = key.split(".")
+    if len(parts) > MAX_DEPTH:
+        raise ScenarioError(f"--set {_short(key)}: a key has at most {MAX_DEPTH} parts, this one has {len(parts)}",
+                            file=file)
     try:
-        value = tomllib.loads(f"v = {text}")["v"]
+        value = _loads(f"v = {text}", file, lambda _line, why: f"--set {_short(key)}: {why} in the value")["v"]
     except tomllib.TOMLDecodeError:
         value = text
-    parts = key.split(".")
+    if _data_too_deep(value):  # inline tables with dotted keys nest deeper than their braces
+        raise ScenarioError(f"--set {_short(key)}: nests more than {MAX_DEPTH} levels deep in the value", file=file)
     node: Any = data
-    for i, part in enumerate(parts[:-1]):
+    for i, part in enumerate(parts):
+        last = i == len(parts) - 1
         if isinstance(node, list):
-            try:
-                node = node[int(part)]
-            except (ValueError, IndexError):
-                raise ScenarioError(f"--set {key}: no element {part}", file=file, field=".".join(parts[: i + 1])) from None
+            index = _list_index(node, part, key, ".".join(parts[: i + 1]), file)
+            if last:
+                node[index] = value
+            else:
+                node = node[index]
             continue
+        if last:
+            node[part] = value
+            return
         if part not in node or not isinstance(node[part], (dict, list)):
             node[part] = {}
         node = node[part]
-    last = parts[-1]
-    if isinstance(node, list):
-        try:
-            node[int(last)] = value
-        except (ValueError, IndexError):
-            raise ScenarioError(f"--set {key}: no element {last}", file=file, field=key) from None
-    else:
-        node[last] = value
+
+
+def _list_index(node: list[Any], part: str, key: str, field: str, file: str | None) -> int:
+    """The element ``part`` of a list in a ``--set`` key: a decimal index from 0 that exists."""
+    if part.startswith("-") and part[1:].isascii() and part[1:].isdigit():
+        # Python would count from the end; TOML keys have no such thing, so say it rather than edit the wrong one.
+        raise ScenarioError(f"--set {key}: negative index {part}: list elements are addressed from 0",
+                            file=file, field=field)
+    if not (part.isascii() and part.isdigit()) or int(part) >= len(node):
+        raise ScenarioError(f"--set {key}: no element {part}", file=file, field=field)
+    return int(part)
 
 
 def load_scenario(

@@ -344,11 +344,11 @@ _SWEEP_TABLES = ("sweep", "set", "grid", "zip", "random", "template")
 
 def load_sweep(path: str | os.PathLike[str], overrides: Sequence[str] = ()) -> tuple[Sweep, "list[Point]"]:
     """Read and validate a sweep file and every point it makes. Raises SweepError/ScenarioError."""
-    from ftclab.sim.scenario import read_toml
+    from ftclab.sim.scenario import parse_toml, read_input
 
     file = str(path)
-    data = read_toml(path)
-    raw = Path(path).read_bytes()
+    raw = read_input(path, "sweep file")  # read once (bounded, never blocking): the hash is of the bytes parsed
+    data = parse_toml(raw, file)
     sw = parse_sweep(data, file, text_hash="sha256:" + hashlib.sha256(raw).hexdigest())
     return sw, expand(sw, overrides)
 
