@@ -224,10 +224,14 @@ def test_a_stale_lock_of_a_dead_pid_is_taken_over_with_a_notice(tmp_path: Path) 
 
 def test_a_lock_that_may_still_be_held_is_refused(tmp_path: Path) -> None:
     path = tmp_path / LOCK_FILE
-    live = os.getppid()  # a running process of this host that holds no flock (an older ftclab)
-    path.write_text(f"{live}\n")
-    with pytest.raises(RunError, match=rf"\(pid {live}\)"):
-        CampaignLock(tmp_path).acquire()
+    live = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])  # holds no flock: an older ftclab
+    try:
+        path.write_text(f"{live.pid}\n")
+        with pytest.raises(RunError, match=rf"\(pid {live.pid}\)"):
+            CampaignLock(tmp_path).acquire()
+    finally:
+        live.kill()
+        live.wait()
     path.write_text("4242 some-other-host\n")  # a shared file system: that pid cannot be checked
     with pytest.raises(RunError, match="pid 4242 on host some-other-host; if that process is gone, delete"):
         CampaignLock(tmp_path).acquire()
