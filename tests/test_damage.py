@@ -263,7 +263,8 @@ def test_a_run_without_manifest_is_listed_unreadable(capsys: pytest.CaptureFixtu
 @pytest.mark.parametrize("n", [251, 256, 5000])
 def test_a_very_long_run_id_is_no_such_run(capsys: pytest.CaptureFixture[str], runs: Path, n: int) -> None:
     """Longer than a file name may be (255 bytes on Linux), as an id and as a path."""
-    code, _, err = cli(capsys, runs, "show", "2" * n)
-    one_error(code, err, f"({n} characters): no such run in {runs}/")
+    for cmd in ("show", "compare", "replay"):  # compare looks for a campaign of that name first
+        code, _, err = cli(capsys, runs, cmd, "2" * n)
+        one_error(code, err, f"({n} characters): no such run in {runs}/")
     code, _, err = cli(capsys, runs, "show", "./" + "2" * n)
     one_error(code, err, ": no such run directory")

@@ -657,10 +657,10 @@ def resolve_run(spec: str, root: Path) -> RunInfo:
         return _checked(runs[-1 - back])
     p = Path(text)
     looks_like_path = os.sep in text or text.startswith(".") or (os.altsep and os.altsep in text)
-    if looks_like_path or (_is_dir(p) and not _is_dir(root / text)):
+    if looks_like_path or (is_dir(p) and not is_dir(root / text)):
         if not _exists(p):
             raise RunError("no such run directory", file=text)
-        if not _is_dir(p):
+        if not is_dir(p):
             raise RunError("is not a run directory", file=text)
         name = p.resolve().name
         info = RunInfo(name, p)
@@ -672,7 +672,7 @@ def resolve_run(spec: str, root: Path) -> RunInfo:
             info.run_id = name[len(TMP_PREFIX):]
             info.unfinished = True
         return info
-    if text.startswith(TMP_PREFIX) or _is_dir(root / f"{TMP_PREFIX}{text}"):
+    if text.startswith(TMP_PREFIX) or is_dir(root / f"{TMP_PREFIX}{text}"):
         raise RunError(_UNFINISHED.format(path=root / (text if text.startswith(TMP_PREFIX) else TMP_PREFIX + text)),
                        run=text)
     runs = list_runs(root)
@@ -705,7 +705,8 @@ def _checked(info: RunInfo) -> RunInfo:
     return info
 
 
-def _is_dir(p: Path) -> bool:
+def is_dir(p: Path) -> bool:
+    """``p.is_dir()`` that answers False instead of raising (a name too long, a path under a file)."""
     try:  # a name longer than the system allows (ENAMETOOLONG) is no directory either
         return p.is_dir()
     except OSError:

@@ -68,14 +68,14 @@ def find_campaign(spec: str, root: Path, *, latest: bool = False) -> Path | None
     if not text:
         return None
     p = Path(text)
-    if p.is_dir() and is_campaign(p):
+    if rs.is_dir(p) and is_campaign(p):
         return p
     if text == "campaign:latest" or (latest and text == "latest"):
         found = list_campaigns(root)
         return found[-1] if found else None
     if os.sep in text or text.startswith("."):
         return None
-    if (root / text).is_dir() and is_campaign(root / text):
+    if rs.is_dir(root / text) and is_campaign(root / text):
         return root / text
     matches = [c for c in list_campaigns(root) if c.name.startswith(text)]
     if len(matches) != 1:
