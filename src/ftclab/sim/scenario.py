@@ -507,13 +507,15 @@ def _deep_copy(x: Any) -> Any:
 MAX_FILE_BYTES = 1 << 20
 """Most bytes read from a scenario or sweep file (a scenario of the paper is about 2 kB)."""
 MAX_DEPTH = 32
-"""Most levels a TOML text nests (tables, arrays, inline tables, dotted-key parts); a scenario needs 4.
-tomllib recurses per level and its dotted keys cost parts² memory, so deeper input is refused first."""
+"""Most levels a TOML text nests: every value is at most 32 keys and indices deep (a ``--set`` key of at
+most 32 parts reaches it); a scenario needs 4. tomllib recurses per bracket and a dotted key costs it
+parts² memory, so brackets and key parts are counted before it parses, the rest after."""
 
 INPUT_LIMITS_DOC = (
     f"Limits: a scenario or sweep file is a regular file (not a FIFO, device or directory) of at most "
-    f"{MAX_FILE_BYTES >> 20} MiB, nesting at most {MAX_DEPTH} levels (tables, arrays, inline tables and the parts "
-    f"of dotted keys), and a `--set` key has at most {MAX_DEPTH} parts; `duration / step` is at most "
+    f"{MAX_FILE_BYTES >> 20} MiB whose values nest at most {MAX_DEPTH} levels deep (each is reached by at most "
+    f"{MAX_DEPTH} keys and indices: tables, arrays, inline tables and the parts of dotted keys add up), and a "
+    f"`--set` key has at most {MAX_DEPTH} parts; `duration / step` is at most "
     f"{MAX_STEPS_TEXT} steps, as are `control_period / step` and `log_period / step`."
 )
 """The input limits, as docs/scenarios.md states them."""
@@ -634,7 +636,7 @@ def _line(text: str, pos: int) -> int:
 
 
 def _data_too_deep(data: Any) -> bool:
-    """Whether parsed TOML nests more than MAX_DEPTH levels (headers, dotted keys and brackets add up)."""
+    """Whether a value of parsed TOML is more than MAX_DEPTH keys and indices deep."""
     todo: list[tuple[Any, int]] = [(data, 0)]
     while todo:  # iterative: the data may be deeper than the recursion limit allows
         node, depth = todo.pop()
