@@ -196,7 +196,8 @@ def test_scan_is_linear_on_unterminated_strings(tmp_path: Path) -> None:
 def test_set_key_parts(capsys: pytest.CaptureFixture[str]) -> None:
     key = ".".join(["k"] * 100_000)
     line = _one_error(capsys, ["validate", str(FAULT), "--set", f"{key}=1"])
-    assert line == f"error: {FAULT}: --set {key[:59]}…: a key has at most 32 parts, this one has 100000"
+    # The key is cut in the message (at 200 characters): the line stays one readable line.
+    assert line == f"error: {FAULT}: --set {key[:199]}…: a key has at most 32 parts, this one has 100000"
     # 32 parts are a key like any other (here an unknown one).
     data: dict = {}
     set_override(data, ".".join(["k"] * MAX_DEPTH) + "=1")

@@ -13,8 +13,9 @@ import os
 import re
 import stat
 import tomllib
+from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated, Any, Callable, Literal, Union
+from typing import Annotated, Any, Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
@@ -689,7 +690,8 @@ def read_toml(path: str | Path, kind: str = "scenario file") -> dict[str, Any]:
     return parse_toml(read_input(path, kind), str(path))
 
 
-def _short(key: str, width: int = 60) -> str:
+def _short(key: str, width: int = 200) -> str:
+    """A key as an error names it: in full, unless absurdly long (the line stays readable)."""
     return key if len(key) <= width else key[: width - 1] + "…"
 
 
@@ -737,10 +739,10 @@ def _list_index(node: list[Any], part: str, key: str, field: str, file: str | No
     """The element ``part`` of a list in a ``--set`` key: a decimal index from 0 that exists."""
     if part.startswith("-") and part[1:].isascii() and part[1:].isdigit():
         # Python would count from the end; TOML keys have no such thing, so say it rather than edit the wrong one.
-        raise ScenarioError(f"--set {key}: negative index {part}: list elements are addressed from 0",
+        raise ScenarioError(f"--set {_short(key)}: negative index {part}: list elements are addressed from 0",
                             file=file, field=field)
     if not (part.isascii() and part.isdigit()) or int(part) >= len(node):
-        raise ScenarioError(f"--set {key}: no element {part}", file=file, field=field)
+        raise ScenarioError(f"--set {_short(key)}: no element {_short(part)}", file=file, field=field)
     return int(part)
 
 
