@@ -9,6 +9,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from ftclab.store import runstore as rs
 from ftclab.studies.paper.claims import Claim, lambda_drift, true_effectiveness, verdict
 from ftclab.studies.paper.jobs import BASELINES, DEADZONE
 from ftclab.studies.paper.notation import NAMES, e_
@@ -19,6 +20,16 @@ from ftclab.studies.paper.theory_cases import CONVERGED_RAD, REACH_FRACTION, The
 COLORS = {"inftsmc": "tab:red", "nftsmc": "tab:blue", "ntsmc": "tab:green", "inftsmc_redundant": "tab:purple"}
 
 _SUB = "₀₁₂₃₄₅₆₇₈₉"
+
+
+def _save(fig: Any, path: Path) -> None:
+    """Write a figure through a temp file: a full disk leaves no partial PNG (RunError naming it)."""
+    import matplotlib.pyplot as plt
+
+    try:
+        rs.write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=110, format=path.suffix[1:] or "png"), fsync=False)
+    finally:
+        plt.close(fig)
 
 
 def _sub(i: int) -> str:
@@ -133,8 +144,7 @@ def error_figure(run: JobRun, labels: list[str], key: str, path: Path, title: st
     if foot:
         fig.text(0.5, 0.045, foot, ha="center", fontsize=7.5, color="0.35")
     fig.tight_layout(rect=(0, 0.07, 1, 1))
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path)
     return path
 
 
@@ -168,8 +178,7 @@ def lambda_figure(normal: JobRun, fault: JobRun, normal_dz: JobRun | None, fault
         sub += f" (claim 3 with the paper's law: {verdict(claim.holds)})"
     fig.suptitle(sub, fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path)
     return path
 
 
@@ -196,8 +205,7 @@ def rho_figure(run: JobRun, path: Path) -> Path:
     fig.suptitle(f"Total loss of joint 2: effectiveness estimated online by the redundant controller — run {run.id}",
                  fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path)
     return path
 
 
@@ -245,8 +253,7 @@ def sampled_figure(cont: JobRun, samp: JobRun, path: Path) -> Path:
                  f"digital controller every {sim.get('control_period', 0) * 1e3:g} ms, torque held (run {samp.id})",
                  fontsize=10)
     fig.tight_layout(rect=(0, 0.07, 1, 1))
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path)
     return path
 
 
@@ -305,8 +312,7 @@ def theory_figure(cases: list[tuple[TheoryCase, JobRun | None, JobRun | None]], 
     bx.grid(True, which="both", alpha=0.25)
     fig.suptitle("Finite-time bounds of the paper beside the measured times (INFTSMC)", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path)
     return path
 
 

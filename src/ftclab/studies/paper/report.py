@@ -9,6 +9,7 @@ import math
 from pathlib import Path
 from typing import Any, Sequence
 
+from ftclab.store import runstore as rs
 from ftclab.studies.paper.claims import Claim, verdict
 from ftclab.studies.paper.jobs import BASELINES, DEADZONE, FINE_STEP
 from ftclab.studies.paper.notation import e_, g_, s_
@@ -357,5 +358,5 @@ def write_report(out: Path, runs: dict[str, JobRun], claims: list[Claim], theory
     lines += _errata_lines(runs)
     add("")
     path = out / "report.md"
-    path.write_text("\n".join(lines), encoding="utf-8")
+    rs.write_text_atomic(path, "\n".join(lines), fsync=False)  # RunError naming it on a full disk
     return path

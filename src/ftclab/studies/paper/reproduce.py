@@ -152,6 +152,6 @@ def reproduce(out: str | os.PathLike[str] = DEFAULT_OUT, runs_dir: str | os.Path
             "criteria": {"claim2_factor": CLAIM2_FACTOR, "settle_rel": SETTLE_REL, "unstable_rad": UNSTABLE_RAD,
                          "rho_tol": RHO_TOL, "reach_fraction": REACH_FRACTION, "converged_rad": CONVERGED_RAD,
                          "deadzone": DEADZONE, "alt_gains": ALT_GAINS}}
-    summary.write_text(json.dumps(_jsonable(data), indent=2, ensure_ascii=False) + "\n", encoding="utf-8")
+    rs.write_text_atomic(summary, json.dumps(_jsonable(data), indent=2, ensure_ascii=False) + "\n", fsync=False)
     say(f"done in {time.perf_counter() - t_start:.1f} s")
     return Reproduction(out_dir, report, summary, figs, runs, claims, cases, audits)
