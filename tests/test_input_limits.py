@@ -260,3 +260,16 @@ def test_period_of_too_many_steps(capsys: pytest.CaptureFixture[str]) -> None:
     line = _one_error(capsys, ["validate", str(FAULT), "--set", "sim.log_period=1e300"])
     assert line == (f"error: {FAULT}: sim.log_period: 1e+300 s is 1e+304 steps of 0.0001 s, more than 1e10 "
                     "(from --set sim.log_period=1e300)")
+
+
+def test_a_run_whose_buffers_would_not_fit_is_refused_at_validation(capsys: pytest.CaptureFixture[str]) -> None:
+    """1e5 s logged at 1 kHz is 1e8 rows x (12 signals x 2 joints + t) x 8 B = 18.8 GiB: more than 2 GiB."""
+    fault = Path(__file__).resolve().parents[1] / "scenarios" / "fault.toml"
+    assert main(["validate", str(fault), "--set", "sim.duration=1e5"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "sim.log_period: 18.8 GiB of logged signals" in err[0]
+    assert main(["validate", str(fault), "--set", "sim.duration=1e5", "--set", "sim.log_period=1"]) == 0
+    # noise is drawn per step in continuous mode: 1e4 s / 1e-4 s = 1e8 rows x 4 x 8 B = 2.98 GiB
+    assert main(["validate", str(fault), "--set", "sim.duration=1e4", "--set", "sim.log_period=1",
+                 "--set", "sensor.noise_q=1e-4"]) == 2
+    assert "sensor: 2.98 GiB of sensor noise drawn up front" in capsys.readouterr().err

@@ -332,6 +332,12 @@ far past any useful run. It also keeps the kernel's int64 step counters and its 
 exact enough: a step is then at least 1e-10 of the duration, far above float64's 2.2e-16."""
 MAX_STEPS_TEXT = "1e10"
 
+MAX_BUFFER_BYTES = 2 * 2**30
+"""Most memory the engine may allocate up front for one controller: the logged signals (12 of n joints
+per logged row) and the sensor-noise table. 2 GiB is 10^7 logged rows of the two-link arm (the
+paper's 10 s run needs 10^4, 2 MB); beyond it a run is a MemoryError after validation said OK."""
+_LOGGED_SIGNALS = 12  # kernel.N_SIGNALS (the kernel module needs numba: not imported here)
+
 
 def _shape_errors(sc: Scenario, file: str | None) -> list[ScenarioError]:
     """Checks across sections: lengths per joint, limits, fault joints, periods as multiples of step."""
@@ -382,7 +388,30 @@ def _shape_errors(sc: Scenario, file: str | None) -> list[ScenarioError]:
         if not math.isfinite(ratio) or abs(ratio - round(ratio)) > 1e-6 * max(1.0, ratio) or round(ratio) < 1:
             errors.append(ScenarioError(f"{value:g} s must be a whole multiple of step = {sim.step:g} s",
                                         file=file, field=f"sim.{name}"))
+    if not errors:
+        errors += _buffer_errors(sc, file)
     return errors
+
+
+def _buffer_errors(sc: Scenario, file: str | None) -> list[ScenarioError]:
+    """The memory the engine allocates before the first step (see :data:`MAX_BUFFER_BYTES`)."""
+    sim, n = sc.sim, sc.plant.n
+    rows = sim.duration / sim.log_period + 1
+    log_bytes = rows * (8 + _LOGGED_SIGNALS * n * 8 + len(sc.faults))
+    noisy = sc.sensor.noise_q > 0 or sc.sensor.noise_qd > 0
+    every = sim.control_period / sim.step if sim.mode == "sampled" else 1.0
+    noise_bytes = (sim.duration / sim.step / every + 1) * 2 * n * 8 if noisy else 0.0
+    limit = f"more than the {MAX_BUFFER_BYTES / 2**30:g} GiB a run may hold"
+    if log_bytes > MAX_BUFFER_BYTES:
+        return [ScenarioError(
+            f"{log_bytes / 2**30:.3g} GiB of logged signals ({rows:.3g} rows of duration / log_period), {limit}: "
+            "raise sim.log_period or shorten sim.duration", file=file, field="sim.log_period")]
+    if log_bytes + noise_bytes > MAX_BUFFER_BYTES:
+        return [ScenarioError(
+            f"{noise_bytes / 2**30:.3g} GiB of sensor noise drawn up front (one row per "
+            f"{'control period' if sim.mode == 'sampled' else 'step'}), {limit}: shorten sim.duration or raise "
+            f"sim.{'control_period' if sim.mode == 'sampled' else 'step'}", file=file, field="sensor")]
+    return []
 
 
 def _pydantic_errors(err: ValidationError, file: str | None) -> ScenarioError:
@@ -517,7 +546,8 @@ INPUT_LIMITS_DOC = (
     f"{MAX_FILE_BYTES >> 20} MiB whose values nest at most {MAX_DEPTH} levels deep (each is reached by at most "
     f"{MAX_DEPTH} keys and indices: tables, arrays, inline tables and the parts of dotted keys add up), and a "
     f"`--set` key has at most {MAX_DEPTH} parts; `duration / step` is at most "
-    f"{MAX_STEPS_TEXT} steps, as are `control_period / step` and `log_period / step`."
+    f"{MAX_STEPS_TEXT} steps, as are `control_period / step` and `log_period / step`; the logged signals "
+    f"(and the sensor noise, drawn up front) of one controller take at most {MAX_BUFFER_BYTES >> 30} GiB."
 )
 """The input limits, as docs/scenarios.md states them."""
 
