@@ -265,6 +265,25 @@ def test_sweep_fills_the_disk_and_resumes(tmp_path: Path, tmpfs: Callable[[str],
     assert [p.name for p in (cdir / "plots").iterdir()] == ["faults.0.start.png"]
 
 
+def test_sweep_with_full_logs_stops_at_the_first_run_it_cannot_write(
+        tmp_path: Path, tmpfs: Callable[[str], Path], capsys: pytest.CaptureFixture[str]) -> None:
+    """96 kB hold the campaign's start (~20 kB of pages) but no run (a 0.2 s run of 3 controllers
+    takes more than 120 kB): was exit 1 with every point "failed" and the campaign "incomplete"."""
+    sweep = tmp_path / "two.toml"
+    sweep.write_text(SWEEP, encoding="utf-8")
+    disk = tmpfs("96k")
+    code, _, err = cli(capsys, "sweep", sweep, "--log", "full", "-w", "1", "-q", "--runs-dir", disk)
+    assert code == 2
+    _one_error(err, "signals.mcap", NOSPC, "--resume")
+    (cdir,) = list(disk.iterdir())
+    assert json.loads((cdir / "campaign.json").read_text())["status"] == "interrupted"
+    assert [p.name for p in cdir.rglob(".*")] == []  # no .tmp- run, no temp file, the lock released
+    subprocess.run(["mount", "-o", "remount,size=2m", str(disk)], check=True)
+    code, out, err = cli(capsys, "sweep", sweep, "-w", "1", "--runs-dir", disk, "--resume", cdir.name)
+    assert code == 0, err
+    assert json.loads((cdir / "campaign.json").read_text())["status"] == "complete"
+
+
 def test_a_torn_points_line_does_not_swallow_the_next_record(tmp_path: Path) -> None:
     """A full disk can cut points.jsonl inside a line; the next session's first record starts a new one."""
     from ftclab.studies.campaign import _PointsFile
@@ -316,6 +335,7 @@ def test_replay_refuses_special_outputs(stored: tuple[Path, Path], tmp_path: Pat
         target.mkdir()
     if case == "fifo":
         os.mkfifo(target)
+    before = target.lstat() if target.exists() else None
     code, _, err = cli(capsys, "replay", run, "-o", target, "--runs-dir", runs)
     assert code == 2
     _one_error(err, str(target), {"directory": "is a directory", "fifo": "not a regular file",
@@ -323,8 +343,8 @@ def test_replay_refuses_special_outputs(stored: tuple[Path, Path], tmp_path: Pat
     if case in ("directory", "fifo"):
         assert target.is_dir() if case == "directory" else target.is_fifo()
         assert sorted(p.name for p in tmp_path.iterdir()) == [target.name]  # no temp file beside it
-    else:
-        assert not target.exists()
+    else:  # not created (or, left by someone else, not touched)
+        assert (target.lstat() if target.exists() else None) == before
 
 
 def test_replay_says_it_replaces_a_file(stored: tuple[Path, Path], tmp_path: Path,

@@ -17,6 +17,7 @@ recorded as complete is not run again. Failed points (an internal error in a poi
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import os
@@ -271,6 +272,7 @@ class _Execution:
     timeline: list[dict[str, Any]] = field(default_factory=list)
     stopping: bool = False
     broken: str | None = None  # why the executor cannot take more batches
+    disk_error: str | None = None  # a point's run could not be written (a full disk): stop, then raise it
 
 
 def _batch_results(fut: Any, batch: list[Point], ex: _Execution) -> list[dict[str, Any]] | None:
@@ -284,6 +286,10 @@ def _batch_results(fut: Any, batch: list[Point], ex: _Execution) -> list[dict[st
         if type(err).__name__ == "BrokenProcessPool":
             ex.broken = msg
         return [{"index": p.index, "hash": p.hash, "status": "failed", "error": msg} for p in batch]
+
+
+#: How a point's error ends when its files could not be written (rs.os_cause of these errnos).
+_DISK_CAUSES = tuple(rs.os_cause(OSError(e, os.strerror(e))) for e in (errno.ENOSPC, errno.EROFS, errno.EDQUOT))
 
 
 def _record(res: dict[str, Any], p: Point, ex: _Execution, jf: _PointsFile, done: dict[str, Any],
@@ -310,6 +316,10 @@ def _record(res: dict[str, Any], p: Point, ex: _Execution, jf: _PointsFile, done
         records[p.hash] = rec
         if len(ex.errors) < 5:
             ex.errors.append(f"point {p.index}: {res.get('error')}")
+        if str(res.get("error") or "").endswith(_DISK_CAUSES) and ex.disk_error is None:
+            # its run could not be written (log = "full"): the next ones cannot either. The
+            # point is recorded failed (a failed point runs again on --resume); the campaign stops.
+            ex.disk_error = f"point {p.index}: {res.get('error')}"
     rep.point_done(st == "complete")
 
 
@@ -336,6 +346,13 @@ def _execute(backend: Any, ctx: WorkerContext, todo: list[Point], sw: Sweep, cdi
                     if f.cancel():
                         inflight.pop(f)
                 pending.clear()
+            if ex.disk_error and not ex.stopping:  # the running points end as on a stop: no run half-written
+                ex.stopping = True
+                backend.request_stop()
+                for f in list(inflight):
+                    if f.cancel():
+                        inflight.pop(f)
+                pending.clear()
             if ex.stopping and stopper.count > 1:
                 break
             while pending and len(inflight) < window and not ex.stopping and not ex.broken:
@@ -356,6 +373,8 @@ def _execute(backend: Any, ctx: WorkerContext, todo: list[Point], sw: Sweep, cdi
                 batch = inflight.pop(fut)
                 for res in _batch_results(fut, batch, ex) or []:
                     _record(res, by_hash[res["hash"]], ex, jf, done, records, rep)
+    if ex.disk_error:
+        raise RunError(ex.disk_error)
     return ex
 
 
@@ -433,7 +452,7 @@ def _stopped_by(err: OSError | RunError, cdir: Path, sw: Sweep, manifest: dict[s
         kept = "campaign.json could not be updated either"
     return RunError(f"{cause}; the campaign stopped, its finished points kept ({kept}); "
                     f"continue with: ftclab sweep {sw.file} --resume {cdir.name}",
-                    file=str(where) if where else str(cdir))
+                    file=None if where is None and isinstance(err, RunError) else str(where or cdir))
 
 
 # ----------------------------------------------------------------------------- the campaign
