@@ -190,11 +190,27 @@ def test_an_empty_lock_file_with_a_live_holder_is_refused(tmp_path: Path) -> Non
         assert path.read_text() == ""  # refused: the holder's file untouched
     finally:
         os.close(fd)
+    old = time.time() - 5
+    os.utime(path, (old, old))  # empty for 5 s: its holder died before writing its pid
     notices: list[str] = []
     lock = CampaignLock(tmp_path)
     lock.acquire(notices.append)  # its holder gone: taken over, said so
     assert len(notices) == 1 and "empty lock file" in notices[0] and str(path) in notices[0]
     assert path.read_text().split()[0] == str(os.getpid())
+    lock.release()
+
+
+def test_a_lock_file_just_created_by_another_is_taken_without_a_notice(tmp_path: Path) -> None:
+    # B created .lock and has not flocked it yet; C flocks it first: nothing was stale, nothing to
+    # say (was: "an empty lock file that no process holds: taken over"); B is then refused.
+    path = tmp_path / LOCK_FILE
+    os.close(os.open(path, os.O_RDWR | os.O_CREAT | os.O_EXCL))
+    notices: list[str] = []
+    lock = CampaignLock(tmp_path)
+    lock.acquire(notices.append)
+    assert notices == []
+    with pytest.raises(RunError, match="in progress in another process"):
+        CampaignLock(tmp_path).acquire()
     lock.release()
 
 
@@ -226,8 +242,9 @@ def test_a_lock_that_may_still_be_held_is_refused(tmp_path: Path) -> None:
     path = tmp_path / LOCK_FILE
     live = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])  # holds no flock: an older ftclab
     try:
-        path.write_text(f"{live.pid}\n")
-        with pytest.raises(RunError, match=rf"\(pid {live.pid}\)"):
+        path.write_text(f"{live.pid}\n")  # or a reused pid: said how to clear it
+        with pytest.raises(RunError, match=rf"\(pid {live.pid}\); if pid {live.pid} is not an ftclab "
+                           rf"process, delete {path}"):
             CampaignLock(tmp_path).acquire()
     finally:
         live.kill()
@@ -311,8 +328,11 @@ def test_slices_do_not_change_the_numbers(monkeypatch: pytest.MonkeyPatch) -> No
 
 @pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
 def test_signal_is_honoured_at_a_tiny_step(tmp_path: Path, sig: int, code: int) -> None:
-    proc = _ftclab("run", str(SCENARIOS / "fault.toml"), "--only", "inftsmc", "--set", "sim.step=1e-8",
-                   "--set", "sim.duration=100", "--runs-dir", str(tmp_path / "runs"), cwd=tmp_path)
+    # At 1e-9 s a 0.1 s chunk is 1e8 steps, over a minute of real time: the engine before e26ca74
+    # (polling between chunks only) failed this by far; 10 s leaves room for the run's finalisation
+    # and the exit of an interpreter with numba loaded on a loaded machine.
+    proc = _ftclab("run", str(SCENARIOS / "fault.toml"), "--only", "inftsmc", "--set", "sim.step=1e-9",
+                   "--set", "sim.duration=5", "--runs-dir", str(tmp_path / "runs"), cwd=tmp_path)
     assert proc.stderr is not None
     lines = []
     deadline = time.monotonic() + 120  # a first run may compile the kernel
@@ -321,19 +341,19 @@ def test_signal_is_honoured_at_a_tiny_step(tmp_path: Path, sig: int, code: int) 
         if " t = " in lines[-1] or not lines[-1]:  # the first progress line: it is simulating
             break
     # Not at once: right after a progress line the engine is about to poll anyway; 0.5 s later it
-    # is inside the kernel (a 0.1 s chunk at this step is seconds of real time).
+    # is inside the kernel.
     time.sleep(0.5)
     t_sig = time.monotonic()
     proc.send_signal(sig)
     try:
-        proc.wait(timeout=2.0)  # generous for the 50 ms the engine promises
+        proc.wait(timeout=10.0)  # the 50 ms poll itself is tested in-process above
     except subprocess.TimeoutExpired:
         proc.kill()
         proc.wait()
-        pytest.fail(f"not stopped 2 s after {signal.Signals(sig).name}: {''.join(lines)}")
+        pytest.fail(f"not stopped 10 s after {signal.Signals(sig).name}: {''.join(lines)}")
     err = "".join(lines) + proc.stderr.read()
     proc.stdout.close() if proc.stdout else None
     proc.stderr.close()
     assert proc.returncode == code, err
-    assert time.monotonic() - t_sig < 2.0
+    assert time.monotonic() - t_sig < 10.0
     assert "interrupted" in err and "Traceback" not in err

@@ -45,7 +45,11 @@ def compare(
         p = Path(plot)
         if p.suffix.lower() not in (".png", ".pdf", ".svg"):
             raise FtclabError("--plot: the file must end in .png, .pdf or .svg", file=plot)
-        if not p.parent.exists():
+        try:  # a name too long (ENAMETOOLONG), a parent that is a file (ENOTDIR: False)
+            parent_ok = p.parent.is_dir()
+        except OSError as err:
+            raise FtclabError(f"--plot: {rs.os_cause(err)}", file=plot) from None
+        if not parent_ok:
             raise FtclabError(f"--plot: no such directory {p.parent}", file=plot)
     root = rs.runs_dir(runs_dir)
     if len(runs) == 1:

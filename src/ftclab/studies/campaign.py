@@ -193,10 +193,9 @@ def _write_start(cdir: Path, sw: Sweep, cli_overrides: Sequence[str], manifest: 
     """The copies of the sweep and base scenario, campaign.json, and the recovered runs' records."""
     from ftclab.sim.scenario import dump_toml
 
-    try:
-        rs.write_text_atomic(cdir / SWEEP_COPY, Path(sw.file).read_text(encoding="utf-8"), fsync=False)
-    except OSError:
-        pass
+    raw = sw.raw  # the bytes load_sweep parsed and hashed: the file is not read again
+    if raw:
+        rs.write_atomic(cdir / SWEEP_COPY, lambda tmp: tmp.write_bytes(raw), fsync=False)
     rs.write_text_atomic(cdir / BASE_COPY, dump_toml(base_data(sw, cli_overrides)), fsync=False)
     rs.write_json_atomic(cdir / CAMPAIGN_FILE, manifest, fsync=False)
     if recovered:
@@ -288,8 +287,8 @@ def _batch_results(fut: Any, batch: list[Point], ex: _Execution) -> list[dict[st
         return [{"index": p.index, "hash": p.hash, "status": "failed", "error": msg} for p in batch]
 
 
-#: How a point's error ends when its files could not be written (rs.os_cause of these errnos).
-_DISK_CAUSES = tuple(rs.os_cause(OSError(e, os.strerror(e))) for e in (errno.ENOSPC, errno.EROFS, errno.EDQUOT))
+#: A point failing with these (its result's "errno") could not write its files: the next ones cannot either.
+_DISK_ERRNOS = frozenset({errno.ENOSPC, errno.EROFS, errno.EDQUOT})
 
 
 def _record(res: dict[str, Any], p: Point, ex: _Execution, jf: _PointsFile, done: dict[str, Any],
@@ -316,11 +315,20 @@ def _record(res: dict[str, Any], p: Point, ex: _Execution, jf: _PointsFile, done
         records[p.hash] = rec
         if len(ex.errors) < 5:
             ex.errors.append(f"point {p.index}: {res.get('error')}")
-        if str(res.get("error") or "").endswith(_DISK_CAUSES) and ex.disk_error is None:
-            # its run could not be written (log = "full"): the next ones cannot either. The
-            # point is recorded failed (a failed point runs again on --resume); the campaign stops.
+        if res.get("errno") in _DISK_ERRNOS and ex.disk_error is None:
+            # the point is recorded failed (a failed point runs again on --resume); the campaign stops
             ex.disk_error = f"point {p.index}: {res.get('error')}"
     rep.point_done(st == "complete")
+
+
+def _stop(ex: _Execution, backend: Any, inflight: dict[Any, list[Point]], pending: list[list[Point]]) -> None:
+    """No batch starts any more; the running points end "interrupted" (no run is left half-written)."""
+    ex.stopping = True
+    backend.request_stop()
+    for f in list(inflight):
+        if f.cancel():
+            inflight.pop(f)
+    pending.clear()
 
 
 def _execute(backend: Any, ctx: WorkerContext, todo: list[Point], sw: Sweep, cdir: Path, campaign_id: str,
@@ -337,22 +345,12 @@ def _execute(backend: Any, ctx: WorkerContext, todo: list[Point], sw: Sweep, cdi
     with _PointsFile(cdir) as jf:
         while pending or inflight:
             if not ex.stopping and (stopper.signum is not None or (should_stop and should_stop())):
-                ex.stopping = True
                 name = signal.Signals(stopper.signum).name if stopper.signum else "stop"
                 rep.notice(f"{name}: stopping; the running points are interrupted (a second Ctrl-C "
                            f"abandons them); continue with: ftclab sweep {sw.file} --resume {campaign_id}")
-                backend.request_stop()
-                for f in list(inflight):
-                    if f.cancel():
-                        inflight.pop(f)
-                pending.clear()
-            if ex.disk_error and not ex.stopping:  # the running points end as on a stop: no run half-written
-                ex.stopping = True
-                backend.request_stop()
-                for f in list(inflight):
-                    if f.cancel():
-                        inflight.pop(f)
-                pending.clear()
+                _stop(ex, backend, inflight, pending)
+            if ex.disk_error and not ex.stopping:
+                _stop(ex, backend, inflight, pending)
             if ex.stopping and stopper.count > 1:
                 break
             while pending and len(inflight) < window and not ex.stopping and not ex.broken:
@@ -420,13 +418,6 @@ def _conclude(cdir: Path, sw: Sweep, points: list[Point], labels: list[str], ref
     out.wall = time.perf_counter() - t_rep
     rs.write_json_atomic(cdir / CAMPAIGN_FILE, manifest, fsync=False)
     return out
-
-
-def _acquire(lock: CampaignLock) -> None:
-    try:
-        lock.acquire()
-    except OSError as err:
-        raise RunError(f"cannot write: {rs.os_cause(err)}", file=str(lock.path)) from None
 
 
 def _stopped_by(err: OSError | RunError, cdir: Path, sw: Sweep, manifest: dict[str, Any],
@@ -521,7 +512,7 @@ def run_campaign(
         manifest = _manifest(old, sw, points, campaign_id, labels, reference, cli_overrides, session, git)
         try:
             if fresh is not None and lock is not None:
-                _acquire(lock)
+                lock.acquire()
             _write_start(cdir, sw, cli_overrides, manifest, recovered)
         except BaseException:
             if fresh is not None:  # nothing of it is worth keeping: no half-written campaign is left

@@ -4,7 +4,7 @@ Layout of a campaign directory, ``runs/<campaign_id>/`` (the id: ``<date>-<time>
 
     campaign.json        the campaign's manifest: sweep file and hash, axes, controllers, counts,
                          status, one entry per session (executor, times), versions, git
-    sweep.toml           the sweep file as given
+    sweep.toml           the sweep file as it was read (the bytes campaign.json's sweep hash is of)
     base.toml            the base scenario with --set and [set] applied (before the axes)
     points.jsonl         one JSON line per finished point: hash, overrides, status, metrics, run id,
                          simulation and task times (append-only: the record --resume reads)
@@ -24,6 +24,7 @@ import errno
 import json
 import os
 import socket
+import time
 from pathlib import Path
 from typing import Any, Callable
 
@@ -150,9 +151,10 @@ class CampaignLock:
     included), so taking it is atomic and a dead holder needs no guess. The file records
     ``<pid> <host>`` for the messages, and as a second check: a lock whose recorded process is
     alive on this host (a holder that does not flock: an older ftclab, a file system without
-    flock) or that names another host (a shared file system) is refused even when the flock is
-    free; a free lock whose file is empty, garbled or names a dead pid of this host is taken over,
-    with a notice.
+    flock, or a reused pid: the message says to delete the file then) or that names another host
+    (a shared file system) is refused even when the flock is free; a free lock whose file is
+    empty, garbled or names a dead pid of this host is taken over, with a notice (none for an
+    empty file under FRESH_LOCK_S old: its creator is about to flock it, and is refused).
     """
 
     def __init__(self, cdir: Path) -> None:
@@ -175,7 +177,7 @@ class CampaignLock:
                 if not _same_file(fd, self.path):  # its holder released it meanwhile: lock the new file
                     os.close(fd)
                     continue
-                said = None if created else self._check_stale(text)
+                said = None if created else self._check_stale(text, os.fstat(fd).st_mtime)
                 data = f"{os.getpid()} {_HOST}\n".encode()
                 os.ftruncate(fd, 0)
                 os.pwrite(fd, data, 0)
@@ -205,10 +207,12 @@ class CampaignLock:
         except OSError as err:
             raise RunError(f"cannot lock the campaign: {rs.os_cause(err)}", file=str(self.path)) from None
 
-    def _check_stale(self, text: str) -> str | None:
+    def _check_stale(self, text: str, mtime: float) -> str | None:
         """The flock was free: the notice of taking over the file's holder, or RunError if it may live."""
         where = f"{self.path}"
         if not text.strip():
+            if time.time() - mtime < FRESH_LOCK_S:  # just created by a process we beat to its flock
+                return None
             return f"{where}: an empty lock file that no process holds: taken over"
         pid, host = _parse(text)
         if pid is None:
@@ -218,9 +222,9 @@ class CampaignLock:
                            f"delete {self.path}", file=str(self.path.parent))
         if pid == os.getpid():
             return None  # this process's own earlier lock, since released (its flock is free)
-        if rs.pid_alive(pid):
-            raise RunError(f"the campaign is in progress in another process (pid {pid})",
-                           file=str(self.path.parent))
+        if rs.pid_alive(pid):  # an ftclab without flock, or the pid reused since its holder died
+            raise RunError(f"the campaign is in progress in another process (pid {pid}); if pid {pid} "
+                           f"is not an ftclab process, delete {self.path}", file=str(self.path.parent))
         return f"{where}: the lock of pid {pid}, which is no longer running: taken over"
 
     def release(self) -> None:
@@ -236,6 +240,9 @@ class CampaignLock:
 
 
 _HOST = socket.gethostname()
+
+#: An empty lock file younger than this (s, by its mtime) is one being created, not a stale one.
+FRESH_LOCK_S = 1.0
 
 
 def _flock(fd: int) -> bool:

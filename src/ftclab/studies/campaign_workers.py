@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from ftclab.errors import FtclabError
+from ftclab.store.runstore import os_cause
 
 #: Simulated seconds between two polls of the stop flag in metrics-only points.
 METRICS_CHUNK = 1.0
@@ -100,7 +101,10 @@ def _watch_lifeline(conn: Any) -> None:
             conn.recv_bytes()  # nothing is ever sent: only EOF (or an error) ends the wait
     except BaseException:
         pass
-    os._exit(1)  # no cleanup to do: the points' runs are committed atomically or not at all
+    # No cleanup: metrics-only points write nothing; with log = "full" the point being run stays a
+    # .tmp- run directory (never a finished-looking run), which `ftclab runs --runs-dir <campaign>`
+    # lists as unfinished and --resume runs again (the point is not recorded done).
+    os._exit(1)
 
 
 def init_worker(stop_event: Any, warm: Any, full: bool, lifeline: Any = None) -> None:
@@ -142,7 +146,10 @@ def run_batch(ctx: WorkerContext, batch: list[PointTask]) -> list[dict[str, Any]
             else:
                 res = _run_metrics(task)
         except FtclabError as err:
-            res = {"status": "failed", "error": str(err)}
+            res = {"status": "failed", "error": str(err), "errno": os_errno(err)}
+        except OSError as err:  # not converted on its way up (a write of the run, a cache)
+            where = f"{err.filename}: " if err.filename else ""
+            res = {"status": "failed", "error": f"{where}{os_cause(err)}", "errno": err.errno}
         except Exception as err:  # an internal error of this point: record it, go on
             res = {"status": "failed", "error": f"{type(err).__name__}: {err}"}
         res.update(index=task.index, hash=task.hash, task_time=time.perf_counter() - t0, pid=os.getpid(),
@@ -152,6 +159,19 @@ def run_batch(ctx: WorkerContext, batch: list[PointTask]) -> list[dict[str, Any]
             out_init = None
         out.append(res)
     return out
+
+
+def os_errno(err: BaseException) -> int | None:
+    """The errno of the OSError behind an error: the store's errors are raised while handling one
+    (``raise ... from None`` keeps it as ``__context__``); None when there is none."""
+    seen: set[int] = set()
+    e: BaseException | None = err
+    while e is not None and id(e) not in seen:
+        if isinstance(e, OSError):
+            return e.errno
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return None
 
 
 def _run_metrics(task: PointTask) -> dict[str, Any]:

@@ -262,6 +262,7 @@ class Sweep:
     templates: dict[str, str]
     text_hash: str
     where: dict[str, str] = field(default_factory=dict)  # key -> its place in the file, for errors
+    raw: bytes = b""  # the file's bytes as read and hashed (the campaign's copy of it)
 
     @property
     def n_levels(self) -> int:
@@ -350,6 +351,7 @@ def load_sweep(path: str | os.PathLike[str], overrides: Sequence[str] = ()) -> t
     raw = read_input(path, "sweep file")  # read once (bounded, never blocking): the hash is of the bytes parsed
     data = parse_toml(raw, file)
     sw = parse_sweep(data, file, text_hash="sha256:" + hashlib.sha256(raw).hexdigest())
+    sw.raw = raw
     return sw, expand(sw, overrides)
 
 
