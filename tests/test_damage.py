@@ -11,7 +11,10 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import shutil
+import subprocess
+import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -268,3 +271,67 @@ def test_a_very_long_run_id_is_no_such_run(capsys: pytest.CaptureFixture[str], r
         one_error(code, err, f"({n} characters): no such run in {runs}/")
     code, _, err = cli(capsys, runs, "show", "./" + "2" * n)
     one_error(code, err, ": no such run directory")
+
+
+# ----------------------------------------------------------------------------- FIFOs, line ends, tampered TOML
+
+
+def _cli_proc(root: Path, *args: str) -> subprocess.CompletedProcess[str]:
+    """``python -m ftclab ARGS --runs-dir ROOT`` in a subprocess with a timeout: a hang fails the test."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT / "src"), COLUMNS="250")
+    env.pop("FTCLAB_DEBUG", None)
+    return subprocess.run([sys.executable, "-m", "ftclab", *args, "--runs-dir", str(root)], capture_output=True,
+                          text=True, env=env, timeout=60)
+
+
+@pytest.mark.parametrize("name", ["scenario.toml", "metrics.json", "signals.mcap", "manifest.json"])
+def test_a_fifo_in_a_run_directory_does_not_hang(runs: Path, name: str) -> None:
+    """runs, show and compare never open a FIFO for a blocking read (they hung forever)."""
+    path = runs / BAD / name
+    path.unlink()
+    os.mkfifo(path)
+    p = _cli_proc(runs, "runs", "--json")
+    assert (p.returncode, p.stderr) == (0, ""), p.stderr
+    got = {r["id"]: r for r in json.loads(p.stdout)}
+    assert got[GOOD]["status"] == "complete"
+    if name == "manifest.json":
+        assert got[BAD]["status"] == "unreadable" and got[BAD]["error"] == "not a regular file (a FIFO)"
+    else:
+        assert got[BAD]["status"] == "damaged" and got[BAD]["problems"] == [f"{name}: not a regular file"]
+    for cmd in ("show", "compare"):
+        p = _cli_proc(runs, cmd, BAD)
+        lines = p.stderr.splitlines()
+        if cmd == "show" and name in ("scenario.toml", "signals.mcap"):  # show needs neither: it says so
+            assert p.returncode == 0 and lines == [f"warning: {path}: not a regular file (a FIFO)"], p.stderr
+        else:
+            one_error(p.returncode, lines, str(path), "not a regular file (a FIFO)")
+
+
+@pytest.mark.parametrize("name", ["scenario.toml", "metrics.json"])
+def test_a_crlf_only_edit_is_marked_modified(capsys: pytest.CaptureFixture[str], runs: Path, name: str) -> None:
+    """The hashes are of the files' bytes: line ends turned into CRLF are an edit (text reading hid it)."""
+    path = runs / BAD / name
+    path.write_bytes(path.read_bytes().replace(b"\n", b"\r\n"))
+    got = listing(capsys, runs)
+    assert got[BAD]["status"] == "modified" and got[BAD]["problems"] == [f"{name}: hash differs"]
+    assert got[GOOD]["status"] == "complete"  # runs written before still verify
+
+
+@pytest.mark.parametrize("text,why", [
+    ("x = " + "[" * 100_000 + "]" * 100_000 + "\n", "line 1: nests more than 32 levels deep"),
+    ("x = " + "{a = " * 5000 + "1" + "}" * 5000 + "\n", "line 1: nests more than 32 levels deep"),
+    ("[sim]\nseed = " + "9" * 5000 + "\n", "line 2: an integer of more than 4300 digits"),
+])
+def test_a_tampered_scenario_toml_is_one_error(capsys: pytest.CaptureFixture[str], runs: Path, text: str,
+                                                why: str) -> None:
+    """A run's scenario.toml is read with the limits of a scenario file (was: RecursionError, exit 1)."""
+    path = runs / BAD / "scenario.toml"
+    path.write_text(text)
+    code, _, err = cli(capsys, runs, "compare", GOOD, BAD)
+    one_error(code, err, f"{path}: corrupt TOML: {why}")
+    code, out, err = cli(capsys, runs, "show", BAD)  # show prints the rest, with the edit said
+    assert code == 0 and len(err) == 1 and err[0].startswith(f"warning: {path}: does not match"), err
+    # the reader stays light: reading a run loads no pydantic
+    p = subprocess.run([sys.executable, "-c", "import sys, ftclab.store.reader; print('pydantic' in sys.modules)"],
+                       capture_output=True, text=True, env=dict(os.environ, PYTHONPATH=str(ROOT / "src")))
+    assert p.stdout.strip() == "False", p.stderr

@@ -136,15 +136,15 @@ def test_run_on_a_full_disk_writes_nothing(tmpfs: Callable[[str], Path],
 def test_run_disk_full_at_the_last_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                         capsys: pytest.CaptureFixture[str]) -> None:
     """metrics.json is written after the log is closed: the disk fills there (half of it written)."""
-    real = Path.write_text
+    real = Path.write_bytes  # the store writes its files as bytes (what it hashes)
 
-    def write_text(self: Path, data: str, *args: object, **kwargs: object) -> int:
+    def write_bytes(self: Path, data: bytes) -> int:
         if self.name.startswith(".metrics.json"):
-            real(self, data[: len(data) // 2], *args, **kwargs)  # type: ignore[arg-type]
+            real(self, data[: len(data) // 2])
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-        return real(self, data, *args, **kwargs)  # type: ignore[arg-type]
+        return real(self, data)
 
-    monkeypatch.setattr(Path, "write_text", write_text)
+    monkeypatch.setattr(Path, "write_bytes", write_bytes)
     runs = tmp_path / "runs"
     code, _, err = cli(capsys, "run", FAULT, *TINY, "-q", "--runs-dir", runs)
     assert code == 2
@@ -309,7 +309,8 @@ def test_replay_refuses_another_runs_directory(stored: tuple[Path, Path], tmp_pa
         code, _, err = cli(capsys, "replay", run, "-o", target, "--runs-dir", runs)
         assert code == 2
         _one_error(err, str(target), "another run (20260101-000000-other-abcd)")
-    (other / "manifest.json").write_text("{}")  # a run by its manifest, whatever its name
+    # a run by its manifest (format and run_id), whatever its name
+    (other / "manifest.json").write_text('{"format": 1, "run_id": "x"}')
     renamed = other.rename(tmp_path / "elsewhere")
     code, _, err = cli(capsys, "replay", run, "-o", renamed / "x.rrd", "--runs-dir", runs)
     assert code == 2
@@ -413,3 +414,47 @@ def test_replay_of_an_unfinished_runs_log_warns(stored: tuple[Path, Path], tmp_p
     assert code == 0, err
     assert "warning:" in err and "no footer (its writer was killed)" in err
     assert (d / "replay.rrd").read_bytes()[:4] == b"RRF2"
+
+
+# ----------------------------------------------------------------------------- names too long, other manifests
+
+
+def test_replay_to_a_name_too_long(stored: tuple[Path, Path], tmp_path: Path,
+                                   capsys: pytest.CaptureFixture[str]) -> None:
+    runs, run = stored
+    long = "x" * 300  # longer than a file name may be (255 bytes)
+    for target in (tmp_path / f"{long}.rrd", tmp_path / long / "x.rrd"):  # was: OSError, exit 1
+        code, _, err = cli(capsys, "replay", run, "-o", target, "--runs-dir", runs)
+        assert code == 2
+        _one_error(err, str(target), "file name too long")
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("args", [["runs"], ["runs", "--json"], ["show", "latest"], ["compare", "latest"],
+                                  ["compare", "campaign:latest"], ["replay", "latest"]])
+def test_a_runs_dir_name_too_long(tmp_path: Path, capsys: pytest.CaptureFixture[str], args: list[str]) -> None:
+    root = tmp_path / ("r" * 300)
+    code, out, err = cli(capsys, *args, "--runs-dir", root)  # was: OSError in the listing, exit 1
+    assert code == 2 and out == ""
+    _one_error(err, f"{root}: cannot use the runs directory: file name too long")
+
+
+def test_replay_into_a_directory_with_an_unrelated_manifest(stored: tuple[Path, Path], tmp_path: Path,
+                                                            capsys: pytest.CaptureFixture[str]) -> None:
+    """A web project's manifest.json does not make its directory a run (runs and replay agree)."""
+    runs, run = stored
+    site = tmp_path / "site"
+    (site / "assets").mkdir(parents=True)
+    (site / "manifest.json").write_text('{"name": "my app", "icons": []}')
+    for target in (site / "x.rrd", site / "assets" / "x.rrd"):
+        code, _, err = cli(capsys, "replay", run, "-o", target, "--runs-dir", runs)
+        assert code == 0, err  # was: "is inside the directory of another run (site)"
+        assert target.read_bytes()[:4] == b"RRF2"
+    (runs / "site").mkdir()
+    (runs / "site" / "manifest.json").write_text('{"name": "my app"}')
+    try:
+        code, out, err = cli(capsys, "runs", "--json", "--runs-dir", runs)
+        assert code == 0 and [r["id"] for r in json.loads(out)] == [run.name], err
+    finally:
+        (runs / "site" / "manifest.json").unlink()
+        (runs / "site").rmdir()

@@ -273,3 +273,29 @@ def test_a_run_whose_buffers_would_not_fit_is_refused_at_validation(capsys: pyte
     assert main(["validate", str(fault), "--set", "sim.duration=1e4", "--set", "sim.log_period=1",
                  "--set", "sensor.noise_q=1e-4"]) == 2
     assert "sensor: 2.98 GiB of sensor noise drawn up front" in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------------- integers beyond int()'s 4300 digits
+
+
+def test_a_5000_digit_integer_in_a_file(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    f = tmp_path / "seed.toml"
+    f.write_text(FAULT.read_text().replace("[sim]\n", f"[sim]\nseed = {'9' * 5000}\n", 1))
+    line = _one_error(capsys, ["validate", str(f)])  # was: ValueError from tomllib, exit 1
+    n = f.read_text().splitlines().index(f"seed = {'9' * 5000}") + 1
+    assert line == f"error: {f}: line {n}: an integer of more than 4300 digits"
+
+
+def test_a_5000_digit_integer_in_set(capsys: pytest.CaptureFixture[str]) -> None:
+    line = _one_error(capsys, ["validate", str(FAULT), "--set", "sim.seed=" + "9" * 5000])
+    assert line == f"error: {FAULT}: --set sim.seed: an integer of more than 4300 digits in the value"
+
+
+def test_a_5000_digit_index_in_set(capsys: pytest.CaptureFixture[str]) -> None:
+    part = "9" * 5000
+    key = f"plant.q0.{part}"
+    line = _one_error(capsys, ["validate", str(FAULT), "--set", f"{key}=1"])  # was: int(part) raised
+    assert line == f"error: {FAULT}: {key[:199]}…: --set {key[:199]}…: no element {part[:199]}…"
+    data = read_toml(FAULT)
+    set_override(data, "reference.offset.00=0.2")  # leading zeros are still the index they were
+    assert data["reference"]["offset"][0] == 0.2

@@ -9,9 +9,6 @@ and the dotted field; validation reports every error it finds, not just the firs
 from __future__ import annotations
 
 import math
-import os
-import re
-import stat
 import tomllib
 from collections.abc import Callable
 from pathlib import Path
@@ -21,6 +18,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from ftclab.errors import ScenarioError
 from ftclab.sim.registry import CONTROLLERS, ControllerSpec
+from ftclab.sim.tomlinput import (  # noqa: F401 - the limits and the scan are also this module's API
+    MAX_DEPTH, MAX_FILE_BYTES, NotRegular, TomlLimit, TooLarge, data_too_deep, loads, read_regular, toml_limit_error)
 
 
 class Strict(BaseModel):
@@ -534,13 +533,6 @@ def _deep_copy(x: Any) -> Any:
     return x
 
 
-MAX_FILE_BYTES = 1 << 20
-"""Most bytes read from a scenario or sweep file (a scenario of the paper is about 2 kB)."""
-MAX_DEPTH = 32
-"""Most levels a TOML text nests: every value is at most 32 keys and indices deep (a ``--set`` key of at
-most 32 parts reaches it); a scenario needs 4. tomllib recurses per bracket and a dotted key costs it
-parts² memory, so brackets and key parts are counted before it parses, the rest after."""
-
 INPUT_LIMITS_DOC = (
     f"Limits: a scenario or sweep file is a regular file (not a FIFO, device or directory) of at most "
     f"{MAX_FILE_BYTES >> 20} MiB whose values nest at most {MAX_DEPTH} levels deep (each is reached by at most "
@@ -551,133 +543,23 @@ INPUT_LIMITS_DOC = (
 )
 """The input limits, as docs/scenarios.md states them."""
 
-_FILE_TYPES = (
-    (stat.S_ISDIR, "a directory"),
-    (stat.S_ISFIFO, "a FIFO"),
-    (stat.S_ISCHR, "a character device"),
-    (stat.S_ISBLK, "a block device"),
-    (stat.S_ISSOCK, "a socket"),
-)
-
-
-def _not_regular(mode: int, kind: str) -> str | None:
-    """Why a file of this mode cannot be read as ``kind`` (None for a regular file)."""
-    if stat.S_ISREG(mode):
-        return None
-    for test, what in _FILE_TYPES:
-        if test(mode):
-            return f"is {what}, not a {kind}"
-    return f"is not a regular file, not a {kind}"
-
 
 def read_input(path: str | Path, kind: str = "scenario file") -> bytes:
-    """The bytes of a regular file of at most MAX_FILE_BYTES, read without blocking.
-
-    Stat first, so a FIFO, a device or a socket is refused unopened (opening a FIFO with no writer
-    blocks, reading /dev/zero never ends); O_NONBLOCK and a second stat on the open descriptor cover
-    a file swapped in between.
-    """
-    p = Path(path)
+    """The bytes of a regular file of at most MAX_FILE_BYTES, read without blocking
+    (:func:`ftclab.sim.tomlinput.read_regular`); ScenarioError naming the file otherwise."""
     file = str(path)
     try:
-        st = os.stat(p)
-    except OSError as err:
-        if isinstance(err, (FileNotFoundError, NotADirectoryError)):
-            raise ScenarioError("no such file", file=file) from None
-        raise ScenarioError(f"cannot read: {err.strerror}", file=file) from None
-    why = _not_regular(st.st_mode, kind)
-    if why is None and st.st_size > MAX_FILE_BYTES:
-        why = _too_large(st.st_size, kind)
-    if why is not None:
-        raise ScenarioError(why, file=file)
-    try:
-        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC | getattr(os, "O_NOCTTY", 0))
+        return read_regular(path, MAX_FILE_BYTES)
+    except (FileNotFoundError, NotADirectoryError):
+        raise ScenarioError("no such file", file=file) from None
+    except NotRegular as err:
+        raise ScenarioError(f"is {err.what}, not a {kind}", file=file) from None
+    except TooLarge as err:
+        got = f"{'at least ' if err.at_least else ''}{err.size} bytes"
+        raise ScenarioError(f"is larger than {MAX_FILE_BYTES >> 20} MiB ({got}), the most ftclab reads from a {kind}",
+                            file=file) from None
     except OSError as err:
         raise ScenarioError(f"cannot read: {err.strerror}", file=file) from None
-    try:
-        why = _not_regular(os.fstat(fd).st_mode, kind)
-        if why is not None:
-            raise ScenarioError(why, file=file)
-        chunks: list[bytes] = []
-        total = 0
-        while True:  # each pass reads ≥ 1 byte of at most MAX_FILE_BYTES + 1
-            chunk = os.read(fd, MAX_FILE_BYTES + 1 - total)
-            if not chunk:
-                break
-            chunks.append(chunk)
-            total += len(chunk)
-            if total > MAX_FILE_BYTES:  # the file grew after the stat
-                raise ScenarioError(_too_large(total, kind, at_least=True), file=file)
-    except OSError as err:
-        raise ScenarioError(f"cannot read: {err.strerror}", file=file) from None
-    finally:
-        os.close(fd)
-    return b"".join(chunks)
-
-
-def _too_large(size: int, kind: str, at_least: bool = False) -> str:
-    got = f"{'at least ' if at_least else ''}{size} bytes"
-    return f"is larger than {MAX_FILE_BYTES >> 20} MiB ({got}), the most ftclab reads from a {kind}"
-
-
-# Outside strings and comments, the characters that open or close a level or end a key. Every string
-# pattern also matches an unterminated string (to the end of its line or of the text): no pattern
-# fails after scanning far, so the scan is linear on any input (tomllib reports the syntax error).
-_TOML_TOKEN = re.compile(
-    r'"""(?:\\.|[^\\]|\\\Z)*?(?:"""(?!")|\Z)'  # multi-line basic string (up to two quotes before the end)
-    r"|'''.*?(?:'''(?!')|\Z)"  # multi-line literal string
-    r'|"(?:\\.|[^"\\\n])*"?'  # basic string
-    r"|'[^'\n]*'?"  # literal string
-    r"|#[^\n]*"  # comment
-    r"|[\[\]{}=,\n.]",
-    re.S,
-)
-
-
-def toml_limit_error(text: str) -> tuple[int, str] | None:
-    """Where (line) and why ``text`` nests too deeply for tomllib (brackets, a dotted key's parts), or None.
-
-    A linear scan before parsing: tomllib recurses once per bracket and a dotted key of n parts
-    costs it n² memory. Dots are counted between separators (``=``, ``,``, brackets, newlines):
-    there a value holds at most one (``1.5``), a key one less than its parts.
-    """
-    depth = 0
-    dots = 0
-    for m in _TOML_TOKEN.finditer(text):
-        c = m.group()
-        if c == ".":
-            dots += 1
-            if dots >= MAX_DEPTH:
-                return _line(text, m.start()), f"a dotted key of more than {MAX_DEPTH} parts"
-            continue
-        if c in "[{":
-            depth += 1
-            if depth > MAX_DEPTH:
-                return _line(text, m.start()), f"nests more than {MAX_DEPTH} levels deep"
-        elif c in "]}":
-            depth -= 1
-        elif c not in "=,\n":
-            continue  # a string or a comment
-        dots = 0
-    return None
-
-
-def _line(text: str, pos: int) -> int:
-    return text.count("\n", 0, pos) + 1
-
-
-def _data_too_deep(data: Any) -> bool:
-    """Whether a value of parsed TOML is more than MAX_DEPTH keys and indices deep."""
-    todo: list[tuple[Any, int]] = [(data, 0)]
-    while todo:  # iterative: the data may be deeper than the recursion limit allows
-        node, depth = todo.pop()
-        if depth > MAX_DEPTH:
-            return True
-        if isinstance(node, dict):
-            todo += [(v, depth + 1) for v in node.values()]
-        elif isinstance(node, list):
-            todo += [(v, depth + 1) for v in node]
-    return False
 
 
 def parse_toml(raw: bytes, file: str) -> dict[str, Any]:
@@ -692,27 +574,24 @@ def parse_toml(raw: bytes, file: str) -> dict[str, Any]:
     except UnicodeDecodeError:
         raise ScenarioError("is not UTF-8 text", file=file) from None
     try:
-        data = _loads(text, file, lambda line, why: f"line {line}: {why}")
+        data = _loads(text, file, lambda line, why: f"line {line}: {why}" if line is not None else why)
     except tomllib.TOMLDecodeError as err:
         raise ScenarioError(f"TOML syntax error: {err}", file=file) from None
-    if _data_too_deep(data):
+    if data_too_deep(data):
         raise ScenarioError(f"nests more than {MAX_DEPTH} levels deep (tables, arrays and dotted keys)",
                             file=file)
     return data
 
 
-def _loads(text: str, file: str | None, word: Callable[[int | str, str], str]) -> dict[str, Any]:
-    """tomllib.loads within the limits; ``word(line, why)`` is the message of a limit error.
+def _loads(text: str, file: str | None, word: Callable[[int | None, str], str]) -> dict[str, Any]:
+    """:func:`ftclab.sim.tomlinput.loads`; ``word(line, why)`` is the message of a limit error.
 
     A TOMLDecodeError passes through.
     """
-    found = toml_limit_error(text)
-    if found is not None:
-        raise ScenarioError(word(*found), file=file)
     try:
-        return tomllib.loads(text)
-    except RecursionError:  # the scan should have caught it; never let one escape
-        raise ScenarioError(word("?", "nests too deeply for the TOML reader"), file=file) from None
+        return loads(text)
+    except TomlLimit as err:
+        raise ScenarioError(word(err.line, err.why), file=file) from None
 
 
 def read_toml(path: str | Path, kind: str = "scenario file") -> dict[str, Any]:
@@ -745,7 +624,7 @@ def set_override(data: dict[str, Any], assignment: str, file: str | None = None)
         value = _loads(f"v = {text}", file, lambda _line, why: f"--set {_short(key)}: {why} in the value")["v"]
     except tomllib.TOMLDecodeError:
         value = text
-    if _data_too_deep(value):  # inline tables with dotted keys nest deeper than their braces
+    if data_too_deep(value):  # inline tables with dotted keys nest deeper than their braces
         raise ScenarioError(f"--set {_short(key)}: nests more than {MAX_DEPTH} levels deep in the value", file=file)
     node: Any = data
     for i, part in enumerate(parts):
@@ -771,9 +650,11 @@ def _list_index(node: list[Any], part: str, key: str, field: str, file: str | No
         # Python would count from the end; TOML keys have no such thing, so say it rather than edit the wrong one.
         raise ScenarioError(f"--set {_short(key)}: negative index {part}: list elements are addressed from 0",
                             file=file, field=field)
-    if not (part.isascii() and part.isdigit()) or int(part) >= len(node):
-        raise ScenarioError(f"--set {_short(key)}: no element {_short(part)}", file=file, field=field)
-    return int(part)
+    # longer than any index of the list: refused before int(), which refuses more than 4300 digits
+    digits = part.lstrip("0") or "0"
+    if not (part.isascii() and part.isdigit()) or len(digits) > len(str(len(node))) or int(digits) >= len(node):
+        raise ScenarioError(f"--set {_short(key)}: no element {_short(part)}", file=file, field=_short(field))
+    return int(digits)
 
 
 def load_scenario(

@@ -6,12 +6,14 @@ Signals are read from ``signals.mcap`` through :func:`ftclab.store.mcaplog.read_
 in-memory state); metrics come from ``metrics.json`` and are recomputed from the log when that
 file is missing (e.g. a run whose process was killed).
 
-Light at import (standard library only): numpy and the MCAP reader are loaded with the first log.
+Light at import (standard library and :mod:`ftclab.sim.tomlinput`, no pydantic): numpy and the
+MCAP reader are loaded with the first log.
 """
 
 from __future__ import annotations
 
 import os
+import stat
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,6 +21,7 @@ from types import MappingProxyType
 from typing import TYPE_CHECKING, Any, Mapping
 
 from ftclab.errors import LogError, RunError
+from ftclab.sim.tomlinput import Refused, TomlLimit, file_type, read_toml_file
 from ftclab.store import runstore as rs
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -49,15 +52,23 @@ class RunData:
 
 
 def read_scenario(run_dir: Path) -> dict[str, Any]:
+    """A run's scenario.toml, read like a scenario file (never blocking, bounded in size and
+    nesting: a tampered file is a RunError naming it, not a hang or a RecursionError)."""
     path = run_dir / rs.SCENARIO_FILE
     try:
-        return tomllib.loads(path.read_text(encoding="utf-8"))
+        return read_toml_file(path, rs.MAX_RUN_FILE_BYTES)
     except FileNotFoundError:
         raise RunError("missing: the run is incomplete", file=str(path)) from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise RunError(f"cannot read: {err}", file=str(path)) from None
+    except OSError as err:
+        raise RunError(f"cannot read: {rs.os_cause(err)}", file=str(path)) from None
+    except UnicodeDecodeError:
+        raise RunError("corrupt: not UTF-8 text", file=str(path)) from None
     except tomllib.TOMLDecodeError as err:
         raise RunError(f"corrupt TOML: {err}", file=str(path)) from None
+    except TomlLimit as err:
+        raise RunError(f"corrupt TOML: {err.reason}", file=str(path)) from None
+    except Refused as err:  # not a regular file, too large
+        raise RunError(err.reason, file=str(path)) from None
 
 
 def load_run(info: rs.RunInfo, *, signals: bool = True) -> RunData:
@@ -86,7 +97,14 @@ def load_log(rd: RunData) -> "LogData":
     from ftclab.store.mcaplog import read_log
 
     info = rd.info
-    log = read_log(info.path / rs.SIGNALS_FILE)
+    path = info.path / rs.SIGNALS_FILE
+    try:  # read_log would block on a FIFO: refuse a special file first (read_log says the rest)
+        mode = os.stat(path).st_mode
+    except OSError:
+        mode = stat.S_IFREG
+    if not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
+        raise LogError(f"signal log is not a regular file ({file_type(mode)})", file=str(path))
+    log = read_log(path)
     if log.truncated and not info.unfinished:
         # a finalised run always closes its log: a missing footer means the file was damaged
         raise LogError(

@@ -257,10 +257,10 @@ def execute(
             name: pending.path(name).stat().st_size
             for name in (rs.SCENARIO_FILE, rs.SIGNALS_FILE)
         }
-        rs.write_json_atomic(pending.path(rs.METRICS_FILE), metrics, fsync=False)
-        # what was written, so that show/runs/compare notice a metrics.json edited afterwards (rs.check_run)
-        written = pending.path(rs.METRICS_FILE).read_text(encoding="utf-8")
-        manifest["checksums"] = {rs.METRICS_FILE: rs.sha256_text(written)}
+        # the bytes written are the bytes hashed: show/runs/compare notice a metrics.json edited afterwards
+        written = rs.json_bytes(metrics)
+        rs.write_bytes_atomic(pending.path(rs.METRICS_FILE), written, fsync=False)
+        manifest["checksums"] = {rs.METRICS_FILE: rs.sha256_bytes(written)}
         rs.write_json_atomic(pending.path(rs.MANIFEST_FILE), manifest, fsync=False)
         run_dir = pending.commit()
     except BaseException:

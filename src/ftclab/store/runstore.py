@@ -15,7 +15,7 @@ A run is written under ``.tmp-<id>`` and renamed to ``<id>`` when it is finalise
 directory without the ``.tmp-`` prefix is always a finished run. The id is reserved by creating
 the temporary directory (``mkdir`` is atomic), so concurrent runs get distinct ids.
 
-This module is light (standard library only) so that ``ftclab runs`` and ``ftclab show`` start
+This module is light (standard library and :mod:`ftclab.sim.tomlinput` only) so that ``ftclab runs`` and ``ftclab show`` start
 fast.
 """
 
@@ -29,12 +29,15 @@ import os
 import re
 import secrets
 import shutil
+import stat
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
 from ftclab.errors import RunError
+from ftclab.sim.tomlinput import NotRegular, Refused, file_type, open_regular, read_regular
 
 ENV_RUNS_DIR = "FTCLAB_RUNS_DIR"
 DEFAULT_RUNS_DIR = "runs"
@@ -52,11 +55,20 @@ _LATEST_RE = re.compile(r"^latest(?:~(\d+))?$")
 
 
 def runs_dir(option: str | os.PathLike[str] | None = None) -> Path:
-    """The runs directory: the option, else ``$FTCLAB_RUNS_DIR``, else ``./runs``."""
-    if option:
-        return Path(option)
+    """The runs directory: the option, else ``$FTCLAB_RUNS_DIR``, else ``./runs``.
+
+    Checked once here: a path the system refuses (a name too long, a loop of links, no permission)
+    is a RunError naming it; a missing one is fine (``run`` creates it, the readers find no runs).
+    """
     env = os.environ.get(ENV_RUNS_DIR)
-    return Path(env) if env else Path(DEFAULT_RUNS_DIR)
+    root = Path(option) if option else Path(env) if env else Path(DEFAULT_RUNS_DIR)
+    try:
+        os.stat(root)
+    except (FileNotFoundError, NotADirectoryError):
+        pass
+    except OSError as err:
+        raise RunError(f"cannot use the runs directory: {os_cause(err)}", file=str(root)) from None
+    return root
 
 
 def _slug(name: str) -> str:
@@ -136,13 +148,23 @@ def _unlink_quietly(path: Path) -> None:
         pass
 
 
+def write_bytes_atomic(path: Path, data: bytes, *, fsync: bool = True) -> None:
+    """Write ``data`` to ``path`` through a temporary file and ``os.replace`` (see :func:`write_atomic`)."""
+    write_atomic(path, lambda tmp: tmp.write_bytes(data), fsync=fsync)
+
+
 def write_text_atomic(path: Path, text: str, *, fsync: bool = True) -> None:
-    """Write ``text`` to ``path`` through a temporary file and ``os.replace`` (see :func:`write_atomic`)."""
-    write_atomic(path, lambda tmp: tmp.write_text(text, encoding="utf-8"), fsync=fsync)
+    """``text`` as its UTF-8 bytes (no newline translation: the bytes :func:`sha256_text` hashes)."""
+    write_bytes_atomic(path, text.encode("utf-8"), fsync=fsync)
+
+
+def json_bytes(data: Any) -> bytes:
+    """The bytes of a JSON file of the store (indented, UTF-8, a final newline)."""
+    return (json.dumps(data, indent=2, ensure_ascii=False, allow_nan=False) + "\n").encode("utf-8")
 
 
 def write_json_atomic(path: Path, data: Any, *, fsync: bool = True) -> None:
-    write_text_atomic(path, json.dumps(data, indent=2, ensure_ascii=False, allow_nan=False) + "\n", fsync=fsync)
+    write_bytes_atomic(path, json_bytes(data), fsync=fsync)
 
 
 @dataclass
@@ -335,19 +357,41 @@ class RunInfo:
         return (self.started or stamp, self.run_id)
 
 
-def read_json(path: Path) -> dict[str, Any]:
-    """A JSON object from a file of the store (a manifest, metrics, a campaign's manifest);
-    FileNotFoundError passes through, the rest is RunError."""
+MAX_RUN_FILE_BYTES = 16 << 20
+"""Most bytes read from a run's scenario.toml, manifest.json or metrics.json (ftclab writes kilobytes)."""
+
+
+def read_file(path: Path, limit: int = MAX_RUN_FILE_BYTES) -> bytes:
+    """The bytes of a small file of the store: a regular file read without blocking (a FIFO named
+    like a run file cannot hang ``runs`` or ``show``), at most ``limit`` bytes.
+
+    FileNotFoundError passes through; the rest is RunError naming the file ("not a regular file (a FIFO)").
+    """
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
+        return read_regular(path, limit)
     except FileNotFoundError:
         raise
-    except (OSError, UnicodeDecodeError) as err:
+    except OSError as err:
+        raise RunError(f"cannot read: {os_cause(err)}", file=str(path)) from None
+    except Refused as err:
+        raise RunError(err.reason, file=str(path)) from None
+
+
+def read_json(path: Path) -> dict[str, Any]:
+    """A JSON object from a file of the store (a manifest, metrics, a campaign's manifest), read by
+    :func:`read_file`; FileNotFoundError passes through, the rest is RunError."""
+    raw = read_file(path)
+    try:
+        data = json.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as err:
         raise RunError(f"cannot read: {err}", file=str(path)) from None
     except json.JSONDecodeError as err:
         raise RunError(f"corrupt JSON at line {err.lineno}, column {err.colno}: {err.msg}", file=str(path)) from None
     except RecursionError:
         raise RunError("corrupt JSON: nested too deeply", file=str(path)) from None
+    except ValueError:  # int(): more digits than Python converts
+        raise RunError(f"corrupt JSON: an integer of more than {sys.get_int_max_str_digits()} digits",
+                       file=str(path)) from None
     if not isinstance(data, dict):
         raise RunError("corrupt: not a JSON object", file=str(path))
     return data
@@ -483,26 +527,49 @@ def read_metrics(run_dir: Path) -> dict[str, Any] | None:
 
 
 _RUN_FILES = (SCENARIO_FILE, METRICS_FILE, SIGNALS_FILE)
+CAMPAIGN_MARK = "campaign.json"  # what a campaign's directory, named like a run, holds instead
+
+
+def is_run_dir(d: Path, runs_root: Path | None = None) -> bool:
+    """Whether ``d`` is a run's directory: the one definition of ``runs`` and ``replay -o``.
+
+    A directory named like a run id (or ``.tmp-<id>``) holding a manifest.json or a run file
+    (scenario.toml, metrics.json, signals.mcap), or, directly in ``runs_root``, holding no
+    campaign.json (its id is taken). Named otherwise (a run copied elsewhere): a manifest.json
+    holding ``format`` and ``run_id``, or scenario.toml with signals.mcap.
+    """
+    name = d.name[len(TMP_PREFIX):] if d.name.startswith(TMP_PREFIX) else d.name
+    if looks_like_run_id(name):
+        if any(_exists(d / f) for f in (MANIFEST_FILE, *_RUN_FILES)):
+            return True
+        return runs_root is not None and d.parent == runs_root and not _exists(d / CAMPAIGN_MARK)
+    if _exists(d / SCENARIO_FILE) and _exists(d / SIGNALS_FILE):
+        return True
+    try:
+        manifest = read_json(d / MANIFEST_FILE)
+    except (OSError, RunError):
+        return False
+    return "format" in manifest and "run_id" in manifest
 
 
 def list_runs(root: Path) -> list[RunInfo]:
     """The finished runs under ``root``, oldest first (by start time, then id).
 
-    A run whose manifest is unreadable is listed with :attr:`RunInfo.failure` set, and so is a
-    directory named like a run id that holds run files but no manifest (a campaign directory,
-    which holds none, is not a run).
+    The directories :func:`is_run_dir` counts as runs: one whose manifest is unreadable is listed
+    with :attr:`RunInfo.failure` set, and so is one named like a run id that holds run files but no
+    manifest (a campaign directory, which holds none, is not a run).
     """
-    if not root.is_dir():
+    if not is_dir(root):
         return []
     out = []
     for entry in os.scandir(root):
         if entry.name.startswith(".") or not entry.is_dir():
             continue
         path = Path(entry.path)
+        if not is_run_dir(path):
+            continue
         info = RunInfo(entry.name, path)
-        if not (path / MANIFEST_FILE).exists():
-            if not (_ID_RE.match(entry.name) and any((path / f).exists() for f in _RUN_FILES)):
-                continue
+        if not _exists(path / MANIFEST_FILE):
             info.failure = RunError("missing: the run directory has its files but no manifest",
                                     file=str(path / MANIFEST_FILE))
         else:
@@ -519,21 +586,31 @@ _MCAP_MAGIC = b"\x89MCAP0\r\n"  # ftclab.store.mcaplog.MAGIC: an MCAP file start
 
 
 def log_has_footer(path: Path) -> bool:
-    """Whether an MCAP file ends with its magic (its writer closed it); reads 8 bytes, not the log."""
+    """Whether an MCAP file ends with its magic (its writer closed it); reads 8 bytes, not the log.
+    False for a file that is not regular (opened without blocking: a FIFO cannot hang it)."""
     try:
-        with open(path, "rb") as f:
-            f.seek(0, os.SEEK_END)
-            if f.tell() < 2 * len(_MCAP_MAGIC):
-                return False
-            f.seek(-len(_MCAP_MAGIC), os.SEEK_END)
-            return f.read(len(_MCAP_MAGIC)) == _MCAP_MAGIC
+        fd = open_regular(path)
+    except (OSError, NotRegular):
+        return False
+    try:
+        size = os.fstat(fd).st_size
+        if size < 2 * len(_MCAP_MAGIC):
+            return False
+        return os.pread(fd, len(_MCAP_MAGIC), size - len(_MCAP_MAGIC)) == _MCAP_MAGIC
     except OSError:
         return False
+    finally:
+        os.close(fd)
+
+
+def sha256_bytes(data: bytes) -> str:
+    """"sha256:<hex>" of bytes: the manifest's scenario.hash and checksums are of the files' bytes."""
+    return "sha256:" + hashlib.sha256(data).hexdigest()
 
 
 def sha256_text(text: str) -> str:
-    """"sha256:<hex>" of a text's UTF-8 bytes: the manifest's scenario.hash and checksums."""
-    return "sha256:" + hashlib.sha256(text.encode("utf-8")).hexdigest()
+    """:func:`sha256_bytes` of a text's UTF-8 bytes (what :func:`write_text_atomic` writes)."""
+    return sha256_bytes(text.encode("utf-8"))
 
 
 def check_run(info: RunInfo) -> list[Problem]:
@@ -558,26 +635,31 @@ def check_run(info: RunInfo) -> list[Problem]:
         if not isinstance(want, str):
             continue
         try:
-            text = (d / name).read_text(encoding="utf-8")
+            data = read_file(d / name)
         except FileNotFoundError:
             if name == SCENARIO_FILE:
                 problems.append(Problem(name, "damaged", "missing", "missing: the run is incomplete"))
             continue  # metrics.json missing: the reader recomputes them from the log, and says so
-        except (OSError, UnicodeDecodeError) as err:
-            problems.append(Problem(name, "damaged", "unreadable", f"cannot read: {err}"))
+        except RunError as err:
+            reason = "not a regular file" if err.message.startswith("not a regular file") else "unreadable"
+            problems.append(Problem(name, "damaged", reason, err.message))
             continue
-        if sha256_text(text) != want:
+        if sha256_bytes(data) != want:  # bytes: an edit of line ends only is an edit
             problems.append(Problem(
                 name, "modified", "hash differs",
                 f"does not match the manifest's hash ({want[:19]}…): the file was edited after the run"))
     log = d / SIGNALS_FILE
     if not info.unfinished:
         try:
-            size: int | None = log.stat().st_size
+            st: os.stat_result | None = log.stat()
         except OSError:
-            size = None
-        if size is None:
+            st = None
+        size = st.st_size if st is not None else None
+        if st is None:
             problems.append(Problem(SIGNALS_FILE, "damaged", "missing", "missing: the run is incomplete"))
+        elif not stat.S_ISREG(st.st_mode):
+            problems.append(Problem(SIGNALS_FILE, "damaged", "not a regular file",
+                                    f"not a regular file ({file_type(st.st_mode)})"))
         elif not log_has_footer(log):
             problems.append(Problem(
                 SIGNALS_FILE, "damaged", "no footer",
@@ -601,7 +683,7 @@ class PendingInfo:
 
 
 def list_pending(root: Path) -> list[PendingInfo]:
-    if not root.is_dir():
+    if not is_dir(root):
         return []
     out = []
     for entry in os.scandir(root):
@@ -689,7 +771,7 @@ def resolve_run(spec: str, root: Path) -> RunInfo:
     pending = [p for p in list_pending(root) if p.run_id.startswith(text)]
     if pending:
         raise RunError(_UNFINISHED.format(path=pending[0].path), run=pending[0].run_id)
-    if not root.is_dir():
+    if not is_dir(root):
         raise RunError(f"no such run: {root}/ does not exist (set --runs-dir or ${ENV_RUNS_DIR})", run=text)
     shown = text if len(text) <= 80 else f"{text[:60]}… ({len(text)} characters)"
     raise RunError(f"no such run in {root}/{_close_ids(text, ids) or ' (ftclab runs lists them)'}", run=shown)

@@ -180,17 +180,6 @@ def _load(run_dir: Path, warn: Callable[[str], None]) -> tuple[Any, np.ndarray, 
 _SPECIAL_ROOTS = (Path("/proc"), Path("/sys"), Path("/dev"))
 
 
-def _is_run_dir(d: Path, runs_root: Path | None) -> bool:
-    """A run's directory: it holds a manifest or a signal log, or it sits in the runs directory
-    under a run id (a campaign's directory, named like one, holds campaign.json instead)."""
-    if (d / rs.MANIFEST_FILE).is_file() or (d / rs.SIGNALS_FILE).exists():
-        return True
-    if runs_root is None or d.parent != runs_root:
-        return False
-    name = d.name[len(rs.TMP_PREFIX):] if d.name.startswith(rs.TMP_PREFIX) else d.name
-    return rs.looks_like_run_id(name) and not (d / "campaign.json").exists()
-
-
 def check_output(out: Path, run_dir: Path, runs_root: Path | None = None) -> str | None:
     """Refuse an output path a recording must not be written to; returns what replacing it means
     (None for a new file).
@@ -199,8 +188,16 @@ def check_output(out: Path, run_dir: Path, runs_root: Path | None = None) -> str
     existing directory or special file (FIFO, device, socket), and a path inside the directory of
     another run than ``run_dir`` (a run's directory holds that run's files only). An existing
     ``.rrd`` file is replaced; an existing symbolic link is replaced by the new file (its target is
-    left as it is: the target may be anywhere, e.g. in another run).
+    left as it is: the target may be anywhere, e.g. in another run). A path the system refuses
+    (a name too long) is a RunError naming it and the cause.
     """
+    try:
+        return _check_output(out, run_dir, runs_root)
+    except OSError as err:
+        raise RunError(rs.os_cause(err), file=str(out)) from None
+
+
+def _check_output(out: Path, run_dir: Path, runs_root: Path | None) -> str | None:
     if not out.parent.is_dir():
         raise RunError("output directory does not exist", file=str(out.parent))
     parent = out.parent.resolve()
@@ -222,7 +219,7 @@ def check_output(out: Path, run_dir: Path, runs_root: Path | None = None) -> str
     for d in (parent, *parent.parents):
         if d == own:
             break
-        if _is_run_dir(d, root):
+        if rs.is_run_dir(d, root):
             raise RunError(f"is inside the directory of another run ({d.name}); a run's directory holds "
                            f"only its own files: write the recording of {own.name} elsewhere", file=str(out))
     return notice
