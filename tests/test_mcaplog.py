@@ -555,3 +555,13 @@ def test_library_never_imports_mcap() -> None:
                      else [node.module or ""] if isinstance(node, ast.ImportFrom) and node.level == 0 else [])
             found += [f"{path.relative_to(SRC_DIR)}: {n}" for n in names if n.split(".")[0] in ("mcap", "mcap_protobuf")]
     assert found == []
+
+
+def test_a_fifo_named_like_a_log_is_refused_without_blocking(tmp_path: Path) -> None:
+    """Opening a FIFO with no writer blocks forever: read_log must refuse it by its type first."""
+    fifo = tmp_path / "signals.mcap"
+    os.mkfifo(fifo)
+    code = ("import sys\nfrom ftclab.store.mcaplog import read_log\nfrom ftclab.errors import LogError\n"
+            f"try:\n    read_log({str(fifo)!r})\nexcept LogError as e:\n    print(e)\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0 and "signal log is not a regular file (a FIFO)" in p.stdout, p.stderr

@@ -1018,13 +1018,18 @@ def read_log(path: str | os.PathLike[str]) -> LogData:
         LogError: missing, unreadable or empty file; not an MCAP file; a channel whose schema
             is not ftclab.Step; corrupt records; signals with inconsistent lengths.
     """
+    from ftclab.sim.tomlinput import NotRegular, open_regular
+
     name = str(path)
     try:
-        data = Path(path).read_bytes()
+        with os.fdopen(open_regular(path), "rb") as f:  # a FIFO named signals.mcap cannot block
+            data = f.read()
     except FileNotFoundError:
         raise LogError("signal log not found", file=name) from None
-    except IsADirectoryError:
-        raise LogError("signal log is a directory, not a file", file=name) from None
+    except NotRegular as exc:
+        if exc.what == "a directory":
+            raise LogError("signal log is a directory, not a file", file=name) from None
+        raise LogError(f"signal log is {exc.reason}", file=name) from None
     except OSError as exc:
         raise LogError(f"cannot read signal log: {exc.strerror or exc}", file=name) from None
     if not data:
