@@ -107,8 +107,9 @@ def read_mcaplog(path: Path) -> dict[str, Channel]:
 
 
 # -- the mcap library, one protobuf message per step --------------------------------------------
-def write_library(path: Path, run: FaultRun) -> None:
-    """Write with the library the way its user would: one protobuf message built and serialized per step."""
+def _library_writer(path: Path, run: FaultRun, messages: Callable[[Channel], Iterator[tuple[int, bytes]]]) -> None:
+    """The library's writer set up as mcaplog's file is (schema, one channel per controller, zstd chunks,
+    the fault labels), fed ``messages(block)``: (log time ns, payload) per step; a flush per block."""
     from mcap.writer import CompressionType, Writer
 
     with open(path, "wb") as f:
@@ -120,18 +121,25 @@ def write_library(path: Path, run: FaultRun) -> None:
         for label, ch in run.channels.items():
             cid, seq = ids[label], 0
             for b in ch.blocks():
-                # one tolist() per block: per-element numpy scalars would only be slower
-                cols = {k: v.tolist() for k, v in b.signals.items()}
-                if b.faults is not None:
-                    cols["faults_active"] = b.faults.tolist()
-                for i, ti in enumerate(b.t.tolist()):
-                    msg = Step(t=ti, **{k: c[i] for k, c in cols.items()})
-                    ns = round(ti * 1e9)
-                    w.add_message(cid, log_time=ns, data=msg.SerializeToString(), publish_time=ns,
-                                  sequence=seq)
+                for ns, data in messages(b):
+                    w.add_message(cid, log_time=ns, data=data, publish_time=ns, sequence=seq)
                     seq += 1
                 w.flush()
         w.finish()
+
+
+def write_library(path: Path, run: FaultRun) -> None:
+    """Write with the library the way its user would: one protobuf message built and serialized per step."""
+
+    def messages(b: Channel) -> Iterator[tuple[int, bytes]]:
+        # one tolist() per block: per-element numpy scalars would only be slower
+        cols = {k: v.tolist() for k, v in b.signals.items()}
+        if b.faults is not None:
+            cols["faults_active"] = b.faults.tolist()
+        for i, ti in enumerate(b.t.tolist()):
+            yield round(ti * 1e9), Step(t=ti, **{k: c[i] for k, c in cols.items()}).SerializeToString()
+
+    _library_writer(path, run, messages)
 
 
 def _payloads(ch: Channel) -> np.ndarray:
@@ -168,25 +176,14 @@ def _payloads(ch: Channel) -> np.ndarray:
 
 def write_library_numpy(path: Path, run: FaultRun) -> None:
     """The library's container with payloads encoded by numpy per block: its own cost alone."""
-    from mcap.writer import CompressionType, Writer
 
-    with open(path, "wb") as f:
-        w = Writer(f, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
-        w.start(library="ftclab.dev.mcapbench")
-        schema = w.register_schema(SCHEMA_NAME, "protobuf", SCHEMA_DATA)
-        ids = {label: w.register_channel(topic_for(label), "protobuf", schema) for label in run.channels}
-        w.add_metadata("ftclab", {"faults": json.dumps(run.fault_labels)})
-        for label, ch in run.channels.items():
-            cid, seq = ids[label], 0
-            for b in ch.blocks():
-                data = _payloads(b).tobytes()
-                size = len(data) // b.t.shape[0]
-                for j, ns in enumerate(np.rint(b.t * 1e9).astype(np.uint64).tolist()):
-                    w.add_message(cid, log_time=ns, data=data[j * size:(j + 1) * size], publish_time=ns,
-                                  sequence=seq)
-                    seq += 1
-                w.flush()
-        w.finish()
+    def messages(b: Channel) -> Iterator[tuple[int, bytes]]:
+        data = _payloads(b).tobytes()
+        size = len(data) // b.t.shape[0]
+        for j, ns in enumerate(np.rint(b.t * 1e9).astype(np.uint64).tolist()):
+            yield ns, data[j * size:(j + 1) * size]
+
+    _library_writer(path, run, messages)
 
 
 def read_library(path: Path) -> dict[str, Channel]:
