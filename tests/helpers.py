@@ -45,3 +45,16 @@ def minimal(**extra: Any) -> dict[str, Any]:
     }
     data.update(extra)
     return data
+
+
+def single_error(code: int, err: str | list[str], *parts: str) -> str:
+    """A user error as the CLI reports it: exit 2 and exactly one ``error: ...`` line on stderr, holding
+    every part, with no traceback and no "internal error"; the line is returned."""
+    lines = err.strip().splitlines() if isinstance(err, str) else err
+    assert code == 2, lines
+    assert len(lines) == 1 and lines[0].startswith("error: "), lines
+    assert "internal error" not in lines[0], lines
+    for part in parts:
+        assert part in lines[0], lines[0]
+    return lines[0]
+

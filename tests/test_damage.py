@@ -22,6 +22,7 @@ from typing import Any
 import pytest
 
 from ftclab.cli import main
+from helpers import single_error
 
 ROOT = Path(__file__).resolve().parents[1]
 GOOD = "20261215-120000-fault-0001"  # the untouched copy
@@ -79,11 +80,7 @@ def edit_json(path: Path, change: Callable[[dict[str, Any]], None]) -> None:
 
 
 def one_error(code: int, err: list[str], *parts: str) -> None:
-    """Exit 2 and exactly one line, ``error: ...`` holding every part (no traceback, no internal error)."""
-    assert code == 2, err
-    assert len(err) == 1 and err[0].startswith("error: "), err
-    for part in parts:
-        assert part in err[0], err
+    single_error(code, err, *parts)
 
 
 def test_the_made_run_is_clean(capsys: pytest.CaptureFixture[str], runs: Path) -> None:

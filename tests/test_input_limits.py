@@ -23,6 +23,7 @@ import pytest
 from ftclab.cli import main
 from ftclab.errors import ScenarioError
 from ftclab.sim.scenario import MAX_DEPTH, MAX_FILE_BYTES, read_toml, set_override, toml_limit_error
+from helpers import single_error
 
 ROOT = Path(__file__).resolve().parents[1]
 FAULT = ROOT / "scenarios" / "fault.toml"
@@ -32,10 +33,7 @@ SWEEP = ROOT / "scenarios" / "sweeps" / "fault_time.toml"
 def _one_error(capsys: pytest.CaptureFixture[str], argv: list[str]) -> str:
     """Run the CLI in-process; it must exit 2 with exactly one ``error:`` line, which is returned."""
     code = main(argv)
-    err = capsys.readouterr().err.strip().splitlines()
-    assert code == 2, err
-    assert len(err) == 1 and err[0].startswith("error: "), err
-    return err[0]
+    return single_error(code, capsys.readouterr().err)
 
 
 def _limit_memory() -> None:
@@ -53,10 +51,7 @@ def _cli(*args: str, timeout: float = 60) -> subprocess.CompletedProcess[str]:
 
 
 def _one_line(p: subprocess.CompletedProcess[str]) -> str:
-    lines = p.stderr.strip().splitlines()
-    assert p.returncode == 2, p.stderr
-    assert len(lines) == 1 and lines[0].startswith("error: "), p.stderr
-    return lines[0]
+    return single_error(p.returncode, p.stderr)
 
 
 # ----------------------------------------------------------------------------- item 5: what a file is
