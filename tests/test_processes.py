@@ -174,7 +174,9 @@ def test_the_lock_excludes_while_holders_come_and_go(tmp_path: Path) -> None:
     for p in procs:
         p.join(60)
     assert all(p.exitcode == 0 for p in procs)
-    assert entries.value > 50  # the test saw contention: many turns of holding the lock
+    # 3 processes x 2 s of turns of ~1 ms each allow thousands; 50 is far below that even on a loaded
+    # machine, and enough turns for the old lock to overlap (917 overlaps in the same loop)
+    assert entries.value > 50
     assert overlaps.value == 0
 
 
@@ -303,6 +305,7 @@ def test_stop_is_polled_every_few_ms_of_real_time_whatever_the_step() -> None:
     wall = time.perf_counter() - t0
     assert r.status == "interrupted"
     gaps = np.diff([t0, *polls])
+    # 50 ms promised; 0.5 s leaves 10x for a loaded 2-core machine, and the old engine's gap was 2.64 s
     assert gaps.max() < 0.5, f"{gaps.max():.3f} s between two polls (50 ms promised)"
     # on_chunk: the rows in order, each once, and not once per slice (at most every 0.1 s + the last).
     assert calls and calls[0][0] == 0 and all(a[1] == b[0] for a, b in zip(calls, calls[1:]))
