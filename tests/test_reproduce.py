@@ -29,6 +29,7 @@ from ftclab.errors import FtclabError, ScenarioError
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "scenarios"
 SHORT = ("sim.duration=4", "metrics.late_window=2")
+STUDIES_RUN = ("beyond_torque_limit", "beyond_lag")
 
 
 # ----------------------------------------------------------------------------- theory
@@ -191,8 +192,10 @@ def test_disturbance_model_of_the_report_matches_the_kernel():
 def short(tmp_path_factory):
     base = tmp_path_factory.mktemp("reproduce")
     lines: list[str] = []
+    # every job, and two of the realism studies (the others run the same code on other sweeps)
     res = reproduce(base / "out", base / "runs", scenarios=SCENARIOS, overrides=SHORT, progress=lines.append,
-                    reporter=lambda i, n, job: JobLines(i, n, job, lines.append))
+                    reporter=lambda i, n, job: JobLines(i, n, job, lines.append),
+                    jobs=[*jobs.JOB_KEYS, *STUDIES_RUN])
     return res, base, lines
 
 
@@ -219,8 +222,10 @@ def test_report_numbers_come_from_the_logs_and_the_cited_runs_exist(short):
     report = res.report.read_text(encoding="utf-8")
     ids = set(re.findall(r"\d{8}-\d{6}-[A-Za-z0-9_.-]+-[0-9a-f]{4}", report))
     stored = {r.run_id for r in rs.list_runs(base / "runs")}
-    assert ids and ids <= stored
     assert len(stored) == len(jobs.JOBS)
+    campaigns = {p.parent.name for p in (base / "runs").glob("*/campaign.json")}
+    assert len(campaigns) == len(STUDIES_RUN)
+    assert ids and ids <= stored | campaigns
     # Metrics recomputed from the MCAP log equal those the runner stored (the log is lossless).
     fault = res.runs["fault"]
     stored_m = json.loads((fault.data.info.path / rs.METRICS_FILE).read_text())
@@ -287,7 +292,7 @@ def test_total_loss_without_rho_adaptation_breaks_claim_4(tmp_path):
 
 def _beyond_table(report: str, title: str) -> dict[str, str]:
     """The rows of one mode's table of the beyond-the-paper section, by controller name."""
-    section = report[report.index("## Beyond the paper: modern baselines"):report.index("## Theory beside")]
+    section = report[report.index("### Modern baselines"):report.index("## Theory beside")]
     block = section[section.index(title):]
     rows = {}
     for ln in block.splitlines()[3:]:
@@ -383,3 +388,108 @@ def test_importing_the_command_module_stays_light():
     code = "import sys, ftclab.cli.reproduce, ftclab.studies.paper.reproduce; print(sorted(m for m in ('numpy', 'matplotlib', 'numba', 'pydantic') if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == "[]"
+
+
+# ----------------------------------------------------------------------------- beyond the paper: realism studies
+
+
+def _pt(x: float, holds: bool | None, other: float | None = None) -> dict:
+    values = {"k": x} if other is None else {"k": x, "o": other}
+    return {"values": values, "holds": {"c": holds}}
+
+
+@pytest.mark.parametrize("flags, kind, extra", [
+    ([True, True, True], "holds", {}),
+    ([False, False, False], "fails", {}),
+    ([True, True, False], "below", {"last_held": 2.0, "first_failed": 3.0}),
+    ([False, True, True], "above", {"first_failed": 1.0, "last_held": 2.0}),
+    ([True, False, True], "mixed", {}),
+    ([None, None, None], "open", {}),
+    ([None, True, False], "below", {"last_held": 2.0, "first_failed": 3.0}),  # an undecided level is no switch
+])
+def test_threshold_along_the_swept_key(flags, kind, extra):
+    from ftclab.studies.paper.realism_section import threshold
+
+    # given out of order: the levels are sorted by value
+    pts = [_pt(x, h) for x, h in reversed(list(zip((1.0, 2.0, 3.0), flags)))]
+    th = threshold(pts, ["k"], "c")
+    assert th["kind"] == kind
+    for k, v in extra.items():
+        assert th[k] == v
+
+
+def test_a_level_holds_only_when_every_point_at_it_holds():
+    from ftclab.studies.paper.realism_section import threshold
+
+    # level 2 fails at one of the other key's values: it counts as failing
+    pts = [_pt(1.0, True, 0.0), _pt(1.0, True, 1.0), _pt(2.0, True, 0.0), _pt(2.0, False, 1.0)]
+    th = threshold(pts, ["k", "o"], "c")
+    assert (th["kind"], th["last_held"], th["first_failed"]) == ("below", 1.0, 2.0)
+
+
+def test_the_realism_studies_judge_claim_2_point_by_point(short):
+    from ftclab.studies.campaign_layout import read_records
+
+    res, _, _ = short
+    report = res.report.read_text(encoding="utf-8")
+    assert [r["key"] for r in res.realism] == list(STUDIES_RUN)
+    for r in res.realism:
+        recs = {rec["point"]: rec for rec in read_records(Path(r["dir"])).values()}
+        assert r["status"] == "complete" and len(r["points"]) == len(recs)
+        for p in r["points"]:
+            m = recs[p["point"]]["metrics"]
+            prop = m["inftsmc"]
+            # claim 2 by hand from the stored metrics: every joint's late RMSE ≥ 10× INFTSMC's, all finished
+            for comp, labs in (("paper baselines", ("ntsmc", "nftsmc")), ("sta", ("sta",)), ("asta", ("asta",)),
+                               ("fixed_time_ntsm", ("fixed_time_ntsm",))):
+                base = [m[b] for b in labs]
+                if any(b["status"] != "ok" for b in base):
+                    continue  # not judged when a baseline fails too
+                expect = prop["status"] == "ok" and all(
+                    x >= claims.CLAIM2_FACTOR * y for b in base
+                    for x, y in zip(b["per_joint"]["rmse_late"], prop["per_joint"]["rmse_late"]))
+                assert p["holds"][comp] is expect, (r["key"], p["point"], comp)
+        assert f"campaign `{r['campaign']}`" in report
+    # INFTSMC asks for ~1e4 N m after the fault (its peak |u| when nothing limits it): held to less than
+    # half of that, it diverges; the baselines need a few hundred N m.
+    tl = res.realism[0]
+    peak = [p for p in tl["points"] if p["values"]["actuators.torque_limit"] == 50000.0][0]["laws"]["inftsmc"]["peak_u"]
+    th = tl["thresholds"]["paper baselines"]
+    assert th["kind"] == "above" and th["first_failed"] < peak / 2 and th["last_held"] <= 50000.0
+    row = [ln for ln in report.splitlines() if ln.startswith("| paper arm | torque limit |")]
+    assert len(row) == 1 and f"holds from {th['last_held']:g} N m" in row[0]
+    # The lag study: no lag is the paper's setting, where claim 2 holds; 20 ms of lag breaks it.
+    lag = res.realism[1]["thresholds"]["paper baselines"]
+    assert lag["kind"] == "below" and 0.0 in lag["held"] and 0.02 in lag["failed"]
+    assert (res.out / "fig_realism_arm.png").stat().st_size > 10_000
+    summary = json.loads(res.summary.read_text(encoding="utf-8"))
+    assert [r["campaign"] for r in summary["realism"]] == [r["campaign"] for r in res.realism]
+    # the studies not asked for are not run, and not reported as skipped either
+    assert summary["realism_skipped"] == []
+
+
+def test_parts_select_the_paper_or_what_lies_beyond(tmp_path):
+    planned = jobs.plan_jobs(SCENARIOS, SHORT, part="paper")
+    assert [p.job.key for p in planned] == [j.key for j in jobs.JOBS if j.part == "paper"]
+    assert jobs.plan_studies(SCENARIOS, SHORT, part="paper") == []
+    beyond = jobs.plan_jobs(SCENARIOS, SHORT, part="beyond")
+    assert {p.job.key for p in beyond} == {"fault_baselines", "fault_baselines_sampled"}
+    with pytest.raises(FtclabError, match="--part nope"):
+        jobs.plan_jobs(SCENARIOS, SHORT, part="nope")
+    # a scenarios directory without the sweeps: the studies are skipped, each with its reason
+    only = tmp_path / "scenarios"
+    only.mkdir()
+    (only / "fault_baselines.toml").write_bytes((SCENARIOS / "fault_baselines.toml").read_bytes())
+    skipped: list[str] = []
+    assert jobs.plan_studies(only, SHORT, part="beyond", skipped=skipped) == []
+    assert len(skipped) == len(jobs.STUDIES) and "beyond_lag" in skipped[4]
+    with pytest.raises(FtclabError, match="sweeps/beyond_lag.toml"):  # asked for by name: an error
+        jobs.plan_studies(only, SHORT, ["beyond_lag"])
+
+
+def test_the_paper_part_says_the_studies_were_not_run(tmp_path):
+    res = reproduce(tmp_path / "out", tmp_path / "runs", scenarios=SCENARIOS, jobs=["tloe"], part="paper",
+                    figures=False, overrides=SHORT)
+    report = res.report.read_text(encoding="utf-8")
+    assert "`--part paper` runs the paper's own runs only" in report and res.realism == []
+    assert "## The claims" in report

@@ -12,8 +12,8 @@ import typer
 
 from ftclab.cli.app import app
 from ftclab.cli.plugins import with_plugins
-from ftclab.cli.common import QuietOpt, RunsDir
-from ftclab.cli.progress import JobLines
+from ftclab.cli.common import QuietOpt, RunsDir, whole_number
+from ftclab.cli.progress import JobLines, campaign_reporter
 from ftclab.studies.paper import DEFAULT_OUT, DEFAULT_SCENARIOS
 
 
@@ -33,27 +33,43 @@ def reproduce_command(
     ] = None,
     job: Annotated[Optional[list[str]], typer.Option("--job", metavar="NAME", hidden=True,
                                                      help="Run only these jobs (repeatable).")] = None,
+    part: Annotated[str, typer.Option("--part", metavar="all|paper|beyond",
+                                      help="paper: the paper's runs, claims and figures; beyond: the realism studies "
+                                      "and the modern baselines; all: both.")] = "all",
+    workers: Annotated[
+        Optional[int],
+        typer.Option("--workers", "-w", metavar="N", show_default=False, parser=whole_number,
+                     help="Worker processes of the realism studies' campaigns \\[default: the number of cores]."),
+    ] = None,
     quiet: QuietOpt = False,
 ) -> None:
     """Reproduce the paper: run its scenarios, check its claims with numbers, draw its figures.
 
-    Runs scenarios/normal.toml, fault.toml and tloe.toml, and the variants the claims need (other baseline gains, a finer RK4 step, the Λ̂ dead zone, the reaching phase logged at every step, the 1 kHz sampled controller), as tracked runs in the runs directory; reads them back from their MCAP logs and writes the paper's figures, report.md (metrics, claims judged with numbers, the finite-time bounds beside the measured times, the sampled-mode audit, the errata) and summary.json into --out. About 20 s (plus ~20 s the first time, to compile the kernel).
+    Runs scenarios/normal.toml, fault.toml and tloe.toml, and the variants the claims need (other baseline gains, a finer RK4 step, the Λ̂ dead zone, the reaching phase logged at every step, the 1 kHz sampled controller), as tracked runs in the runs directory; reads them back from their MCAP logs and writes the paper's figures, report.md (metrics, claims judged with numbers, the finite-time bounds beside the measured times, the sampled-mode audit, the errata) and summary.json into --out. Beyond the paper, it runs the realism studies (the sweeps scenarios/sweeps/beyond_*.toml, as campaigns: claim 2 under torque limits, a digital controller, model error, encoders and actuator lag, on the paper's arm and the Panda) and the modern baselines. The paper's part takes about 20 s, the studies a few minutes on 2 cores (plus ~20 s per arm the first time, to compile the kernel).
     """
 
     def say(text: str) -> None:
         sys.stderr.write(text + "\n")
         sys.stderr.flush()
 
+    from ftclab.errors import FtclabError
     from ftclab.studies.paper.claims import verdict
+    from ftclab.studies.paper.realism_section import PAPER, threshold_text
     from ftclab.studies.paper.reproduce import reproduce
 
-    res = reproduce(out, runs_dir, scenarios=scenarios, overrides=set_ or (), jobs=job or None,
-                    progress=None if quiet else say,
-                    reporter=None if quiet else (lambda i, n, j: JobLines(i, n, j, say)))
-    w = max(len(verdict(c.holds)) for c in res.claims)
-    for c in res.claims:
+    if workers is not None and workers < 1:
+        raise FtclabError(f"--workers {workers}: must be ≥ 1")
+    res = reproduce(out, runs_dir, scenarios=scenarios, overrides=set_ or (), jobs=job or None, part=part,
+                    workers=workers, progress=None if quiet else say,
+                    reporter=None if quiet else (lambda i, n, j: JobLines(i, n, j, say)),
+                    study_reporter=lambda i, n, st: campaign_reporter(quiet))
+    w = max((len(verdict(c.holds)) for c in res.claims), default=0)
+    for c in res.claims if part != "beyond" else ():
         typer.echo(f"claim {c.number}: {verdict(c.holds):<{w}}  {c.statement}")
         for v in c.variants:
             typer.echo(f"         {verdict(v.holds):<{w}}  variant: {v.label}")
+    for r in res.realism or ():
+        if PAPER in r["thresholds"]:
+            typer.echo(f"beyond: {r['arm']}, {r['effect']}: claim 2 {threshold_text(r['thresholds'][PAPER])}")
     typer.echo(f"report: {res.report}")
     typer.echo(f"figures: {', '.join(f.name for f in res.figures) or 'none'} in {res.out}/")

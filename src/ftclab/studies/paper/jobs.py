@@ -5,7 +5,10 @@ overrides of what it is for: the scenario itself, or a variant a claim needs (ot
 a finer RK4 step, the Λ̂ dead zone, a finely logged reaching phase, the 1 kHz sampled controller).
 Beyond the paper, ``fault_baselines`` (the fault case with three modern baselines added) runs in both
 modes; its jobs are optional: a scenarios directory without that file skips them (unless they are
-asked for by name).
+asked for by name). The realism studies (:data:`STUDIES`) are the shipped sweeps
+``scenarios/sweeps/beyond_*.toml``, each run as a campaign; they are optional in the same way.
+Every job and study belongs to a part (:data:`PARTS`): ``--part paper`` runs the paper's own runs,
+``--part beyond`` the rest.
 Only the standard library at import time.
 """
 
@@ -43,6 +46,7 @@ class Job:
     overrides: tuple[str, ...] = ()
     only: tuple[str, ...] = ()
     optional: bool = False  # skipped when its scenario file is not in the scenarios directory
+    part: str = "paper"
 
 
 def _alt_overrides() -> tuple[str, ...]:
@@ -66,11 +70,38 @@ JOBS: tuple[Job, ...] = (
         (f"controllers.inftsmc.lambda_deadzone={DEADZONE:g}",), (PROPOSED,)),
     Job("normal_reach", "normal", "theory: reaching phase logged at every step", (), (PROPOSED,)),
     Job("fault_reach", "fault", "theory: reaching phase logged at every step", (), (PROPOSED,)),
-    Job("fault_baselines", BEYOND_SCENARIO, "beyond the paper: modern baselines in the fault case", optional=True),
+    Job("fault_baselines", BEYOND_SCENARIO, "beyond the paper: modern baselines in the fault case", optional=True,
+        part="beyond"),
     Job("fault_baselines_sampled", BEYOND_SCENARIO, "beyond the paper: modern baselines, 1 kHz sampled controller",
-        ("sim.mode=sampled",), optional=True),
+        ("sim.mode=sampled",), optional=True, part="beyond"),
 )
 JOB_KEYS = tuple(j.key for j in JOBS)
+#: What ``--part`` selects: the paper's own runs, the runs beyond it, or both.
+PARTS = ("all", "paper", "beyond")
+
+
+@dataclass(frozen=True)
+class Study:
+    """One realism study: a shipped sweep of ``scenarios/sweeps/``, run as a campaign.
+
+    arm: the arm it runs on, as the report names it; effect: what the sweep makes realistic.
+    """
+
+    key: str  # file stem in scenarios/sweeps/
+    arm: str
+    effect: str
+    part: str = "beyond"
+
+
+_EFFECTS = (("torque_limit", "torque limit"), ("period", "controller period (sampled)"),
+            ("mismatch", "model error (payload mass)"), ("encoder", "encoder resolution × position noise"),
+            ("lag", "actuator lag"))
+#: The realism studies, the paper's arm first, then the Panda (its sweeps need the ``robots`` extra).
+STUDIES: tuple[Study, ...] = (
+    *(Study(f"beyond_{k}", "paper arm", e) for k, e in _EFFECTS),
+    *(Study(f"beyond_panda_{k}", "Panda", e) for k, e in _EFFECTS),
+)
+STUDY_KEYS = tuple(s.key for s in STUDIES)
 
 
 def override_for(assignment: str, stem: str, data: dict[str, Any]) -> str | None:
@@ -102,16 +133,32 @@ class Planned:
     overrides: list[str]
 
 
-def plan_jobs(scenarios: Path, extra: Sequence[str] = (), jobs: Sequence[str] | None = None) -> list[Planned]:
-    """Validate every run of the reproduction before any is started (raises FtclabError)."""
+def _wanted(jobs: Sequence[str] | None, part: str) -> list[str]:
+    """The job and study keys to run: those named (any part), else every one of ``part``."""
+    from ftclab.errors import FtclabError
+
+    if part not in PARTS:
+        raise FtclabError(f"--part {part}: expected one of {', '.join(PARTS)}")
+    if jobs:
+        wanted = list(dict.fromkeys(jobs))
+        for k in wanted:
+            if k not in JOB_KEYS and k not in STUDY_KEYS:
+                raise FtclabError(f"--job {k}: unknown; the jobs are {', '.join(JOB_KEYS + STUDY_KEYS)}")
+        return wanted
+    return [x.key for x in (*JOBS, *STUDIES) if part in ("all", x.part)]
+
+
+def plan_jobs(scenarios: Path, extra: Sequence[str] = (), jobs: Sequence[str] | None = None,
+              part: str = "all") -> list[Planned]:
+    """Validate every run of the reproduction before any is started (raises FtclabError).
+
+    ``jobs``: keys of :data:`JOBS` (and of :data:`STUDIES`, planned by :func:`plan_studies`); default:
+    those of ``part``."""
     from ftclab.errors import FtclabError
     from ftclab.store.runner import plan_run
     from ftclab.sim.scenario import read_toml
 
-    wanted = list(JOB_KEYS) if not jobs else list(dict.fromkeys(jobs))
-    for k in wanted:
-        if k not in JOB_KEYS:
-            raise FtclabError(f"--job {k}: unknown; the jobs are {', '.join(JOB_KEYS)}")
+    wanted = _wanted(jobs, part)
     if not scenarios.is_dir():
         raise FtclabError("no such scenarios directory (run from the project root or pass --scenarios DIR)",
                           file=str(scenarios))
@@ -141,4 +188,56 @@ def plan_jobs(scenarios: Path, extra: Sequence[str] = (), jobs: Sequence[str] | 
             ov += [f"sim.duration={window!r}", f"sim.log_period={step!r}"]
         plan = plan_run(path, only=only, overrides=ov)
         out.append(Planned(job, plan, path, ov))
+    return out
+
+
+@dataclass
+class PlannedStudy:
+    """A realism study validated, not started: its sweep and every point it makes."""
+
+    study: Study
+    sweep: Any  # ftclab.studies.sweep.Sweep
+    points: list[Any]  # ftclab.studies.sweep.Point
+    path: Path
+    overrides: list[str]
+
+
+def plan_studies(scenarios: Path, extra: Sequence[str] = (), jobs: Sequence[str] | None = None,
+                 part: str = "all", skipped: list[str] | None = None) -> list[PlannedStudy]:
+    """Validate every point of the realism studies asked for (raises FtclabError).
+
+    A study whose sweep file is missing is skipped, and so is a Panda study when the ``robots`` extra
+    is not installed, unless it is asked for by name; each skip is appended to ``skipped`` as a
+    sentence. ``extra`` overrides apply to each sweep's base scenario as to the jobs'
+    (``stem:key=value`` with the sweep's stem for one study).
+    """
+    import importlib.util
+
+    from ftclab.errors import FtclabError
+    from ftclab.sim.scenario import read_toml
+    from ftclab.studies.sweep import load_sweep, parse_sweep
+
+    wanted = _wanted(jobs, part)
+    named = bool(jobs)
+    out = []
+    for st in STUDIES:
+        if st.key not in wanted:
+            continue
+        path = scenarios / "sweeps" / f"{st.key}.toml"
+        if not path.exists():
+            if not named:
+                if skipped is not None:
+                    skipped.append(f"{st.key}: no sweeps/{st.key}.toml in the scenarios directory")
+                continue
+            raise FtclabError(f"missing: reproduce needs sweeps/{st.key}.toml for the study {st.key} "
+                              "(pass --scenarios DIR)", file=str(path))
+        if st.arm == "Panda" and importlib.util.find_spec("pinocchio") is None and not named:
+            if skipped is not None:
+                skipped.append(f"{st.key}: the Panda needs Pinocchio (pip install 'ftclab[robots]')")
+            continue
+        sw = parse_sweep(read_toml(path), str(path))
+        base = read_toml(sw.base)
+        ov = [a for a in (override_for(x, st.key, base) for x in extra) if a is not None]
+        sw, points = load_sweep(path, ov)
+        out.append(PlannedStudy(st, sw, points, path, ov))
     return out

@@ -13,6 +13,7 @@ from ftclab.store import runstore as rs
 from ftclab.studies.paper.claims import CLAIM2_FACTOR, Claim, verdict
 from ftclab.studies.paper.jobs import BASELINES, BEYOND_SCENARIO, DEADZONE, FINE_STEP, MODERN
 from ftclab.studies.paper.notation import NAMES, e_, g_, s_
+from ftclab.studies.paper.realism_section import section_lines
 from ftclab.studies.paper.runs import JobRun, controller_metrics, status_text, tail
 from ftclab.studies.paper.theory_cases import CONVERGED_RAD, REACH_FRACTION, TheoryCase
 
@@ -165,15 +166,21 @@ def _audit_text(a: dict[str, Any]) -> list[str]:
     return out
 
 
-BEYOND_TITLE = "Beyond the paper: modern baselines"
+BEYOND_TITLE = "Beyond the paper"
+MODERN_TITLE = "Modern baselines"
 _LONG = {"sta": "super-twisting, Levant 1993, gains after Moreno & Osorio 2012",
          "asta": "adaptive super-twisting, Shtessel, Taleb & Plestan 2012",
          "fixed_time_ntsm": "fixed-time nonsingular terminal SMC after Zuo 2015"}
 
 
-def _beyond_lines(b: dict[str, Any] | None) -> list[str]:
-    """The beyond-the-paper section: claim 2's criterion against each modern baseline, per mode."""
-    lines = ["", f"## {BEYOND_TITLE}", ""]
+def _beyond_lines(b: dict[str, Any] | None, realism: list[dict[str, Any]] | None, skipped: Sequence[str],
+                  figures: Sequence[Path], part: str) -> list[str]:
+    """The beyond-the-paper section: claim 2 under the realism studies, then against each modern baseline."""
+    lines = ["", f"## {BEYOND_TITLE}"]
+    if part == "paper":
+        return lines + ["", "Not run: `--part paper` runs the paper's own runs only (`--part beyond` runs this section)."]
+    lines += section_lines(realism or [], skipped, figures)
+    lines += ["", f"### {MODERN_TITLE}", ""]
     if b is None:
         return lines + [f"Not evaluated: the runs of `{BEYOND_SCENARIO}.toml` are missing."]
     lines.append(
@@ -228,11 +235,33 @@ def _beyond_sentence(m: dict[str, Any]) -> str:
     return f"{mode}, " + "; ".join(parts) + "." if parts else f"{mode}: no modern baseline in the run."
 
 
+_CAPTIONS = {
+    "fig3.png": "Figure 3 — position error, normal situation", "fig4.png": "Figure 4 — velocity error, normal situation",
+    "fig5.png": "Figure 5 — position error, fault situation", "fig6.png": "Figure 6 — velocity error, fault situation",
+    "fig7.png": "Figure 7 — Λ̂ without and with faults", "fig8.png": "Figure 8 — position error, total loss",
+    "fig9.png": "Figure 9 — velocity error, total loss", "fig_rho.png": "ρ̂ under total loss",
+    "fig_theory.png": "bounds (22) and (13) beside the measured times",
+    "fig_sampled.png": "continuous versus 1 kHz sampled controller, fault scenario",
+    "fig_beyond.png": "beyond the paper: the fault case with three modern baselines, continuous and sampled"}
+
+
+def _figure_lines(figures: Sequence[Path]) -> list[str]:
+    lines = ["## Figures", "", "Top rows: the signal as in the paper; bottom rows: its magnitude on a log axis, where the "
+             "steady-state differences between the controllers are visible. Dashed red lines: fault onsets."]
+    for f in figures:
+        cap = _CAPTIONS.get(f.name, f.stem)
+        lines += ["", f"**{cap}** (`{f.name}`)", "", f"![{cap}]({f.name})"]
+    return lines
+
+
 def write_report(out: Path, runs: dict[str, JobRun], claims: list[Claim], theory_cases: list[TheoryCase],
                  audits: list[dict[str, Any]], figures: list[Path], extra: Sequence[str], meta: dict[str, Any],
-                 beyond: dict[str, Any] | None = None) -> Path:
-    """Write ``out/report.md``; ``extra``: the overrides applied to every run; ``meta``: when, version, git;
-    ``beyond``: :func:`ftclab.studies.paper.beyond.beyond` (its section says "not evaluated" when None)."""
+                 beyond: dict[str, Any] | None = None, realism: list[dict[str, Any]] | None = None,
+                 skipped: Sequence[str] = (), realism_figures: Sequence[Path] = ()) -> Path:
+    """Write ``out/report.md``; ``extra``: the overrides applied to every run; ``meta``: when, version, git,
+    part; ``beyond``: :func:`ftclab.studies.paper.beyond.beyond` (its section says "not evaluated" when
+    None); ``realism``: the studies' results (:func:`ftclab.studies.paper.realism_section.study_result`),
+    ``skipped``: why a study did not run, ``realism_figures``: their figures."""
     lines: list[str] = []
     add = lines.append
     add("# Reproduction of Li, Yang, Chen, Lai (2022), *Adaptive Sliding Mode Control of Robot Manipulators "
@@ -256,174 +285,164 @@ def write_report(out: Path, runs: dict[str, JobRun], claims: list[Claim], theory
         only = r.data.info.manifest.get("scenario", {}).get("only") or []
         ovs = ", ".join(f"`{x}`" for x in ov) + (f" (only {', '.join(only)})" if only else "")
         add(_md_row([key, r.job.purpose, f"{r.job.scenario}.toml", r.mode, ovs or "—", f"`{r.id}`"]))
-    add("")
-    add("## The claims")
-    add("")
-    add("The paper prints no numbers: its figures are its only quantitative record (docs/paper.md, § Claims). "
-        "Each claim is judged by a stated criterion from the runs' metrics and signals.")
-    add("")
-    lines += _claims_table(claims)
-    for c in claims:
+    part = meta.get("part", "all")
+    if part != "beyond":  # the paper's own sections
         add("")
-        add(f"### Claim {c.number}: {verdict(c.holds)}")
+        add("## The claims")
         add("")
-        add(f"*{c.statement}*")
+        add("The paper prints no numbers: its figures are its only quantitative record (docs/paper.md, § Claims). "
+            "Each claim is judged by a stated criterion from the runs' metrics and signals.")
         add("")
-        add(f"- Criterion: {c.criterion}")
-        add(f"- Measured: {c.measured}")
-        for d in c.details:
-            add(f"- {d}")
-        for v in c.variants:
-            add(f"- Variant — {v.label}: **{verdict(v.holds)}**. {v.measured} (runs {', '.join(v.runs)})")
-        if c.number == 1:
-            lines += _claim1_sensitivity(c)
-    lines += _beyond_lines(beyond)
-    add("")
-    add("## Theory beside the measurement")
-    add("")
-    add("Bound (22), with (21) corrected (docs/paper.md, § Errata, 5), for the reaching phase of ϑ1 = σ1, "
-        "ϑ2 = σ2 − α1:")
-    add("")
-    add("    t_r ≤ t0 + ln((2ζ V2(t0)^((1−γ)/2) + 2^((1+γ)/2) β) / (2^((1+γ)/2) β)) / (ζ (1 − γ)),  "
-        "V2 = ½(‖ϑ1‖² + ‖ϑ2‖²)")
-    add("")
-    add("and bound (13), re-derived with Lemmas 1-2, for the motion on σ2 = 0 (ė = −k1 e − k2^(1/p) e^[1/p]):")
-    add("")
-    add("    t_c ≤ p / (k1 (p − 1)) · ln((k1 S + k2^(1/p)) / k2^(1/p)),  S = (Σ e_i(t_r)²)^((1 − 1/p)/2)")
-    add("")
-    add(f"Definitions used here. **Reached**: the time from which V2 ≤ {REACH_FRACTION:g}·V2(0) "
-        f"(‖(ϑ1, ϑ2)‖ at {math.sqrt(REACH_FRACTION):.1%} of its initial value) holds for good within the reaching "
-        "phase (up to the first fault onset, or the end of the run). V2 never reaches 0 exactly (the "
-        "regularisations ε_s, ε_α and the boundary layer ω leave a floor; in the fault case the disturbance (40) "
-        "keeps V2 at the level of the column “V2 after reaching” below), so the level must sit above that floor; V2 oscillates on its way down, so a first crossing is not a reaching. The reaching "
-        "phase is read from a run logged at every RK4 step (the 1 ms log of the full runs is coarse against a "
-        "20 ms phase). "
-        f"**Converged**: the time after which max_i |e_i| stays below {CONVERGED_RAD:g} rad to the end of the "
-        "full run. **t0**: (22) holds only once Λ̂ + ς exceeds the true bound Λ of ‖ΞΔ‖∞ (Theorem 1). "
-        "Λ(t) is reconstructed at the logged states from the scenario's disturbance (Δ = −M⁻¹(F + τ_d), "
-        "Ξ = diag(p|s_i|^(p−1))) before the first fault; t0 is the start of the last stretch before the "
-        "measured reaching time on which Λ̂ + ς ≥ Λ holds at every sample; when no such stretch exists the "
-        "bound does not apply and its t0 = 0 value is shown for reference only. The full-run convergence is "
-        "compared with t_r + t_c and with the exact solution of the surface dynamics per joint "
-        "(`ftclab.studies.paper.theory.surface_time`, down to the convergence threshold).")
-    add("")
-    if theory_cases:
-        add("| case | V2(0) | ϑ2(0) | e(0) [rad] | t0 | (22): t_r bound | measured t_r | V2 ≤ 1e-2 / 1e-3 / 1e-4 ·V2(0) "
-            "for good from | V2 after reaching (median of the next 20 ms) | e(t_r) [rad] | t_r + (13) | t_r + exact "
-            "surface time | measured convergence |")
-        add("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
-        for tc in theory_cases:
-            n = tc.numbers
-            fr = n["reach_fractions"]
-            t0 = "—" if n["t0"] is None else f"{n['t0']:.4g} s ({n['precondition']})"
-            bound = (f"{n['reach_bound'] * 1e3:.2f} ms" if n["reach_bound"] is not None
-                     else f"n/a (t0 = 0 value: {n['reach_bound_t0_0'] * 1e3:.2f} ms)")
-            meas = "—" if n["reach_measured"] is None else f"{n['reach_measured'] * 1e3:.2f} ms"
-            frs = " / ".join("—" if fr[k] is None else f"{fr[k] * 1e3:.1f}" for k in ("0.01", "0.001", "0.0001")) + " ms"
-            add(_md_row([tc.case, g_(n["v2_0"], 4), ", ".join(f"{x:.4f}" for x in n["theta2_0"]),
-                         ", ".join(f"{x:.4f}" for x in n["e_0"]), t0, bound, meas, frs,
-                         "—" if n.get("v2_after_reach") is None else f"{g_(n['v2_after_reach'])}·V2(0)",
-                         ", ".join(f"{x:.4f}" for x in n.get("e_tr", [])) or "—",
-                         s_(n.get("converge_bound")) if "converge_bound" in n else "—",
-                         s_(n.get("surface_ideal")) if "surface_ideal" in n else "—",
-                         s_(n.get("measured")) if "converge_bound" in n else "—"]))
-        add("")
-        p = theory_cases[0].numbers["params"]
-        add("Gains: " + ", ".join(f"{k} = {v:.6g}" for k, v in p.items()) + ".")
-        for tc in theory_cases:
-            n = tc.numbers
+        lines += _claims_table(claims)
+        for c in claims:
             add("")
-            add(f"**{tc.case}** (runs {', '.join(tc.runs)}; reaching log every {g_(n['log_period'])} s):")
+            add(f"### Claim {c.number}: {verdict(c.holds)}")
             add("")
-            for note in tc.notes:
-                add(f"- {note}")
-            if n["reach_bound"] is not None and n["reach_measured"] is not None:
-                ok = n["reach_measured"] <= n["reach_bound"]
-                add(f"- Reaching: measured {n['reach_measured'] * 1e3:.2f} ms "
-                    f"{'≤' if ok else '>'} bound {n['reach_bound'] * 1e3:.2f} ms: the bound "
-                    f"{'is respected' if ok else 'is exceeded'} (ratio {n['reach_measured'] / n['reach_bound']:.2f}). "
-                    f"V2 then stays near a floor of {g_(n['v2_floor'])} (the regularisations), not at 0.")
-            if n.get("converge_bound") is not None and n.get("measured") is not None:
-                ok = n["measured"] <= n["converge_bound"]
-                add(f"- Convergence: measured {n['measured']:.3f} s {'≤' if ok else '>'} t_r + (13) = "
-                    f"{n['converge_bound']:.3f} s; the exact surface dynamics from e(t_r) reach {CONVERGED_RAD:g} rad "
-                    f"at {n['surface_ideal']:.3f} s.")
+            add(f"*{c.statement}*")
+            add("")
+            add(f"- Criterion: {c.criterion}")
+            add(f"- Measured: {c.measured}")
+            for d in c.details:
+                add(f"- {d}")
+            for v in c.variants:
+                add(f"- Variant — {v.label}: **{verdict(v.holds)}**. {v.measured} (runs {', '.join(v.runs)})")
+            if c.number == 1:
+                lines += _claim1_sensitivity(c)
+    lines += _beyond_lines(beyond, realism, skipped, realism_figures, part)
+    if part != "beyond":
         add("")
-        add("Read with care: both bounds are proved for the ideal law (sign instead of sat, no ε_s, ε_α "
-            "floors, exact Ξ⁻¹); the implementation regularises all three (docs/paper.md, § Errata, 2-3), so the "
-            "measured times test how close the regularised law stays to the theory.")
-    else:
-        add("Not evaluated: the runs with INFTSMC are missing.")
-    add("")
-    add("## What the 1 kHz digital implementation costs")
-    add("")
-    if audits:
-        for a in audits:
-            add(f"Scenario `{a['scenario']}`: continuous (run `{a['runs'][0]}`, the controller evaluated at every RK4 "
-                f"stage of {a['step']} s, like the paper's simulation) versus sampled (run `{a['runs'][1]}`, a digital "
-                f"controller every {a['control_period']} s, torque held, its states advanced by Euler).")
+        add("## Theory beside the measurement")
+        add("")
+        add("Bound (22), with (21) corrected (docs/paper.md, § Errata, 5), for the reaching phase of ϑ1 = σ1, "
+            "ϑ2 = σ2 − α1:")
+        add("")
+        add("    t_r ≤ t0 + ln((2ζ V2(t0)^((1−γ)/2) + 2^((1+γ)/2) β) / (2^((1+γ)/2) β)) / (ζ (1 − γ)),  "
+            "V2 = ½(‖ϑ1‖² + ‖ϑ2‖²)")
+        add("")
+        add("and bound (13), re-derived with Lemmas 1-2, for the motion on σ2 = 0 (ė = −k1 e − k2^(1/p) e^[1/p]):")
+        add("")
+        add("    t_c ≤ p / (k1 (p − 1)) · ln((k1 S + k2^(1/p)) / k2^(1/p)),  S = (Σ e_i(t_r)²)^((1 − 1/p)/2)")
+        add("")
+        add(f"Definitions used here. **Reached**: the time from which V2 ≤ {REACH_FRACTION:g}·V2(0) "
+            f"(‖(ϑ1, ϑ2)‖ at {math.sqrt(REACH_FRACTION):.1%} of its initial value) holds for good within the reaching "
+            "phase (up to the first fault onset, or the end of the run). V2 never reaches 0 exactly (the "
+            "regularisations ε_s, ε_α and the boundary layer ω leave a floor; in the fault case the disturbance (40) "
+            "keeps V2 at the level of the column “V2 after reaching” below), so the level must sit above that floor; V2 oscillates on its way down, so a first crossing is not a reaching. The reaching "
+            "phase is read from a run logged at every RK4 step (the 1 ms log of the full runs is coarse against a "
+            "20 ms phase). "
+            f"**Converged**: the time after which max_i |e_i| stays below {CONVERGED_RAD:g} rad to the end of the "
+            "full run. **t0**: (22) holds only once Λ̂ + ς exceeds the true bound Λ of ‖ΞΔ‖∞ (Theorem 1). "
+            "Λ(t) is reconstructed at the logged states from the scenario's disturbance (Δ = −M⁻¹(F + τ_d), "
+            "Ξ = diag(p|s_i|^(p−1))) before the first fault; t0 is the start of the last stretch before the "
+            "measured reaching time on which Λ̂ + ς ≥ Λ holds at every sample; when no such stretch exists the "
+            "bound does not apply and its t0 = 0 value is shown for reference only. The full-run convergence is "
+            "compared with t_r + t_c and with the exact solution of the surface dynamics per joint "
+            "(`ftclab.studies.paper.theory.surface_time`, down to the convergence threshold).")
+        add("")
+        if theory_cases:
+            add("| case | V2(0) | ϑ2(0) | e(0) [rad] | t0 | (22): t_r bound | measured t_r | V2 ≤ 1e-2 / 1e-3 / 1e-4 ·V2(0) "
+                "for good from | V2 after reaching (median of the next 20 ms) | e(t_r) [rad] | t_r + (13) | t_r + exact "
+                "surface time | measured convergence |")
+            add("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+            for tc in theory_cases:
+                n = tc.numbers
+                fr = n["reach_fractions"]
+                t0 = "—" if n["t0"] is None else f"{n['t0']:.4g} s ({n['precondition']})"
+                bound = (f"{n['reach_bound'] * 1e3:.2f} ms" if n["reach_bound"] is not None
+                         else f"n/a (t0 = 0 value: {n['reach_bound_t0_0'] * 1e3:.2f} ms)")
+                meas = "—" if n["reach_measured"] is None else f"{n['reach_measured'] * 1e3:.2f} ms"
+                frs = " / ".join("—" if fr[k] is None else f"{fr[k] * 1e3:.1f}" for k in ("0.01", "0.001", "0.0001")) + " ms"
+                add(_md_row([tc.case, g_(n["v2_0"], 4), ", ".join(f"{x:.4f}" for x in n["theta2_0"]),
+                             ", ".join(f"{x:.4f}" for x in n["e_0"]), t0, bound, meas, frs,
+                             "—" if n.get("v2_after_reach") is None else f"{g_(n['v2_after_reach'])}·V2(0)",
+                             ", ".join(f"{x:.4f}" for x in n.get("e_tr", [])) or "—",
+                             s_(n.get("converge_bound")) if "converge_bound" in n else "—",
+                             s_(n.get("surface_ideal")) if "surface_ideal" in n else "—",
+                             s_(n.get("measured")) if "converge_bound" in n else "—"]))
             add("")
-            add("| controller | status (cont. / sampled) | late RMSE j1 / j2, continuous [rad] | late RMSE j1 / j2, "
-                "sampled [rad] | sampled / continuous | max \\|e\\| after fault (cont. / sampled) | Λ̂(T) (cont. / "
-                "sampled) | ρ̂(T) (cont. / sampled) | peak \\|u\\| [N m] (cont. / sampled) |")
-            add("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
-            for lab, r in a["rows"].items():
-                lam = [", ".join(g_(x) for x in v) if v else "—" for v in r["lambda_final"]]
-                rho = [", ".join(f"{x:.3f}" for x in v) if v else "—" for v in r["rho_final"]]
-                add(_md_row([lab, " / ".join(r["status"]), " / ".join(e_(x) for x in r["tail"][0]) or "—",
-                             " / ".join(e_(x) for x in r["tail"][1]) or "—",
-                             " / ".join(g_(x) for x in r["tail_ratio"]) or "—",
-                             " / ".join(e_(x) for x in r["max_after_fault"]), " / ".join(lam), " / ".join(rho),
-                             " / ".join(g_(x) for x in r["peak_u"])]))
-            add("")
-            for line in _audit_text(a):
-                add(line)
+            p = theory_cases[0].numbers["params"]
+            add("Gains: " + ", ".join(f"{k} = {v:.6g}" for k, v in p.items()) + ".")
+            for tc in theory_cases:
+                n = tc.numbers
                 add("")
-        add("The claims in sampled mode are listed as variants under claims 2 and 4 above.")
+                add(f"**{tc.case}** (runs {', '.join(tc.runs)}; reaching log every {g_(n['log_period'])} s):")
+                add("")
+                for note in tc.notes:
+                    add(f"- {note}")
+                if n["reach_bound"] is not None and n["reach_measured"] is not None:
+                    ok = n["reach_measured"] <= n["reach_bound"]
+                    add(f"- Reaching: measured {n['reach_measured'] * 1e3:.2f} ms "
+                        f"{'≤' if ok else '>'} bound {n['reach_bound'] * 1e3:.2f} ms: the bound "
+                        f"{'is respected' if ok else 'is exceeded'} (ratio {n['reach_measured'] / n['reach_bound']:.2f}). "
+                        f"V2 then stays near a floor of {g_(n['v2_floor'])} (the regularisations), not at 0.")
+                if n.get("converge_bound") is not None and n.get("measured") is not None:
+                    ok = n["measured"] <= n["converge_bound"]
+                    add(f"- Convergence: measured {n['measured']:.3f} s {'≤' if ok else '>'} t_r + (13) = "
+                        f"{n['converge_bound']:.3f} s; the exact surface dynamics from e(t_r) reach {CONVERGED_RAD:g} rad "
+                        f"at {n['surface_ideal']:.3f} s.")
+            add("")
+            add("Read with care: both bounds are proved for the ideal law (sign instead of sat, no ε_s, ε_α "
+                "floors, exact Ξ⁻¹); the implementation regularises all three (docs/paper.md, § Errata, 2-3), so the "
+                "measured times test how close the regularised law stays to the theory.")
+        else:
+            add("Not evaluated: the runs with INFTSMC are missing.")
+        add("")
+        add("## What the 1 kHz digital implementation costs")
+        add("")
+        if audits:
+            for a in audits:
+                add(f"Scenario `{a['scenario']}`: continuous (run `{a['runs'][0]}`, the controller evaluated at every RK4 "
+                    f"stage of {a['step']} s, like the paper's simulation) versus sampled (run `{a['runs'][1]}`, a digital "
+                    f"controller every {a['control_period']} s, torque held, its states advanced by Euler).")
+                add("")
+                add("| controller | status (cont. / sampled) | late RMSE j1 / j2, continuous [rad] | late RMSE j1 / j2, "
+                    "sampled [rad] | sampled / continuous | max \\|e\\| after fault (cont. / sampled) | Λ̂(T) (cont. / "
+                    "sampled) | ρ̂(T) (cont. / sampled) | peak \\|u\\| [N m] (cont. / sampled) |")
+                add("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+                for lab, r in a["rows"].items():
+                    lam = [", ".join(g_(x) for x in v) if v else "—" for v in r["lambda_final"]]
+                    rho = [", ".join(f"{x:.3f}" for x in v) if v else "—" for v in r["rho_final"]]
+                    add(_md_row([lab, " / ".join(r["status"]), " / ".join(e_(x) for x in r["tail"][0]) or "—",
+                                 " / ".join(e_(x) for x in r["tail"][1]) or "—",
+                                 " / ".join(g_(x) for x in r["tail_ratio"]) or "—",
+                                 " / ".join(e_(x) for x in r["max_after_fault"]), " / ".join(lam), " / ".join(rho),
+                                 " / ".join(g_(x) for x in r["peak_u"])]))
+                add("")
+                for line in _audit_text(a):
+                    add(line)
+                    add("")
+            add("The claims in sampled mode are listed as variants under claims 2 and 4 above.")
+        else:
+            add("Not evaluated: the sampled runs are missing.")
+        add("")
+        add("## Metrics per scenario")
+        add("")
+        add("RMSE over all joints and samples; late RMSE over the last metrics.late_window s; settling: |e_i| inside "
+            "metrics.settle_band for good (— never); peak |u|: commanded torque (the RK4 stage-0 sample, as logged); "
+            "Λ̂, ρ̂: final estimates. Recomputed from each run's MCAP log.")
+        for key in ("normal", "fault", "tloe"):
+            r = runs.get(key)
+            if r is None:
+                continue
+            add("")
+            lw, band = r.late_window, r.settle_band
+            add(f"### {key} — run `{r.id}` ({r.resolved.get('description', '')}; {r.duration:g} s, late window "
+                f"{lw:g} s, settle band {band:g} rad)")
+            add("")
+            lines += metrics_table(r)
+        add("")
+        lines += _figure_lines(figures)
+        add("")
+        add("## Errata and interpretations, as applied in these runs")
+        add("")
+        add("Values read from the resolved scenarios of the runs; the reasoning is in `docs/paper.md`, "
+            "§ Readings and corrections.")
+        add("")
+        lines += _errata_lines(runs) if runs else ["Not evaluated: no run of the paper's scenarios."]
+        add("")
     else:
-        add("Not evaluated: the sampled runs are missing.")
-    add("")
-    add("## Metrics per scenario")
-    add("")
-    add("RMSE over all joints and samples; late RMSE over the last metrics.late_window s; settling: |e_i| inside "
-        "metrics.settle_band for good (— never); peak |u|: commanded torque (the RK4 stage-0 sample, as logged); "
-        "Λ̂, ρ̂: final estimates. Recomputed from each run's MCAP log.")
-    for key in ("normal", "fault", "tloe"):
-        r = runs.get(key)
-        if r is None:
-            continue
         add("")
-        lw, band = r.late_window, r.settle_band
-        add(f"### {key} — run `{r.id}` ({r.resolved.get('description', '')}; {r.duration:g} s, late window "
-            f"{lw:g} s, settle band {band:g} rad)")
-        add("")
-        lines += metrics_table(r)
-    add("")
-    add("## Figures")
-    add("")
-    captions = {
-        "fig3.png": "Figure 3 — position error, normal situation", "fig4.png": "Figure 4 — velocity error, normal situation",
-        "fig5.png": "Figure 5 — position error, fault situation", "fig6.png": "Figure 6 — velocity error, fault situation",
-        "fig7.png": "Figure 7 — Λ̂ without and with faults", "fig8.png": "Figure 8 — position error, total loss",
-        "fig9.png": "Figure 9 — velocity error, total loss", "fig_rho.png": "ρ̂ under total loss",
-        "fig_theory.png": "bounds (22) and (13) beside the measured times",
-        "fig_sampled.png": "continuous versus 1 kHz sampled controller, fault scenario",
-        "fig_beyond.png": "beyond the paper: the fault case with three modern baselines, continuous and sampled"}
-    add("Top rows: the signal as in the paper; bottom rows: its magnitude on a log axis, where the steady-state "
-        "differences between the controllers are visible. Dashed red lines: fault onsets.")
-    for f in figures:
-        add("")
-        add(f"**{captions.get(f.name, f.stem)}** (`{f.name}`)")
-        add("")
-        add(f"![{captions.get(f.name, f.stem)}]({f.name})")
-    add("")
-    add("## Errata and interpretations, as applied in these runs")
-    add("")
-    add("Values read from the resolved scenarios of the runs; the reasoning is in `docs/paper.md`, "
-        "§ Readings and corrections.")
-    add("")
-    lines += _errata_lines(runs)
-    add("")
+        lines += _figure_lines(figures)
     path = out / "report.md"
     rs.write_text_atomic(path, "\n".join(lines), fsync=False)  # RunError naming it on a full disk
     return path

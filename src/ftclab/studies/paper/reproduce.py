@@ -6,8 +6,9 @@ and writes into the output directory (default ``reports/paper/``):
 
 * ``fig3.png`` … ``fig9.png``, ``fig_rho.png``, ``fig_theory.png``, ``fig_sampled.png`` (:mod:`.figures`);
 * ``report.md`` (:mod:`.report`): the metrics per scenario, the paper's claims 1-4 stated, measured
-  and judged (:mod:`.claims`), claim 2 against three modern baselines beyond the paper
-  (:mod:`.beyond`), the finite-time bounds (22) and (13) beside the measured times
+  and judged (:mod:`.claims`); beyond the paper, claim 2 under the realism studies (campaigns of the
+  shipped ``beyond_*`` sweeps, :mod:`.realism_section`) and against three modern baselines
+  (:mod:`.beyond`); the finite-time bounds (22) and (13) beside the measured times
   (:mod:`.theory_cases`), the sampled-versus-continuous audit (:mod:`.audit`), and the errata as
   applied in these runs;
 * ``summary.json``: the same numbers, machine-readable.
@@ -33,16 +34,20 @@ from ftclab.studies.paper.beyond import beyond
 from ftclab.studies.paper.claims import (CLAIM2_FACTOR, RHO_TOL, SETTLE_REL, UNSTABLE_RAD, Claim, claim1, claim2,
                                          claim3, claim4, verdict)
 from ftclab.studies.paper.figures import make_figures
-from ftclab.studies.paper.jobs import ALT_GAINS, DEADZONE, Job, plan_jobs
+from ftclab.studies.paper.jobs import ALT_GAINS, DEADZONE, Job, Study, plan_jobs, plan_studies
+from ftclab.studies.paper.realism_section import realism_figures, study_result
 from ftclab.studies.paper.report import write_report
 from ftclab.studies.paper.runs import JobRun, read_run
 from ftclab.studies.paper.theory_cases import CONVERGED_RAD, REACH_FRACTION, TheoryCase, theory_case
 
 if TYPE_CHECKING:  # pragma: no cover
     from ftclab.store.runner import Reporter
+    from ftclab.studies.campaign_reporter import Reporter as CampaignReporter
 
 #: Makes the runner's Reporter for one job: (index from 1, number of jobs, the job).
 ReporterFactory = Callable[[int, int, Job], "Reporter"]
+#: Makes the campaign Reporter of one realism study: (index from 1, number of studies, the study).
+StudyReporterFactory = Callable[[int, int, Study], "CampaignReporter"]
 
 
 @dataclass
@@ -58,6 +63,8 @@ class Reproduction:
     theory: list[TheoryCase]
     audits: list[dict[str, Any]]
     beyond: dict[str, Any] | None = None
+    #: per realism study run: :func:`ftclab.studies.paper.realism_section.study_result`
+    realism: list[dict[str, Any]] | None = None
 
 
 def _jsonable(x: Any) -> Any:
@@ -99,23 +106,27 @@ def _git_short() -> str | None:
 
 def reproduce(out: str | os.PathLike[str] = DEFAULT_OUT, runs_dir: str | os.PathLike[str] | None = None, *,
               scenarios: str | os.PathLike[str] = DEFAULT_SCENARIOS, overrides: Sequence[str] = (),
-              jobs: Sequence[str] | None = None, figures: bool = True,
-              progress: Callable[[str], None] | None = None,
-              reporter: ReporterFactory | None = None) -> Reproduction:
+              jobs: Sequence[str] | None = None, part: str = "all", figures: bool = True,
+              workers: int | None = None, progress: Callable[[str], None] | None = None,
+              reporter: ReporterFactory | None = None,
+              study_reporter: StudyReporterFactory | None = None) -> Reproduction:
     """Run the reproduction and write the report. Raises FtclabError for user errors.
 
     ``overrides`` apply to every scenario (``controllers.X.*`` only where X exists; ``stem:key=value``
     to one scenario), before each job's own overrides: e.g. ``sim.duration=4`` for short runs.
-    ``jobs``: a subset of :data:`ftclab.studies.paper.jobs.JOB_KEYS` (default all); claims whose
-    runs are missing are reported as not evaluated. ``progress`` receives the reproduction's own
-    progress lines; ``reporter(i, n, job)`` gives the runner's Reporter of the i-th of n runs
-    (default: silent).
+    ``jobs``: a subset of :data:`ftclab.studies.paper.jobs.JOB_KEYS` and
+    :data:`~ftclab.studies.paper.jobs.STUDY_KEYS` (default: every one of ``part``, "all", "paper" or
+    "beyond"); claims whose runs are missing are reported as not evaluated. ``workers``: processes
+    of the studies' campaigns (default: the number of cores). ``progress`` receives the reproduction's
+    own progress lines; ``reporter(i, n, job)`` gives the runner's Reporter of the i-th of n runs and
+    ``study_reporter(i, n, study)`` the campaign Reporter of a study (default: silent).
     """
     from ftclab.version import __version__
     from ftclab.store import runstore as rs
     from ftclab.errors import FtclabError
     from ftclab.store.annotations import Annotations
     from ftclab.store.runner import execute
+    from ftclab.studies.campaign import run_campaign
 
     say = progress or (lambda s: None)
     out_dir = Path(out)
@@ -124,13 +135,15 @@ def reproduce(out: str | os.PathLike[str] = DEFAULT_OUT, runs_dir: str | os.Path
     root = rs.runs_dir(runs_dir)
     if root.exists() and not root.is_dir():
         raise FtclabError("is not a directory", file=str(root))
-    planned = plan_jobs(Path(scenarios), overrides, jobs)
+    planned = plan_jobs(Path(scenarios), overrides, jobs, part)
+    skipped: list[str] = []
+    studies = plan_studies(Path(scenarios), overrides, jobs, part, skipped)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise FtclabError(f"cannot create the output directory: {err.strerror or err}", file=str(out_dir)) from None
-    say(f"ftclab reproduce: {len(planned)} runs into {root}/, report into {out_dir}/ "
-        "(the first run after an install compiles the simulation kernel: about 15 s)")
+    say(f"ftclab reproduce: {len(planned)} runs and {len(studies)} studies into {root}/, report into {out_dir}/ "
+        "(the first run after an install compiles the simulation kernel: about 15 s per arm)")
     runs: dict[str, JobRun] = {}
     t_start = time.perf_counter()
     for i, p in enumerate(planned, 1):
@@ -140,13 +153,25 @@ def reproduce(out: str | os.PathLike[str] = DEFAULT_OUT, runs_dir: str | os.Path
         outcome = execute(p.plan, root, reporter=reporter(i, len(planned), p.job) if reporter else None, argv=argv,
                           annotations=tags)
         runs[p.job.key] = read_run(p.job, outcome.run_dir)
-    say(f"analysing {len(runs)} runs (read back from their MCAP logs)")
+    realism = []
+    for i, ps in enumerate(studies, 1):
+        argv = ["ftclab", "sweep", str(ps.path), *[a for ov in ps.overrides for a in ("--set", ov)]]
+        rep = study_reporter(i, len(studies), ps.study) if study_reporter else None
+        said = run_campaign(ps.sweep, ps.points, root, workers=workers, reporter=rep, argv=argv,
+                            cli_overrides=ps.overrides)
+        realism.append({**study_result(ps.study, said.dir), "status": said.status, "errors": said.errors[:3]})
+        say(f"study {i}/{len(studies)} {ps.study.key}: {said.points} points, {said.status}, {said.wall:.1f} s "
+            f"(campaign {said.campaign_id})")
+    say(f"analysing {len(runs)} runs (read back from their MCAP logs) and {len(realism)} studies")
     claims, cases, audits = analyse(runs)
     modern = beyond(runs.get("fault_baselines"), runs.get("fault_baselines_sampled"), runs.get("fault"),
                     runs.get("fault_sampled"))
     figs = make_figures(out_dir, runs, claims, cases) if figures else []
-    meta = {"when": time.strftime("%Y-%m-%d %H:%M:%S"), "version": __version__, "git": _git_short()}
-    report = write_report(out_dir, runs, claims, cases, audits, figs, list(overrides), meta, modern)
+    rfigs = realism_figures(out_dir, realism) if figures else []
+    meta = {"when": time.strftime("%Y-%m-%d %H:%M:%S"), "version": __version__, "git": _git_short(), "part": part}
+    report = write_report(out_dir, runs, claims, cases, audits, figs, list(overrides), meta, modern,
+                          realism, skipped, rfigs)
+    figs += rfigs
     summary = out_dir / "summary.json"
     data = {"meta": meta, "overrides": list(overrides), "runs_dir": str(root),
             "runs": {k: {"id": r.id, "path": str(r.data.info.path), "purpose": r.job.purpose} for k, r in runs.items()},
@@ -156,10 +181,11 @@ def reproduce(out: str | os.PathLike[str] = DEFAULT_OUT, runs_dir: str | os.Path
                                       "measured": v.measured, "runs": v.runs} for v in c.variants],
                         "numbers": c.numbers} for c in claims],
             "theory": [{"case": t.case, "runs": t.runs, "numbers": t.numbers, "notes": t.notes} for t in cases],
-            "audit": audits, "beyond": modern, "figures": [f.name for f in figs],
+            "audit": audits, "beyond": modern, "realism": realism, "realism_skipped": skipped,
+            "figures": [f.name for f in figs],
             "criteria": {"claim2_factor": CLAIM2_FACTOR, "settle_rel": SETTLE_REL, "unstable_rad": UNSTABLE_RAD,
                          "rho_tol": RHO_TOL, "reach_fraction": REACH_FRACTION, "converged_rad": CONVERGED_RAD,
                          "deadzone": DEADZONE, "alt_gains": ALT_GAINS}}
     rs.write_text_atomic(summary, json.dumps(_jsonable(data), indent=2, ensure_ascii=False) + "\n", fsync=False)
     say(f"done in {time.perf_counter() - t_start:.1f} s")
-    return Reproduction(out_dir, report, summary, figs, runs, claims, cases, audits, modern)
+    return Reproduction(out_dir, report, summary, figs, runs, claims, cases, audits, modern, realism)

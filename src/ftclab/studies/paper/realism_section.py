@@ -1,0 +1,303 @@
+"""Beyond the paper, in the reproduction: claim 2 under each realism study, its table, figure and verdicts.
+
+Each study (:data:`ftclab.studies.paper.jobs.STUDIES`) is a campaign of a shipped sweep; claim 2 is
+judged at every point by :func:`ftclab.studies.realism.verdicts` (the claim's own criterion,
+:func:`ftclab.studies.paper.claims.check_claim2`). This module turns the verdicts along the swept
+value into the report's sentences ("holds for L ≥ 1e4 N m; fails for L ≤ 5000 N m"), its tables and
+its figures. Every number comes from the campaigns' records.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Any, Sequence
+
+from ftclab.studies.paper.notation import NAMES, e_, g_
+
+__all__ = ["study_result", "threshold", "section_lines", "realism_figures", "PAPER"]
+
+#: The comparison of claim 2 as the paper makes it: INFTSMC against NTSMC and NFTSMC together.
+PAPER = "paper baselines"
+#: Units of the swept keys, as the report shows them.
+UNITS = {"actuators.torque_limit": "N m", "sim.control_period": "s", "actuators.time_constant": "s",
+         "sensor.resolution_q": "rad", "sensor.noise_q": "rad", "model.me": "kg", "model.payload.mass": "kg",
+         "plant.payload.mass": "kg", "model.scale": ""}
+#: Short names of the swept keys (table headings, axis labels).
+SHORT = {"actuators.torque_limit": "torque limit", "sim.control_period": "control period",
+         "actuators.time_constant": "actuator lag", "sensor.resolution_q": "encoder resolution",
+         "sensor.noise_q": "position noise", "model.me": "nominal tool mass", "model.payload.mass": "nominal payload",
+         "model.scale": "model scale"}
+
+
+def _number(text: str) -> float | None:
+    """A swept value as one number: a scalar, or the largest magnitude of a per-joint list."""
+    try:
+        v = tomllib.loads(f"v = {text}")["v"]
+    except (tomllib.TOMLDecodeError, ValueError):
+        return None
+    if isinstance(v, list):
+        nums = [abs(float(x)) for x in v if isinstance(x, (int, float)) and not isinstance(x, bool)]
+        return max(nums) if nums else None
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        return float(v)
+    return None
+
+
+def _tail_max(m: dict[str, Any]) -> float | None:
+    """A law's worst joint's late RMSE, rad (None when it did not finish or the metric is missing)."""
+    if m.get("status") != "ok":
+        return None
+    tail = (m.get("per_joint") or {}).get("rmse_late") or []
+    vals = [x for x in tail if isinstance(x, (int, float)) and math.isfinite(x)]
+    return max(vals) if vals and len(vals) == len(tail) else None
+
+
+def study_result(study: Any, cdir: Path) -> dict[str, Any]:
+    """One finished study: per point the swept values (as numbers), each law's status, worst late RMSE and
+    peak |u|, and claim 2's verdicts; per comparison its threshold along the first swept key.
+
+    study: a :class:`ftclab.studies.paper.jobs.Study`; cdir: its campaign directory.
+    """
+    from ftclab.studies.campaign_layout import read_campaign, read_records
+    from ftclab.studies.realism import verdicts
+
+    manifest = read_campaign(cdir)
+    vs = {v.point: v for v in verdicts(cdir)}
+    recs = sorted((r for r in read_records(cdir).values() if r.get("metrics")), key=lambda r: r["point"])
+    points = []
+    for rec in recs:
+        v = vs.get(rec["point"])
+        if v is None:
+            continue
+        raw = dict(ov.partition("=")[::2] for ov in rec.get("overrides") or [])
+        values = {k: _number(raw[k]) for k in v.values if k in raw}
+        laws = {}
+        for lab, m in rec["metrics"].items():
+            laws[lab] = {"status": m.get("status"), "tail_max": _tail_max(m),
+                         "peak_u": (m.get("overall") or {}).get("peak_u")}
+        points.append({"point": v.point, "values": values, "shown": dict(v.values), "laws": laws,
+                       "holds": dict(v.holds)})
+    keys = list(points[0]["values"]) if points else []
+    comps = list(points[0]["holds"]) if points else []
+    res = {"key": study.key, "arm": study.arm, "effect": study.effect, "campaign": cdir.name, "dir": str(cdir),
+           "description": (manifest.get("sweep") or {}).get("description"), "keys": keys, "comparisons": comps,
+           "points": points}
+    res["thresholds"] = {c: threshold(points, keys, c) for c in comps}
+    return res
+
+
+def threshold(points: list[dict[str, Any]], keys: Sequence[str], comparison: str) -> dict[str, Any]:
+    """Where claim 2 stops holding along the first swept key.
+
+    Verdicts are taken at every level of the first key; a level counts as holding when every point at it
+    (every level of the other keys) holds, as failing when any fails. Returns ``kind``: "holds" (every
+    level), "fails" (none), "below" (holds up to ``last_held``, fails from ``first_failed``), "above"
+    (fails up to ``first_failed``, holds from ``last_held``), "mixed" (more than one switch) or "open"
+    (no level could be judged); with the levels in ascending order.
+    """
+    if not keys:
+        return {"kind": "open"}
+    key = keys[0]
+    levels: dict[float, list[bool | None]] = {}
+    for p in points:
+        x = p["values"].get(key)
+        if x is not None:
+            levels.setdefault(x, []).append(p["holds"].get(comparison))
+    judged = []
+    for x in sorted(levels):
+        hs = levels[x]
+        if any(h is False for h in hs):
+            judged.append((x, False))
+        elif hs and all(h is True for h in hs):
+            judged.append((x, True))
+    out: dict[str, Any] = {"key": key, "held": [x for x, h in judged if h], "failed": [x for x, h in judged if not h]}
+    if not judged:
+        return {**out, "kind": "open"}
+    flags = [h for _, h in judged]
+    switches = sum(a != b for a, b in zip(flags, flags[1:]))
+    if switches == 0:
+        return {**out, "kind": "holds" if flags[0] else "fails"}
+    if switches > 1:
+        return {**out, "kind": "mixed"}
+    i = next(k for k in range(1, len(flags)) if flags[k] != flags[k - 1])
+    lo, hi = judged[i - 1][0], judged[i][0]
+    if flags[0]:
+        return {**out, "kind": "below", "last_held": lo, "first_failed": hi}
+    return {**out, "kind": "above", "first_failed": lo, "last_held": hi}
+
+
+def _q(x: float | None, key: str) -> str:
+    """A swept value with its unit (ms for times, counts/rev for an encoder)."""
+    if x is None:
+        return "—"
+    unit = UNITS.get(key, "")
+    if unit == "s":
+        return f"{x * 1e3:g} ms"
+    if key == "sensor.resolution_q" and x > 0:
+        return f"2^{math.log2(2 * math.pi / x):.0f} counts/rev"
+    return f"{x:g} {unit}".strip()
+
+
+def threshold_text(th: dict[str, Any]) -> str:
+    """A threshold as the report says it."""
+    kind, key = th["kind"], th.get("key", "")
+    name = SHORT.get(key, key)
+    if kind == "holds":
+        return "holds at every level"
+    if kind == "fails":
+        return "fails at every level"
+    if kind == "open":
+        return "not decided (a baseline fails too)"
+    if kind == "mixed":
+        return ("holds at " + ", ".join(_q(x, key) for x in th["held"]) + "; fails at "
+                + ", ".join(_q(x, key) for x in th["failed"]))
+    if key == "sensor.resolution_q":  # finer resolution is the larger count: say it in counts
+        if kind == "below":
+            return f"holds down to {_q(th['last_held'], key)}; fails from {_q(th['first_failed'], key)} and coarser"
+        return f"fails down to {_q(th['first_failed'], key)}; holds from {_q(th['last_held'], key)} and coarser"
+    if kind == "below":
+        return f"holds for {name} ≤ {_q(th['last_held'], key)}; fails from {_q(th['first_failed'], key)}"
+    return f"fails for {name} ≤ {_q(th['first_failed'], key)}; holds from {_q(th['last_held'], key)}"
+
+
+def _against(comp: str) -> str:
+    return "NTSMC and NFTSMC" if comp == PAPER else NAMES.get(comp, comp).split(" ")[0]
+
+
+def _study_table(r: dict[str, Any]) -> list[str]:
+    keys, comps = r["keys"], r["comparisons"]
+    laws = list(r["points"][0]["laws"]) if r["points"] else []
+    head = [SHORT.get(k, k) + (f" [{UNITS[k]}]" if UNITS.get(k) else "") for k in keys]
+    head += [f"{NAMES.get(lab, lab).split(' ')[0]} worst late RMSE [rad]" for lab in laws]
+    head += ["INFTSMC peak \\|u\\| [N m]"] + [f"claim 2 vs {_against(c)}" for c in comps]
+    lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+    mark = {True: "holds", False: "**fails**", None: "—"}
+    for p in r["points"]:
+        cells = [p["shown"].get(k, "—") for k in keys]
+        for lab in laws:
+            law = p["laws"][lab]
+            cells.append(e_(law["tail_max"]) if law["tail_max"] is not None else str(law["status"]))
+        prop = p["laws"].get("inftsmc") or {}
+        cells.append(g_(prop.get("peak_u")) if prop.get("status") == "ok" else "—")
+        cells += [mark[p["holds"].get(c)] for c in comps]
+        lines.append("| " + " | ".join(str(c).replace("|", "\\|") for c in cells) + " |")
+    return lines
+
+
+def _what_it_means(results: list[dict[str, Any]]) -> list[str]:
+    """Sentences drawn from the thresholds: where the paper's claim survives, and against whom."""
+    out = []
+    for r in results:
+        th = r["thresholds"].get(PAPER)
+        if th is None:
+            continue
+        out.append(f"- {r['arm']}, {r['effect']}: claim 2 {threshold_text(th)}.")
+    modern = sorted({c for r in results for c in r["comparisons"] if c != PAPER})
+    for c in modern:
+        held = sum(1 for r in results for p in r["points"] if p["holds"].get(c) is True)
+        total = sum(1 for r in results for p in r["points"] if p["holds"].get(c) is not None)
+        if total:
+            out.append(f"- Against {_against(c)} alone, claim 2 holds at {held} of the {total} points judged.")
+    return out
+
+
+def section_lines(results: list[dict[str, Any]], skipped: Sequence[str], figures: Sequence[Path]) -> list[str]:
+    """The report's realism studies: the summary table, what it means, each study's points and its figure."""
+    lines = ["", "### Claim 2 under realistic conditions", ""]
+    lines.append(
+        "The paper's simulation knows the plant's model exactly, has unlimited torque, evaluates the controller at "
+        "every RK4 stage, and has perfect sensors and instantaneous actuators. Each study below relaxes one of "
+        "these on the fault case, as a shipped sweep (`scenarios/sweeps/`, run as a campaign with common random "
+        "numbers: every law sees the same noise draw), with the paper's three laws and the modern baselines. At "
+        f"every point claim 2 is judged by its own criterion: against NTSMC and NFTSMC together, and against each "
+        "modern baseline alone. A level of the swept value holds when every point at it holds.")
+    if not results:
+        lines += ["", "Not evaluated: no realism study was run."]
+    else:
+        comps = list(dict.fromkeys(c for r in results for c in r["comparisons"]))
+        lines += ["", "| arm | effect | swept | " + " | ".join(f"claim 2 vs {_against(c)}" for c in comps) + " | campaign |",
+                  "|" + " --- |" * (4 + len(comps))]
+        for r in results:
+            swept = ", ".join(f"`{k}`" for k in r["keys"])
+            cells = [threshold_text(r["thresholds"][c]) if c in r["thresholds"] else "—" for c in comps]
+            lines.append("| " + " | ".join([r["arm"], r["effect"], swept, *cells, f"`{r['campaign']}`"]) + " |")
+        lines += ["", "**What this means.**", "", *_what_it_means(results)]
+    for s in skipped:
+        lines += ["", f"Not run: {s}."]
+    for r in results:
+        lines += ["", f"#### {r['arm']}: {r['effect']} (`{r['key']}.toml`, campaign `{r['campaign']}`)", ""]
+        if r.get("description"):
+            lines += [f"{r['description']}.", ""]
+        if r.get("status", "complete") != "complete":
+            lines += [f"**The campaign ended {r['status']}**: " + "; ".join(r.get("errors") or []) + "; the points "
+                      "below are those that finished.", ""]
+        lines += _study_table(r)
+    for f in figures:
+        lines += ["", f"![{f.stem}]({f.name})"]
+    return lines
+
+
+def realism_figures(out: Path, results: list[dict[str, Any]]) -> list[Path]:
+    """One figure per arm: per study, each law's worst late RMSE against the swept value (log axes).
+
+    INFTSMC's markers are filled where claim 2 holds against NTSMC and NFTSMC, open where it fails; a law
+    that did not finish is drawn as × at the top of the panel."""
+    from ftclab.studies.paper.figures import COLORS, _plt, _save
+
+    plt = _plt()
+    paths = []
+    for arm in dict.fromkeys(r["arm"] for r in results):
+        rs_ = [r for r in results if r["arm"] == arm and r["points"]]
+        if not rs_:
+            continue
+        fig, axes = plt.subplots(1, len(rs_), figsize=(4.2 * len(rs_), 3.9), squeeze=False)
+        for ax, r in zip(axes[0], rs_):
+            key = r["keys"][0]
+            other = r["keys"][1] if len(r["keys"]) > 1 else None
+            levels = sorted({p["values"].get(other) for p in r["points"]}, key=lambda v: (v is None, v)) if other else [None]
+            styles = ["-", "--", ":", "-."]
+            top = max([law["tail_max"] for p in r["points"] for law in p["laws"].values() if law["tail_max"]] or [1.0])
+            for li, lev in enumerate(levels):
+                pts = sorted((p for p in r["points"] if other is None or p["values"].get(other) == lev),
+                             key=lambda p: p["values"].get(key) or 0.0)
+                for lab in pts[0]["laws"] if pts else []:
+                    xs = [p["values"].get(key) for p in pts]
+                    ys = [p["laws"][lab]["tail_max"] for p in pts]
+                    color = COLORS.get(lab)
+                    name = NAMES.get(lab, lab).split(" ")[0] if li == 0 else None
+                    ok = [(x, y) for x, y in zip(xs, ys) if x is not None and y is not None]
+                    if ok:
+                        ax.plot(*zip(*ok), styles[li % 4], color=color, lw=1.0, label=name)
+                    bad = [x for x, y in zip(xs, ys) if x is not None and y is None]
+                    if bad:
+                        ax.plot(bad, [top * 30] * len(bad), "x", color=color, ms=7)
+                    if lab == "inftsmc":
+                        for p, x, y in zip(pts, xs, ys):
+                            if x is None or y is None:
+                                continue
+                            held = p["holds"].get(PAPER) is True
+                            ax.plot([x], [y], "o", ms=5, color=color, mfc=color if held else "white")
+            xs_all = [p["values"].get(key) for p in r["points"] if p["values"].get(key)]
+            if xs_all and min(xs_all) > 0 and max(xs_all) / min(xs_all) > 20:
+                ax.set_xscale("log")
+            ax.set_yscale("log")
+            unit = UNITS.get(key, "")
+            ax.set_xlabel(SHORT.get(key, key) + (f" [{unit}]" if unit else ""))
+            ax.set_ylabel("worst joint late RMSE [rad]")
+            th = threshold_text(r["thresholds"].get(PAPER, {"kind": "open"}))
+            ax.set_title(f"{r['effect']}\nclaim 2 {th}", fontsize=8)
+            if other:
+                ax.text(0.02, 0.02, f"{SHORT.get(other, other)}: " + ", ".join(
+                    f"{styles[i % 4]} {g_(lv)}" for i, lv in enumerate(levels)), transform=ax.transAxes, fontsize=7)
+            ax.grid(True, which="both", alpha=0.25)
+        h, lg = axes[0, 0].get_legend_handles_labels()
+        fig.legend(h, lg, loc="lower center", ncol=min(len(lg), 6), frameon=False)
+        fig.suptitle(f"Beyond the paper, {arm}: claim 2 under realistic conditions\nINFTSMC ● holds, ○ fails "
+                     "against NTSMC and NFTSMC; × did not finish", fontsize=10)
+        fig.tight_layout(rect=(0, 0.08, 1, 0.92))
+        path = out / f"fig_realism_{'panda' if arm == 'Panda' else 'arm'}.png"
+        _save(fig, path)
+        paths.append(path)
+    return paths
