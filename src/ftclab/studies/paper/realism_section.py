@@ -186,20 +186,69 @@ def _study_table(r: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _requirement(r: dict[str, Any], th: dict[str, Any]) -> str | None:
+    """What one study asks of the hardware for claim 2 to hold, as a phrase (None: it asks nothing here)."""
+    key = th.get("key", "")
+    name = SHORT.get(key, key)
+    lo, hi = r["points"][0]["values"].get(key), None
+    xs = sorted(x for p in r["points"] if (x := p["values"].get(key)) is not None)
+    lo, hi = (xs[0], xs[-1]) if xs else (lo, hi)
+    if th["kind"] == "holds":
+        return None
+    if th["kind"] == "fails":
+        return f"no {name} in the range swept ({_q(lo, key)} to {_q(hi, key)})"
+    if th["kind"] == "below":
+        return f"{name} ≤ {_q(th['last_held'], key)}"
+    if th["kind"] == "above":
+        return f"{name} ≥ {_q(th['last_held'], key)}"
+    return f"{name} at some levels only ({threshold_text(th)})"
+
+
+def _peaks(r: dict[str, Any]) -> tuple[float, float] | None:
+    """INFTSMC's peak |u| and the largest of the baselines' at the least limited point, N m (torque studies)."""
+    key = r["keys"][0] if r["keys"] else None
+    if key != "actuators.torque_limit":
+        return None
+    top = max(r["points"], key=lambda p: p["values"].get(key) or 0.0)
+    prop = top["laws"].get("inftsmc") or {}
+    base = [law.get("peak_u") for lab, law in top["laws"].items() if lab != "inftsmc" and law.get("status") == "ok"]
+    base = [b for b in base if b is not None]
+    if prop.get("status") != "ok" or prop.get("peak_u") is None or not base:
+        return None
+    return float(prop["peak_u"]), float(max(base))
+
+
 def _what_it_means(results: list[dict[str, Any]]) -> list[str]:
-    """Sentences drawn from the thresholds: where the paper's claim survives, and against whom."""
+    """Sentences drawn from the thresholds: what the paper's claim asks of a real robot, and against whom it holds."""
     out = []
-    for r in results:
-        th = r["thresholds"].get(PAPER)
-        if th is None:
-            continue
-        out.append(f"- {r['arm']}, {r['effect']}: claim 2 {threshold_text(th)}.")
-    modern = sorted({c for r in results for c in r["comparisons"] if c != PAPER})
+    for arm in dict.fromkeys(r["arm"] for r in results):
+        rs_ = [r for r in results if r["arm"] == arm and PAPER in r["thresholds"]]
+        needs = [(r, q) for r in rs_ if (q := _requirement(r, r["thresholds"][PAPER])) is not None]
+        robust = [r["effect"] for r in rs_ if r["thresholds"][PAPER]["kind"] == "holds"]
+        if needs:
+            out.append(f"- {arm}: INFTSMC's advantage over NTSMC and NFTSMC needs " + "; ".join(
+                q if q.startswith(r["effect"]) else f"{q} ({r['effect']})" for r, q in needs) + ".")
+        if robust:
+            out.append(f"- {arm}: it survives, over the range swept, " + ", ".join(robust) + ".")
+        for r in rs_:
+            pk = _peaks(r)
+            if pk is not None:
+                out.append(f"- {arm}: unconstrained, INFTSMC's peak |u| is {pk[0]:.0f} N m, {pk[0] / pk[1]:.0f}× the "
+                           f"largest of the baselines' ({pk[1]:.0f} N m): the advantage is bought with torque.")
+    modern = list(dict.fromkeys(c for r in results for c in r["comparisons"] if c != PAPER))
     for c in modern:
         held = sum(1 for r in results for p in r["points"] if p["holds"].get(c) is True)
         total = sum(1 for r in results for p in r["points"] if p["holds"].get(c) is not None)
+        below = sum(1 for r in results for p in r["points"]
+                    if (a := p["laws"].get("inftsmc", {}).get("tail_max")) is not None
+                    and (b := p["laws"].get(c, {}).get("tail_max")) is not None and b < a)
+        both = sum(1 for r in results for p in r["points"]
+                   if p["laws"].get("inftsmc", {}).get("tail_max") is not None
+                   and p["laws"].get(c, {}).get("tail_max") is not None)
         if total:
-            out.append(f"- Against {_against(c)} alone, claim 2 holds at {held} of the {total} points judged.")
+            out.append(f"- Against {_against(c)} alone, claim 2 holds at {held} of the {total} points judged; "
+                       f"{_against(c)}'s worst late RMSE is below INFTSMC's at {below} of the {both} points where "
+                       "both finish.")
     return out
 
 
