@@ -2,7 +2,9 @@
 
 A real (short) campaign of the shipped torque-limit sweep's first and last points, judged by
 ftclab.studies.realism, must give the verdicts that claims.check_claim2 gives on each point's
-metrics read back by hand; and the shipped beyond_* sweeps must all be valid.
+metrics read back by hand, on the paper's arm and on the Panda (7 joints); the shipped beyond_*
+sweeps must all be valid; the threshold along a swept key is checked on hand-made verdicts whose
+answer is known by construction.
 """
 
 from __future__ import annotations
@@ -13,45 +15,164 @@ from pathlib import Path
 import pytest
 
 from ftclab.studies.paper.claims import check_claim2
-from ftclab.studies.realism import PAPER_BASELINES, markdown, summary, verdicts
+from ftclab.studies.realism import (PAPER_BASELINES, Boundary, PointVerdict, boundary, markdown, summary,
+                                    threshold, verdicts)
 
 ROOT = Path(__file__).resolve().parents[1]
 SWEEPS = sorted((ROOT / "scenarios" / "sweeps").glob("beyond_*.toml"))
+EFFECTS = ("torque_limit", "period", "mismatch", "encoder", "lag")
 
 
 def test_the_shipped_study_sweeps_are_valid(capsys: pytest.CaptureFixture[str]) -> None:
     from ftclab.cli.root import main
 
-    assert len(SWEEPS) == 5
+    # the five effects on the paper's arm and the same five on the Panda, by the names reproduce runs
+    assert [f.stem for f in SWEEPS] == sorted([f"beyond_{e}" for e in EFFECTS] + [f"beyond_panda_{e}" for e in EFFECTS])
     for f in SWEEPS:
+        if "panda" in f.stem:
+            pytest.importorskip("pinocchio")
         assert main(["sweep", str(f), "--dry-run"]) == 0, capsys.readouterr().err
         assert "all valid" in capsys.readouterr().out
 
 
-def test_verdicts_are_claim_2_on_each_point(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def _campaign(tmp_path: Path, sweep: str, tail: str, capsys: pytest.CaptureFixture[str]) -> Path:
+    """A shipped sweep's header (its base scenario) with ``tail`` for [set] and [grid], run; its directory."""
     from ftclab.cli.root import main
 
-    sweep = tmp_path / "tl.toml"
-    text = (ROOT / "scenarios" / "sweeps" / "beyond_torque_limit.toml").read_text()
-    head, _ = text.split("[grid]")
-    # 200 N m: INFTSMC diverges on the fault (it needs ~1e4 N m); 5e4 N m: it never saturates
-    sweep.write_text(head.replace('base = "../', f'base = "{(ROOT / "scenarios").as_posix()}/')
-                     + '[set]\n"sim.duration" = 2.0\n"metrics.late_window" = 0.5\n\n'
-                     '[grid]\n"actuators.torque_limit" = [[200.0, 200.0], [50000.0, 50000.0]]\n', encoding="utf-8")
-    code = main(["sweep", str(sweep), "--runs-dir", str(tmp_path / "runs"), "--json", "-q", "--workers", "2"])
+    f = tmp_path / "s.toml"
+    head = (ROOT / "scenarios" / "sweeps" / f"{sweep}.toml").read_text().split("[set]")[0].split("[grid]")[0]
+    f.write_text(head.replace('base = "../', f'base = "{(ROOT / "scenarios").as_posix()}/') + tail, encoding="utf-8")
+    code = main(["sweep", str(f), "--runs-dir", str(tmp_path / "runs"), "--json", "-q", "--workers", "2"])
     out, err = capsys.readouterr()
     assert code == 0, err
-    cdir = Path(json.loads(out)["dir"])
+    return Path(json.loads(out)["dir"])
+
+
+def _records(cdir: Path) -> list[dict]:
+    return sorted((json.loads(x) for x in (cdir / "points.jsonl").read_text().splitlines()), key=lambda r: r["point"])
+
+
+def _same_as_check_claim2(cdir: Path, modern: tuple[str, ...]) -> list[PointVerdict]:
     vs = verdicts(cdir)
     assert [v.point for v in vs] == [0, 1]
-    for v, line in zip(vs, sorted((json.loads(x) for x in (cdir / "points.jsonl").read_text().splitlines()),
-                                  key=lambda r: r["point"])):
-        m = line["metrics"]
+    for v, rec in zip(vs, _records(cdir)):
+        m = rec["metrics"]
         assert v.holds["paper baselines"] == check_claim2(m["inftsmc"], {b: m[b] for b in PAPER_BASELINES})[0]
-        assert v.holds["sta"] == check_claim2(m["inftsmc"], {"sta": m["sta"]})[0]
+        for b in modern:
+            assert v.holds[b] == check_claim2(m["inftsmc"], {b: m[b]})[0]
         assert v.inftsmc_status == m["inftsmc"]["status"]
+        assert v.inftsmc_tail == m["inftsmc"]["per_joint"]["rmse_late"]
+    return vs
+
+
+def test_verdicts_are_claim_2_on_each_point(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    # 200 N m: INFTSMC diverges on the fault (it needs ~1e4 N m); 5e4 N m: it never saturates
+    cdir = _campaign(tmp_path, "beyond_torque_limit", '[set]\n"sim.duration" = 2.0\n"metrics.late_window" = 0.5\n\n'
+                     '[grid]\n"actuators.torque_limit" = [[200.0, 200.0], [50000.0, 50000.0]]\n', capsys)
+    vs = _same_as_check_claim2(cdir, ("sta", "asta", "fixed_time_ntsm"))
     assert vs[0].inftsmc_status == "diverged" and vs[0].holds["paper baselines"] is False
     assert vs[1].inftsmc_status == "ok"
     text = markdown(cdir)
-    assert "| actuators.torque_limit | INFTSMC |" in text and "against paper baselines:" in text
-    assert summary(vs, "paper baselines").startswith(("holds for [50000.0, 50000.0]", "holds nowhere"))
+    # two joints: every joint's late RMSE is shown
+    assert "| actuators.torque_limit | INFTSMC | late RMSE j1 / j2, rad |" in text
+    assert "against paper baselines:" in text
+    assert summary(vs, "paper baselines").startswith(("holds for [50000×2]", "holds nowhere"))
+
+
+def test_verdicts_on_the_panda(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    pytest.importorskip("pinocchio")
+    # half the URDF's effort limits: INFTSMC diverges within 0.5 s of the fault (measured: at 1.49 s,
+    # docs/beyond.md); the URDF's own limits: it finishes. 2 s with the late window after 1.5 s is enough
+    # for both and keeps the test short.
+    cdir = _campaign(tmp_path, "beyond_panda_torque_limit",
+                     '[set]\n"sim.duration" = 2.0\n"metrics.late_window" = 0.5\n\n[grid]\n"actuators.torque_limit" = '
+                     '[[43.5, 43.5, 43.5, 43.5, 6.0, 6.0, 6.0], [87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0]]\n', capsys)
+    vs = _same_as_check_claim2(cdir, ("sta", "asta", "fixed_time_ntsm"))
+    assert vs[0].inftsmc_status == "diverged" and vs[0].holds["paper baselines"] is False
+    assert vs[1].inftsmc_status == "ok"
+    tail = vs[1].inftsmc_tail
+    assert len(tail) == 7 and vs[1].worst_tail == max(tail) and tail[vs[1].worst_joint - 1] == max(tail)
+    assert vs[0].worst_joint is None  # a diverged run has no late RMSE on any joint
+    text = markdown(cdir)
+    # seven joints: the worst one, named; the limits shown as runs of equal elements
+    assert "| actuators.torque_limit | INFTSMC | worst joint's late RMSE, rad |" in text
+    assert f"| [87×4, 12×3] | ok | {max(tail):.2e} (j{vs[1].worst_joint}) |" in text
+    assert vs[0].min_ratio["paper baselines"] is None  # no ratio to a diverged INFTSMC
+    # at the URDF's limits INFTSMC's late RMSE is far below the paper's baselines' on every joint
+    # (measured: the smallest ratio 1.6e4, the criterion 10), so the limit is where claim 2 switches
+    assert vs[1].holds["paper baselines"] is True and vs[1].min_ratio["paper baselines"] >= 10
+    assert boundary(vs, "paper baselines", "actuators.torque_limit") == Boundary(
+        "actuators.torque_limit", "paper baselines", False, "[87×4, 12×3]", "[43.5×4, 6×3]")
+
+
+# --- the threshold along one key, on hand-made verdicts ---------------------------------------------
+
+def _vs(key: str, pairs: list[tuple[object, bool | None]], comparison: str = "paper baselines") -> list[PointVerdict]:
+    """One PointVerdict per (raw value, verdict), shown with 3 significant digits like verdicts() does."""
+    return [PointVerdict(i, {key: f"{x:.3g}" if isinstance(x, float) else str(x)}, "ok", [1e-7, 2e-7],
+                         {comparison: h}, raw={key: x}) for i, (x, h) in enumerate(pairs)]
+
+
+def test_boundary_when_it_holds_at_small_values():
+    # a controller period: holds up to 1 ms, fails from 2 ms
+    vs = _vs("sim.control_period", [(1e-4, True), (5e-4, True), (1e-3, True), (2e-3, False), (5e-3, False)])
+    b = boundary(vs, "paper baselines", "sim.control_period")
+    assert b == Boundary("sim.control_period", "paper baselines", True, "0.001", "0.002")
+    assert b.sentence() == "claim 2 holds for sim.control_period ≤ 0.001, fails from 0.002"
+    assert threshold(vs, "paper baselines", "sim.control_period") == b.sentence()
+
+
+def test_boundary_when_it_holds_at_large_values_and_the_points_are_not_in_order():
+    # a torque limit, the points listed out of order: sorted by value it fails up to 5000 and holds from 1e4
+    vs = _vs("L", [(1e4, True), (50.0, False), (5e4, True), (5e3, False), (2e4, True)])
+    b = boundary(vs, "paper baselines", "L")
+    assert b is not None and (b.holds_below, b.last_holding, b.first_failing) == (False, "1e+04", "5e+03")
+    assert b.sentence() == "claim 2 holds for L ≥ 1e+04, fails at 5e+03 and below"
+
+
+def test_boundary_orders_lists_element_by_element():
+    # torque limits scaled on every joint, given as lists; [3, 1] < [6, 2] < [12, 4]
+    vs = _vs("tl", [([12.0, 4.0], True), ([3.0, 1.0], False), ([6.0, 2.0], True)])
+    b = boundary(vs, "paper baselines", "tl")
+    assert b is not None and (b.holds_below, b.last_holding, b.first_failing) == (False, "[6.0, 2.0]", "[3.0, 1.0]")
+
+
+def test_no_boundary_when_the_verdict_switches_twice_or_never():
+    twice = _vs("x", [(1.0, True), (2.0, False), (3.0, True)])
+    assert boundary(twice, "paper baselines", "x") is None
+    assert threshold(twice, "paper baselines", "x").startswith(
+        "no single threshold along x: holds for 1, 3; fails for 2")
+    always = _vs("x", [(1.0, True), (2.0, True)])
+    assert boundary(always, "paper baselines", "x") is None
+    assert threshold(always, "paper baselines", "x") == "claim 2 holds at every decided point (x 1 to 2)"
+    never = _vs("x", [(1.0, False), (2.0, False)])
+    assert threshold(never, "paper baselines", "x") == "claim 2 fails at every decided point (x 1 to 2)"
+    undecided = _vs("x", [(1.0, None), (2.0, None)])
+    assert boundary(undecided, "paper baselines", "x") is None
+    assert threshold(undecided, "paper baselines", "x") == "claim 2 is undecided at every point along x"
+
+
+def test_undecided_points_do_not_move_the_boundary():
+    # the undecided point at 2 lies between the last holding (1) and the first failing (3)
+    vs = _vs("x", [(1.0, True), (2.0, None), (3.0, False), (4.0, None), (5.0, False)])
+    b = boundary(vs, "paper baselines", "x")
+    assert b is not None and (b.last_holding, b.first_failing) == ("1", "3")
+
+
+def test_a_second_axis_gives_a_boundary_only_where_it_does_not_matter():
+    # two noise levels at each resolution: agreeing at every resolution, one threshold; else none
+    def grid(at_2: tuple[bool, bool]) -> list[PointVerdict]:
+        pts = [(1.0, True, True), (2.0, *at_2), (3.0, False, False)]
+        return [PointVerdict(2 * i + j, {"res": f"{r:.3g}", "noise": str(j)}, "ok", [], {"c": h},
+                             raw={"res": r, "noise": j})
+                for i, (r, *hs) in enumerate(pts) for j, h in enumerate(hs)]
+    b = boundary(grid((True, True)), "c", "res")
+    assert b is not None and (b.last_holding, b.first_failing) == ("2", "3")
+    assert boundary(grid((True, False)), "c", "res") is None
+    assert threshold(grid((True, False)), "c", "res").startswith("no single threshold along res")
+
+
+def test_no_boundary_over_values_that_cannot_be_ordered():
+    vs = _vs("sim.mode", [("continuous", True), ("sampled", False)])
+    assert boundary(vs, "paper baselines", "sim.mode") is None
+    assert boundary(vs, "paper baselines", "not.swept") is None

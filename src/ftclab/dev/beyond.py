@@ -1,9 +1,11 @@
-"""The tables of docs/beyond.md: claim 2 over the five shipped ``beyond_*`` sweeps.
+"""The tables of docs/beyond.md: claim 2 over the shipped ``beyond_*`` sweeps, the paper's arm and the Panda.
 
-    python -m ftclab.dev.beyond [--runs-dir DIR]      # runs the sweeps (~2 min on 2 cores), prints markdown
+    python -m ftclab.dev.beyond [--runs-dir DIR] [--arm paper|panda]   # runs the sweeps, prints markdown
 
 Each sweep's campaign is run (or resumed: points already done are not run again) with the CLI, and
-judged by :mod:`ftclab.studies.realism`.
+judged by :mod:`ftclab.studies.realism`. The paper's arm's five take about 2 min on 2 cores, the
+Panda's five about 2 min more once the 7-joint kernels are compiled (the first run compiles them:
+~40 s per worker process).
 """
 
 from __future__ import annotations
@@ -16,22 +18,34 @@ from pathlib import Path
 from ftclab.studies.realism import markdown
 
 ROOT = Path(__file__).resolve().parents[3]
+#: The paper's 2-link arm (base scenarios/fault_baselines.toml).
 SWEEPS = ("beyond_torque_limit", "beyond_period", "beyond_mismatch", "beyond_encoder", "beyond_lag")
+#: The same five effects on the Panda (base scenarios/panda_fault_baselines.toml).
+PANDA_SWEEPS = ("beyond_panda_torque_limit", "beyond_panda_period", "beyond_panda_mismatch", "beyond_panda_encoder",
+                "beyond_panda_lag")
+ARMS = {"paper": SWEEPS, "panda": PANDA_SWEEPS}
 
 
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
     runs = Path(args[args.index("--runs-dir") + 1]) if "--runs-dir" in args else ROOT / "runs"
+    arm = args[args.index("--arm") + 1] if "--arm" in args else None
+    if arm is not None and arm not in ARMS:
+        sys.stderr.write(f"error: --arm: {arm!r} is not one of {', '.join(ARMS)}\n")
+        return 2
+    names = ARMS[arm] if arm else SWEEPS + PANDA_SWEEPS
     exe = Path(sys.executable).parent / "ftclab"
-    for name in SWEEPS:
+    for name in names:
         f = ROOT / "scenarios" / "sweeps" / f"{name}.toml"
         p = subprocess.run([str(exe), "sweep", str(f), "--runs-dir", str(runs), "--json", "-q"], capture_output=True,
                            text=True)
         if p.returncode != 0:
             sys.stderr.write(p.stderr)
             return p.returncode
-        cdir = Path(json.loads(p.stdout)["dir"])
+        res = json.loads(p.stdout)
+        cdir = Path(res["dir"])
         print(f"### {name}\n\n{markdown(cdir)}")
+        sys.stderr.write(f"{name}: {res.get('points')} points, {res.get('wall_time', 0.0):.0f} s wall\n")
     return 0
 
 
