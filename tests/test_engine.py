@@ -108,26 +108,63 @@ def test_sampled_mode_holds_the_torque_between_control_instants():
                    controllers={"ntsmc": {}})
     _, r = one(data)
     u = r.signals["u"]
-    blocks = u[:500].reshape(50, 10, 2)  # 10 log samples per control period
+    # 10 log rows per control period; a row holds the torque of the step before it, so rows 1-10 hold the
+    # command of t = 0 (row 0 its sample), rows 11-20 that of t = 1 ms, and so on
+    assert np.array_equal(u[1:11], np.repeat(u[:1], 10, axis=0))
+    blocks = u[1:501].reshape(50, 10, 2)
     assert np.all(blocks == blocks[:, :1, :])
     assert not np.all(blocks[1:, 0] == blocks[:-1, 0])  # and it does change at the control instants
 
 
-def test_effectiveness_bias_and_profiles_act_on_the_applied_torque():
+def _rk4_mean(f, t, h, every):
+    """The mean over each logging interval [t_{j-1}, t_j] (rows j >= 1 of t) of f at the RK4 stage times
+    as the kernel forms them (t = k h, then + h/2 and + h), weighted 1/6, 1/3, 1/3, 1/6: what the logged
+    τ averages; and whether f is one value at all of them."""
+    ts = (np.arange(every * (t.size - 1)) * h).reshape(t.size - 1, every)
+    f0, fm, f1 = f(ts), f(ts + 0.5 * h), f(ts + h)
+    mean = ((f0 + f1 + 4 * fm) / 6.0).mean(axis=1)
+    stages = np.concatenate([f0, fm, f1], axis=1)
+    return mean, np.all(stages == stages[:, :1], axis=1)
+
+
+@pytest.mark.parametrize("mode", ["continuous", "sampled"])
+def test_effectiveness_bias_and_profiles_act_on_the_applied_torque(mode):
     faults = [
         {"joint": 1, "kind": "effectiveness", "effectiveness": 0.25, "start": 0.1, "end": 0.3},
         {"joint": 2, "kind": "effectiveness", "effectiveness": 0.5, "start": 0.2, "profile": "incipient", "rate": 20.0},
         {"joint": 2, "kind": "bias", "torque": 3.0, "start": 0.4},
     ]
-    data = minimal(faults=faults, controllers={"computed_torque": {}})
-    _, r = one(data)
+    data = minimal(faults=faults, controllers={"computed_torque": {}}, sim={"duration": 0.5, "mode": mode})
+    spec, r = one(data)
     t, u, tau = r.t, r.signals["u"], r.signals["tau"]
-    rho1 = np.where((t >= 0.1) & (t < 0.3), 0.25, 1.0)
-    g2 = np.where(t >= 0.2, 1 - np.exp(-20 * (t - 0.2)), 0.0)
-    rho2 = 1 - g2 * 0.5
-    bias2 = np.where(t >= 0.4, 3.0, 0.0)
-    assert np.allclose(tau[:, 0], rho1 * u[:, 0], rtol=1e-12, atol=1e-9)
-    assert np.allclose(tau[:, 1], rho2 * u[:, 1] + bias2, rtol=1e-12, atol=1e-9)
+
+    def rho1(s):
+        return np.where((s >= 0.1) & (s < 0.3), 0.25, 1.0)
+
+    def rho2(s):
+        return 1 - np.where(s >= 0.2, 1 - np.exp(-20 * (s - 0.2)), 0.0) * 0.5
+
+    def bias2(s):
+        return np.where(s >= 0.4, 3.0, 0.0)
+
+    # A row of τ is the mean of ρ(t) u(t) + bias(t) over its interval (t = 0: the sample).
+    assert tau[0, 0] == u[0, 0] and tau[0, 1] == u[0, 1]
+    (r1, const1), (r2, const2), (b2, constb) = (_rk4_mean(f, t, spec.h, spec.log_every) for f in (rho1, rho2, bias2))
+    if mode == "sampled":
+        # u is held over each 1 ms interval (control period = log period): τ's mean is ρ's mean times it,
+        # whatever ρ does inside, up to rounding
+        assert np.allclose(tau[1:, 0], r1 * u[1:, 0], rtol=1e-12, atol=1e-9)
+        assert np.allclose(tau[1:, 1], r2 * u[1:, 1] + b2, rtol=1e-12, atol=1e-9)
+        assert not np.allclose(tau[1:, 1], rho2(t[1:]) * u[1:, 1] + bias2(t[1:]), rtol=1e-6)  # ρ at t_k is not it
+    else:
+        # u varies inside an interval: where ρ and the bias do not, τ = ρ u + bias row by row (the stage
+        # values of u are not logged, so where ρ varies, here ρ2 from 0.2 s on, the sampled case is the check)
+        assert const1.sum() == 500 - 2  # all but the intervals whose last stage is at a switch (0.1 s, 0.3 s)
+        assert np.allclose(tau[1:, 0][const1], r1[const1] * u[1:, 0][const1], rtol=1e-12, atol=1e-9)
+        c2 = const2 & constb
+        assert c2.sum() == 200  # up to 0.2 s (where the incipient fault is still 0)
+        assert np.allclose(tau[1:, 1][c2], r2[c2] * u[1:, 1][c2] + b2[c2], rtol=1e-12, atol=1e-9)
+        assert not np.allclose(tau[1:, 0], u[1:, 0], rtol=1e-3)  # the fault is there
     fa = r.faults_active
     assert fa[:, 0].tolist() == ((t >= 0.1) & (t < 0.3)).tolist()
     assert fa[:, 2].tolist() == (t >= 0.4).tolist()

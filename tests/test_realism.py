@@ -85,8 +85,12 @@ def test_a_lag_answers_a_step_with_one_minus_exp() -> None:
         d = _planar(sim={"duration": 0.2, "mode": mode}, actuators={"time_constant": 0.02},
                     controllers={"constant_u": {}})
         res, _ = run_data(d)["constant_u"]
-        # RK4 at h = T / 200 follows exp to ~1e-12; the issue asks 1e-6
-        assert np.max(np.abs(res.signals["tau"][:, 0] - (1 - np.exp(-res.t / 0.02)))) < 1e-6
+        # a logged τ is the mean over the log interval before it (row 0: the sample, 0): of 1 - exp(-t/T),
+        # 1 - T (exp(-t0/T) - exp(-t1/T)) / (t1 - t0). RK4 at h = T / 200 follows it to ~1e-11 (the tight
+        # bound: tests/test_logged_torque.py); the issue asks 1e-6
+        t, tau = res.t, res.signals["tau"][:, 0]
+        mean = 1 - 0.02 * (np.exp(-t[:-1] / 0.02) - np.exp(-t[1:] / 0.02)) / np.diff(t)
+        assert tau[0] == 0.0 and np.max(np.abs(tau[1:] - mean)) < 1e-6
         assert np.array_equal(res.signals["u"][:, 0], np.ones(res.t.size))  # the command is the step
 
 
@@ -97,8 +101,16 @@ def test_a_rate_limit_ramps_at_the_limit() -> None:
     res, _ = run_data(d)["constant_u"]
     tau = res.signals["tau"][:, 0]
     assert np.all(np.diff(tau) <= R * 1e-3 * (1 + 1e-12))  # never faster than R over a 1 ms log interval
-    # a ramp at R while it binds; then the one-step lag closes the rest within R h
-    assert np.max(np.abs(tau - np.minimum(R * res.t, 1.0))) <= R * h
+    # a ramp at R while it binds; then the one-step lag closes the rest within R h. A logged τ is the mean
+    # over the interval before it (row 0: the sample), so it is compared with the mean of min(R t, 1):
+    # ∫ min(R s, 1) ds = R s²/2 up to s = 1/R, then s - 1/(2R)
+    t = res.t
+
+    def ramp_integral(s):
+        return np.where(s <= 1 / R, R * s * s / 2, s - 1 / (2 * R))
+
+    mean = (ramp_integral(t[1:]) - ramp_integral(t[:-1])) / np.diff(t)
+    assert tau[0] == 0.0 and np.max(np.abs(tau[1:] - mean)) <= R * h
 
 
 @pytest.mark.parametrize("mode", ["continuous", "sampled"])
@@ -106,8 +118,11 @@ def test_a_delay_delivers_the_command_of_d_seconds_before(mode: str) -> None:
     d = _planar(sim={"duration": 0.5, "mode": mode}, actuators={"delay": 0.005}, controllers={"computed_torque": {}})
     res, _ = run_data(d)["computed_torque"]
     u, tau = res.signals["u"], res.signals["tau"]
-    assert np.array_equal(tau[5:], u[:-5])  # 5 ms = 5 log rows; ρ = 1, no bias: τ is the delayed u exactly
-    assert not np.any(tau[:5]) and np.any(u[:5])
+    # 5 ms = 5 log rows; ρ = 1, no bias: τ is the delayed u exactly. A row holds the mean over the interval
+    # before it (row 0: the sample), so τ's interval ending at t + 5 ms is u's ending at t: rows 6... of τ
+    # are rows 1... of u, and τ's rows 1-5 are the first 5 ms, when nothing was delivered yet
+    assert np.array_equal(tau[6:], u[1:-5])
+    assert not np.any(tau[:6]) and np.any(u[:6])
 
 
 def test_actuator_settings_are_checked() -> None:

@@ -31,9 +31,9 @@ from ftclab.sim.linalg import chol_solve
 from ftclab.sim.plants import PW_ROWS, mass_and_bias
 
 # Signal rows of the log array (the law's own signals go to out_log and z_log).
-Q, QD, QR, QDR, E, ED, U, TAU = range(8)
-N_SIGNALS = 8
-SIGNAL_NAMES = ("q", "q_dot", "q_ref", "q_dot_ref", "e", "e_dot", "u", "tau")
+Q, QD, QR, QDR, E, ED, U, TAU, U_ENERGY = range(9)
+N_SIGNALS = 9
+SIGNAL_NAMES = ("q", "q_dot", "q_ref", "q_dot_ref", "e", "e_dot", "u", "tau", "u_energy")
 
 FAULT_ADDITIVE = 0
 FAULT_EFFECTIVENESS = 1
@@ -250,6 +250,8 @@ def workspace(n: int, n_expr: int, nz: int, n_out: int, n_work: int, n_faults: i
         np.zeros((max(n_faults, 1), 2)),  # 17: stuck readings [held?, value]
         np.zeros((2, n)),           # 18: the reading, held in sampled mode (for the log)
         np.empty(n),                # 19: the actuators' output
+        np.zeros((5, n)),           # 20: the logged torque's accumulators, see run_chunk
+        np.zeros((2, 4, n)),        # 21: u and τ at each RK4 stage of the step, N m
     )
 
 
@@ -280,12 +282,22 @@ def _make_run_chunk(N: int):
         M and h at the true state serve both. act: (3, n) actuator time constant s, rate limit N m/s,
         delay steps (``actuate``); res_q and the sensor faults: ``sense``; meas_log: (rows, 2, n) the
         reading [q, q̇] (no rows: not logged).
+
+        Logged torque: the row at t_j (j ≥ 1) holds for u (command) and τ (applied) their mean over
+        the logging interval [t_{j-1}, t_j], i.e. over its L = log_every steps the mean of each
+        step's RK4 quadrature Σ_s b_s x_s (b = 1/6, 1/3, 1/3, 1/6, the weights that integrate the
+        state: the torque the integrator applied over the step), and u_energy = ∫_0^{t_j} u² dt by
+        the same quadrature; row 0 holds the stage-0 samples and 0. The sums run on the deviation
+        from the interval's first stage-0 value (tq[2], tq[3]), so a torque constant over an
+        interval is logged exactly. tq = ws[20]: (5, n) [Σ b (u - u_0), Σ b (τ - τ_0), u_0, τ_0,
+        Σ b u²] of the steps of the interval so far, summed once a step from the stage values
+        tstage = ws[21]: (2, 4, n) [u, τ]; it persists across chunks like the rest of ws.
         """
         n = N
         m = f_int.shape[0]
         nz = z.shape[0]
         n_out = out_log.shape[1]
-        mats, vec, pw, vars, ev, kx, kz, xs, zs, zlog, dzv, out, held, work, xa, ka, dbuf, stuck, mheld, ua = ws
+        mats, vec, pw, vars, ev, kx, kz, xs, zs, zlog, dzv, out, held, work, xa, ka, dbuf, stuck, mheld, ua, tq, tstage = ws
         M = mats[0]
         Mm = mats[1]
         L = mats[2]
@@ -298,7 +310,6 @@ def _make_run_chunk(N: int):
         qdm = vec[6]
         uc = vec[7]
         ub = vec[8]
-        tau = vec[11]
         qdd = vec[12]
         rho = vec[13]
         bias = vec[14]
@@ -397,6 +408,10 @@ def _make_run_chunk(N: int):
                 if has_act:
                     actuate(n, k, st, mode, uc, act, dmax, dbuf, xa, ka, c, ua)
                 # one inlined accel, whichever torque it gets (two copies cost the loop its i-cache)
+                tau = tstage[1, st]  # accel writes the applied torque straight where the quadrature reads it
+                if mode == MODE_CONTINUOUS:  # (sampled: the command is held over the step)
+                    for i in range(n):
+                        tstage[0, st, i] = uc[i]
                 accel(n, ts, xs, ua if has_act else uc, ub, M, hb, f_int, f_real, dkind, d_idx, efn, n_expr, consts,
                       tau_lim, backup, backup_lim, vars, ev, rho, bias, L, qdd, tau)
                 for i in range(n):
@@ -426,8 +441,16 @@ def _make_run_chunk(N: int):
                         logs[li, QDR, i] = qdr[i]
                         logs[li, E, i] = x[i] - qr[i]
                         logs[li, ED, i] = x[n + i] - qdr[i]
-                        logs[li, U, i] = uc[i]
-                        logs[li, TAU, i] = tau[i]
+                    if li == 0:  # no interval before t = 0: the samples
+                        for i in range(n):
+                            logs[li, U, i] = uc[i]
+                            logs[li, TAU, i] = tau[i]
+                            logs[li, U_ENERGY, i] = 0.0
+                    else:
+                        for i in range(n):
+                            logs[li, U, i] = tq[2, i] + tq[0, i] / log_every
+                            logs[li, TAU, i] = tq[3, i] + tq[1, i] / log_every
+                            logs[li, U_ENERGY, i] = logs[li - 1, U_ENERGY, i] + h_step * tq[4, i]
                     if log_meas:
                         for i in range(n):
                             if mode == MODE_SAMPLED:
@@ -438,6 +461,12 @@ def _make_run_chunk(N: int):
                                 meas_log[li, 1, i] = qdm[i]
                     for f in range(m):
                         fa_log[li, f] = fault_level(f_real, f, t) > 0.0
+                    for i in range(n):  # the next interval starts here
+                        tq[0, i] = 0.0
+                        tq[1, i] = 0.0
+                        tq[2, i] = uc[i]
+                        tq[3, i] = tau[i]
+                        tq[4, i] = 0.0
                 if k >= n_steps:
                     break
             if k >= n_steps:
@@ -445,6 +474,25 @@ def _make_run_chunk(N: int):
 
             for i in range(2 * n):
                 x[i] += h_step * (b_rk[0] * kx[0, i] + b_rk[1] * kx[1, i] + b_rk[2] * kx[2, i] + b_rk[3] * kx[3, i])
+            # The torque of this step by the quadrature that just moved x, on the deviation from the
+            # interval's first value (b0 = b3, b1 = b2: two products a sum).
+            for i in range(n):
+                t0 = tq[3, i]
+                tq[1, i] += (b_rk[0] * ((tstage[1, 0, i] - t0) + (tstage[1, 3, i] - t0))
+                             + b_rk[1] * ((tstage[1, 1, i] - t0) + (tstage[1, 2, i] - t0)))
+            if mode == MODE_CONTINUOUS:
+                for i in range(n):
+                    u0 = tq[2, i]
+                    s0 = tstage[0, 0, i]
+                    s1 = tstage[0, 1, i]
+                    s2 = tstage[0, 2, i]
+                    s3 = tstage[0, 3, i]
+                    tq[0, i] += b_rk[0] * ((s0 - u0) + (s3 - u0)) + b_rk[1] * ((s1 - u0) + (s2 - u0))
+                    tq[4, i] += b_rk[0] * (s0 * s0 + s3 * s3) + b_rk[1] * (s1 * s1 + s2 * s2)
+            else:
+                for i in range(n):  # uc: the held command, the same at every stage
+                    tq[0, i] += uc[i] - tq[2, i]
+                    tq[4, i] += uc[i] * uc[i]
             if has_act:
                 for i in range(n):
                     xa[i] += h_step * (b_rk[0] * ka[0, i] + b_rk[1] * ka[1, i] + b_rk[2] * ka[2, i] + b_rk[3] * ka[3, i])

@@ -32,9 +32,15 @@ Message ``ftclab.Step`` (proto3)::
     repeated double theta2 = 9;           // adaptive estimate 2 (controller-defined), (n_2,)
     repeated double lambda_hat = 10;      // estimated actuator effectiveness [-], (n,)
     repeated double rho_hat = 11;         // estimated fault/disturbance bound [N m], (n,)
-    repeated double u = 12;               // commanded torque [N m], (n,)
-    repeated double tau = 13;             // torque applied to the plant [N m], (n,)
+    repeated double u = 12;               // commanded torque [N m], (n,): mean over the log interval
+    repeated double tau = 13;             // torque applied to the plant [N m], (n,): mean, the same way
     repeated bool faults_active = 14;     // per fault label (see metadata "ftclab"), (m,)
+
+``u`` and ``tau`` are not samples: the message at t_k (k ≥ 1) holds their mean over the logging
+interval [t_{k-1}, t_k], each RK4 step in it weighted by the quadrature (1/6, 1/3, 1/3, 1/6 of its
+four stages) that integrates the state, i.e. the torque the plant received over the interval; the
+message at t = 0 holds the values at t = 0. The other signals are the values at t_k. Files that
+ftclab wrote before this rule logged the values at t_k (their channels have no ``u_energy``).
 
 All repeated fields are packed. A signal a controller does not produce is empty in every
 message of its channel (and is absent from :func:`read_log`'s result).
@@ -46,6 +52,12 @@ per extra, in the order given::
 
     repeated double s = 15;               // extra signal 1, (n_s,)
     repeated double k_hat = 16;           // extra signal 2, (n_k_hat,)
+
+A run's channels always have extras (:func:`ftclab.sim.engine.signal_names`, the order of the
+fields): the controller's reading ``q_meas``, ``q_dot_meas`` [rad, rad/s] (n,) when it differs from
+the truth, the law's signals that are not fields of Step, and last ``u_energy`` (n,) [N² m² s]:
+∫_0^t u² dt per joint, by the same quadrature over every step (0 at t = 0), from which the
+``energy`` metric is read.
 
 ``h`` (:func:`extra_hash`) is the first 8 hex digits of the SHA-256 of the names joined by
 commas (``"s,k_hat"``): the schema name says which extras its fields are, channels with the
