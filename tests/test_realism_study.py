@@ -93,10 +93,12 @@ def test_verdicts_on_the_panda(tmp_path: Path, capsys: pytest.CaptureFixture[str
     tail = vs[1].inftsmc_tail
     assert len(tail) == 7 and vs[1].worst_tail == max(tail) and tail[vs[1].worst_joint - 1] == max(tail)
     assert vs[0].worst_joint is None  # a diverged run has no late RMSE on any joint
+    assert vs[0].inftsmc_t_stop == _records(cdir)[0]["metrics"]["inftsmc"]["t_stop"] < 2.0
     text = markdown(cdir)
     # seven joints: the worst one, named; the limits shown as runs of equal elements
     assert "| actuators.torque_limit | INFTSMC | worst joint's late RMSE, rad |" in text
     assert f"| [87×4, 12×3] | ok | {max(tail):.2e} (j{vs[1].worst_joint}) |" in text
+    assert f"| [43.5×4, 6×3] | diverged at {vs[0].inftsmc_t_stop:.2f} s | — |" in text
     assert vs[0].min_ratio["paper baselines"] is None  # no ratio to a diverged INFTSMC
     # at the URDF's limits INFTSMC's late RMSE is far below the paper's baselines' on every joint
     # (measured: the smallest ratio 1.6e4, the criterion 10), so the limit is where claim 2 switches

@@ -43,6 +43,7 @@ class PointVerdict:
     decidable, e.g. a baseline diverged too: claim 2 is then not judged against it).
     min_ratio: comparison -> the smallest baseline / INFTSMC late-RMSE ratio over its baselines and
     joints (claim 2 needs >= 10; None when there is none, e.g. INFTSMC diverged).
+    inftsmc_t_stop: when INFTSMC's run ended, s (the duration unless it diverged).
     """
 
     point: int
@@ -54,6 +55,7 @@ class PointVerdict:
     worst_joint: int | None = None
     worst_tail: float | None = None
     min_ratio: dict[str, float | None] = field(default_factory=dict)
+    inftsmc_t_stop: float | None = None
 
 
 def _num(x: float) -> str:
@@ -123,7 +125,9 @@ def verdicts(cdir: Path) -> list[PointVerdict]:
             ratio = {c: None for c in ratio}  # check_claim2 calls a missing INFTSMC tail an infinite ratio
         shown, raw = _values(rec)
         wj, wt = _worst(tail)
-        out.append(PointVerdict(rec["point"], shown, str(prop.get("status")), tail, holds, raw, wj, wt, ratio))
+        t_stop = prop.get("t_stop")
+        out.append(PointVerdict(rec["point"], shown, str(prop.get("status")), tail, holds, raw, wj, wt, ratio,
+                                None if t_stop is None else float(t_stop)))
     # keys every point sets alike (a sweep's [set]) are not what varies: leave them out
     fixed = [k for k in (out[0].values if out else {}) if len({v.values.get(k) for v in out}) == 1 and len(out) > 1]
     for v in out:
@@ -254,7 +258,14 @@ def _tail_header(n: int) -> str:
 def _tail_cell(v: PointVerdict, n: int) -> str:
     if n <= ALL_JOINTS_UP_TO:
         return " / ".join("—" if x is None else f"{x:.2e}" for x in v.inftsmc_tail) or "—"
-    return "—" if v.worst_tail is None else f"{v.worst_tail:.2e} (j{v.worst_joint})"
+    # a run that stopped early has a late RMSE only over what it ran of the window: not shown
+    return "—" if v.worst_tail is None or v.inftsmc_status != "ok" else f"{v.worst_tail:.2e} (j{v.worst_joint})"
+
+
+def _status_cell(v: PointVerdict) -> str:
+    if v.inftsmc_status != "ok" and v.inftsmc_t_stop is not None:
+        return f"{v.inftsmc_status} at {v.inftsmc_t_stop:.2f} s"
+    return v.inftsmc_status
 
 
 def markdown(cdir: Path) -> str:
@@ -270,7 +281,7 @@ def markdown(cdir: Path) -> str:
     lines = [f"| {' | '.join(keys)} | INFTSMC | {_tail_header(n)} | " + " | ".join(comps) + " |",
              "| " + " | ".join("---" for _ in range(len(keys) + 2 + len(comps))) + " |"]
     for v in vs:
-        lines.append(f"| {' | '.join(str(v.values[k]) for k in keys)} | {v.inftsmc_status} | {_tail_cell(v, n)} | "
+        lines.append(f"| {' | '.join(str(v.values[k]) for k in keys)} | {_status_cell(v)} | {_tail_cell(v, n)} | "
                      + " | ".join(mark[v.holds.get(c)] for c in comps) + " |")
     lines.append("")
     for c in comps:
