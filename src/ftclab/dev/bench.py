@@ -143,18 +143,26 @@ def main(argv: list[str] | None = None) -> int:
 
 
 #: Every realism feature at once (issue 14): a wrong tool mass, a lagging, rate-limited, delayed actuator,
-#: and a 2^16-count encoder with noise.
-REALISM = ["model.me=3.3", "actuators.time_constant=0.001", "actuators.rate_limit=1e5", "actuators.delay=0.0002",
+#: and a 2^16-count encoder with noise. Mild values: with a binding rate limit (1e5 N m/s) INFTSMC's torque
+#: reaches 1e6 N m and q̇ 1e4 rad/s, where sin and cos of the disturbance cost several times more (their
+#: argument reduction): the run then measures another trajectory, not the features' cost.
+REALISM = ["model.me=3.3", "actuators.time_constant=0.0002", "actuators.rate_limit=1e7", "actuators.delay=0.0001",
            "sensor.resolution_q=9.587379924285257e-05", "sensor.noise_q=1e-5"]
 
 
 def _bench_realism(duration: float) -> None:
     """The fault case with every realism feature on against the same run without (target: within 1.3x)."""
+    from ftclab.sim.engine import simulate
+
     print("\nrealism features all on (model error, actuator lag + rate limit + delay, encoder, noise) vs off, warm:")
     for mode in MODES:
-        plain = _warm([s for s in _specs(mode) if s.label == "inftsmc"])["inftsmc"]
-        real = _warm([s for s in _specs(mode, REALISM) if s.label == "inftsmc"])["inftsmc"]
-        print(f"  {mode:<11} INFTSMC off {plain:.3f} s   on {real:.3f} s   on/off {real / plain:.2f}x")
+        for law in ("inftsmc", "nftsmc"):
+            plain = _warm([s for s in _specs(mode) if s.label == law])[law]
+            spec = next(s for s in _specs(mode, REALISM) if s.label == law)
+            real = _warm([spec])[law]
+            res = simulate(spec)
+            note = "" if res.status == "ok" else f"   ({res.status} at {res.t_stop:g} s: not comparable)"
+            print(f"  {mode:<11} {law:<8} off {plain:.3f} s   on {real:.3f} s   on/off {real / plain:.2f}x{note}")
 
 
 COPIES = ROOT / "tests" / "data" / "plugins" / "copies.py"  # built-in laws written again as a user would
