@@ -418,7 +418,7 @@ def write_report(out: Path, runs: dict[str, JobRun], claims: list[Claim], theory
         add("## Metrics per scenario")
         add("")
         add("RMSE over all joints and samples; late RMSE over the last metrics.late_window s; settling: |e_i| inside "
-            "metrics.settle_band for good (— never); peak |u|: commanded torque (the RK4 stage-0 sample, as logged); "
+            "metrics.settle_band for good (— never); peak |u|: the largest logged commanded torque (each row after t = 0 is its mean over the log interval: what the plant received); "
             "Λ̂, ρ̂: final estimates. Recomputed from each run's MCAP log.")
         for key in ("normal", "fault", "tloe"):
             r = runs.get(key)
