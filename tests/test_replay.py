@@ -21,7 +21,7 @@ import pytest
 from ftclab.store import mcaplog
 from ftclab.views import replay
 from ftclab.sim.build import build, build_plant
-from ftclab.sim.engine import simulate
+from ftclab.sim.engine import signal_names, simulate
 from ftclab.errors import LogError, RunError
 from ftclab.sim.plants import forward_kinematics_batch
 from ftclab.views.replay import PLOT_SIGNALS, TIMELINE, arm_color, replay_run, series_name
@@ -42,7 +42,7 @@ def _make_run(run_dir: Path) -> Path:
     log = mcaplog.LogWriter(run_dir / "signals.mcap", fault_labels=list(specs[0].fault_labels))
     for spec in specs:
         r = simulate(spec)
-        log.add_channel(r.label)
+        log.add_channel(r.label, extra=tuple(s for s in signal_names(spec) if s not in mcaplog.SIGNALS))  # as the runner
         log.write(r.label, r.t, r.signals, r.faults_active)
     log.close()
     return run_dir
