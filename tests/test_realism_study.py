@@ -1,7 +1,7 @@
 """The 'beyond the paper' study: claim 2's verdict over a campaign, point by point.
 
 A real (short) campaign of the shipped torque-limit sweep's first and last points, judged by
-ftclab.studies.realism, must give the verdicts that claims.check_claim2 gives on each point's
+ftclab.studies.paper.realism, must give the verdicts that claims.check_claim2 gives on each point's
 metrics read back by hand, on the paper's arm and on the Panda (7 joints); the shipped beyond_*
 sweeps must all be valid; the threshold along a swept key is checked on hand-made verdicts whose
 answer is known by construction.
@@ -10,13 +10,14 @@ answer is known by construction.
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import pytest
 
 from ftclab.studies.paper.claims import check_claim2
-from ftclab.studies.realism import (PAPER_BASELINES, Boundary, PointVerdict, boundary, markdown, summary,
-                                    threshold, verdicts)
+from ftclab.studies.paper.realism import (PAPER_BASELINES, PointVerdict, Threshold, markdown, summary, threshold,
+                                          verdicts)
 
 ROOT = Path(__file__).resolve().parents[1]
 SWEEPS = sorted((ROOT / "scenarios" / "sweeps").glob("beyond_*.toml"))
@@ -103,8 +104,8 @@ def test_verdicts_on_the_panda(tmp_path: Path, capsys: pytest.CaptureFixture[str
     # at the URDF's limits INFTSMC's late RMSE is far below the paper's baselines' on every joint
     # (measured: the smallest ratio 1.6e4, the criterion 10), so the limit is where claim 2 switches
     assert vs[1].holds["paper baselines"] is True and vs[1].min_ratio["paper baselines"] >= 10
-    assert boundary(vs, "paper baselines", "actuators.torque_limit") == Boundary(
-        "actuators.torque_limit", "paper baselines", False, "[87×4, 12×3]", "[43.5×4, 6×3]")
+    th = threshold(vs, "paper baselines", "actuators.torque_limit")
+    assert (th.kind, th.first_failed, th.last_held) == ("above", [43.5] * 4 + [6.0] * 3, [87.0] * 4 + [12.0] * 3)
 
 
 # --- the threshold along one key, on hand-made verdicts ---------------------------------------------
@@ -115,66 +116,77 @@ def _vs(key: str, pairs: list[tuple[object, bool | None]], comparison: str = "pa
                          {comparison: h}, raw={key: x}) for i, (x, h) in enumerate(pairs)]
 
 
-def test_boundary_when_it_holds_at_small_values():
+def _th(key: str, pairs: list[tuple[object, bool | None]]) -> Threshold:
+    return threshold(_vs(key, pairs), "paper baselines", key)
+
+
+def test_threshold_when_it_holds_at_small_values():
     # a controller period: holds up to 1 ms, fails from 2 ms
-    vs = _vs("sim.control_period", [(1e-4, True), (5e-4, True), (1e-3, True), (2e-3, False), (5e-3, False)])
-    b = boundary(vs, "paper baselines", "sim.control_period")
-    assert b == Boundary("sim.control_period", "paper baselines", True, "0.001", "0.002")
-    assert b.sentence() == "claim 2 holds for sim.control_period ≤ 0.001, fails from 0.002"
-    assert threshold(vs, "paper baselines", "sim.control_period") == b.sentence()
+    th = _th("sim.control_period", [(1e-4, True), (5e-4, True), (1e-3, True), (2e-3, False), (5e-3, False)])
+    assert (th.kind, th.last_held, th.first_failed) == ("below", 1e-3, 2e-3)
+    assert th.sentence() == "holds for control period ≤ 1 ms; fails from 2 ms"
+    assert th.requirement() == "control period ≤ 1 ms (it fails at 2 ms)"
 
 
-def test_boundary_when_it_holds_at_large_values_and_the_points_are_not_in_order():
+def test_threshold_when_it_holds_at_large_values_and_the_points_are_not_in_order():
     # a torque limit, the points listed out of order: sorted by value it fails up to 5000 and holds from 1e4
-    vs = _vs("L", [(1e4, True), (50.0, False), (5e4, True), (5e3, False), (2e4, True)])
-    b = boundary(vs, "paper baselines", "L")
-    assert b is not None and (b.holds_below, b.last_holding, b.first_failing) == (False, "1e+04", "5e+03")
-    assert b.sentence() == "claim 2 holds for L ≥ 1e+04, fails at 5e+03 and below"
+    th = _th("actuators.torque_limit", [(1e4, True), (50.0, False), (5e4, True), (5e3, False), (2e4, True)])
+    assert (th.kind, th.first_failed, th.last_held) == ("above", 5e3, 1e4)
+    assert th.held == (1e4, 2e4, 5e4) and th.failed == (50.0, 5e3)
+    assert th.sentence() == "fails for torque limit ≤ 5000 N m; holds from 10000 N m"
+    assert th.requirement() == "torque limit ≥ 10000 N m (it fails at 5000 N m)"
 
 
-def test_boundary_orders_lists_element_by_element():
+def test_threshold_orders_lists_element_by_element():
     # torque limits scaled on every joint, given as lists; [3, 1] < [6, 2] < [12, 4]
-    vs = _vs("tl", [([12.0, 4.0], True), ([3.0, 1.0], False), ([6.0, 2.0], True)])
-    b = boundary(vs, "paper baselines", "tl")
-    assert b is not None and (b.holds_below, b.last_holding, b.first_failing) == (False, "[6.0, 2.0]", "[3.0, 1.0]")
+    th = _th("tl", [([12.0, 4.0], True), ([3.0, 1.0], False), ([6.0, 2.0], True)])
+    assert (th.kind, th.first_failed, th.last_held) == ("above", [3.0, 1.0], [6.0, 2.0])
+    assert th.sentence() == "fails for tl ≤ [3, 1]; holds from [6, 2]"
+    # the same limit on every joint is said once, with its unit
+    th = _th("actuators.torque_limit", [([50.0, 50.0], False), ([1e4, 1e4], True)])
+    assert th.sentence() == "fails for torque limit ≤ 50 N m; holds from 10000 N m"
+    lag = _th("actuators.time_constant", [(0.0, True), (1e-3, False)])
+    assert lag.sentence() == "holds only without actuator lag; fails from 1 ms"
 
 
-def test_no_boundary_when_the_verdict_switches_twice_or_never():
-    twice = _vs("x", [(1.0, True), (2.0, False), (3.0, True)])
-    assert boundary(twice, "paper baselines", "x") is None
-    assert threshold(twice, "paper baselines", "x").startswith(
-        "no single threshold along x: holds for 1, 3; fails for 2")
-    always = _vs("x", [(1.0, True), (2.0, True)])
-    assert boundary(always, "paper baselines", "x") is None
-    assert threshold(always, "paper baselines", "x") == "claim 2 holds at every decided point (x 1 to 2)"
-    never = _vs("x", [(1.0, False), (2.0, False)])
-    assert threshold(never, "paper baselines", "x") == "claim 2 fails at every decided point (x 1 to 2)"
-    undecided = _vs("x", [(1.0, None), (2.0, None)])
-    assert boundary(undecided, "paper baselines", "x") is None
-    assert threshold(undecided, "paper baselines", "x") == "claim 2 is undecided at every point along x"
+def test_an_encoder_threshold_is_said_in_counts():
+    # resolution 2π/2^k rad: 2^16 counts holds, 2^12 fails (the coarser resolution is the larger value)
+    th = _th("sensor.resolution_q", [(2 * math.pi / 2**16, True), (2 * math.pi / 2**12, False)])
+    assert th.kind == "below"
+    assert th.sentence() == "holds down to 2^16 counts/rev; fails from 2^12 counts/rev and coarser"
 
 
-def test_undecided_points_do_not_move_the_boundary():
+def test_no_threshold_when_the_verdict_switches_twice_or_never():
+    twice = _th("x", [(1.0, True), (2.0, False), (3.0, True)])
+    assert (twice.kind, twice.held, twice.failed) == ("mixed", (1.0, 3.0), (2.0,))
+    assert twice.sentence() == "holds at 1, 3; fails at 2"
+    assert _th("x", [(1.0, True), (2.0, True)]).sentence() == "holds at every level swept"
+    assert _th("x", [(1.0, True), (2.0, True)]).requirement() is None
+    never = _th("x", [(2.0, False), (1.0, False)])
+    assert never.kind == "fails" and never.requirement() == "a x outside the range swept (1 to 2)"
+    assert _th("x", [(1.0, None), (2.0, None)]).kind == "open"
+
+
+def test_undecided_points_do_not_move_the_threshold():
     # the undecided point at 2 lies between the last holding (1) and the first failing (3)
-    vs = _vs("x", [(1.0, True), (2.0, None), (3.0, False), (4.0, None), (5.0, False)])
-    b = boundary(vs, "paper baselines", "x")
-    assert b is not None and (b.last_holding, b.first_failing) == ("1", "3")
+    th = _th("x", [(1.0, True), (2.0, None), (3.0, False), (4.0, None), (5.0, False)])
+    assert (th.kind, th.last_held, th.first_failed) == ("below", 1.0, 3.0)
 
 
-def test_a_second_axis_gives_a_boundary_only_where_it_does_not_matter():
-    # two noise levels at each resolution: agreeing at every resolution, one threshold; else none
+def test_a_level_holds_only_when_every_point_at_it_holds():
+    # two noise levels at each resolution: a resolution holds only if it holds at both noise levels
     def grid(at_2: tuple[bool, bool]) -> list[PointVerdict]:
         pts = [(1.0, True, True), (2.0, *at_2), (3.0, False, False)]
         return [PointVerdict(2 * i + j, {"res": f"{r:.3g}", "noise": str(j)}, "ok", [], {"c": h},
                              raw={"res": r, "noise": j})
                 for i, (r, *hs) in enumerate(pts) for j, h in enumerate(hs)]
-    b = boundary(grid((True, True)), "c", "res")
-    assert b is not None and (b.last_holding, b.first_failing) == ("2", "3")
-    assert boundary(grid((True, False)), "c", "res") is None
-    assert threshold(grid((True, False)), "c", "res").startswith("no single threshold along res")
+    th = threshold(grid((True, True)), "c", "res")
+    assert (th.kind, th.last_held, th.first_failed) == ("below", 2.0, 3.0)
+    th = threshold(grid((True, False)), "c", "res")
+    assert (th.kind, th.last_held, th.first_failed) == ("below", 1.0, 2.0)
 
 
-def test_no_boundary_over_values_that_cannot_be_ordered():
+def test_no_threshold_over_values_that_cannot_be_ordered():
     vs = _vs("sim.mode", [("continuous", True), ("sampled", False)])
-    assert boundary(vs, "paper baselines", "sim.mode") is None
-    assert boundary(vs, "paper baselines", "not.swept") is None
+    assert threshold(vs, "paper baselines", "sim.mode").kind == "unordered"
+    assert threshold(vs, "paper baselines", "not.swept").kind == "unordered"

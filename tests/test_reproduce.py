@@ -393,40 +393,6 @@ def test_importing_the_command_module_stays_light():
 # ----------------------------------------------------------------------------- beyond the paper: realism studies
 
 
-def _pt(x: float, holds: bool | None, other: float | None = None) -> dict:
-    values = {"k": x} if other is None else {"k": x, "o": other}
-    return {"values": values, "holds": {"c": holds}}
-
-
-@pytest.mark.parametrize("flags, kind, extra", [
-    ([True, True, True], "holds", {}),
-    ([False, False, False], "fails", {}),
-    ([True, True, False], "below", {"last_held": 2.0, "first_failed": 3.0}),
-    ([False, True, True], "above", {"first_failed": 1.0, "last_held": 2.0}),
-    ([True, False, True], "mixed", {}),
-    ([None, None, None], "open", {}),
-    ([None, True, False], "below", {"last_held": 2.0, "first_failed": 3.0}),  # an undecided level is no switch
-])
-def test_threshold_along_the_swept_key(flags, kind, extra):
-    from ftclab.studies.paper.realism_section import threshold
-
-    # given out of order: the levels are sorted by value
-    pts = [_pt(x, h) for x, h in reversed(list(zip((1.0, 2.0, 3.0), flags)))]
-    th = threshold(pts, ["k"], "c")
-    assert th["kind"] == kind
-    for k, v in extra.items():
-        assert th[k] == v
-
-
-def test_a_level_holds_only_when_every_point_at_it_holds():
-    from ftclab.studies.paper.realism_section import threshold
-
-    # level 2 fails at one of the other key's values: it counts as failing
-    pts = [_pt(1.0, True, 0.0), _pt(1.0, True, 1.0), _pt(2.0, True, 0.0), _pt(2.0, False, 1.0)]
-    th = threshold(pts, ["k", "o"], "c")
-    assert (th["kind"], th["last_held"], th["first_failed"]) == ("below", 1.0, 2.0)
-
-
 def test_the_realism_studies_judge_claim_2_point_by_point(short):
     from ftclab.studies.campaign_layout import read_records
 
@@ -453,11 +419,12 @@ def test_the_realism_studies_judge_claim_2_point_by_point(short):
     # INFTSMC asks for ~1e4 N m after the fault (its peak |u| when nothing limits it): held to less than
     # half of that, it diverges; the baselines need a few hundred N m.
     tl = res.realism[0]
-    peak = [p for p in tl["points"] if p["values"]["actuators.torque_limit"] == 50000.0][0]["laws"]["inftsmc"]["peak_u"]
+    peak = [p for p in tl["points"] if p["x"]["actuators.torque_limit"] == 50000.0][0]["laws"]["inftsmc"]["peak_u"]
     th = tl["thresholds"]["paper baselines"]
-    assert th["kind"] == "above" and th["first_failed"] < peak / 2 and th["last_held"] <= 50000.0
+    assert th["kind"] == "above" and max(th["first_failed"]) < peak / 2 and max(th["last_held"]) <= 50000.0
     row = [ln for ln in report.splitlines() if ln.startswith("| paper arm | torque limit |")]
-    assert len(row) == 1 and f"holds from {th['last_held']:g} N m" in row[0]
+    held = th["last_held"]
+    assert len(row) == 1 and th["sentence"] in row[0] and f"holds from {held[0]:g} N m" in row[0]
     # The lag study: no lag is the paper's setting, where claim 2 holds; 20 ms of lag breaks it.
     lag = res.realism[1]["thresholds"]["paper baselines"]
     assert lag["kind"] == "below" and 0.0 in lag["held"] and 0.02 in lag["failed"]

@@ -129,7 +129,9 @@ def test_shipped_scenarios_are_valid():
     assert names == [("fault", ["inftsmc", "nftsmc", "ntsmc"]),
                      ("fault_baselines", ["inftsmc", "nftsmc", "ntsmc", "sta", "asta", "fixed_time_ntsm"]),
                      ("normal", ["inftsmc", "nftsmc", "ntsmc"]),
-                     ("panda_fault", ["inftsmc", "nftsmc", "ntsmc"]), ("panda_tloe", ["inftsmc", "inftsmc_redundant"]),
+                     ("panda_fault", ["inftsmc", "nftsmc", "ntsmc"]),
+                     ("panda_fault_baselines", ["inftsmc", "nftsmc", "ntsmc", "sta", "asta", "fixed_time_ntsm"]),
+                     ("panda_tloe", ["inftsmc", "inftsmc_redundant"]),
                      ("tloe", ["inftsmc", "inftsmc_redundant"]), ("ur5_fault", ["inftsmc", "nftsmc", "ntsmc"])]
 
 

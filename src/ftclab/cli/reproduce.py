@@ -54,7 +54,7 @@ def reproduce_command(
 
     from ftclab.errors import FtclabError
     from ftclab.studies.paper.claims import verdict
-    from ftclab.studies.paper.realism_section import PAPER, threshold_text
+    from ftclab.studies.paper.realism_section import PAPER
     from ftclab.studies.paper.reproduce import reproduce
 
     if workers is not None and workers < 1:
@@ -70,6 +70,6 @@ def reproduce_command(
             typer.echo(f"         {verdict(v.holds):<{w}}  variant: {v.label}")
     for r in res.realism or ():
         if PAPER in r["thresholds"]:
-            typer.echo(f"beyond: {r['arm']}, {r['effect']}: claim 2 {threshold_text(r['thresholds'][PAPER])}")
+            typer.echo(f"beyond: {r['arm']}, {r['effect']}: claim 2 {r['thresholds'][PAPER]['sentence']}")
     typer.echo(f"report: {res.report}")
     typer.echo(f"figures: {', '.join(f.name for f in res.figures) or 'none'} in {res.out}/")

@@ -3,7 +3,7 @@
     python -m ftclab.dev.beyond [--runs-dir DIR] [--arm paper|panda]   # runs the sweeps, prints markdown
 
 Each sweep's campaign is run (or resumed: points already done are not run again) with the CLI, and
-judged by :mod:`ftclab.studies.realism`. The paper's arm's five take about 2 min on 2 cores, the
+judged by :mod:`ftclab.studies.paper.realism`. The paper's arm's five take about 2 min on 2 cores, the
 Panda's five about 2 min more once the 7-joint kernels are compiled (the first run compiles them:
 ~40 s per worker process).
 """
@@ -15,15 +15,13 @@ import subprocess
 import sys
 from pathlib import Path
 
-from ftclab.studies.realism import markdown
+from ftclab.studies.paper.jobs import STUDIES
+from ftclab.studies.paper.realism import markdown
 
 ROOT = Path(__file__).resolve().parents[3]
-#: The paper's 2-link arm (base scenarios/fault_baselines.toml).
-SWEEPS = ("beyond_torque_limit", "beyond_period", "beyond_mismatch", "beyond_encoder", "beyond_lag")
-#: The same five effects on the Panda (base scenarios/panda_fault_baselines.toml).
-PANDA_SWEEPS = ("beyond_panda_torque_limit", "beyond_panda_period", "beyond_panda_mismatch", "beyond_panda_encoder",
-                "beyond_panda_lag")
-ARMS = {"paper": SWEEPS, "panda": PANDA_SWEEPS}
+#: The paper's 2-link arm (base scenarios/fault_baselines.toml) and the Panda (panda_fault_baselines.toml).
+ARMS = {"paper": tuple(s.key for s in STUDIES if s.arm == "paper arm"),
+        "panda": tuple(s.key for s in STUDIES if s.arm == "Panda")}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -33,7 +31,7 @@ def main(argv: list[str] | None = None) -> int:
     if arm is not None and arm not in ARMS:
         sys.stderr.write(f"error: --arm: {arm!r} is not one of {', '.join(ARMS)}\n")
         return 2
-    names = ARMS[arm] if arm else SWEEPS + PANDA_SWEEPS
+    names = ARMS[arm] if arm else ARMS["paper"] + ARMS["panda"]
     exe = Path(sys.executable).parent / "ftclab"
     for name in names:
         f = ROOT / "scenarios" / "sweeps" / f"{name}.toml"

@@ -94,13 +94,13 @@ class Study:
 
 
 _EFFECTS = (("torque_limit", "torque limit"), ("period", "controller period (sampled)"),
-            ("mismatch", "model error (payload mass)"), ("encoder", "encoder resolution × position noise"),
-            ("lag", "actuator lag"))
+            ("mismatch", "model error"), ("encoder", "encoder resolution × position noise"), ("lag", "actuator lag"))
+#: What the model-error sweep gets wrong on each arm.
+_MISMATCH = {"paper arm": "model error (tool mass)", "Panda": "model error (every mass and inertia × scale)"}
 #: The realism studies, the paper's arm first, then the Panda (its sweeps need the ``robots`` extra).
-STUDIES: tuple[Study, ...] = (
-    *(Study(f"beyond_{k}", "paper arm", e) for k, e in _EFFECTS),
-    *(Study(f"beyond_panda_{k}", "Panda", e) for k, e in _EFFECTS),
-)
+STUDIES: tuple[Study, ...] = tuple(
+    Study(f"beyond_{prefix}{k}", arm, _MISMATCH[arm] if k == "mismatch" else e)
+    for arm, prefix in (("paper arm", ""), ("Panda", "panda_")) for k, e in _EFFECTS)
 STUDY_KEYS = tuple(s.key for s in STUDIES)
 
 

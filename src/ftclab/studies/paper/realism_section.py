@@ -1,7 +1,7 @@
 """Beyond the paper, in the reproduction: claim 2 under each realism study, its table, figure and verdicts.
 
 Each study (:data:`ftclab.studies.paper.jobs.STUDIES`) is a campaign of a shipped sweep; claim 2 is
-judged at every point by :func:`ftclab.studies.realism.verdicts` (the claim's own criterion,
+judged at every point by :func:`ftclab.studies.paper.realism.verdicts` (the claim's own criterion,
 :func:`ftclab.studies.paper.claims.check_claim2`). This module turns the verdicts along the swept
 value into the report's sentences ("holds for L ≥ 1e4 N m; fails for L ≤ 5000 N m"), its tables and
 its figures. Every number comes from the campaigns' records.
@@ -10,38 +10,25 @@ its figures. Every number comes from the campaigns' records.
 from __future__ import annotations
 
 import math
-import tomllib
 from pathlib import Path
 from typing import Any, Sequence
 
-from ftclab.studies.paper.notation import NAMES, e_, g_
+from ftclab.studies.paper.notation import NAMES as LAWS, e_, g_
+from ftclab.studies.paper.realism import NAMES, UNITS
 
-__all__ = ["study_result", "threshold", "section_lines", "realism_figures", "PAPER"]
+__all__ = ["study_result", "section_lines", "realism_figures", "PAPER"]
 
 #: The comparison of claim 2 as the paper makes it: INFTSMC against NTSMC and NFTSMC together.
 PAPER = "paper baselines"
-#: Units of the swept keys, as the report shows them.
-UNITS = {"actuators.torque_limit": "N m", "sim.control_period": "s", "actuators.time_constant": "s",
-         "sensor.resolution_q": "rad", "sensor.noise_q": "rad", "model.me": "kg", "model.payload.mass": "kg",
-         "plant.payload.mass": "kg", "model.scale": ""}
-#: Short names of the swept keys (table headings, axis labels).
-SHORT = {"actuators.torque_limit": "torque limit", "sim.control_period": "control period",
-         "actuators.time_constant": "actuator lag", "sensor.resolution_q": "encoder resolution",
-         "sensor.noise_q": "position noise", "model.me": "nominal tool mass", "model.payload.mass": "nominal payload",
-         "model.scale": "model scale"}
 
 
-def _number(text: str) -> float | None:
-    """A swept value as one number: a scalar, or the largest magnitude of a per-joint list."""
-    try:
-        v = tomllib.loads(f"v = {text}")["v"]
-    except (tomllib.TOMLDecodeError, ValueError):
-        return None
-    if isinstance(v, list):
-        nums = [abs(float(x)) for x in v if isinstance(x, (int, float)) and not isinstance(x, bool)]
+def _x(value: Any) -> float | None:
+    """A swept value on a figure's axis: a number, or the largest magnitude of a per-joint list."""
+    if isinstance(value, list):
+        nums = [abs(float(v)) for v in value if isinstance(v, (int, float)) and not isinstance(v, bool)]
         return max(nums) if nums else None
-    if isinstance(v, (int, float)) and not isinstance(v, bool):
-        return float(v)
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return float(value)
     return None
 
 
@@ -55,122 +42,50 @@ def _tail_max(m: dict[str, Any]) -> float | None:
 
 
 def study_result(study: Any, cdir: Path) -> dict[str, Any]:
-    """One finished study: per point the swept values (as numbers), each law's status, worst late RMSE and
-    peak |u|, and claim 2's verdicts; per comparison its threshold along the first swept key.
+    """One finished study: per point the swept values, each law's status, worst late RMSE and peak |u|, and
+    claim 2's verdicts; per comparison its :class:`~ftclab.studies.paper.realism.Threshold` along the first
+    swept key (as a dict, with its sentence and requirement).
 
     study: a :class:`ftclab.studies.paper.jobs.Study`; cdir: its campaign directory.
     """
+    from dataclasses import asdict
+
     from ftclab.studies.campaign_layout import read_campaign, read_records
-    from ftclab.studies.realism import verdicts
+    from ftclab.studies.paper.realism import threshold, verdicts
 
     manifest = read_campaign(cdir)
-    vs = {v.point: v for v in verdicts(cdir)}
-    recs = sorted((r for r in read_records(cdir).values() if r.get("metrics")), key=lambda r: r["point"])
+    vs = verdicts(cdir)
+    by_point = {v.point: v for v in vs}
     points = []
-    for rec in recs:
-        v = vs.get(rec["point"])
+    for rec in sorted((r for r in read_records(cdir).values() if r.get("metrics")), key=lambda r: r["point"]):
+        v = by_point.get(rec["point"])
         if v is None:
             continue
-        raw = dict(ov.partition("=")[::2] for ov in rec.get("overrides") or [])
-        values = {k: _number(raw[k]) for k in v.values if k in raw}
-        laws = {}
-        for lab, m in rec["metrics"].items():
-            laws[lab] = {"status": m.get("status"), "tail_max": _tail_max(m),
-                         "peak_u": (m.get("overall") or {}).get("peak_u")}
-        points.append({"point": v.point, "values": values, "shown": dict(v.values), "laws": laws,
-                       "holds": dict(v.holds)})
-    keys = list(points[0]["values"]) if points else []
-    comps = list(points[0]["holds"]) if points else []
-    res = {"key": study.key, "arm": study.arm, "effect": study.effect, "campaign": cdir.name, "dir": str(cdir),
-           "description": (manifest.get("sweep") or {}).get("description"), "keys": keys, "comparisons": comps,
-           "points": points}
-    res["thresholds"] = {c: threshold(points, keys, c) for c in comps}
-    return res
-
-
-def threshold(points: list[dict[str, Any]], keys: Sequence[str], comparison: str) -> dict[str, Any]:
-    """Where claim 2 stops holding along the first swept key.
-
-    Verdicts are taken at every level of the first key; a level counts as holding when every point at it
-    (every level of the other keys) holds, as failing when any fails. Returns ``kind``: "holds" (every
-    level), "fails" (none), "below" (holds up to ``last_held``, fails from ``first_failed``), "above"
-    (fails up to ``first_failed``, holds from ``last_held``), "mixed" (more than one switch) or "open"
-    (no level could be judged); with the levels in ascending order.
-    """
-    if not keys:
-        return {"kind": "open"}
-    key = keys[0]
-    levels: dict[float, list[bool | None]] = {}
-    for p in points:
-        x = p["values"].get(key)
-        if x is not None:
-            levels.setdefault(x, []).append(p["holds"].get(comparison))
-    judged = []
-    for x in sorted(levels):
-        hs = levels[x]
-        if any(h is False for h in hs):
-            judged.append((x, False))
-        elif hs and all(h is True for h in hs):
-            judged.append((x, True))
-    out: dict[str, Any] = {"key": key, "held": [x for x, h in judged if h], "failed": [x for x, h in judged if not h]}
-    if not judged:
-        return {**out, "kind": "open"}
-    flags = [h for _, h in judged]
-    switches = sum(a != b for a, b in zip(flags, flags[1:]))
-    if switches == 0:
-        return {**out, "kind": "holds" if flags[0] else "fails"}
-    if switches > 1:
-        return {**out, "kind": "mixed"}
-    i = next(k for k in range(1, len(flags)) if flags[k] != flags[k - 1])
-    lo, hi = judged[i - 1][0], judged[i][0]
-    if flags[0]:
-        return {**out, "kind": "below", "last_held": lo, "first_failed": hi}
-    return {**out, "kind": "above", "first_failed": lo, "last_held": hi}
-
-
-def _q(x: float | None, key: str) -> str:
-    """A swept value with its unit (ms for times, counts/rev for an encoder)."""
-    if x is None:
-        return "—"
-    unit = UNITS.get(key, "")
-    if unit == "s":
-        return f"{x * 1e3:g} ms"
-    if key == "sensor.resolution_q" and x > 0:
-        return f"2^{math.log2(2 * math.pi / x):.0f} counts/rev"
-    return f"{x:g} {unit}".strip()
-
-
-def threshold_text(th: dict[str, Any]) -> str:
-    """A threshold as the report says it."""
-    kind, key = th["kind"], th.get("key", "")
-    name = SHORT.get(key, key)
-    if kind == "holds":
-        return "holds at every level"
-    if kind == "fails":
-        return "fails at every level"
-    if kind == "open":
-        return "not decided (a baseline fails too)"
-    if kind == "mixed":
-        return ("holds at " + ", ".join(_q(x, key) for x in th["held"]) + "; fails at "
-                + ", ".join(_q(x, key) for x in th["failed"]))
-    if key == "sensor.resolution_q":  # finer resolution is the larger count: say it in counts
-        if kind == "below":
-            return f"holds down to {_q(th['last_held'], key)}; fails from {_q(th['first_failed'], key)} and coarser"
-        return f"fails down to {_q(th['first_failed'], key)}; holds from {_q(th['last_held'], key)} and coarser"
-    if kind == "below":
-        return f"holds for {name} ≤ {_q(th['last_held'], key)}; fails from {_q(th['first_failed'], key)}"
-    return f"fails for {name} ≤ {_q(th['first_failed'], key)}; holds from {_q(th['last_held'], key)}"
+        laws = {lab: {"status": m.get("status"), "tail_max": _tail_max(m), "peak_u": (m.get("overall") or {}).get("peak_u")}
+                for lab, m in rec["metrics"].items()}
+        points.append({"point": v.point, "values": dict(v.raw), "x": {k: _x(x) for k, x in v.raw.items()},
+                       "shown": dict(v.values), "laws": laws, "holds": dict(v.holds)})
+    keys = list(vs[0].values) if vs else []
+    comps = list(vs[0].holds) if vs else []
+    ths = {}
+    for c in comps:
+        th = threshold(vs, c, keys[0]) if keys else None
+        if th is not None:
+            ths[c] = {**asdict(th), "sentence": th.sentence(), "requirement": th.requirement()}
+    return {"key": study.key, "arm": study.arm, "effect": study.effect, "campaign": cdir.name, "dir": str(cdir),
+            "description": (manifest.get("sweep") or {}).get("description"), "keys": keys, "comparisons": comps,
+            "points": points, "thresholds": ths}
 
 
 def _against(comp: str) -> str:
-    return "NTSMC and NFTSMC" if comp == PAPER else NAMES.get(comp, comp).split(" ")[0]
+    return "NTSMC and NFTSMC" if comp == PAPER else LAWS.get(comp, comp).split(" ")[0]
 
 
 def _study_table(r: dict[str, Any]) -> list[str]:
     keys, comps = r["keys"], r["comparisons"]
     laws = list(r["points"][0]["laws"]) if r["points"] else []
-    head = [SHORT.get(k, k) + (f" [{UNITS[k]}]" if UNITS.get(k) else "") for k in keys]
-    head += [f"{NAMES.get(lab, lab).split(' ')[0]} worst late RMSE [rad]" for lab in laws]
+    head = [NAMES.get(k, k) + (f" [{UNITS[k]}]" if UNITS.get(k) else "") for k in keys]
+    head += [f"{LAWS.get(lab, lab).split(' ')[0]} worst late RMSE [rad]" for lab in laws]
     head += ["INFTSMC peak \\|u\\| [N m]"] + [f"claim 2 vs {_against(c)}" for c in comps]
     lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     mark = {True: "holds", False: "**fails**", None: "—"}
@@ -186,30 +101,12 @@ def _study_table(r: dict[str, Any]) -> list[str]:
     return lines
 
 
-def _requirement(r: dict[str, Any], th: dict[str, Any]) -> str | None:
-    """What one study asks of the hardware for claim 2 to hold, as a phrase (None: it asks nothing here)."""
-    key = th.get("key", "")
-    name = SHORT.get(key, key)
-    lo, hi = r["points"][0]["values"].get(key), None
-    xs = sorted(x for p in r["points"] if (x := p["values"].get(key)) is not None)
-    lo, hi = (xs[0], xs[-1]) if xs else (lo, hi)
-    if th["kind"] == "holds":
-        return None
-    if th["kind"] == "fails":
-        return f"no {name} in the range swept ({_q(lo, key)} to {_q(hi, key)})"
-    if th["kind"] == "below":
-        return f"{name} ≤ {_q(th['last_held'], key)}"
-    if th["kind"] == "above":
-        return f"{name} ≥ {_q(th['last_held'], key)}"
-    return f"{name} at some levels only ({threshold_text(th)})"
-
-
 def _peaks(r: dict[str, Any]) -> tuple[float, float] | None:
     """INFTSMC's peak |u| and the largest of the baselines' at the least limited point, N m (torque studies)."""
     key = r["keys"][0] if r["keys"] else None
     if key != "actuators.torque_limit":
         return None
-    top = max(r["points"], key=lambda p: p["values"].get(key) or 0.0)
+    top = max(r["points"], key=lambda p: p["x"].get(key) or 0.0)
     prop = top["laws"].get("inftsmc") or {}
     base = [law.get("peak_u") for lab, law in top["laws"].items() if lab != "inftsmc" and law.get("status") == "ok"]
     base = [b for b in base if b is not None]
@@ -223,7 +120,7 @@ def _what_it_means(results: list[dict[str, Any]]) -> list[str]:
     out = []
     for arm in dict.fromkeys(r["arm"] for r in results):
         rs_ = [r for r in results if r["arm"] == arm and PAPER in r["thresholds"]]
-        needs = [(r, q) for r in rs_ if (q := _requirement(r, r["thresholds"][PAPER])) is not None]
+        needs = [(r, q) for r in rs_ if (q := r["thresholds"][PAPER]["requirement"]) is not None]
         robust = [r["effect"] for r in rs_ if r["thresholds"][PAPER]["kind"] == "holds"]
         if needs:
             out.append(f"- {arm}: INFTSMC's advantage over NTSMC and NFTSMC needs " + "; ".join(
@@ -260,7 +157,7 @@ def section_lines(results: list[dict[str, Any]], skipped: Sequence[str], figures
         "every RK4 stage, and has perfect sensors and instantaneous actuators. Each study below relaxes one of "
         "these on the fault case, as a shipped sweep (`scenarios/sweeps/`, run as a campaign with common random "
         "numbers: every law sees the same noise draw), with the paper's three laws and the modern baselines. At "
-        f"every point claim 2 is judged by its own criterion: against NTSMC and NFTSMC together, and against each "
+        "every point claim 2 is judged by its own criterion: against NTSMC and NFTSMC together, and against each "
         "modern baseline alone. A level of the swept value holds when every point at it holds.")
     if not results:
         lines += ["", "Not evaluated: no realism study was run."]
@@ -270,7 +167,7 @@ def section_lines(results: list[dict[str, Any]], skipped: Sequence[str], figures
                   "|" + " --- |" * (4 + len(comps))]
         for r in results:
             swept = ", ".join(f"`{k}`" for k in r["keys"])
-            cells = [threshold_text(r["thresholds"][c]) if c in r["thresholds"] else "—" for c in comps]
+            cells = [r["thresholds"][c]["sentence"] if c in r["thresholds"] else "—" for c in comps]
             lines.append("| " + " | ".join([r["arm"], r["effect"], swept, *cells, f"`{r['campaign']}`"]) + " |")
         lines += ["", "**What this means.**", "", *_what_it_means(results)]
     for s in skipped:
@@ -305,17 +202,17 @@ def realism_figures(out: Path, results: list[dict[str, Any]]) -> list[Path]:
         for ax, r in zip(axes[0], rs_):
             key = r["keys"][0]
             other = r["keys"][1] if len(r["keys"]) > 1 else None
-            levels = sorted({p["values"].get(other) for p in r["points"]}, key=lambda v: (v is None, v)) if other else [None]
+            levels = sorted({p["x"].get(other) for p in r["points"]}, key=lambda v: (v is None, v)) if other else [None]
             styles = ["-", "--", ":", "-."]
             top = max([law["tail_max"] for p in r["points"] for law in p["laws"].values() if law["tail_max"]] or [1.0])
             for li, lev in enumerate(levels):
-                pts = sorted((p for p in r["points"] if other is None or p["values"].get(other) == lev),
-                             key=lambda p: p["values"].get(key) or 0.0)
+                pts = sorted((p for p in r["points"] if other is None or p["x"].get(other) == lev),
+                             key=lambda p: p["x"].get(key) or 0.0)
                 for lab in pts[0]["laws"] if pts else []:
-                    xs = [p["values"].get(key) for p in pts]
+                    xs = [p["x"].get(key) for p in pts]
                     ys = [p["laws"][lab]["tail_max"] for p in pts]
                     color = COLORS.get(lab)
-                    name = NAMES.get(lab, lab).split(" ")[0] if li == 0 else None
+                    name = LAWS.get(lab, lab).split(" ")[0] if li == 0 else None
                     ok = [(x, y) for x, y in zip(xs, ys) if x is not None and y is not None]
                     if ok:
                         ax.plot(*zip(*ok), styles[li % 4], color=color, lw=1.0, label=name)
@@ -328,17 +225,18 @@ def realism_figures(out: Path, results: list[dict[str, Any]]) -> list[Path]:
                                 continue
                             held = p["holds"].get(PAPER) is True
                             ax.plot([x], [y], "o", ms=5, color=color, mfc=color if held else "white")
-            xs_all = [p["values"].get(key) for p in r["points"] if p["values"].get(key)]
+            xs_all = [p["x"].get(key) for p in r["points"] if p["x"].get(key)]
             if xs_all and min(xs_all) > 0 and max(xs_all) / min(xs_all) > 20:
                 ax.set_xscale("log")
             ax.set_yscale("log")
             unit = UNITS.get(key, "")
-            ax.set_xlabel(SHORT.get(key, key) + (f" [{unit}]" if unit else ""))
+            ax.set_xlabel(NAMES.get(key, key) + (" (largest joint's)" if key == "actuators.torque_limit" else "")
+                          + (f" [{unit}]" if unit else ""))
             ax.set_ylabel("worst joint late RMSE [rad]")
-            th = threshold_text(r["thresholds"].get(PAPER, {"kind": "open"}))
+            th = (r["thresholds"].get(PAPER) or {}).get("sentence", "not judged")
             ax.set_title(f"{r['effect']}\nclaim 2 {th}", fontsize=8)
             if other:
-                ax.text(0.02, 0.02, f"{SHORT.get(other, other)}: " + ", ".join(
+                ax.text(0.02, 0.02, f"{NAMES.get(other, other)}: " + ", ".join(
                     f"{styles[i % 4]} {g_(lv)}" for i, lv in enumerate(levels)), transform=ax.transAxes, fontsize=7)
             ax.grid(True, which="both", alpha=0.25)
         h, lg = axes[0, 0].get_legend_handles_labels()

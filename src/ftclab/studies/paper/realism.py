@@ -6,8 +6,8 @@ controller period, model error, encoder and noise, actuator lag) on the paper's 
 laws and the modern baselines. For every point, claim 2 is judged exactly as ``ftclab reproduce``
 judges it (:func:`ftclab.studies.paper.claims.check_claim2`): against the paper's baselines
 together, and against each modern baseline alone. :func:`summary` lists the points where it holds
-and fails; :func:`boundary` and :func:`threshold` turn the verdicts along one swept key into
-"claim 2 holds for …, fails beyond …".
+and fails; :func:`threshold` turns the verdicts along one swept key into "claim 2 holds for …,
+fails from …".
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from typing import Any
 from ftclab.studies.campaign_layout import read_campaign, read_records
 from ftclab.studies.paper.claims import check_claim2
 
-__all__ = ["PAPER_BASELINES", "PointVerdict", "Boundary", "verdicts", "summary", "boundary", "threshold",
+__all__ = ["PAPER_BASELINES", "PointVerdict", "Threshold", "verdicts", "summary", "threshold", "quantity",
            "markdown"]
 
 PAPER_BASELINES = ("ntsmc", "nftsmc")
@@ -35,7 +35,7 @@ class PointVerdict:
     """Claim 2 at one point: the swept values, INFTSMC's status and late RMSE, and each verdict.
 
     values: swept key -> the value as the tables show it (a string); raw: the same key -> the value
-    as the point set it (a number, a list, ...), what :func:`boundary` orders the points by.
+    as the point set it (a number, a list, ...), what :func:`threshold` orders the points by.
     inftsmc_tail: INFTSMC's late RMSE per joint, rad (n entries, None where undefined: diverged).
     worst_joint / worst_tail: the joint (from 1) with the largest late RMSE and that RMSE, rad (None
     when no joint has one).
@@ -155,26 +155,15 @@ def summary(vs: list[PointVerdict], comparison: str) -> str:
     return "; ".join(parts)
 
 
-@dataclass(frozen=True)
-class Boundary:
-    """Where claim 2 switches along one swept key: it holds on one side, fails on the other.
-
-    holds_below: True when it holds at the small values and fails at the large ones (a controller
-    period, a lag), False when the other way round (a torque limit). last_holding / first_failing:
-    the two neighbouring swept values (as the tables show them) the threshold lies between.
-    """
-
-    key: str
-    comparison: str
-    holds_below: bool
-    last_holding: str
-    first_failing: str
-
-    def sentence(self) -> str:
-        """"claim 2 holds for KEY ≤ A, fails from B" (or ≥ / "and below" when it holds above)."""
-        if self.holds_below:
-            return f"claim 2 holds for {self.key} ≤ {self.last_holding}, fails from {self.first_failing}"
-        return f"claim 2 holds for {self.key} ≥ {self.last_holding}, fails at {self.first_failing} and below"
+#: Units of the swept keys, as sentences show them (times in ms, encoder resolutions in counts/rev).
+UNITS = {"actuators.torque_limit": "N m", "sim.control_period": "s", "actuators.time_constant": "s",
+         "sensor.resolution_q": "rad", "sensor.noise_q": "rad", "model.me": "kg", "model.payload.mass": "kg",
+         "plant.payload.mass": "kg", "model.scale": ""}
+#: Short names of the swept keys, for sentences, headings and axis labels.
+NAMES = {"actuators.torque_limit": "torque limit", "sim.control_period": "control period",
+         "actuators.time_constant": "actuator lag", "sensor.resolution_q": "encoder resolution",
+         "sensor.noise_q": "position noise", "model.me": "nominal tool mass", "model.payload.mass": "nominal payload",
+         "model.scale": "model scale"}
 
 
 def _order(value: Any) -> tuple[float, ...] | None:
@@ -190,63 +179,104 @@ def _order(value: Any) -> tuple[float, ...] | None:
     return None
 
 
-def _levels(vs: list[PointVerdict], comparison: str, key: str) -> list[tuple[tuple[float, ...], str, bool]] | None:
-    """The decided verdicts along ``key``, sorted: (order, shown value, verdict) per distinct value.
+def quantity(key: str, value: Any) -> str:
+    """A swept value with its unit: ms for times, counts/rev for an encoder, lists as :func:`_shown` writes them."""
+    if isinstance(value, list) and value and len(set(value)) == 1:  # the same on every joint
+        return quantity(key, value[0])
+    if not isinstance(value, (int, float)) or isinstance(value, bool):
+        unit = UNITS.get(key, "")
+        return f"{_shown(value, str(value))} {unit}".strip()
+    x = float(value)
+    unit = UNITS.get(key, "")
+    if unit == "s":
+        return f"{x * 1e3:g} ms"
+    if key == "sensor.resolution_q" and x > 0:
+        return f"2^{math.log2(2 * math.pi / x):.0f} counts/rev"
+    return f"{x:g} {unit}".strip()
 
-    Points whose verdict is undecided are left out (they neither hold nor fail). Several points at one
-    value (a second axis) must agree; None when they do not, or a value cannot be ordered.
+
+@dataclass(frozen=True)
+class Threshold:
+    """Where claim 2 stops holding along one swept key.
+
+    A level (a distinct value of ``key``) holds when every decided point at it holds (every level of the
+    other keys), fails when any fails; a level with no decided point is left out. kind: "holds" (at every
+    level), "fails" (at none), "below" (holds up to ``last_held``, fails from ``first_failed``), "above"
+    (fails up to ``first_failed``, holds from ``last_held``), "mixed" (more than one switch), "open" (no
+    level decided) or "unordered" (the values are not numbers). held / failed: the levels, ascending.
     """
-    by: dict[tuple[float, ...], tuple[str, set[bool]]] = {}
+
+    key: str
+    kind: str
+    held: tuple[Any, ...] = ()
+    failed: tuple[Any, ...] = ()
+    last_held: Any = None
+    first_failed: Any = None
+
+    def sentence(self) -> str:
+        """The threshold as a report says it, after "claim 2 ": "holds for control period ≤ 1 ms; fails from 2 ms"."""
+        key, q = self.key, (lambda v: quantity(self.key, v))
+        name = NAMES.get(key, key)
+        if self.kind in ("holds", "fails"):
+            return f"{self.kind} at every level swept"
+        if self.kind == "open":
+            return "is not decided at any level (a baseline fails too)"
+        if self.kind == "unordered":
+            return f"has no threshold along {key} (its values are not numbers)"
+        if self.kind == "mixed":
+            return f"holds at {', '.join(map(q, self.held))}; fails at {', '.join(map(q, self.failed))}"
+        if key == "sensor.resolution_q":  # a finer resolution is the larger count: say it in counts
+            if self.kind == "below":
+                return f"holds down to {q(self.last_held)}; fails from {q(self.first_failed)} and coarser"
+            return f"fails down to {q(self.first_failed)}; holds from {q(self.last_held)} and coarser"
+        if self.kind == "below" and _order(self.last_held) == (0.0,):
+            return f"holds only without {name}; fails from {q(self.first_failed)}"
+        if self.kind == "below":
+            return f"holds for {name} ≤ {q(self.last_held)}; fails from {q(self.first_failed)}"
+        return f"fails for {name} ≤ {q(self.first_failed)}; holds from {q(self.last_held)}"
+
+    def requirement(self) -> str | None:
+        """What the hardware must offer for claim 2 to hold ("control period ≤ 1 ms"); None: nothing within
+        the range swept."""
+        name, q = NAMES.get(self.key, self.key), (lambda v: quantity(self.key, v))
+        if self.kind == "below":
+            return f"{name} ≤ {q(self.last_held)} (it fails at {q(self.first_failed)})"
+        if self.kind == "above":
+            return f"{name} ≥ {q(self.last_held)} (it fails at {q(self.first_failed)})"
+        if self.kind == "fails":
+            levels = sorted(self.failed, key=_order)
+            return f"a {name} outside the range swept ({q(levels[0])} to {q(levels[-1])})"
+        if self.kind == "mixed":
+            return f"a {name} among {', '.join(map(q, self.held))}"
+        return None
+
+
+def threshold(vs: list[PointVerdict], comparison: str, key: str) -> Threshold:
+    """Claim 2's :class:`Threshold` for one comparison along one swept key (``key`` in every point's ``raw``)."""
+    levels: dict[tuple[float, ...], tuple[Any, list[bool]]] = {}
     for v in vs:
-        if key not in v.raw:
-            return None
-        o = _order(v.raw[key])
+        o = _order(v.raw.get(key))
         if o is None:
-            return None
+            return Threshold(key, "unordered")
         verdict = v.holds.get(comparison)
-        shown, seen = by.setdefault(o, (str(v.values.get(key, v.raw[key])), set()))
+        seen = levels.setdefault(o, (v.raw[key], []))[1]
         if verdict is not None:
-            seen.add(verdict)
-    if any(len(seen) > 1 for _, seen in by.values()):
-        return None
-    return [(o, shown, next(iter(seen))) for o, (shown, seen) in sorted(by.items()) if seen]
-
-
-def boundary(vs: list[PointVerdict], comparison: str, key: str) -> Boundary | None:
-    """The threshold of claim 2 along one swept key, when there is one.
-
-    The points are sorted by their value of ``key`` (numbers; lists element by element); undecided
-    points are left out. When the verdicts switch exactly once (holds … holds, fails … fails or the
-    other way round), the last holding and the first failing value; None otherwise: it holds (or
-    fails) everywhere, switches more than once, points at one value disagree (a second axis matters),
-    or the values cannot be ordered.
-    """
-    lv = _levels(vs, comparison, key)
-    if not lv:
-        return None
-    flips = [i for i in range(1, len(lv)) if lv[i][2] != lv[i - 1][2]]
-    if len(flips) != 1:
-        return None
-    i = flips[0]
-    if lv[i - 1][2]:  # holds below the switch
-        return Boundary(key, comparison, True, lv[i - 1][1], lv[i][1])
-    return Boundary(key, comparison, False, lv[i][1], lv[i - 1][1])
-
-
-def threshold(vs: list[PointVerdict], comparison: str, key: str) -> str:
-    """The sentence a report prints for one comparison along one key, whatever the verdicts:
-    "claim 2 holds for KEY ≤ A, fails from B", "claim 2 holds at every point (KEY a to b)", "claim 2
-    fails at every point …", or "no single threshold along KEY: " and the :func:`summary`."""
-    b = boundary(vs, comparison, key)
-    if b is not None:
-        return b.sentence()
-    lv = _levels(vs, comparison, key)
-    if lv and len({h for _, _, h in lv}) == 1:
-        span = f"{key} {lv[0][1]} to {lv[-1][1]}" if len(lv) > 1 else f"{key} = {lv[0][1]}"
-        return f"claim 2 {'holds' if lv[0][2] else 'fails'} at every decided point ({span})"
-    if not lv and lv is not None:
-        return f"claim 2 is undecided at every point along {key}"
-    return f"no single threshold along {key}: {summary(vs, comparison)}"
+            seen.append(verdict)
+    judged = [(value, all(seen)) for _, (value, seen) in sorted(levels.items()) if seen]
+    held = tuple(x for x, h in judged if h)
+    failed = tuple(x for x, h in judged if not h)
+    if not judged:
+        return Threshold(key, "open")
+    flags = [h for _, h in judged]
+    switches = [i for i in range(1, len(flags)) if flags[i] != flags[i - 1]]
+    if not switches:
+        return Threshold(key, "holds" if flags[0] else "fails", held, failed)
+    if len(switches) > 1:
+        return Threshold(key, "mixed", held, failed)
+    lo, hi = judged[switches[0] - 1][0], judged[switches[0]][0]
+    if flags[0]:
+        return Threshold(key, "below", held, failed, last_held=lo, first_failed=hi)
+    return Threshold(key, "above", held, failed, last_held=hi, first_failed=lo)
 
 
 def _tail_header(n: int) -> str:
@@ -285,10 +315,5 @@ def markdown(cdir: Path) -> str:
                      + " | ".join(mark[v.holds.get(c)] for c in comps) + " |")
     lines.append("")
     for c in comps:
-        line = f"- against {c}: {summary(vs, c)}."
-        if len(keys) == 1:
-            line += f" In one sentence: {threshold(vs, c, keys[0])}."
-        else:  # several axes: a threshold along each one the others do not change
-            line += "".join(f" Along {k}: {b.sentence()}." for k in keys if (b := boundary(vs, c, k)) is not None)
-        lines.append(line)
+        lines.append(f"- against {c}: {summary(vs, c)}. In one sentence: claim 2 {threshold(vs, c, keys[0]).sentence()}.")
     return "\n".join(lines) + "\n"
