@@ -147,6 +147,7 @@ def test_threshold_orders_lists_element_by_element():
     assert th.sentence() == "fails for torque limit ≤ 50 N m; holds from 10000 N m"
     lag = _th("actuators.time_constant", [(0.0, True), (1e-3, False)])
     assert lag.sentence() == "holds only without actuator lag; fails from 1 ms"
+    assert lag.requirement() == "no actuator lag (it fails at 1 ms)"
 
 
 def test_an_encoder_threshold_is_said_in_counts():
@@ -154,6 +155,7 @@ def test_an_encoder_threshold_is_said_in_counts():
     th = _th("sensor.resolution_q", [(2 * math.pi / 2**16, True), (2 * math.pi / 2**12, False)])
     assert th.kind == "below"
     assert th.sentence() == "holds down to 2^16 counts/rev; fails from 2^12 counts/rev and coarser"
+    assert th.requirement() == "an encoder of at least 2^16 counts/rev (it fails at 2^12 counts/rev)"
 
 
 def test_no_threshold_when_the_verdict_switches_twice_or_never():

@@ -239,6 +239,10 @@ class Threshold:
         """What the hardware must offer for claim 2 to hold ("control period ≤ 1 ms"); None: nothing within
         the range swept."""
         name, q = NAMES.get(self.key, self.key), (lambda v: quantity(self.key, v))
+        if self.key == "sensor.resolution_q" and self.kind in ("below", "above"):
+            return f"an encoder of at least {q(self.last_held)} (it fails at {q(self.first_failed)})"
+        if self.kind == "below" and _order(self.last_held) == (0.0,):
+            return f"no {name} (it fails at {q(self.first_failed)})"
         if self.kind == "below":
             return f"{name} ≤ {q(self.last_held)} (it fails at {q(self.first_failed)})"
         if self.kind == "above":

@@ -102,17 +102,19 @@ def _study_table(r: dict[str, Any]) -> list[str]:
 
 
 def _peaks(r: dict[str, Any]) -> tuple[float, float] | None:
-    """INFTSMC's peak |u| and the largest of the baselines' at the least limited point, N m (torque studies)."""
+    """INFTSMC's peak |u| and the larger of NTSMC's and NFTSMC's at the least limited point of a torque
+    study, N m (None for another study, or when one of them did not finish there)."""
+    from ftclab.studies.paper.realism import PAPER_BASELINES
+
     key = r["keys"][0] if r["keys"] else None
     if key != "actuators.torque_limit":
         return None
     top = max(r["points"], key=lambda p: p["x"].get(key) or 0.0)
-    prop = top["laws"].get("inftsmc") or {}
-    base = [law.get("peak_u") for lab, law in top["laws"].items() if lab != "inftsmc" and law.get("status") == "ok"]
-    base = [b for b in base if b is not None]
-    if prop.get("status") != "ok" or prop.get("peak_u") is None or not base:
+    laws = top["laws"]
+    peaks = [laws.get(lab, {}).get("peak_u") for lab in ("inftsmc", *PAPER_BASELINES)]
+    if any(laws.get(lab, {}).get("status") != "ok" for lab in ("inftsmc", *PAPER_BASELINES)) or None in peaks:
         return None
-    return float(prop["peak_u"]), float(max(base))
+    return float(peaks[0]), float(max(peaks[1:]))
 
 
 def _what_it_means(results: list[dict[str, Any]]) -> list[str]:
@@ -123,15 +125,17 @@ def _what_it_means(results: list[dict[str, Any]]) -> list[str]:
         needs = [(r, q) for r in rs_ if (q := r["thresholds"][PAPER]["requirement"]) is not None]
         robust = [r["effect"] for r in rs_ if r["thresholds"][PAPER]["kind"] == "holds"]
         if needs:
-            out.append(f"- {arm}: INFTSMC's advantage over NTSMC and NFTSMC needs " + "; ".join(
-                q if q.startswith(r["effect"]) else f"{q} ({r['effect']})" for r, q in needs) + ".")
+            out.append(f"- {arm}: INFTSMC's advantage over NTSMC and NFTSMC needs " + "; ".join(q for _, q in needs) + ".")
         if robust:
             out.append(f"- {arm}: it survives, over the range swept, " + ", ".join(robust) + ".")
         for r in rs_:
             pk = _peaks(r)
             if pk is not None:
-                out.append(f"- {arm}: unconstrained, INFTSMC's peak |u| is {pk[0]:.0f} N m, {pk[0] / pk[1]:.0f}× the "
-                           f"largest of the baselines' ({pk[1]:.0f} N m): the advantage is bought with torque.")
+                ratio = pk[0] / pk[1]
+                why = ("its advantage is bought with torque" if ratio >= 2 else
+                       f"its advantage needs only {ratio:.2g}× their torque")
+                out.append(f"- {arm}: with the largest limit swept, INFTSMC's peak |u| is {pk[0]:.0f} N m, {ratio:.2g}× "
+                           f"NTSMC's and NFTSMC's ({pk[1]:.0f} N m): {why}.")
     modern = list(dict.fromkeys(c for r in results for c in r["comparisons"] if c != PAPER))
     for c in modern:
         held = sum(1 for r in results for p in r["points"] if p["holds"].get(c) is True)
@@ -169,7 +173,9 @@ def section_lines(results: list[dict[str, Any]], skipped: Sequence[str], figures
             swept = ", ".join(f"`{k}`" for k in r["keys"])
             cells = [r["thresholds"][c]["sentence"] if c in r["thresholds"] else "—" for c in comps]
             lines.append("| " + " | ".join([r["arm"], r["effect"], swept, *cells, f"`{r['campaign']}`"]) + " |")
-        lines += ["", "**What this means.**", "", *_what_it_means(results)]
+        lines += ["", "**What this means for using the controller.** Each study varies one effect with the others "
+                  "ideal; a robot has them all at once, and their combinations were not swept. So read each "
+                  "requirement below as necessary, not as sufficient:", "", *_what_it_means(results)]
     for s in skipped:
         lines += ["", f"Not run: {s}."]
     for r in results:
