@@ -101,7 +101,7 @@ def cli_bench(repeat: int = 3, scenario: str | os.PathLike[str] | None = None) -
             t0 = time.perf_counter()
             with LogWriter(d / "rewrite.mcap", fault_labels=labels) as w:
                 for label in log.controllers:
-                    w.add_channel(label)
+                    w.add_channel(label, extra=log.extra[label])
                 for label, data in log.controllers.items():
                     sig = {k: v for k, v in data.items() if k not in ("t", "faults_active")}
                     fa = data.get("faults_active")

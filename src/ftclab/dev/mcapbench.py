@@ -73,6 +73,7 @@ def fault_run() -> FaultRun:
     from ftclab.sim.build import build
     from ftclab.sim.scenario import load_scenario
     from ftclab.sim.session import simulate_all
+    from ftclab.store.mcaplog import SIGNALS  # the core fields: the bench compares writers on those alone
 
     sc, ctrls, _ = load_scenario(FAULT, [])
     specs = build(sc, ctrls, str(FAULT))
@@ -82,7 +83,7 @@ def fault_run() -> FaultRun:
         r = out.result
         assert r is not None and r.status == "ok", f"{out.label}: the fault run did not finish"
         fa = r.faults_active if r.faults_active.shape[1] else None
-        channels[out.label] = Channel(r.t, dict(r.signals), fa)
+        channels[out.label] = Channel(r.t, {k: v for k, v in r.signals.items() if k in SIGNALS}, fa)
         wall += r.wall_time
     return FaultRun(channels, list(specs[0].fault_labels), wall)
 

@@ -41,7 +41,7 @@ class SimConfig(Strict):
     step: float = Field(1e-4, gt=0, le=0.1, description="RK4 step of the plant, s; duration / step is at most "
                         "1e10 steps (the paper's 10 s run is 1e5).")
     control_period: float = Field(1e-3, gt=0, description="Sampled mode: controller period, s (a multiple of step).")
-    log_period: float = Field(1e-3, gt=0, description="Signals are recorded at this period, s (a multiple of step).")
+    log_period: float = Field(1e-3, gt=0, description="Signals are recorded at this period, s (a multiple of step); the torques u and tau as their means over it.")
     seed: int = Field(0, ge=0, description="Seed of every random draw of the run (sensor noise).")
     divergence_bound: float = Field(
         1e6, gt=0, description="A run whose |q| or |q̇| exceeds this (rad, rad/s) stops as diverged."
