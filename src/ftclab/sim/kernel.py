@@ -121,7 +121,7 @@ def sense(n, t, f_int, f_real, res_q, stuck, qm, qdm):  # pragma: no cover - jit
                 stuck[f, 0] = 0.0
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def actuate(n, k, st, mode, uc, act, dmax, dbuf, xa, ka, c, ua):  # pragma: no cover - jitted
     """The primary actuators between the command uc and the torque they deliver ua (n,) N m: a transport
     delay of act[2] steps (dbuf: (dmax + 1, 4, n) the recent commands, per RK4 stage), then, where act[0]
