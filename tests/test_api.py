@@ -154,7 +154,7 @@ def test_signals_equal_the_official_mcap_reader(runs: tuple[Path, ftclab.Run, Pa
 
     _, run, _ = runs
     fields = ("q", "q_dot", "q_ref", "q_dot_ref", "e", "e_dot", "theta1", "theta2", "lambda_hat", "rho_hat",
-              "u", "tau", "faults_active", "u_energy")  # u_energy: an extra field every run's channel has
+              "u", "tau", "faults_active", "tau_energy")  # tau_energy: an extra field every run's channel has
     want: dict[str, dict[str, list]] = {}
     with open(run.path / "signals.mcap", "rb") as f:
         for _schema, channel, _message, msg in make_reader(f, decoder_factories=[DecoderFactory()]) \

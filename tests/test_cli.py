@@ -188,11 +188,11 @@ def test_run_files_manifest_and_log_equal_engine(warm: Path, tmp_path: Path) -> 
         summary = reader.get_summary()
         assert summary is not None and summary.chunk_indexes
         assert {ci.compression for ci in summary.chunk_indexes} == {"zstd"}
-        # schema 1 is ftclab.Step; every run's channel has the extra u_energy (the paper's laws: no other), so
+        # schema 1 is ftclab.Step; every run's channel has the extra tau_energy (the paper's laws: no other), so
         # the channels are on one ftclab.Step_<h>
         from ftclab.store.mcaplog import extra_hash
 
-        with_energy = f"ftclab.Step_{extra_hash(('u_energy',))}"
+        with_energy = f"ftclab.Step_{extra_hash(('tau_energy',))}"
         assert {s.name for s in summary.schemas.values()} == {"ftclab.Step", with_energy}
         assert {summary.schemas[ch.schema_id].name for ch in summary.channels.values()} == {with_energy}
         assert {s.encoding for s in summary.schemas.values()} == {"protobuf"}
@@ -203,7 +203,7 @@ def test_run_files_manifest_and_log_equal_engine(warm: Path, tmp_path: Path) -> 
             assert message.log_time == round(msg.t * 1e9)
             rows.setdefault("t", []).append(msg.t)
             for name in ("q", "q_dot", "q_ref", "q_dot_ref", "e", "e_dot", "theta1", "theta2", "lambda_hat",
-                         "rho_hat", "u", "tau", "u_energy"):
+                         "rho_hat", "u", "tau", "tau_energy"):
                 v = list(getattr(msg, name))
                 if v:
                     rows.setdefault(name, []).append(v)

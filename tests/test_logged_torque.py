@@ -1,7 +1,7 @@
 """The logged torque is what the plant received: u and τ as means over each logging interval, ∫u² dt.
 
 The row at t_k (k ≥ 1) holds the mean over [t_{k-1}, t_k] of the RK4 quadrature of every step in it
-(ftclab.sim.kernel.run_chunk), u_energy the same quadrature of u² from 0. Checked against torques
+(ftclab.sim.kernel.run_chunk), tau_energy the same quadrature of τ² from 0 (τ = u without faults, limits or actuators, as here). Checked against torques
 whose integrals are known in closed form: a constant, a sine and a cubic (Simpson's rule, which
 RK4's weights are, is exact on cubics), a first-order lag's step response, and a sine that
 completes a period in every logging interval (its means vanish, its energy does not).
@@ -55,6 +55,19 @@ def _sine_mean(a: float, w: float, t0: np.ndarray, t1: np.ndarray) -> np.ndarray
 
 
 @pytest.mark.parametrize("mode", ["continuous", "sampled"])
+def test_energy_and_chattering_are_of_the_torque_the_plant_received(mode: str) -> None:
+    # The command 0.7 N m held to 0.25 N m by the torque limit: the plant receives 0.25, so ∫τ² dt =
+    # 0.0625 t per joint (the command's would be 0.49 t) and nothing varies; peak_u is the command's.
+    d = _planar(sim={"duration": 0.2, "mode": mode}, controllers={"constant_u": {"u0": 0.7}},
+                actuators={"torque_limit": [0.25, 0.25]})
+    res, m = _one(d)
+    assert np.array_equal(res.signals["tau"], np.full((res.t.size, 2), 0.25))
+    assert np.allclose(res.signals["tau_energy"], 0.0625 * res.t[:, None], rtol=1e-12, atol=0)
+    assert m["overall"]["energy"] == pytest.approx(2 * 0.0625 * 0.2, rel=1e-12)
+    assert m["overall"]["peak_u"] == 0.7 and m["overall"]["chattering"] == 0.0
+
+
+@pytest.mark.parametrize("mode", ["continuous", "sampled"])
 def test_a_constant_torque_is_logged_exactly(mode: str) -> None:
     # 0.7 is no sum of 1/6 and 1/3 multiples in binary: a plain weighted sum would round it; the kernel
     # sums the deviations from the interval's first value, which are 0 here
@@ -63,7 +76,7 @@ def test_a_constant_torque_is_logged_exactly(mode: str) -> None:
     assert np.array_equal(res.signals["u"], np.full((res.t.size, 2), 0.7))
     assert np.array_equal(res.signals["tau"], res.signals["u"])  # ρ = 1, no bias, no limit
     # ∫0.7² dt = 0.49 t; one rounding a step and a row (2000 steps, 200 rows): 1e-12 is 10x that
-    assert np.allclose(res.signals["u_energy"], 0.49 * res.t[:, None], rtol=1e-12, atol=0)
+    assert np.allclose(res.signals["tau_energy"], 0.49 * res.t[:, None], rtol=1e-12, atol=0)
     assert m["overall"]["energy"] == pytest.approx(2 * 0.49 * 0.2, rel=1e-12)
     assert m["overall"]["peak_u"] == 0.7 and m["overall"]["chattering"] == 0.0
 
@@ -97,7 +110,7 @@ def test_energy_is_the_integral_of_the_torque_squared() -> None:
     T = 0.5
     d = _planar(sim={"duration": T}, controllers={"sine_cubic_u": p})
     res, m = _one(d)
-    t, E = res.t, res.signals["u_energy"]
+    t, E = res.t, res.signals["tau_energy"]
     a, w = p["a"], p["w"]
     sine = a * a * (t / 2 - np.sin(2 * w * t) / (4 * w))
     sq = (np.polynomial.Polynomial([p["c0"], p["c1"], 0.0, p["c3"]]) ** 2).integ()
@@ -193,7 +206,7 @@ def test_metrics_recomputed_from_the_log_equal_the_run(tmp_path: Path) -> None:
     path.write_text(tomli_w.dumps(_planar(sim={"duration": 0.2}, controllers={"sine_cubic_u": p})))
     run = ftclab.run_scenario(path, runs_dir=tmp_path / "runs")
     sig = run.signals("sine_cubic_u")
-    assert sig["u_energy"].shape == sig["u"].shape  # logged in the MCAP file
+    assert sig["tau_energy"].shape == sig["u"].shape  # logged in the MCAP file
     (tmp_path / "runs" / run.id / "metrics.json").unlink()
     again = ftclab.open_run(tmp_path / "runs" / run.id)
     assert again.recomputed

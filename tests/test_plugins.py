@@ -180,10 +180,10 @@ BAD = {
         """, ["signal name 'ParseFromString': use snake_case words"]),
     "signal_reserved": ("""
         from ftclab import controller
-        @controller("bad_energy", signals={"u_energy": "n"})
+        @controller("bad_energy", signals={"tau_energy": "n"})
         def bad_energy(t, q, qd, qr, qdr, qddr, M, h, z, p, u, dz, out):
             pass
-        """, ["signal name 'u_energy' is used twice or is one ftclab logs itself"]),
+        """, ["signal name 'tau_energy' is used twice or is one ftclab logs itself"]),
     "name_taken": ("""
         from ftclab import controller
         @controller("inftsmc")

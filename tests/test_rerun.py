@@ -100,7 +100,7 @@ def _alter_log(run_dir: Path, label: str, name: str, step: int, column: int, del
     meta = {k: v for k, v in log.metadata.items() if k != "ftclab"}
     with LogWriter(path, metadata=meta, fault_labels=log.fault_labels) as w:
         for lab, sig in log.controllers.items():
-            w.add_channel(lab, extra=log.extra[lab])  # a run's channels have extras (u_energy at least)
+            w.add_channel(lab, extra=log.extra[lab])  # a run's channels have extras (tau_energy at least)
             signals = {k: v.copy() for k, v in sig.items() if k not in ("t", "faults_active")}
             if lab == label:
                 signals[name][step, column] += delta

@@ -24,10 +24,10 @@ from ftclab.sim import kernel as K
 from ftclab.sim.build import SimSpec
 from ftclab.sim.exprgen import native
 
-ALWAYS = ("q", "q_dot", "q_ref", "q_dot_ref", "e", "e_dot", "u", "tau", "u_energy")
+ALWAYS = ("q", "q_dot", "q_ref", "q_dot_ref", "e", "e_dot", "u", "tau", "tau_energy")
 """The signals of every controller. u, τ: at t = 0 the samples; after, each row holds their mean over the
 logging interval that ends at it (the RK4 quadrature of every step in it: what the plant received);
-u_energy: ∫_0^t u² dt by the same quadrature, N² m² s (ftclab.sim.kernel.run_chunk)."""
+tau_energy: ∫_0^t τ² dt (τ the applied torque) by the same quadrature, N² m² s (ftclab.sim.kernel.run_chunk)."""
 
 #: Real time a kernel slice aims at, s: should_stop is polled between slices (a 50 ms promise with
 #: room for a step that costs twice what it did in the slice before).
@@ -104,7 +104,7 @@ READING = ("q_meas", "q_dot_meas")
 
 def signal_names(spec: SimSpec) -> tuple[str, ...]:
     """The signals a controller produces, in log order: the state and error, the reading, the law's own,
-    u, τ and u_energy."""
+    u, τ and tau_energy."""
     return ALWAYS[:6] + (READING if spec.logs_reading else ()) + spec.signals + ALWAYS[6:]
 
 

@@ -31,9 +31,9 @@ from ftclab.sim.linalg import chol_solve
 from ftclab.sim.plants import PW_ROWS, mass_and_bias
 
 # Signal rows of the log array (the law's own signals go to out_log and z_log).
-Q, QD, QR, QDR, E, ED, U, TAU, U_ENERGY = range(9)
+Q, QD, QR, QDR, E, ED, U, TAU, TAU_ENERGY = range(9)
 N_SIGNALS = 9
-SIGNAL_NAMES = ("q", "q_dot", "q_ref", "q_dot_ref", "e", "e_dot", "u", "tau", "u_energy")
+SIGNAL_NAMES = ("q", "q_dot", "q_ref", "q_dot_ref", "e", "e_dot", "u", "tau", "tau_energy")
 
 FAULT_ADDITIVE = 0
 FAULT_EFFECTIVENESS = 1
@@ -286,11 +286,11 @@ def _make_run_chunk(N: int):
         Logged torque: the row at t_j (j ≥ 1) holds for u (command) and τ (applied) their mean over
         the logging interval [t_{j-1}, t_j], i.e. over its L = log_every steps the mean of each
         step's RK4 quadrature Σ_s b_s x_s (b = 1/6, 1/3, 1/3, 1/6, the weights that integrate the
-        state: the torque the integrator applied over the step), and u_energy = ∫_0^{t_j} u² dt by
+        state: the torque the integrator applied over the step), and tau_energy = ∫_0^{t_j} τ² dt by
         the same quadrature; row 0 holds the stage-0 samples and 0. The sums run on the deviation
         from the interval's first stage-0 value (tq[2], tq[3]), so a torque constant over an
         interval is logged exactly. tq = ws[20]: (5, n) [Σ b (u - u_0), Σ b (τ - τ_0), u_0, τ_0,
-        Σ b u²] of the steps of the interval so far, summed once a step from the stage values
+        Σ b τ²] of the steps of the interval so far, summed once a step from the stage values
         tstage = ws[21]: (2, 4, n) [u, τ]; it persists across chunks like the rest of ws.
         """
         n = N
@@ -445,12 +445,12 @@ def _make_run_chunk(N: int):
                         for i in range(n):
                             logs[li, U, i] = uc[i]
                             logs[li, TAU, i] = tau[i]
-                            logs[li, U_ENERGY, i] = 0.0
+                            logs[li, TAU_ENERGY, i] = 0.0
                     else:
                         for i in range(n):
                             logs[li, U, i] = tq[2, i] + tq[0, i] / log_every
                             logs[li, TAU, i] = tq[3, i] + tq[1, i] / log_every
-                            logs[li, U_ENERGY, i] = logs[li - 1, U_ENERGY, i] + h_step * tq[4, i]
+                            logs[li, TAU_ENERGY, i] = logs[li - 1, TAU_ENERGY, i] + h_step * tq[4, i]
                     if log_meas:
                         for i in range(n):
                             if mode == MODE_SAMPLED:
@@ -478,21 +478,20 @@ def _make_run_chunk(N: int):
             # interval's first value (b0 = b3, b1 = b2: two products a sum).
             for i in range(n):
                 t0 = tq[3, i]
-                tq[1, i] += (b_rk[0] * ((tstage[1, 0, i] - t0) + (tstage[1, 3, i] - t0))
-                             + b_rk[1] * ((tstage[1, 1, i] - t0) + (tstage[1, 2, i] - t0)))
+                a0 = tstage[1, 0, i]
+                a1 = tstage[1, 1, i]
+                a2 = tstage[1, 2, i]
+                a3 = tstage[1, 3, i]
+                tq[1, i] += b_rk[0] * ((a0 - t0) + (a3 - t0)) + b_rk[1] * ((a1 - t0) + (a2 - t0))
+                tq[4, i] += b_rk[0] * (a0 * a0 + a3 * a3) + b_rk[1] * (a1 * a1 + a2 * a2)
             if mode == MODE_CONTINUOUS:
                 for i in range(n):
                     u0 = tq[2, i]
-                    s0 = tstage[0, 0, i]
-                    s1 = tstage[0, 1, i]
-                    s2 = tstage[0, 2, i]
-                    s3 = tstage[0, 3, i]
-                    tq[0, i] += b_rk[0] * ((s0 - u0) + (s3 - u0)) + b_rk[1] * ((s1 - u0) + (s2 - u0))
-                    tq[4, i] += b_rk[0] * (s0 * s0 + s3 * s3) + b_rk[1] * (s1 * s1 + s2 * s2)
+                    tq[0, i] += (b_rk[0] * ((tstage[0, 0, i] - u0) + (tstage[0, 3, i] - u0))
+                                 + b_rk[1] * ((tstage[0, 1, i] - u0) + (tstage[0, 2, i] - u0)))
             else:
                 for i in range(n):  # uc: the held command, the same at every stage
                     tq[0, i] += uc[i] - tq[2, i]
-                    tq[4, i] += uc[i] * uc[i]
             if has_act:
                 for i in range(n):
                     xa[i] += h_step * (b_rk[0] * ka[0, i] + b_rk[1] * ka[1, i] + b_rk[2] * ka[2, i] + b_rk[3] * ka[3, i])

@@ -46,7 +46,7 @@ OPTIONAL_ARGS = ("out", "ub", "work")
 # with a letter never clash with the message API (CamelCase) nor with each other's JSON names.
 _SIGNAL_RE = re.compile(r"[a-z][a-z0-9]*(?:_[a-z][a-z0-9]*)*")
 #: Signals every run logs (and the fault flags): a law's own signals may not take these names.
-RESERVED_SIGNALS = frozenset({"t", "q", "q_dot", "q_ref", "q_dot_ref", "e", "e_dot", "u", "tau", "u_energy", "q_meas",
+RESERVED_SIGNALS = frozenset({"t", "q", "q_dot", "q_ref", "q_dot_ref", "e", "e_dot", "u", "tau", "tau_energy", "q_meas",
                               "q_dot_meas", "faults_active"})
 
 

@@ -3,13 +3,15 @@
 Integrals of the error use the trapezoid rule on the log grid. Per-joint values are lists indexed by
 joint; "overall" values combine joints (RMSE over all joints and samples, sums of integrals, maxima).
 
-The torque metrics are of the commanded torque u as the plant received it, not of samples: a logged
-row of u (after t = 0) is its mean over the logging interval that ends at the row, and u_energy the
-kernel's running ∫u² dt (:data:`ftclab.sim.engine.ALWAYS`). peak_u is the largest |u| of those rows
-(the t = 0 row is the first command itself), chattering the total variation of the rows per second
-(switching faster than the log period averages out within a row), energy the final u_energy: ∫u² dt
-by the RK4 quadrature over every step, which chattering within a row does not hide (Σ ū² Δt of the
-means would: it is ≤ ∫u² dt). A log written before u_energy existed gets the trapezoid of u² instead.
+The torque metrics are of interval means, not of samples: a logged row of u (the command) and of τ
+(the torque the plant received, after faults, limits and actuators) after t = 0 is its mean over the
+logging interval that ends at the row, and tau_energy the kernel's running ∫τ² dt
+(:data:`ftclab.sim.engine.ALWAYS`). peak_u is the largest |u| of those rows (what the controller asked
+for; the t = 0 row is the first command itself); energy and chattering are of what the plant received:
+energy the final tau_energy, ∫τ² dt by the RK4 quadrature over every step, which switching within a row
+does not hide (Σ τ̄² Δt of the means would: it is ≤ ∫τ² dt), chattering the total variation of the τ
+rows per second (switching faster than the log period averages out within a row). A log written before
+tau_energy existed gets the definitions of its time: the trapezoid of u² and the variation of u.
 """
 
 from __future__ import annotations
@@ -49,10 +51,10 @@ METRICS: dict[str, MetricInfo] = {
     "iae": MetricInfo("IAE", "rad s", True, True),
     "ise": MetricInfo("ISE", "rad² s", True, True),
     "settling_time": MetricInfo("settling time", "s", True),
-    # of u as it acted: its means over the log intervals, and the kernel's ∫u² dt (module docstring)
+    # peak of the command u, energy and chattering of the applied τ, all of interval means (module docstring)
     "peak_u": MetricInfo("peak |u|", "N m", True),
-    "energy": MetricInfo("∫u² dt", "N² m² s", True),
-    "chattering": MetricInfo("chattering", "N m/s", True),
+    "energy": MetricInfo("∫τ² dt", "N² m² s", True),
+    "chattering": MetricInfo("chattering of τ", "N m/s", True),
     "lambda_hat_final": MetricInfo("Λ̂ final", "", False),  # one value per joint
     "rho_hat_final": MetricInfo("ρ̂ final", "", False),
     "wall_time": MetricInfo("wall time", "s", True, scope="top"),
@@ -151,9 +153,10 @@ def compute_metrics(
 ) -> dict[str, Any]:
     """Metrics of one run. t: (k,) s; signals as in Result. Units: rad, N m, s.
 
-    peak_u: max |u| over the logged rows, N m; energy: u_energy at the last row (∫u² dt from 0, the
-    RK4 quadrature; without that signal the trapezoid of u²), N² m² s; chattering: Σ |Δu| over the
-    rows / the logged time span, N m/s (u: the interval means, see the module docstring).
+    peak_u: max |u| over the logged rows, N m; energy: tau_energy at the last row (∫τ² dt from 0, the
+    RK4 quadrature; without that signal the trapezoid of u²), N² m² s; chattering: Σ |Δτ| over the
+    rows (of u without tau_energy) / the logged time span, N m/s (u, τ: the interval means, see the
+    module docstring).
 
     position_limits: (lower, upper) (n,) rad of a plant that has them (a urdf arm): metrics["limits"]
     says when, which joint and by how much q left them (:func:`limit_events`, from the logged q and
@@ -163,6 +166,8 @@ def compute_metrics(
     e = signals["e"]
     ed = signals["e_dot"]
     u = signals["u"]
+    acted = "tau_energy" in signals  # a log of interval means: energy and chattering of what acted
+    w = signals["tau"] if acted else u
     k = t.size
     out: dict[str, Any] = {"status": status, "t_stop": t_stop, "duration": duration, "samples": int(k)}
     if k == 0:
@@ -179,8 +184,8 @@ def compute_metrics(
         # A run that stopped early has not settled, whatever its last samples show.
         "settling_time": _settling(t, e, settle_band) if status == "ok" else [None] * e.shape[1],
         "peak_u": np.max(np.abs(u), axis=0),
-        "energy": signals["u_energy"][-1] if "u_energy" in signals else _trapz(u**2, t),
-        "chattering": (np.sum(np.abs(np.diff(u, axis=0)), axis=0) / max(t[-1] - t[0], 1e-12))
+        "energy": signals["tau_energy"][-1] if acted else _trapz(u**2, t),
+        "chattering": (np.sum(np.abs(np.diff(w, axis=0)), axis=0) / max(t[-1] - t[0], 1e-12))
         if k > 1 else np.zeros(u.shape[1]),
     }
     if fault_starts:

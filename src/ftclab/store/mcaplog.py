@@ -40,7 +40,7 @@ Message ``ftclab.Step`` (proto3)::
 interval [t_{k-1}, t_k], each RK4 step in it weighted by the quadrature (1/6, 1/3, 1/3, 1/6 of its
 four stages) that integrates the state, i.e. the torque the plant received over the interval; the
 message at t = 0 holds the values at t = 0. The other signals are the values at t_k. Files that
-ftclab wrote before this rule logged the values at t_k (their channels have no ``u_energy``).
+ftclab wrote before this rule logged the values at t_k (their channels have no ``tau_energy``).
 
 All repeated fields are packed. A signal a controller does not produce is empty in every
 message of its channel (and is absent from :func:`read_log`'s result).
@@ -55,7 +55,7 @@ per extra, in the order given::
 
 A run's channels always have extras (:func:`ftclab.sim.engine.signal_names`, the order of the
 fields): the controller's reading ``q_meas``, ``q_dot_meas`` [rad, rad/s] (n,) when it differs from
-the truth, the law's signals that are not fields of Step, and last ``u_energy`` (n,) [N² m² s]:
+the truth, the law's signals that are not fields of Step, and last ``tau_energy`` (n,) [N² m² s]:
 ∫_0^t u² dt per joint, by the same quadrature over every step (0 at t = 0), from which the
 ``energy`` metric is read.
 

@@ -70,9 +70,10 @@ METRICS_SPEC: Any = _Each({
     "overall": _Each((int, float, type(None), list)),  # a number, or one per joint (lambda_hat_final)
 })
 """metrics.json: controller label → metrics (:func:`ftclab.sim.metrics.compute_metrics`). Its torque metrics
-(peak_u, energy, chattering) are of the torque that acted: the logged u is its mean over each log interval
-and energy the logged u_energy at the end (∫u² dt by the RK4 quadrature). Runs whose log has no u_energy
-(written before) computed them from the samples of u at the log times, energy by the trapezoid."""
+are of interval means: peak_u of the command u (each logged row its mean over the log interval), energy
+and chattering of the torque τ the plant received (energy the logged tau_energy at the end, ∫τ² dt by the
+RK4 quadrature). Runs whose log has no tau_energy (written before) computed all three from the samples of
+u at the log times, energy by the trapezoid."""
 
 
 def _kind(v: Any) -> str:
