@@ -156,6 +156,10 @@ def test_an_encoder_threshold_is_said_in_counts():
     assert th.kind == "below"
     assert th.sentence() == "holds down to 2^16 counts/rev; fails from 2^12 counts/rev and coarser"
     assert th.requirement() == "an encoder of at least 2^16 counts/rev (it fails at 2^12 counts/rev)"
+    # the other way round (holds only when coarse): a bound from above, still in counts
+    coarse = _th("sensor.resolution_q", [(2 * math.pi / 2**16, False), (2 * math.pi / 2**12, True)])
+    assert coarse.kind == "above"
+    assert coarse.requirement() == "an encoder of at most 2^12 counts/rev (it fails at 2^16 counts/rev)"
 
 
 def test_no_threshold_when_the_verdict_switches_twice_or_never():
@@ -165,8 +169,12 @@ def test_no_threshold_when_the_verdict_switches_twice_or_never():
     assert _th("x", [(1.0, True), (2.0, True)]).sentence() == "holds at every level swept"
     assert _th("x", [(1.0, True), (2.0, True)]).requirement() is None
     never = _th("x", [(2.0, False), (1.0, False)])
-    assert never.kind == "fails" and never.requirement() == "a x outside the range swept (1 to 2)"
+    assert never.kind == "fails" and never.requirement() is None  # no level is enough: the report says "lost"
     assert _th("x", [(1.0, None), (2.0, None)]).kind == "open"
+    # a level where nothing could be judged is said, not dropped
+    some = _th("x", [(1.0, True), (2.0, None), (3.0, None)])
+    assert some.kind == "holds" and some.undecided == (2.0, 3.0)
+    assert some.sentence() == "holds at every level swept; not judged at 2, 3"
 
 
 def test_undecided_points_do_not_move_the_threshold():

@@ -406,12 +406,11 @@ def test_the_realism_studies_judge_claim_2_point_by_point(short):
             m = recs[p["point"]]["metrics"]
             prop = m["inftsmc"]
             # claim 2 by hand from the stored metrics: every joint's late RMSE ≥ 10× INFTSMC's, all finished
+            # (a baseline that does not finish makes it fail too: the criterion asks every law to finish)
             for comp, labs in (("paper baselines", ("ntsmc", "nftsmc")), ("sta", ("sta",)), ("asta", ("asta",)),
                                ("fixed_time_ntsm", ("fixed_time_ntsm",))):
                 base = [m[b] for b in labs]
-                if any(b["status"] != "ok" for b in base):
-                    continue  # not judged when a baseline fails too
-                expect = prop["status"] == "ok" and all(
+                expect = prop["status"] == "ok" and all(b["status"] == "ok" for b in base) and all(
                     x >= claims.CLAIM2_FACTOR * y for b in base
                     for x, y in zip(b["per_joint"]["rmse_late"], prop["per_joint"]["rmse_late"]))
                 assert p["holds"][comp] is expect, (r["key"], p["point"], comp)
@@ -460,3 +459,17 @@ def test_the_paper_part_says_the_studies_were_not_run(tmp_path):
     report = res.report.read_text(encoding="utf-8")
     assert "`--part paper` runs the paper's own runs only" in report and res.realism == []
     assert "## The claims" in report
+    # a part has its own report: a whole report.md in the same directory stays as it was
+    assert res.report.name == "report_paper.md" and res.summary.name == "summary_paper.json"
+
+
+def test_an_override_a_study_sets_itself_is_named(tmp_path):
+    scen = tmp_path / "scenarios"
+    (scen / "sweeps").mkdir(parents=True)
+    (scen / "fault_baselines.toml").write_bytes((SCENARIOS / "fault_baselines.toml").read_bytes())
+    text = (SCENARIOS / "sweeps" / "beyond_lag.toml").read_text(encoding="utf-8")
+    (scen / "sweeps" / "beyond_lag.toml").write_text(text.replace("[grid]", '[set]\n"sim.duration" = 3.0\n\n[grid]'),
+                                                     encoding="utf-8")
+    ps, = jobs.plan_studies(scen, SHORT, ["beyond_lag"])
+    assert ps.shadowed == ["sim.duration"]  # late_window is not in its [set]: it applies
+    assert all(p.scenario.sim.duration == 3.0 for p in ps.points)

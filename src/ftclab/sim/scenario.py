@@ -460,7 +460,9 @@ MAX_BUFFER_BYTES = 2 * 2**30
 """Most memory the engine may allocate up front for one controller: the logged signals (12 of n joints
 per logged row) and the sensor-noise table. 2 GiB is 10^7 logged rows of the two-link arm (the
 paper's 10 s run needs 10^4, 2 MB); beyond it a run is a MemoryError after validation said OK."""
-_LOGGED_SIGNALS = 12  # kernel.N_SIGNALS (the kernel module needs numba: not imported here)
+# (n,) signals a logged row may hold, an upper bound: the kernel's 9 (kernel.N_SIGNALS; that module needs
+# numba: not imported here), the reading's 2 and one of the law's
+_LOGGED_SIGNALS = 12
 
 
 def _shape_errors(sc: Scenario, file: str | None) -> list[ScenarioError]:

@@ -200,6 +200,8 @@ class PlannedStudy:
     points: list[Any]  # ftclab.studies.sweep.Point
     path: Path
     overrides: list[str]
+    #: keys of ``overrides`` the sweep's own [set] sets again (its value wins: the study runs with it)
+    shadowed: list[str]
 
 
 def plan_studies(scenarios: Path, extra: Sequence[str] = (), jobs: Sequence[str] | None = None,
@@ -212,6 +214,7 @@ def plan_studies(scenarios: Path, extra: Sequence[str] = (), jobs: Sequence[str]
     (``stem:key=value`` with the sweep's stem for one study).
     """
     import importlib.util
+    import os
 
     from ftclab.errors import FtclabError
     from ftclab.sim.scenario import read_toml
@@ -224,7 +227,7 @@ def plan_studies(scenarios: Path, extra: Sequence[str] = (), jobs: Sequence[str]
         if st.key not in wanted:
             continue
         path = scenarios / "sweeps" / f"{st.key}.toml"
-        if not path.exists():
+        if not os.path.lexists(path):  # a dangling link is not a missing file: reading it says why
             if not named:
                 if skipped is not None:
                     skipped.append(f"{st.key}: no sweeps/{st.key}.toml in the scenarios directory")
@@ -239,5 +242,6 @@ def plan_studies(scenarios: Path, extra: Sequence[str] = (), jobs: Sequence[str]
         base = read_toml(sw.base)
         ov = [a for a in (override_for(x, st.key, base) for x in extra) if a is not None]
         sw, points = load_sweep(path, ov)
-        out.append(PlannedStudy(st, sw, points, path, ov))
+        shadowed = [k for k in dict.fromkeys(a.partition("=")[0].strip() for a in ov) if k in sw.fixed]
+        out.append(PlannedStudy(st, sw, points, path, ov, shadowed))
     return out

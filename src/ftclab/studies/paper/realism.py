@@ -38,9 +38,10 @@ class PointVerdict:
     as the point set it (a number, a list, ...), what :func:`threshold` orders the points by.
     inftsmc_tail: INFTSMC's late RMSE per joint, rad (n entries, None where undefined: diverged).
     worst_joint / worst_tail: the joint (from 1) with the largest late RMSE and that RMSE, rad (None
-    when no joint has one).
-    holds: comparison ("paper baselines" or a modern baseline's label) -> True / False / None (not
-    decidable, e.g. a baseline diverged too: claim 2 is then not judged against it).
+    when no joint has one, or INFTSMC did not finish: its late window is then partial).
+    holds: comparison ("paper baselines" or a modern baseline's label) -> True / False (claim 2's
+    criterion: a law that does not finish, INFTSMC or a baseline, makes it False) / None (not judged:
+    a late RMSE is missing from the metrics).
     min_ratio: comparison -> the smallest baseline / INFTSMC late-RMSE ratio over its baselines and
     joints (claim 2 needs >= 10; None when there is none, e.g. INFTSMC diverged).
     inftsmc_t_stop: when INFTSMC's run ended, s (the duration unless it diverged).
@@ -104,7 +105,7 @@ def _worst(tail: list[float | None]) -> tuple[int | None, float | None]:
 
 def verdicts(cdir: Path) -> list[PointVerdict]:
     """Claim 2 at every finished point of a campaign directory, in point order."""
-    read_campaign(cdir)  # a RunError naming the file when this is not a campaign
+    manifest = read_campaign(cdir)  # a RunError naming the file when this is not a campaign
     recs = sorted((r for r in read_records(cdir).values() if r.get("metrics")), key=lambda r: r["point"])
     out = []
     for rec in recs:
@@ -121,19 +122,21 @@ def verdicts(cdir: Path) -> list[PointVerdict]:
                 holds[label], nums = check_claim2(prop, {label: m[label]})
                 ratio[label] = nums.get("min_ratio")
         tail = list(((prop.get("per_joint") or {}).get("rmse_late")) or [])
-        if not tail or any(x is None or not math.isfinite(x) for x in tail):
+        finished = prop.get("status") == "ok"
+        if not finished or not tail or any(x is None or not math.isfinite(x) for x in tail):
             ratio = {c: None for c in ratio}  # check_claim2 calls a missing INFTSMC tail an infinite ratio
         shown, raw = _values(rec)
-        wj, wt = _worst(tail)
+        wj, wt = _worst(tail) if finished else (None, None)
         t_stop = prop.get("t_stop")
         out.append(PointVerdict(rec["point"], shown, str(prop.get("status")), tail, holds, raw, wj, wt, ratio,
                                 None if t_stop is None else float(t_stop)))
-    # keys every point sets alike (a sweep's [set]) are not what varies: leave them out
-    fixed = [k for k in (out[0].values if out else {}) if len({v.values.get(k) for v in out}) == 1 and len(out) > 1]
+    # what the points vary is the campaign's axes (a sweep's [set] and --set are not), in their order
+    swept = [k for a in manifest.get("axes") or [] for k in a.get("keys") or []]
     for v in out:
-        for k in fixed:
-            v.values.pop(k, None)
-            v.raw.pop(k, None)
+        for d in (v.values, v.raw):
+            kept = {k: d[k] for k in swept if k in d}
+            d.clear()
+            d.update(kept)
     return out
 
 
@@ -151,7 +154,7 @@ def summary(vs: list[PointVerdict], comparison: str) -> str:
     if failed:
         parts.append(f"fails for {_show(failed)}")
     if open_:
-        parts.append(f"undecided (a baseline fails too) for {_show(open_)}")
+        parts.append(f"not judged (a late RMSE missing) for {_show(open_)}")
     return "; ".join(parts)
 
 
@@ -212,15 +215,22 @@ class Threshold:
     failed: tuple[Any, ...] = ()
     last_held: Any = None
     first_failed: Any = None
+    undecided: tuple[Any, ...] = ()  # levels where no point could be judged
 
     def sentence(self) -> str:
         """The threshold as a report says it, after "claim 2 ": "holds for control period ≤ 1 ms; fails from 2 ms"."""
+        text = self._sentence()
+        if self.undecided and self.kind not in ("open", "unordered"):
+            text += "; not judged at " + ", ".join(quantity(self.key, v) for v in self.undecided)
+        return text
+
+    def _sentence(self) -> str:
         key, q = self.key, (lambda v: quantity(self.key, v))
         name = NAMES.get(key, key)
         if self.kind in ("holds", "fails"):
             return f"{self.kind} at every level swept"
         if self.kind == "open":
-            return "is not decided at any level (a baseline fails too)"
+            return "is not judged at any level (a late RMSE missing)"
         if self.kind == "unordered":
             return f"has no threshold along {key} (its values are not numbers)"
         if self.kind == "mixed":
@@ -240,19 +250,17 @@ class Threshold:
         the range swept."""
         name, q = NAMES.get(self.key, self.key), (lambda v: quantity(self.key, v))
         if self.key == "sensor.resolution_q" and self.kind in ("below", "above"):
-            return f"an encoder of at least {q(self.last_held)} (it fails at {q(self.first_failed)})"
+            bound = "at least" if self.kind == "below" else "at most"  # a smaller resolution is more counts
+            return f"an encoder of {bound} {q(self.last_held)} (it fails at {q(self.first_failed)})"
         if self.kind == "below" and _order(self.last_held) == (0.0,):
             return f"no {name} (it fails at {q(self.first_failed)})"
         if self.kind == "below":
             return f"{name} ≤ {q(self.last_held)} (it fails at {q(self.first_failed)})"
         if self.kind == "above":
             return f"{name} ≥ {q(self.last_held)} (it fails at {q(self.first_failed)})"
-        if self.kind == "fails":
-            levels = sorted(self.failed, key=_order)
-            return f"a {name} outside the range swept ({q(levels[0])} to {q(levels[-1])})"
         if self.kind == "mixed":
-            return f"a {name} among {', '.join(map(q, self.held))}"
-        return None
+            return f"one of the levels {', '.join(map(q, self.held))} of {name}"
+        return None  # "holds": nothing within the range; "fails": no level is enough (the report says so)
 
 
 def threshold(vs: list[PointVerdict], comparison: str, key: str) -> Threshold:
@@ -267,20 +275,21 @@ def threshold(vs: list[PointVerdict], comparison: str, key: str) -> Threshold:
         if verdict is not None:
             seen.append(verdict)
     judged = [(value, all(seen)) for _, (value, seen) in sorted(levels.items()) if seen]
+    open_ = tuple(value for _, (value, seen) in sorted(levels.items()) if not seen)
     held = tuple(x for x, h in judged if h)
     failed = tuple(x for x, h in judged if not h)
     if not judged:
-        return Threshold(key, "open")
+        return Threshold(key, "open", undecided=open_)
     flags = [h for _, h in judged]
     switches = [i for i in range(1, len(flags)) if flags[i] != flags[i - 1]]
     if not switches:
-        return Threshold(key, "holds" if flags[0] else "fails", held, failed)
+        return Threshold(key, "holds" if flags[0] else "fails", held, failed, undecided=open_)
     if len(switches) > 1:
-        return Threshold(key, "mixed", held, failed)
+        return Threshold(key, "mixed", held, failed, undecided=open_)
     lo, hi = judged[switches[0] - 1][0], judged[switches[0]][0]
     if flags[0]:
-        return Threshold(key, "below", held, failed, last_held=lo, first_failed=hi)
-    return Threshold(key, "above", held, failed, last_held=hi, first_failed=lo)
+        return Threshold(key, "below", held, failed, last_held=lo, first_failed=hi, undecided=open_)
+    return Threshold(key, "above", held, failed, last_held=hi, first_failed=lo, undecided=open_)
 
 
 def _tail_header(n: int) -> str:

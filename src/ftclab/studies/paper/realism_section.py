@@ -110,6 +110,8 @@ def _peaks(r: dict[str, Any]) -> tuple[float, float] | None:
     if key != "actuators.torque_limit":
         return None
     top = max(r["points"], key=lambda p: p["x"].get(key) or 0.0)
+    if top["holds"].get(PAPER) is not True:
+        return None  # no advantage there to buy
     laws = top["laws"]
     peaks = [laws.get(lab, {}).get("peak_u") for lab in ("inftsmc", *PAPER_BASELINES)]
     if any(laws.get(lab, {}).get("status") != "ok" for lab in ("inftsmc", *PAPER_BASELINES)) or None in peaks:
@@ -124,8 +126,11 @@ def _what_it_means(results: list[dict[str, Any]]) -> list[str]:
         rs_ = [r for r in results if r["arm"] == arm and PAPER in r["thresholds"]]
         needs = [(r, q) for r in rs_ if (q := r["thresholds"][PAPER]["requirement"]) is not None]
         robust = [r["effect"] for r in rs_ if r["thresholds"][PAPER]["kind"] == "holds"]
+        lost = [r["effect"] for r in rs_ if r["thresholds"][PAPER]["kind"] == "fails"]
         if needs:
             out.append(f"- {arm}: INFTSMC's advantage over NTSMC and NFTSMC needs " + "; ".join(q for _, q in needs) + ".")
+        if lost:
+            out.append(f"- {arm}: it is lost at every level swept of " + ", ".join(lost) + ".")
         if robust:
             out.append(f"- {arm}: it survives, over the range swept, " + ", ".join(robust) + ".")
         for r in rs_:
@@ -135,7 +140,7 @@ def _what_it_means(results: list[dict[str, Any]]) -> list[str]:
                 why = ("its advantage is bought with torque" if ratio >= 2 else
                        f"its advantage needs only {ratio:.2g}× their torque")
                 out.append(f"- {arm}: with the largest limit swept, INFTSMC's peak |u| is {pk[0]:.0f} N m, {ratio:.2g}× "
-                           f"NTSMC's and NFTSMC's ({pk[1]:.0f} N m): {why}.")
+                           f"the larger of NTSMC's and NFTSMC's peaks ({pk[1]:.0f} N m): {why}.")
     modern = list(dict.fromkeys(c for r in results for c in r["comparisons"] if c != PAPER))
     for c in modern:
         held = sum(1 for r in results for p in r["points"] if p["holds"].get(c) is True)
@@ -174,14 +179,18 @@ def section_lines(results: list[dict[str, Any]], skipped: Sequence[str], figures
             cells = [r["thresholds"][c]["sentence"] if c in r["thresholds"] else "—" for c in comps]
             lines.append("| " + " | ".join([r["arm"], r["effect"], swept, *cells, f"`{r['campaign']}`"]) + " |")
         lines += ["", "**What this means for using the controller.** Each study varies one effect with the others "
-                  "ideal; a robot has them all at once, and their combinations were not swept. So read each "
-                  "requirement below as necessary, not as sufficient:", "", *_what_it_means(results)]
+                  "ideal (a requirement below holds at every level of a study's other swept key); a robot has "
+                  "them all at once, and their combinations were not swept: meeting each requirement alone does "
+                  "not show that claim 2 holds on the robot.", "", *_what_it_means(results)]
     for s in skipped:
         lines += ["", f"Not run: {s}."]
     for r in results:
         lines += ["", f"#### {r['arm']}: {r['effect']} (`{r['key']}.toml`, campaign `{r['campaign']}`)", ""]
         if r.get("description"):
             lines += [f"{r['description']}.", ""]
+        if r.get("shadowed"):
+            lines += ["The reproduction's overrides of " + ", ".join(f"`{k}`" for k in r["shadowed"]) + " do not apply "
+                      "here: this sweep sets them itself (its `[set]`).", ""]
         if r.get("status", "complete") != "complete":
             lines += [f"**The campaign ended {r['status']}**: " + "; ".join(r.get("errors") or []) + "; the points "
                       "below are those that finished.", ""]

@@ -235,6 +235,12 @@ def _beyond_sentence(m: dict[str, Any]) -> str:
     return f"{mode}, " + "; ".join(parts) + "." if parts else f"{mode}: no modern baseline in the run."
 
 
+def report_name(part: str) -> str:
+    """report.md for the whole reproduction; report_paper.md, report_beyond.md for a part (a part run into
+    the same directory leaves the whole report alone)."""
+    return "report.md" if part == "all" else f"report_{part}.md"
+
+
 _CAPTIONS = {
     "fig3.png": "Figure 3 — position error, normal situation", "fig4.png": "Figure 4 — velocity error, normal situation",
     "fig5.png": "Figure 5 — position error, fault situation", "fig6.png": "Figure 6 — velocity error, fault situation",
@@ -274,7 +280,9 @@ def write_report(out: Path, runs: dict[str, JobRun], claims: list[Claim], theory
     if extra:
         add("")
         add("**Extra overrides applied to every run** (not the paper's settings): "
-            + ", ".join(f"`{x}`" for x in extra) + ".")
+            + ", ".join(f"`{x}`" for x in extra) + "."
+            + (" A realism study whose sweep sets one of these keys itself keeps its own value (its section says "
+               "which)." if any(r.get("shadowed") for r in realism or []) else ""))
     add("")
     add("## Runs")
     add("")
@@ -443,6 +451,6 @@ def write_report(out: Path, runs: dict[str, JobRun], claims: list[Claim], theory
     else:
         add("")
         lines += _figure_lines(figures)
-    path = out / "report.md"
+    path = out / report_name(meta.get("part", "all"))
     rs.write_text_atomic(path, "\n".join(lines), fsync=False)  # RunError naming it on a full disk
     return path

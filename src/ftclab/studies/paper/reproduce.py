@@ -13,6 +13,8 @@ and writes into the output directory (default ``reports/paper/``):
   applied in these runs;
 * ``summary.json``: the same numbers, machine-readable.
 
+With ``part`` "paper" or "beyond" the two are ``report_<part>.md`` and ``summary_<part>.json``.
+
 Progress goes to the caller's callbacks; this module writes nothing else and never imports the
 command line. Only the standard library at import time; numpy, matplotlib and the simulation stack
 are imported inside the functions that need them.
@@ -36,7 +38,7 @@ from ftclab.studies.paper.claims import (CLAIM2_FACTOR, RHO_TOL, SETTLE_REL, UNS
 from ftclab.studies.paper.figures import make_figures
 from ftclab.studies.paper.jobs import ALT_GAINS, DEADZONE, Job, Study, plan_jobs, plan_studies
 from ftclab.studies.paper.realism_section import realism_figures, study_result
-from ftclab.studies.paper.report import write_report
+from ftclab.studies.paper.report import report_name, write_report
 from ftclab.studies.paper.runs import JobRun, read_run
 from ftclab.studies.paper.theory_cases import CONVERGED_RAD, REACH_FRACTION, TheoryCase, theory_case
 
@@ -158,8 +160,13 @@ def reproduce(out: str | os.PathLike[str] = DEFAULT_OUT, runs_dir: str | os.Path
         argv = ["ftclab", "sweep", str(ps.path), *[a for ov in ps.overrides for a in ("--set", ov)]]
         rep = study_reporter(i, len(studies), ps.study) if study_reporter else None
         said = run_campaign(ps.sweep, ps.points, root, workers=workers, reporter=rep, argv=argv,
-                            cli_overrides=ps.overrides)
-        realism.append({**study_result(ps.study, said.dir), "status": said.status, "errors": said.errors[:3]})
+                            cli_overrides=ps.overrides, handle_signals=True)
+        if said.signum is not None:  # Ctrl-C or SIGTERM: the campaign kept what finished, resumable
+            say(f"study {ps.study.key} interrupted; continue its campaign: ftclab sweep {ps.path} --resume "
+                f"{said.campaign_id} --runs-dir {root}")
+            raise KeyboardInterrupt
+        realism.append({**study_result(ps.study, said.dir), "status": said.status, "errors": said.errors[:3],
+                        "shadowed": ps.shadowed})
         say(f"study {i}/{len(studies)} {ps.study.key}: {said.points} points, {said.status}, {said.wall:.1f} s "
             f"(campaign {said.campaign_id})")
     say(f"analysing {len(runs)} runs (read back from their MCAP logs) and {len(realism)} studies")
@@ -172,7 +179,7 @@ def reproduce(out: str | os.PathLike[str] = DEFAULT_OUT, runs_dir: str | os.Path
     report = write_report(out_dir, runs, claims, cases, audits, figs, list(overrides), meta, modern,
                           realism, skipped, rfigs)
     figs += rfigs
-    summary = out_dir / "summary.json"
+    summary = out_dir / report_name(part).replace("report", "summary").replace(".md", ".json")
     data = {"meta": meta, "overrides": list(overrides), "runs_dir": str(root),
             "runs": {k: {"id": r.id, "path": str(r.data.info.path), "purpose": r.job.purpose} for k, r in runs.items()},
             "claims": [{"number": c.number, "statement": c.statement, "criterion": c.criterion,
