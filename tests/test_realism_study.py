@@ -16,8 +16,9 @@ from pathlib import Path
 import pytest
 
 from ftclab.studies.paper.claims import check_claim2
-from ftclab.studies.paper.realism import (PAPER_BASELINES, PointVerdict, Threshold, markdown, summary, threshold,
-                                          verdicts)
+from ftclab.studies.paper.jobs import STUDIES
+from ftclab.studies.paper.realism import PAPER_BASELINES, PointVerdict, Threshold, summary, threshold, verdicts
+from ftclab.studies.paper.realism_section import study_lines, study_result
 
 ROOT = Path(__file__).resolve().parents[1]
 SWEEPS = sorted((ROOT / "scenarios" / "sweeps").glob("beyond_*.toml"))
@@ -66,6 +67,11 @@ def _same_as_check_claim2(cdir: Path, modern: tuple[str, ...]) -> list[PointVerd
     return vs
 
 
+def _lines(cdir: Path, key: str) -> str:
+    """The study as the report and docs/beyond.md write it."""
+    return "\n".join(study_lines(study_result(next(s for s in STUDIES if s.key == key), cdir)))
+
+
 def test_verdicts_are_claim_2_on_each_point(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     # 200 N m: INFTSMC diverges on the fault (it needs ~1e4 N m); 5e4 N m: it never saturates
     cdir = _campaign(tmp_path, "beyond_torque_limit", '[set]\n"sim.duration" = 2.0\n"metrics.late_window" = 0.5\n\n'
@@ -73,10 +79,10 @@ def test_verdicts_are_claim_2_on_each_point(tmp_path: Path, capsys: pytest.Captu
     vs = _same_as_check_claim2(cdir, ("sta", "asta", "fixed_time_ntsm"))
     assert vs[0].inftsmc_status == "diverged" and vs[0].holds["paper baselines"] is False
     assert vs[1].inftsmc_status == "ok"
-    text = markdown(cdir)
-    # two joints: every joint's late RMSE is shown
-    assert "| actuators.torque_limit | INFTSMC | late RMSE j1 / j2, rad |" in text
-    assert "against paper baselines:" in text
+    text = _lines(cdir, "beyond_torque_limit")
+    assert "| torque limit [N m] | INFTSMC worst late RMSE [rad] |" in text
+    assert f"| [200×2] | diverged at {vs[0].inftsmc_t_stop:.2f} s |" in text
+    assert "- against NTSMC and NFTSMC: " in text and "In one sentence: claim 2 " in text
     assert summary(vs, "paper baselines").startswith(("holds for [50000×2]", "holds nowhere"))
 
 
@@ -95,11 +101,11 @@ def test_verdicts_on_the_panda(tmp_path: Path, capsys: pytest.CaptureFixture[str
     assert len(tail) == 7 and vs[1].worst_tail == max(tail) and tail[vs[1].worst_joint - 1] == max(tail)
     assert vs[0].worst_joint is None  # a diverged run has no late RMSE on any joint
     assert vs[0].inftsmc_t_stop == _records(cdir)[0]["metrics"]["inftsmc"]["t_stop"] < 2.0
-    text = markdown(cdir)
+    text = _lines(cdir, "beyond_panda_torque_limit")
     # seven joints: the worst one, named; the limits shown as runs of equal elements
-    assert "| actuators.torque_limit | INFTSMC | worst joint's late RMSE, rad |" in text
-    assert f"| [87×4, 12×3] | ok | {max(tail):.2e} (j{vs[1].worst_joint}) |" in text
-    assert f"| [43.5×4, 6×3] | diverged at {vs[0].inftsmc_t_stop:.2f} s | — |" in text
+    assert "| torque limit [N m] | INFTSMC worst late RMSE [rad] |" in text
+    assert f"| [87×4, 12×3] | {max(tail):.2e} (j{vs[1].worst_joint}) |" in text
+    assert f"| [43.5×4, 6×3] | diverged at {vs[0].inftsmc_t_stop:.2f} s |" in text
     assert vs[0].min_ratio["paper baselines"] is None  # no ratio to a diverged INFTSMC
     # at the URDF's limits INFTSMC's late RMSE is far below the paper's baselines' on every joint
     # (measured: the smallest ratio 1.6e4, the criterion 10), so the limit is where claim 2 switches

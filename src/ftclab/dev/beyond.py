@@ -3,7 +3,8 @@
     python -m ftclab.dev.beyond [--runs-dir DIR] [--arm paper|panda]   # runs the sweeps, prints markdown
 
 Each sweep's campaign is run (or resumed: points already done are not run again) with the CLI, and
-judged by :mod:`ftclab.studies.paper.realism`. The paper's arm's five take about 2 min on 2 cores, the
+judged by :mod:`ftclab.studies.paper.realism` and written as ``ftclab reproduce`` writes it
+(:func:`ftclab.studies.paper.realism_section.study_lines`). The paper's arm's five take about 2 min on 2 cores, the
 Panda's five about 2 min more once the 7-joint kernels are compiled (the first run compiles them:
 ~40 s per worker process).
 """
@@ -16,7 +17,7 @@ import sys
 from pathlib import Path
 
 from ftclab.studies.paper.jobs import STUDIES
-from ftclab.studies.paper.realism import markdown
+from ftclab.studies.paper.realism_section import study_lines, study_result
 
 ROOT = Path(__file__).resolve().parents[3]
 #: The paper's 2-link arm (base scenarios/fault_baselines.toml) and the Panda (panda_fault_baselines.toml).
@@ -42,7 +43,8 @@ def main(argv: list[str] | None = None) -> int:
             return p.returncode
         res = json.loads(p.stdout)
         cdir = Path(res["dir"])
-        print(f"### {name}\n\n{markdown(cdir)}")
+        study = next(s for s in STUDIES if s.key == name)
+        print(f"### {name}\n\n" + "\n".join(study_lines(study_result(study, cdir))) + "\n")
         sys.stderr.write(f"{name}: {res.get('points')} points, {res.get('wall_time', 0.0):.0f} s wall\n")
     return 0
 

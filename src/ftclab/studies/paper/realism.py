@@ -21,13 +21,10 @@ from typing import Any
 from ftclab.studies.campaign_layout import read_campaign, read_records
 from ftclab.studies.paper.claims import check_claim2
 
-__all__ = ["PAPER_BASELINES", "PointVerdict", "Threshold", "verdicts", "summary", "threshold", "quantity",
-           "markdown"]
+__all__ = ["PAPER_BASELINES", "PointVerdict", "Threshold", "verdicts", "summary", "threshold", "quantity"]
 
 PAPER_BASELINES = ("ntsmc", "nftsmc")
 
-#: Up to this many joints the tables show INFTSMC's late RMSE of every joint; beyond, the worst one.
-ALL_JOINTS_UP_TO = 3
 
 
 @dataclass(frozen=True)
@@ -290,43 +287,3 @@ def threshold(vs: list[PointVerdict], comparison: str, key: str) -> Threshold:
     if flags[0]:
         return Threshold(key, "below", held, failed, last_held=lo, first_failed=hi, undecided=open_)
     return Threshold(key, "above", held, failed, last_held=hi, first_failed=lo, undecided=open_)
-
-
-def _tail_header(n: int) -> str:
-    if n <= ALL_JOINTS_UP_TO:
-        return "late RMSE " + " / ".join(f"j{j + 1}" for j in range(n)) + ", rad"
-    return "worst joint's late RMSE, rad"
-
-
-def _tail_cell(v: PointVerdict, n: int) -> str:
-    if n <= ALL_JOINTS_UP_TO:
-        return " / ".join("—" if x is None else f"{x:.2e}" for x in v.inftsmc_tail) or "—"
-    # a run that stopped early has a late RMSE only over what it ran of the window: not shown
-    return "—" if v.worst_tail is None or v.inftsmc_status != "ok" else f"{v.worst_tail:.2e} (j{v.worst_joint})"
-
-
-def _status_cell(v: PointVerdict) -> str:
-    if v.inftsmc_status != "ok" and v.inftsmc_t_stop is not None:
-        return f"{v.inftsmc_status} at {v.inftsmc_t_stop:.2f} s"
-    return v.inftsmc_status
-
-
-def markdown(cdir: Path) -> str:
-    """A section for one campaign: per point INFTSMC's late RMSE and each verdict, then the summaries
-    (and, when one key varies, the threshold sentence of each comparison)."""
-    vs = verdicts(cdir)
-    if not vs:
-        return f"{cdir.name}: no finished points\n"
-    comps = list(vs[0].holds)
-    keys = list(vs[0].values)
-    n = max(len(v.inftsmc_tail) for v in vs)
-    mark = {True: "holds", False: "**fails**", None: "—"}
-    lines = [f"| {' | '.join(keys)} | INFTSMC | {_tail_header(n)} | " + " | ".join(comps) + " |",
-             "| " + " | ".join("---" for _ in range(len(keys) + 2 + len(comps))) + " |"]
-    for v in vs:
-        lines.append(f"| {' | '.join(str(v.values[k]) for k in keys)} | {_status_cell(v)} | {_tail_cell(v, n)} | "
-                     + " | ".join(mark[v.holds.get(c)] for c in comps) + " |")
-    lines.append("")
-    for c in comps:
-        lines.append(f"- against {c}: {summary(vs, c)}. In one sentence: claim 2 {threshold(vs, c, keys[0]).sentence()}.")
-    return "\n".join(lines) + "\n"

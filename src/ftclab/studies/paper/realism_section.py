@@ -16,7 +16,7 @@ from typing import Any, Sequence
 from ftclab.studies.paper.notation import NAMES as LAWS, e_, g_
 from ftclab.studies.paper.realism import NAMES, UNITS
 
-__all__ = ["study_result", "section_lines", "realism_figures", "PAPER"]
+__all__ = ["study_result", "study_lines", "section_lines", "realism_figures", "PAPER"]
 
 #: The comparison of claim 2 as the paper makes it: INFTSMC against NTSMC and NFTSMC together.
 PAPER = "paper baselines"
@@ -30,6 +30,14 @@ def _x(value: Any) -> float | None:
     if isinstance(value, (int, float)) and not isinstance(value, bool):
         return float(value)
     return None
+
+
+def _worst_joint(m: dict[str, Any]) -> int | None:
+    """The joint (from 1) of a finished law's largest late RMSE."""
+    tail = (m.get("per_joint") or {}).get("rmse_late") or []
+    if _tail_max(m) is None:
+        return None
+    return max(range(len(tail)), key=lambda j: tail[j]) + 1
 
 
 def _tail_max(m: dict[str, Any]) -> float | None:
@@ -51,7 +59,7 @@ def study_result(study: Any, cdir: Path) -> dict[str, Any]:
     from dataclasses import asdict
 
     from ftclab.studies.campaign_layout import read_campaign, read_records
-    from ftclab.studies.paper.realism import threshold, verdicts
+    from ftclab.studies.paper.realism import summary, threshold, verdicts
 
     manifest = read_campaign(cdir)
     vs = verdicts(cdir)
@@ -61,7 +69,9 @@ def study_result(study: Any, cdir: Path) -> dict[str, Any]:
         v = by_point.get(rec["point"])
         if v is None:
             continue
-        laws = {lab: {"status": m.get("status"), "tail_max": _tail_max(m), "peak_u": (m.get("overall") or {}).get("peak_u")}
+        laws = {lab: {"status": m.get("status"), "t_stop": m.get("t_stop"), "tail_max": _tail_max(m),
+                      "worst_joint": _worst_joint(m), "joints": len((m.get("per_joint") or {}).get("rmse_late") or []),
+                      "peak_u": (m.get("overall") or {}).get("peak_u")}
                 for lab, m in rec["metrics"].items()}
         points.append({"point": v.point, "values": dict(v.raw), "x": {k: _x(x) for k, x in v.raw.items()},
                        "shown": dict(v.values), "laws": laws, "holds": dict(v.holds)})
@@ -74,16 +84,21 @@ def study_result(study: Any, cdir: Path) -> dict[str, Any]:
             ths[c] = {**asdict(th), "sentence": th.sentence(), "requirement": th.requirement()}
     return {"key": study.key, "arm": study.arm, "effect": study.effect, "campaign": cdir.name, "dir": str(cdir),
             "description": (manifest.get("sweep") or {}).get("description"), "keys": keys, "comparisons": comps,
-            "points": points, "thresholds": ths}
+            "points": points, "thresholds": ths, "summaries": {c: summary(vs, c) for c in comps}}
 
 
 def _against(comp: str) -> str:
     return "NTSMC and NFTSMC" if comp == PAPER else LAWS.get(comp, comp).split(" ")[0]
 
 
-def _study_table(r: dict[str, Any]) -> list[str]:
+def study_lines(r: dict[str, Any]) -> list[str]:
+    """One study as markdown: per point each law's worst-joint late RMSE (or how and when it stopped),
+    INFTSMC's peak |u| and claim 2's verdicts; then per comparison where it holds and its threshold.
+    The one rendering of a study: the report's section and docs/beyond.md (``python -m ftclab.dev.beyond``)."""
     keys, comps = r["keys"], r["comparisons"]
     laws = list(r["points"][0]["laws"]) if r["points"] else []
+    if not laws:
+        return [f"{r['campaign']}: no finished points"]
     head = [NAMES.get(k, k) + (f" [{UNITS[k]}]" if UNITS.get(k) else "") for k in keys]
     head += [f"{LAWS.get(lab, lab).split(' ')[0]} worst late RMSE [rad]" for lab in laws]
     head += ["INFTSMC peak \\|u\\| [N m]"] + [f"claim 2 vs {_against(c)}" for c in comps]
@@ -93,11 +108,20 @@ def _study_table(r: dict[str, Any]) -> list[str]:
         cells = [p["shown"].get(k, "—") for k in keys]
         for lab in laws:
             law = p["laws"][lab]
-            cells.append(e_(law["tail_max"]) if law["tail_max"] is not None else str(law["status"]))
+            if law["tail_max"] is not None:
+                cells.append(e_(law["tail_max"]) + (f" (j{law['worst_joint']})" if law["joints"] > 3 else ""))
+            else:
+                cells.append(f"{law['status']}" + (f" at {law['t_stop']:.2f} s" if law.get("t_stop") is not None
+                                                   and law["status"] != "ok" else ""))
         prop = p["laws"].get("inftsmc") or {}
         cells.append(g_(prop.get("peak_u")) if prop.get("status") == "ok" else "—")
         cells += [mark[p["holds"].get(c)] for c in comps]
         lines.append("| " + " | ".join(str(c).replace("|", "\\|") for c in cells) + " |")
+    lines.append("")
+    for c in comps:
+        th = r["thresholds"].get(c)
+        lines.append(f"- against {_against(c)}: {r['summaries'][c]}."
+                     + (f" In one sentence: claim 2 {th['sentence']}." if th else ""))
     return lines
 
 
@@ -194,7 +218,7 @@ def section_lines(results: list[dict[str, Any]], skipped: Sequence[str], figures
         if r.get("status", "complete") != "complete":
             lines += [f"**The campaign ended {r['status']}**: " + "; ".join(r.get("errors") or []) + "; the points "
                       "below are those that finished.", ""]
-        lines += _study_table(r)
+        lines += study_lines(r)
     for f in figures:
         lines += ["", f"![{f.stem}]({f.name})"]
     return lines
