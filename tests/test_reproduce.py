@@ -12,9 +12,12 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -473,3 +476,38 @@ def test_an_override_a_study_sets_itself_is_named(tmp_path):
     ps, = jobs.plan_studies(scen, SHORT, ["beyond_lag"])
     assert ps.shadowed == ["sim.duration"]  # late_window is not in its [set]: it applies
     assert all(p.scenario.sim.duration == 3.0 for p in ps.points)
+
+
+def test_ctrl_c_during_a_study_stops_the_reproduction_and_names_the_campaign_to_resume(tmp_path):
+    from ftclab.studies import campaign_layout as cl
+
+    # the encoder study (15 points, 6 laws, 10 s each: ~1 s a point per worker) is caught while it runs
+    script = tmp_path / "ftc.py"
+    script.write_text("import sys\nfrom ftclab.cli import main\nif __name__ == '__main__':\n    sys.exit(main())\n")
+    env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
+    env.pop("FTCLAB_RUNS_DIR", None)
+    runs = tmp_path / "runs"
+    cmd = [sys.executable, str(script), "reproduce", "--job", "beyond_encoder", "--scenarios", str(SCENARIOS),
+           "--runs-dir", str(runs), "--out", str(tmp_path / "out"), "--workers", "2"]
+    proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    deadline = time.monotonic() + 120
+    points = None
+    while time.monotonic() < deadline:
+        found = list(runs.glob(f"*/{cl.POINTS_FILE}")) if runs.exists() else []
+        if found and len(found[0].read_text().splitlines()) >= 2:
+            points = found[0]
+            break
+        time.sleep(0.05)
+    assert points is not None, proc.communicate(timeout=30)
+    os.killpg(proc.pid, signal.SIGINT)  # like Ctrl-C in a terminal: the workers get it too
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    cdir = points.parent
+    man = json.loads((cdir / cl.CAMPAIGN_FILE).read_text())
+    assert man["status"] == "interrupted" and man["interrupted_by"] == "SIGINT"
+    resume = [ln for ln in err.splitlines() if ln.startswith("study beyond_encoder interrupted")]
+    assert len(resume) == 1 and f"--resume {cdir.name}" in resume[0] and "Traceback" not in err
+    assert not (tmp_path / "out" / "report.md").exists()  # no report of a study half done
+    done = len(cl.read_records(cdir))
+    assert 2 <= done < 15
