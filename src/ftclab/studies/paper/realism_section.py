@@ -9,11 +9,11 @@ its figures. Every number comes from the campaigns' records.
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Any, Sequence
 
 from ftclab.studies.paper.notation import NAMES as LAWS, e_, g_
+from ftclab.studies.paper.runs import tail
 from ftclab.studies.paper.realism import NAMES, UNITS
 
 __all__ = ["study_result", "study_lines", "section_lines", "realism_figures", "PAPER"]
@@ -32,21 +32,16 @@ def _x(value: Any) -> float | None:
     return None
 
 
+def _tail_max(m: dict[str, Any]) -> float | None:
+    """A law's worst joint's late RMSE, rad (None when it did not finish or a joint's is undefined)."""
+    t = tail(m)
+    return max(t) if m.get("status") == "ok" and t and None not in t else None  # type: ignore[type-var]
+
+
 def _worst_joint(m: dict[str, Any]) -> int | None:
     """The joint (from 1) of a finished law's largest late RMSE."""
-    tail = (m.get("per_joint") or {}).get("rmse_late") or []
-    if _tail_max(m) is None:
-        return None
-    return max(range(len(tail)), key=lambda j: tail[j]) + 1
-
-
-def _tail_max(m: dict[str, Any]) -> float | None:
-    """A law's worst joint's late RMSE, rad (None when it did not finish or the metric is missing)."""
-    if m.get("status") != "ok":
-        return None
-    tail = (m.get("per_joint") or {}).get("rmse_late") or []
-    vals = [x for x in tail if isinstance(x, (int, float)) and math.isfinite(x)]
-    return max(vals) if vals and len(vals) == len(tail) else None
+    worst = _tail_max(m)
+    return None if worst is None else tail(m).index(worst) + 1
 
 
 def study_result(study: Any, cdir: Path) -> dict[str, Any]:
