@@ -21,9 +21,11 @@ from typing import Any
 from ftclab.studies.campaign_layout import read_campaign, read_records
 from ftclab.studies.paper.claims import check_claim2
 
-__all__ = ["PAPER_BASELINES", "PointVerdict", "Threshold", "verdicts", "summary", "threshold", "quantity"]
+__all__ = ["PAPER_BASELINES", "PAPER", "PointVerdict", "Threshold", "verdicts", "summary", "threshold", "quantity"]
 
 PAPER_BASELINES = ("ntsmc", "nftsmc")
+#: The comparison of claim 2 as the paper makes it: INFTSMC against NTSMC and NFTSMC together.
+PAPER = "paper baselines"
 
 
 
@@ -112,8 +114,8 @@ def verdicts(cdir: Path) -> list[PointVerdict]:
         ratio: dict[str, float | None] = {}
         paper = {b: m[b] for b in PAPER_BASELINES if b in m}
         if paper:
-            holds["paper baselines"], nums = check_claim2(prop, paper)
-            ratio["paper baselines"] = nums.get("min_ratio")
+            holds[PAPER], nums = check_claim2(prop, paper)
+            ratio[PAPER] = nums.get("min_ratio")
         for label in m:
             if label != "inftsmc" and label not in PAPER_BASELINES:
                 holds[label], nums = check_claim2(prop, {label: m[label]})

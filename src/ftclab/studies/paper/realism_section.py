@@ -14,12 +14,9 @@ from typing import Any, Sequence
 
 from ftclab.studies.paper.notation import NAMES as LAWS, e_, g_
 from ftclab.studies.paper.runs import tail
-from ftclab.studies.paper.realism import NAMES, UNITS
+from ftclab.studies.paper.realism import NAMES, PAPER, PAPER_BASELINES, UNITS
 
 __all__ = ["study_result", "study_lines", "section_lines", "realism_figures", "PAPER"]
-
-#: The comparison of claim 2 as the paper makes it: INFTSMC against NTSMC and NFTSMC together.
-PAPER = "paper baselines"
 
 
 def _x(value: Any) -> float | None:
@@ -123,8 +120,6 @@ def study_lines(r: dict[str, Any]) -> list[str]:
 def _peaks(r: dict[str, Any]) -> tuple[float, float] | None:
     """INFTSMC's peak |u| and the larger of NTSMC's and NFTSMC's at the least limited point of a torque
     study, N m (None for another study, or when one of them did not finish there)."""
-    from ftclab.studies.paper.realism import PAPER_BASELINES
-
     key = r["keys"][0] if r["keys"] else None
     if key != "actuators.torque_limit":
         return None
