@@ -58,3 +58,45 @@ def single_error(code: int, err: str | list[str], *parts: str) -> str:
         assert part in lines[0], lines[0]
     return lines[0]
 
+
+
+def cli_subprocess(tmp_path: Path) -> tuple[list[str], dict[str, str]]:
+    """``python ftc.py`` (the CLI's main, run as a script) and its environment: the start of a command line
+    for tests that signal a real ftclab process."""
+    import os
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    script = tmp_path / "ftc.py"
+    script.write_text("import sys\nfrom ftclab.cli import main\nif __name__ == '__main__':\n    sys.exit(main())\n")
+    env = {**os.environ, "PYTHONPATH": str(root / "src")}
+    env.pop("FTCLAB_RUNS_DIR", None)
+    return [sys.executable, str(script)], env
+
+
+def sigint_after_points(cmd: list[str], cwd: Path, env: dict[str, str], runs: Path, points: int,
+                        wait: float) -> tuple[int, str, str, Path]:
+    """Start ``cmd`` in its own process group, wait (at most ``wait`` s) until a campaign under ``runs`` has
+    recorded ``points`` points, then SIGINT the group, like Ctrl-C in a terminal (the workers get it too).
+    Returns the exit code, stdout, stderr and the campaign's points file."""
+    import os
+    import signal
+    import subprocess
+    import time
+
+    from ftclab.studies.campaign_layout import POINTS_FILE
+
+    proc = subprocess.Popen(cmd, cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    deadline = time.monotonic() + wait
+    found: Path | None = None
+    while time.monotonic() < deadline:
+        files = list(runs.glob(f"*/{POINTS_FILE}")) if runs.exists() else []
+        if files and len(files[0].read_text().splitlines()) >= points:
+            found = files[0]
+            break
+        time.sleep(0.05)
+    assert found is not None, proc.communicate(timeout=30)
+    os.killpg(proc.pid, signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    return proc.returncode, out, err, found

@@ -12,12 +12,9 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import re
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +25,7 @@ from ftclab.store import runstore as rs
 from ftclab.studies.paper import claims, jobs, notation, theory, theory_cases
 from ftclab.studies.paper.reproduce import reproduce
 from ftclab.errors import FtclabError, ScenarioError
+from helpers import cli_subprocess, sigint_after_points
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "scenarios"
@@ -482,27 +480,12 @@ def test_ctrl_c_during_a_study_stops_the_reproduction_and_names_the_campaign_to_
     from ftclab.studies import campaign_layout as cl
 
     # the encoder study (15 points, 6 laws, 10 s each: ~1 s a point per worker) is caught while it runs
-    script = tmp_path / "ftc.py"
-    script.write_text("import sys\nfrom ftclab.cli import main\nif __name__ == '__main__':\n    sys.exit(main())\n")
-    env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
-    env.pop("FTCLAB_RUNS_DIR", None)
+    ftc, env = cli_subprocess(tmp_path)
     runs = tmp_path / "runs"
-    cmd = [sys.executable, str(script), "reproduce", "--job", "beyond_encoder", "--scenarios", str(SCENARIOS),
+    cmd = [*ftc, "reproduce", "--job", "beyond_encoder", "--scenarios", str(SCENARIOS),
            "--runs-dir", str(runs), "--out", str(tmp_path / "out"), "--workers", "2"]
-    proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
-    deadline = time.monotonic() + 120
-    points = None
-    while time.monotonic() < deadline:
-        found = list(runs.glob(f"*/{cl.POINTS_FILE}")) if runs.exists() else []
-        if found and len(found[0].read_text().splitlines()) >= 2:
-            points = found[0]
-            break
-        time.sleep(0.05)
-    assert points is not None, proc.communicate(timeout=30)
-    os.killpg(proc.pid, signal.SIGINT)  # like Ctrl-C in a terminal: the workers get it too
-    out, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130, err
+    code, out, err, points = sigint_after_points(cmd, tmp_path, env, runs, 2, 120)
+    assert code == 130, err
     cdir = points.parent
     man = json.loads((cdir / cl.CAMPAIGN_FILE).read_text())
     assert man["status"] == "interrupted" and man["interrupted_by"] == "SIGINT"

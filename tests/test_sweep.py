@@ -16,10 +16,8 @@ from __future__ import annotations
 import importlib.util
 import json
 import os
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +29,7 @@ from ftclab.studies import campaign as cp
 from ftclab.studies import campaign_layout as cl
 from ftclab.studies import campaign_report as cr
 from ftclab.studies.sweep import load_sweep
+from helpers import cli_subprocess, sigint_after_points
 
 ROOT = Path(__file__).resolve().parents[1]
 FAULT = ROOT / "scenarios" / "fault.toml"
@@ -470,25 +469,10 @@ def test_resume_skips_done_points_and_runs_only_new_ones(kernel: None, tmp_path:
 def test_sigint_to_the_process_group_stops_and_the_campaign_resumes(kernel: None, tmp_path: Path) -> None:
     f = write_sweep(tmp_path, '[set]\n"sim.duration" = 4.0\n[grid]\n"faults.0.start" = '
                     '{linspace = [0.1, 3.9, 40]}', head='log = "metrics"\nonly = ["inftsmc"]')
-    script = tmp_path / "ftc.py"
-    script.write_text("import sys\nfrom ftclab.cli import main\nif __name__ == '__main__':\n    sys.exit(main())\n")
-    env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
-    env.pop("FTCLAB_RUNS_DIR", None)
-    cmd = [sys.executable, str(script), "sweep", str(f), "--runs-dir", str(tmp_path / "runs"), "--workers", "2"]
-    proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
-    deadline = time.monotonic() + 60
-    points = None
-    while time.monotonic() < deadline:
-        found = list((tmp_path / "runs").glob(f"*/{cl.POINTS_FILE}")) if (tmp_path / "runs").exists() else []
-        if found and len(found[0].read_text().splitlines()) >= 3:
-            points = found[0]
-            break
-        time.sleep(0.05)
-    assert points is not None, proc.communicate(timeout=30)
-    os.killpg(proc.pid, signal.SIGINT)  # like Ctrl-C in a terminal: the workers get it too
-    out, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130, err
+    ftc, env = cli_subprocess(tmp_path)
+    cmd = [*ftc, "sweep", str(f), "--runs-dir", str(tmp_path / "runs"), "--workers", "2"]
+    code, out, err, points = sigint_after_points(cmd, tmp_path, env, tmp_path / "runs", 3, 60)
+    assert code == 130, err
     cdir = points.parent
     man = json.loads((cdir / cl.CAMPAIGN_FILE).read_text())
     assert man["status"] == "interrupted" and man["interrupted_by"] == "SIGINT"
