@@ -62,6 +62,7 @@ def test_energy_and_chattering_are_of_the_torque_the_plant_received(mode: str) -
                 actuators={"torque_limit": [0.25, 0.25]})
     res, m = _one(d)
     assert np.array_equal(res.signals["tau"], np.full((res.t.size, 2), 0.25))
+    # one rounding a step and a row, as for the unlimited constant above: 1e-12 is 10x that
     assert np.allclose(res.signals["tau_energy"], 0.0625 * res.t[:, None], rtol=1e-12, atol=0)
     assert m["overall"]["energy"] == pytest.approx(2 * 0.0625 * 0.2, rel=1e-12)
     assert m["overall"]["peak_u"] == 0.7 and m["overall"]["chattering"] == 0.0
