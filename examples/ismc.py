@@ -31,11 +31,11 @@ from ftclab import Param, controller
 )
 def ismc(t, q, qd, qr, qdr, qddr, M, h, z, p, u, dz, out, work):
     n = q.shape[0]
-    K = p[n]  # p = [λ_1 .. λ_n, K, φ]: a per-joint parameter takes n entries
-    phi = p[n + 1]
+    K = p.K
+    phi = p.phi
     a = work[0]
     for i in range(n):
-        lam = p[i]
+        lam = p.lam[i]  # a per-joint gain reads as an (n,) array
         e = q[i] - qr[i]
         ed = qd[i] - qdr[i]
         s = ed + 2.0 * lam * e + lam * lam * z[i]

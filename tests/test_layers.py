@@ -229,3 +229,19 @@ def test_typer_is_used_through_its_public_api() -> None:
             bad += [f"{module}:{node.lineno}: {n}" for n in names
                     if n.split(".")[0] in ("typer", "click") and any(p.startswith("_") for p in n.split("."))]
     assert bad == []
+
+
+def test_no_function_of_the_simulation_core_takes_more_than_16_parameters() -> None:
+    # Beyond a handful of arguments a reader cannot tell which is which: the kernel takes typed records
+    # (ftclab.sim.records). 16 leaves room for a law's 12 base arguments and its optional ones.
+    long = []
+    for module, path in MODULES.items():
+        if not module.startswith("ftclab.sim"):
+            continue
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
+                a = node.args
+                count = len(a.posonlyargs) + len(a.args) + len(a.kwonlyargs) + bool(a.vararg) + bool(a.kwarg)
+                if count > 16:
+                    long.append(f"{module}:{node.lineno}: {getattr(node, 'name', 'lambda')} takes {count}")
+    assert long == []

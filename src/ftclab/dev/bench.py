@@ -182,12 +182,12 @@ def _bench_plugins(duration: float) -> None:
               f"{w['inftsmc_copy']:.3f} s (RTF {duration / w['inftsmc_copy']:5.1f})   "
               f"plugin/built-in {w['inftsmc_copy'] / w['inftsmc']:.2f}x")
     with tempfile.TemporaryDirectory() as empty:
-        code = ("import time, ftclab; from ftclab.sim.law import sizes, parameter_vector, defaults; "
+        code = ("import time, ftclab; from ftclab.sim.law import sizes, gain_fields, defaults; "
                 "from ftclab.sim.lawgen import native; from ftclab.sim.registry import laws; "
                 # numba's own start-up (its typing registries, ~2 s), paid once a process by any run: not timed
                 "from numba.core.registry import cpu_target; cpu_target.target_context.refresh(); "
                 f"ftclab.load_plugin({str(ROOT / 'examples' / 'ismc.py')!r}); s = laws()['ismc']; p = defaults(s, 2); "
-                "t = time.perf_counter(); native(s, 2, sizes(s, 2, p), parameter_vector(s, p, 2).shape[0]); "
+                "t = time.perf_counter(); native(s, 2, sizes(s, 2, p), gain_fields(s, p, 2)); "
                 "print(time.perf_counter() - t)")
         env = {**os.environ, "NUMBA_CACHE_DIR": empty}
         first = float(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,

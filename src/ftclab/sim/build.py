@@ -3,15 +3,16 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from ftclab.sim import kernel as K
+from ftclab.sim import records as R
 from ftclab.sim.expr import Program, compile_expressions
-from ftclab.sim.law import LawSpec, Sizes, parameter_vector, sizes, state_arrays
+from ftclab.sim.law import LawSpec, Sizes, gain_fields, parameter_vector, sizes, state_arrays
 from ftclab.sim.lawgen import native
-from ftclab.sim.plants import PlantModel, planar, scaled, two_link_tool, urdf
+from ftclab.sim.plants import PW_ROWS, PlantModel, planar, scaled, two_link_tool, urdf
 from ftclab.sim.scenario import (
     ControllerConfig,
     PlanarPlant,
@@ -26,8 +27,9 @@ from ftclab.sim.scenario import (
 class SimSpec:
     """Everything one controller's run needs, as arrays. Shapes in ftclab.sim.kernel.
 
-    law: the registered law; sizes: its array sizes here; cp: its parameter vector; z0, zlo, zhi:
-    its initial state and state bounds (nz,). model: the controllers' nominal plant (None: the plant);
+    law: the registered law; sizes: its array sizes here; cp: its parameter vector, gains: how the
+    law reads it by name (:func:`ftclab.sim.law.gain_fields`); z0, zlo, zhi: its initial state and
+    state bounds (nz,). model: the controllers' nominal plant (None: the plant);
     act: (3, n) actuator [time constant s, rate limit N m/s, delay steps] (None: ideal actuators), dmax
     its longest delay; res_q: encoder resolution, rad; sensor_faults: any fault of the reading. qlo, qhi: (n,) the position limits, rad (±inf: none;
     a urdf plant's), and enforce_limits: whether leaving them stops the run (status "limit").
@@ -72,6 +74,7 @@ class SimSpec:
     dmax: int = 0
     res_q: float = 0.0
     sensor_faults: bool = False
+    gains: tuple[tuple[str, str, int], ...] = ()
 
     @property
     def nominal(self) -> PlantModel:
@@ -109,7 +112,7 @@ class SimSpec:
 
     def native(self):
         """The law's compiled wrapper (:mod:`ftclab.sim.lawgen`; compiled or loaded on first use)."""
-        return native(self.law, self.n, self.sizes, self.cp.shape[0])
+        return native(self.law, self.n, self.sizes, self.gains)
 
     @property
     def duration(self) -> float:
@@ -238,6 +241,7 @@ def build(sc: Scenario, ctrls: list[ControllerConfig], file: str | None = None) 
     for c in ctrls:
         law = c.spec
         cp = parameter_vector(law, c.params, n)
+        gains = gain_fields(law, c.params, n)
         z0, zlo, zhi = state_arrays(law, n, c.params)
         specs.append(
             SimSpec(
@@ -249,9 +253,72 @@ def build(sc: Scenario, ctrls: list[ControllerConfig], file: str | None = None) 
                 ctrl_every=ctrl_every, log_every=log_every, late_window=sc.metrics.late_window,
                 settle_band=sc.metrics.settle_band, qlo=qlo, qhi=qhi, enforce_limits=s.enforce_position_limits,
                 model=None if same else model, act=None if ideal else act_arr, dmax=dmax,
-                res_q=sc.sensor.resolution_q, sensor_faults=sensor_faults,
+                res_q=sc.sensor.resolution_q, sensor_faults=sensor_faults, gains=gains,
             )
         )
     for spec in specs:  # compile (or load) each law now: a law that does not compile fails before any run
         spec.native()
     return specs
+
+
+class KernelInputs(NamedTuple):
+    """What the kernel reads and never writes, as its records (:mod:`ftclab.sim.records`)."""
+
+    clock: R.Clock
+    plant: R.PlantArrays
+    model: R.PlantArrays
+    law: R.LawArrays
+    task: R.Task
+    actuators: R.Actuators
+    sensors: R.Sensors
+    limits: R.Limits
+
+
+def _plant_arrays(p: PlantModel) -> R.PlantArrays:
+    return R.PlantArrays(int(p.kind), p.pp, p.pA, p.pg)
+
+
+def kernel_inputs(spec: SimSpec) -> KernelInputs:
+    """The kernel's read-only records of one controller's run (scalars cast to the kernel's types)."""
+    n = spec.n
+    prog = spec.program
+    limits = spec.position_limits
+    qlo, qhi = limits if limits is not None else (np.full(n, -np.inf), np.full(n, np.inf))
+    measured = spec.noise.shape[0] > 0 or spec.has_sensors or spec.model is not None
+    return KernelInputs(
+        clock=R.Clock(int(spec.n_steps), float(spec.h), int(spec.mode), int(spec.ctrl_every), int(spec.log_every)),
+        plant=_plant_arrays(spec.plant),
+        model=_plant_arrays(spec.nominal),
+        law=R.LawArrays(spec.cp, spec.zlo, spec.zhi,
+                        bool(np.isfinite(spec.zlo).any() or np.isfinite(spec.zhi).any())),
+        task=R.Task(spec.ref, spec.f_int, spec.f_real, int(spec.dkind), spec.d_idx, int(prog.n_expr), prog.consts),
+        actuators=R.Actuators(spec.tau_lim, bool(spec.backup), spec.backup_lim, spec.has_actuators,
+                              spec.act if spec.act is not None else np.zeros((3, n)), int(spec.dmax)),
+        sensors=R.Sensors(spec.noise, int(spec.noise_every), float(spec.res_q), spec.has_sensors, measured),
+        limits=R.Limits(float(spec.bound), qlo, qhi, bool(spec.enforce_limits)),
+    )
+
+
+def allocate(spec: SimSpec) -> tuple[R.State, R.Workspace, R.Logs]:
+    """The arrays one run writes: its initial state, the kernel's workspace and the empty logs."""
+    n = spec.n
+    m = spec.f_int.shape[0]
+    sz = spec.sizes
+    nz = sz.state
+    n_log = spec.n_steps // spec.log_every + 1
+    state = R.State(spec.x0.copy(), spec.z0.copy(), np.zeros((3, n)))
+    ws = R.Workspace(
+        M=np.empty((n, n)), Mm=np.empty((n, n)), L=np.empty((n, n)),
+        hb=np.empty(n), hm=np.empty(n), qr=np.empty(n), qdr=np.empty(n), qddr=np.empty(n), qm=np.empty(n),
+        qdm=np.empty(n), uc=np.empty(n), ub=np.empty(n), qdd=np.empty(n), rho=np.empty(n), bias=np.empty(n),
+        pw=np.empty((PW_ROWS, n)), vars=np.empty(1 + 3 * n), ev=np.empty(max(spec.program.n_expr, 1)),
+        kx=np.empty((4, 2 * n)), kz=np.empty((4, nz)), xs=np.empty(2 * n), zs=np.empty(nz), zlog=np.empty(nz),
+        dzv=np.empty(nz), out=np.zeros(max(sz.out, 1)), held=np.zeros(max(sz.out, 1)),
+        work=np.zeros((max(sz.work, 1), n)), xa=np.zeros(n), ka=np.zeros((4, n)),
+        dbuf=np.zeros((spec.dmax + 1, 4, n)), stuck=np.zeros((max(m, 1), 2)), mheld=np.zeros((2, n)),
+        ua=np.empty(n), tq=np.zeros((5, n)), tstage=np.zeros((2, 4, n)),
+    )
+    logs = R.Logs(t=np.zeros(n_log), rows=np.zeros((n_log, K.N_SIGNALS, n)), z=np.zeros((n_log, nz)),
+                  out=np.zeros((n_log, sz.out)), meas=np.zeros((n_log if spec.logs_reading else 0, 2, n)),
+                  faults=np.zeros((n_log, m), dtype=np.bool_))
+    return state, ws, logs

@@ -21,8 +21,9 @@ from typing import Callable
 import numpy as np
 
 from ftclab.sim import kernel as K
-from ftclab.sim.build import SimSpec
+from ftclab.sim.build import SimSpec, allocate, kernel_inputs
 from ftclab.sim.exprgen import native
+from ftclab.sim.records import Logs
 
 ALWAYS = ("q", "q_dot", "q_ref", "q_dot_ref", "e", "e_dot", "u", "tau", "tau_energy")
 """The signals of every controller. u, τ: at t = 0 the samples; after, each row holds their mean over the
@@ -108,19 +109,18 @@ def signal_names(spec: SimSpec) -> tuple[str, ...]:
     return ALWAYS[:6] + (READING if spec.logs_reading else ()) + spec.signals + ALWAYS[6:]
 
 
-def _views(spec: SimSpec, t_log: np.ndarray, logs: np.ndarray, z_log: np.ndarray, out_log: np.ndarray,
-           meas_log: np.ndarray, fa: np.ndarray, stop: int) -> tuple:
-    sig = {name: logs[:stop, K.SIGNAL_NAMES.index(name), :] for name in ALWAYS[:6]}
+def _views(spec: SimSpec, logs: Logs, stop: int) -> tuple:
+    sig = {name: logs.rows[:stop, K.SIGNAL_NAMES.index(name), :] for name in ALWAYS[:6]}
     if spec.logs_reading:
-        sig["q_meas"] = meas_log[:stop, 0, :]
-        sig["q_dot_meas"] = meas_log[:stop, 1, :]
+        sig["q_meas"] = logs.meas[:stop, 0, :]
+        sig["q_dot_meas"] = logs.meas[:stop, 1, :]
     for name, off, width in spec.sizes.signals:
-        sig[name] = out_log[:stop, off : off + width]
+        sig[name] = logs.out[:stop, off : off + width]
     for name, off, width in spec.sizes.state_signals:
-        sig[name] = z_log[:stop, off : off + width]
+        sig[name] = logs.z[:stop, off : off + width]
     for name in ALWAYS[6:]:
-        sig[name] = logs[:stop, K.SIGNAL_NAMES.index(name), :]
-    return t_log[:stop], sig, fa[:stop]
+        sig[name] = logs.rows[:stop, K.SIGNAL_NAMES.index(name), :]
+    return logs.t[:stop], sig, logs.faults[:stop]
 
 
 def simulate(
@@ -136,29 +136,14 @@ def simulate(
     end); when it returns True the run ends "interrupted".
     """
     n = spec.n
-    m = spec.f_int.shape[0]
     n_log = spec.n_steps // spec.log_every + 1
-    t_log = np.zeros(n_log)
-    logs = np.zeros((n_log, K.N_SIGNALS, n))
-    sz = spec.sizes
-    z_log = np.zeros((n_log, sz.state))
-    out_log = np.zeros((n_log, sz.out))
-    meas_log = np.zeros((n_log if spec.logs_reading else 0, 2, n))
-    model = spec.nominal
-    act = spec.act if spec.act is not None else np.zeros((3, n))
-    fa = np.zeros((n_log, max(m, 0)), dtype=np.bool_)
-    x = spec.x0.copy()
-    z = spec.z0.copy()
-    hold = np.zeros((3, n))
-    has_bounds = bool(np.isfinite(spec.zlo).any() or np.isfinite(spec.zhi).any())
-    limits = spec.position_limits
-    qlo, qhi = limits if limits is not None else (np.full(n, -np.inf), np.full(n, np.inf))
+    inputs = kernel_inputs(spec)
+    state, ws, logs = allocate(spec)
+    x = state.x
+    qlo, qhi = inputs.limits.qlo, inputs.limits.qhi
     period = math.lcm(spec.ctrl_every, spec.log_every)
     chunk = max(period, int(round(chunk_time / spec.h)) // period * period)
-    prog = spec.program
-    ws = K.workspace(n, prog.n_expr, sz.state, sz.out, sz.work, m, spec.dmax)
-    measured = spec.noise.shape[0] > 0 or spec.has_sensors or spec.model is not None
-    efn = native(prog)
+    efn = native(spec.program)
     cfn = spec.native()
     run_chunk = K.run_chunk_for(n)
     first = n not in _RAN
@@ -168,25 +153,15 @@ def simulate(
     logged = 0  # of those, the rows on_chunk has seen
     t0 = time.perf_counter()
     t_call = t0
-    result = Result(spec.label, spec.controller, t_log[:0], {}, fa[:0], spec.fault_labels, spec.fault_starts,
-                    "ok", 0.0, 0.0)
+    result = Result(spec.label, spec.controller, logs.t[:0], {}, logs.faults[:0], spec.fault_labels,
+                    spec.fault_starts, "ok", 0.0, 0.0)
     steps = min(chunk, FIRST_SLICE)
     while k <= spec.n_steps:
         boundary = (k // chunk + 1) * chunk  # the end of this chunk_time: on_chunk's cadence as before
         k1 = min(k + steps, boundary, spec.n_steps + 1)
         ts = time.perf_counter()
-        code, k_reached = run_chunk(
-            k, k1, spec.n_steps, spec.h, spec.mode, spec.ctrl_every, spec.log_every,
-            spec.plant.kind, spec.plant.pp, spec.plant.pA, spec.plant.pg,
-            model.kind, model.pp, model.pA, model.pg, measured,
-            cfn, spec.cp, spec.zlo, spec.zhi, has_bounds,
-            spec.ref, spec.f_int, spec.f_real, spec.dkind, spec.d_idx,
-            efn, prog.n_expr, prog.consts,
-            spec.tau_lim, spec.backup, spec.backup_lim, spec.noise, spec.noise_every, spec.bound,
-            qlo, qhi, spec.enforce_limits,
-            act, spec.dmax, spec.has_actuators, spec.res_q, spec.has_sensors,
-            x, z, hold, ws, t_log, logs, z_log, out_log, meas_log, fa,
-        )
+        code, k_reached = run_chunk(k, k1, inputs.clock, inputs.plant, inputs.model, inputs.law, cfn, inputs.task,
+                                    efn, inputs.actuators, inputs.sensors, inputs.limits, state, ws, logs)
         te = time.perf_counter()
         # The next slice from this one's time per step: at most 8x longer (one fast slice is no
         # proof), never beyond the chunk (the normal case runs whole chunks, as it always did).
@@ -207,8 +182,7 @@ def simulate(
         if k > spec.n_steps:
             break
         if on_chunk is not None and landed > logged and (k >= boundary or te - t_call >= CALLBACK_WALL):
-            result.t, result.signals, result.faults_active = _views(spec, t_log, logs, z_log, out_log, meas_log, fa,
-                                                                    landed)
+            result.t, result.signals, result.faults_active = _views(spec, logs, landed)
             on_chunk(spec, result, logged, landed)
             logged = landed
             t_call = time.perf_counter()
@@ -216,13 +190,13 @@ def simulate(
             status = "interrupted"
             break
     if on_chunk is not None and landed > logged:  # the last rows (end, divergence, stop)
-        result.t, result.signals, result.faults_active = _views(spec, t_log, logs, z_log, out_log, meas_log, fa, landed)
+        result.t, result.signals, result.faults_active = _views(spec, logs, landed)
         on_chunk(spec, result, logged, landed)
     logged = landed
     if first:
         _RAN.add(n)
         _mark(n)
-    result.t, result.signals, result.faults_active = _views(spec, t_log, logs, z_log, out_log, meas_log, fa, logged)
+    result.t, result.signals, result.faults_active = _views(spec, logs, logged)
     result.status = status
     result.t_stop = min(k, spec.n_steps) * spec.h
     result.wall_time = time.perf_counter() - t0

@@ -6,15 +6,10 @@ native function argument, so it compiles once per joint count.
 It advances a run by a chunk of steps and keeps all of its state in arrays owned by the caller,
 so the engine can stream logs, show progress and stop cleanly between chunks.
 
-Array conventions (n joints, m faults):
-- x: (2n,) plant state [q rad, q̇ rad/s]; z: (nz,) the law's state, kept in [zlo, zhi] (nz,);
-- cp: the law's parameter vector; the law writes its own signals into ``out`` (n_out,);
-- hold: (3, n) the held [u_c, u_b, spare] in sampled mode, and the law's signals in ws[12];
-- ref: (4, n) sinusoid [offset rad, amplitude rad, ω rad/s, phase rad];
-- f_int: (m, 4) [kind, joint (0-based), profile, expression index]; f_real: (m, 4) [start s,
-  end s, rate 1/s, value (effectiveness or bias N m)];
-- logs: (n_log, N_SIGNALS, n) float64, z_log: (n_log, nz), out_log: (n_log, n_out), t_log: (n_log,),
-  fa_log: (n_log, m) bool.
+What it takes comes in typed records, one per concept (:mod:`ftclab.sim.records`: the clock, the
+plant and the controllers' model of it, the law, the task with its faults, the actuators, the
+sensors, the stopping limits, the state, the workspace and the logs); their docstrings give the
+shapes and units.
 """
 
 from __future__ import annotations
@@ -28,7 +23,7 @@ import ftclab.sim.jit  # noqa: F401  (cache location; before any @njit)
 
 from ftclab.sim.exprgen import data_ptr
 from ftclab.sim.linalg import chol_solve
-from ftclab.sim.plants import PW_ROWS, mass_and_bias
+from ftclab.sim.plants import mass_and_bias
 
 # Signal rows of the log array (the law's own signals go to out_log and z_log).
 Q, QD, QR, QDR, E, ED, U, TAU, TAU_ENERGY = range(9)
@@ -122,11 +117,17 @@ def sense(n, t, f_int, f_real, res_q, stuck, qm, qdm):  # pragma: no cover - jit
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def actuate(n, k, st, mode, uc, act, dmax, dbuf, xa, ka, c, ua):  # pragma: no cover - jitted
-    """The primary actuators between the command uc and the torque they deliver ua (n,) N m: a transport
-    delay of act[2] steps (dbuf: (dmax + 1, 4, n) the recent commands, per RK4 stage), then, where act[0]
-    (time constant, s) or act[1] (rate limit, N m/s) is set, the state xa with ẋa = clip((u - xa)/T, ±R)
-    evaluated at this stage (c: its offset in the step) into ka[st]."""
+def actuate(n, k, st, mode, c, uc, act, ws):  # pragma: no cover - jitted
+    """The primary actuators between the command uc and the torque they deliver ws.ua (n,) N m: a
+    transport delay of act.act[2] steps (ws.dbuf: the recent commands, per RK4 stage), then, where
+    act.act[0] (time constant, s) or act.act[1] (rate limit, N m/s) is set, the state ws.xa with
+    ẋa = clip((u - xa)/T, ±R) evaluated at this stage (c: its offset in the step, s) into ws.ka[st]."""
+    dmax = act.dmax
+    a_ = act.act
+    dbuf = ws.dbuf
+    xa = ws.xa
+    ka = ws.ka
+    ua = ws.ua
     if dmax > 0:
         slot = k % (dmax + 1)
         if mode == MODE_CONTINUOUS:
@@ -137,14 +138,14 @@ def actuate(n, k, st, mode, uc, act, dmax, dbuf, xa, ka, c, ua):  # pragma: no c
                 dbuf[slot, 0, i] = uc[i]
         col = st if mode == MODE_CONTINUOUS else 0
         for i in range(n):
-            d = int(act[2, i])
+            d = int(a_[2, i])
             ua[i] = dbuf[(k - d) % (dmax + 1), col, i] if k >= d else 0.0
     else:
         for i in range(n):
             ua[i] = uc[i]
     for i in range(n):
-        T = act[0, i]
-        R = act[1, i]
+        T = a_[0, i]
+        R = a_[1, i]
         if T > 0.0 or R < math.inf:
             a = xa[i] if st == 0 else xa[i] + c * ka[st - 1, i]
             rate = (ua[i] - a) / T
@@ -155,14 +156,24 @@ def actuate(n, k, st, mode, uc, act, dmax, dbuf, xa, ka, c, ua):  # pragma: no c
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def accel(n, t, x, uc, ub, M, h, f_int, f_real, dkind, d_idx, efn, n_expr, consts,
-          tau_lim, backup, backup_lim, vars, ev, rho, bias, L, qdd, tau):  # pragma: no cover
-    """Plant acceleration q̈ (1) under the applied torque; also fills tau: (n,) N m applied.
+def accel(n, t, x, uc, ub, M, h, task, efn, act, ws, tau):  # pragma: no cover - jitted
+    """Plant acceleration q̈ (1) into ws.qdd under the command uc, ub (n,) N m at state x (2n,), with the
+    plant's M (n, n) and h (n,) there; also fills tau: (n,) N m, the torque applied.
 
     n: joints (a compile-time constant in the kernel, so the loops over joints unroll); efn: the
-    native function of the scenario's expressions (ftclab.sim.exprgen), which writes all n_expr of them
-    into ev at once.
+    native function of the scenario's expressions (ftclab.sim.exprgen), which writes all of them
+    into ws.ev at once.
     """
+    f_int = task.f_int
+    f_real = task.f_real
+    d_idx = task.d_idx
+    tau_lim = act.tau_lim
+    backup_lim = act.backup_lim
+    vars = ws.vars
+    ev = ws.ev
+    rho = ws.rho
+    bias = ws.bias
+    qdd = ws.qdd
     m = f_int.shape[0]
     for i in range(n):
         rho[i] = 1.0
@@ -184,26 +195,26 @@ def accel(n, t, x, uc, ub, M, h, f_int, f_real, dkind, d_idx, efn, n_expr, const
         vars[1 + i] = x[i]
         vars[1 + n + i] = x[n + i]
         vars[1 + 2 * n + i] = uc[i]
-    if n_expr > 0:
-        efn(data_ptr(vars), data_ptr(consts), data_ptr(ev))
+    if task.n_expr > 0:
+        efn(data_ptr(vars), data_ptr(task.consts), data_ptr(ev))
     for i in range(n):
         ui = min(max(uc[i], -tau_lim[i]), tau_lim[i])
         ti = rho[i] * ui + bias[i]
-        if backup:
+        if act.backup:
             ti += min(max(ub[i], -backup_lim[i]), backup_lim[i])
         tau[i] = ti
     # Right-hand side τ - C q̇ - G - (F + τ_d), in bias, then solved into qdd.
     for i in range(n):
         bias[i] = tau[i] - h[i]
-    if dkind == DIST_PAPER_EQ40:
+    if task.dkind == DIST_PAPER_EQ40:
         w1 = x[2]
         w2 = x[3]
         bias[0] -= 0.5 * w1 + math.sin(3.0 * x[0]) + 0.3 * math.sin(w1)
         bias[1] -= 1.3 * w2 + 1.1 * math.sin(2.0 * x[1]) + 0.8 * math.sin(w2)
-    elif dkind == DIST_EXPRESSION:
+    elif task.dkind == DIST_EXPRESSION:
         for i in range(n):
             bias[i] -= ev[d_idx[i]]
-    chol_solve(M, bias, L, qdd)
+    chol_solve(M, bias, ws.L, qdd)
     for f in range(m):
         if f_int[f, 0] != FAULT_ADDITIVE:
             continue
@@ -223,65 +234,25 @@ def clip_state(z, lo, hi):  # pragma: no cover - jitted
             z[i] = hi[i]
 
 
-def workspace(n: int, n_expr: int, nz: int, n_out: int, n_work: int, n_faults: int = 0, dmax: int = 0) -> tuple:
-    """Arrays the kernel works in, owned by the caller so the kernel runs without numba's NRT.
-
-    nz, n_out, n_work: the law's state size, signal width and scratch rows (:mod:`ftclab.sim.law`);
-    n_faults: the scenario's faults; dmax: the longest actuator delay, steps.
-    """
-    return (
-        np.empty((6, n, n)),        # 0: M, M at measured state, L (Cholesky), spare
-        np.empty((24, n)),          # 1: vectors, see run_chunk
-        np.empty((PW_ROWS, n)),     # 2: plant scratch (planar, urdf: ftclab.sim.plants.PW_ROWS rows)
-        np.empty(1 + 3 * n),        # 3: expression variables [t, q, q̇, u]
-        np.empty(max(n_expr, 1)),   # 4: expression values
-        np.empty((4, 2 * n)),       # 5: RK4 slopes of x
-        np.empty((4, nz)),          # 6: RK4 slopes of z
-        np.empty(2 * n),            # 7: stage x
-        np.empty(nz),               # 8: stage z
-        np.empty(nz),               # 9: logged z
-        np.empty(nz),               # 10: the sampled controller's dz
-        np.zeros(max(n_out, 1)),    # 11: the law's signals
-        np.zeros(max(n_out, 1)),    # 12: the law's signals, held in sampled mode
-        np.zeros((max(n_work, 1), n)),  # 13: the law's scratch
-        np.zeros(n),                # 14: actuator state τ_a, N m
-        np.zeros((4, n)),           # 15: RK4 slopes of τ_a
-        np.zeros((dmax + 1, 4, n)),  # 16: recent commands (actuator delay), per RK4 stage
-        np.zeros((max(n_faults, 1), 2)),  # 17: stuck readings [held?, value]
-        np.zeros((2, n)),           # 18: the reading, held in sampled mode (for the log)
-        np.empty(n),                # 19: the actuators' output
-        np.zeros((5, n)),           # 20: the logged torque's accumulators, see run_chunk
-        np.zeros((2, 4, n)),        # 21: u and τ at each RK4 stage of the step, N m
-    )
-
-
 def _make_run_chunk(N: int):
     """The kernel for robots of N joints: N is a compile-time constant, so that every loop over
     joints unrolls (sampled mode, the paper's arm: 1.2x). Each N compiles once, cached."""
     # NRT (reference counting) is off: it costs ~10 ns per array per inlined call, which dominated the
     # loop. The kernel therefore allocates nothing; every buffer comes from ``workspace``.
     @njit(cache=True, error_model="numpy", _nrt=False)
-    def run_chunk(
-        k0, k1, n_steps, h_step, mode, ctrl_every, log_every,
-        pkind, pp, pA, pg, mkind, mpp, mpA, mpg, measured,
-        cfn, cp, zlo, zhi, has_bounds,
-        ref, f_int, f_real, dkind, d_idx, efn, n_expr, consts,
-        tau_lim, backup, backup_lim, noise, noise_every, bound, qlo, qhi, enforce,
-        act, dmax, has_act, res_q, has_sensor,
-        x, z, hold, ws,
-        t_log, logs, z_log, out_log, meas_log, fa_log,
-    ):  # pragma: no cover - jitted
-        """Advance the loop from step k0 to step k1 (exclusive), logging every ``log_every`` steps.
+    def run_chunk(k0, k1, clock, plant, model, law, cfn, task, efn, act, sens, limits, state, ws, logs):
+        # pragma: no cover - jitted
+        """Advance the loop from step k0 to step k1 (exclusive), logging every ``clock.log_every`` steps.
 
         Returns (status, k): STATUS_OK and k1, or STATUS_DIVERGED and the step after the one whose
-        result left the bound, or (``enforce``) STATUS_LIMIT and the step after the one whose q left
-        [qlo, qhi] (n,) rad. Step ``n_steps`` is the final time: it is logged, never integrated past.
+        result left ``limits.bound``, or (``limits.enforce``) STATUS_LIMIT and the step after the one
+        whose q left [qlo, qhi]. Step ``clock.n_steps`` is the final time: it is logged, never
+        integrated past. cfn: the law's native function (:mod:`ftclab.sim.lawgen`), efn: the
+        scenario's expressions' (:mod:`ftclab.sim.exprgen`); the records: :mod:`ftclab.sim.records`.
 
-        The controllers' model (mkind, mpp, mpA, mpg) is evaluated at the measured state when
-        ``measured`` (noise, sensors or a nominal model differ from the truth); otherwise the plant's
-        M and h at the true state serve both. act: (3, n) actuator time constant s, rate limit N m/s,
-        delay steps (``actuate``); res_q and the sensor faults: ``sense``; meas_log: (rows, 2, n) the
-        reading [q, q̇] (no rows: not logged).
+        The controllers' model is evaluated at the measured state when ``sens.measured`` (noise,
+        sensors or a nominal model differ from the truth); otherwise the plant's M and h at the true
+        state serve both. The actuators: ``actuate``; the encoder and the reading's faults: ``sense``.
 
         Logged torque: the row at t_j (j ≥ 1) holds for u (command) and τ (applied) their mean over
         the logging interval [t_{j-1}, t_j], i.e. over its L = log_every steps the mean of each
@@ -289,30 +260,67 @@ def _make_run_chunk(N: int):
         state: the torque the integrator applied over the step), and tau_energy = ∫_0^{t_j} τ² dt by
         the same quadrature; row 0 holds the stage-0 samples and 0. The sums run on the deviation
         from the interval's first stage-0 value (tq[2], tq[3]), so a torque constant over an
-        interval is logged exactly. tq = ws[20]: (5, n) [Σ b (u - u_0), Σ b (τ - τ_0), u_0, τ_0,
+        interval is logged exactly. tq = ws.tq: (5, n) [Σ b (u - u_0), Σ b (τ - τ_0), u_0, τ_0,
         Σ b τ²] of the steps of the interval so far, summed once a step from the stage values
-        tstage = ws[21]: (2, 4, n) [u, τ]; it persists across chunks like the rest of ws.
+        ws.tstage: (2, 4, n) [u, τ]; it persists across chunks like the rest of ws.
         """
         n = N
+        n_steps = clock.n_steps
+        h_step = clock.h
+        mode = clock.mode
+        ctrl_every = clock.ctrl_every
+        log_every = clock.log_every
+        f_int = task.f_int
+        f_real = task.f_real
+        ref = task.ref
+        noise = sens.noise
+        noise_every = sens.noise_every
+        res_q = sens.res_q
+        has_sensor = sens.faulty
+        measured = sens.measured
+        has_act = act.dynamic
+        cp = law.p
+        x = state.x
+        z = state.z
+        hold = state.hold
+        t_log = logs.t
+        rows = logs.rows
+        z_log = logs.z
+        out_log = logs.out
+        meas_log = logs.meas
+        fa_log = logs.faults
         m = f_int.shape[0]
         nz = z.shape[0]
         n_out = out_log.shape[1]
-        mats, vec, pw, vars, ev, kx, kz, xs, zs, zlog, dzv, out, held, work, xa, ka, dbuf, stuck, mheld, ua, tq, tstage = ws
-        M = mats[0]
-        Mm = mats[1]
-        L = mats[2]
-        hb = vec[0]
-        hm = vec[1]
-        qr = vec[2]
-        qdr = vec[3]
-        qddr = vec[4]
-        qm = vec[5]
-        qdm = vec[6]
-        uc = vec[7]
-        ub = vec[8]
-        qdd = vec[12]
-        rho = vec[13]
-        bias = vec[14]
+        M = ws.M
+        Mm = ws.Mm
+        hb = ws.hb
+        hm = ws.hm
+        qr = ws.qr
+        qdr = ws.qdr
+        qddr = ws.qddr
+        qm = ws.qm
+        qdm = ws.qdm
+        uc = ws.uc
+        ub = ws.ub
+        qdd = ws.qdd
+        pw = ws.pw
+        kx = ws.kx
+        kz = ws.kz
+        xs = ws.xs
+        zs = ws.zs
+        zlog = ws.zlog
+        dzv = ws.dzv
+        out = ws.out
+        held = ws.held
+        work = ws.work
+        stuck = ws.stuck
+        mheld = ws.mheld
+        ua = ws.ua
+        xa = ws.xa
+        ka = ws.ka
+        tq = ws.tq
+        tstage = ws.tstage
         has_noise = noise.shape[0] > 0
         log_meas = meas_log.shape[0] > 0
         Mc = Mm if measured else M
@@ -346,7 +354,7 @@ def _make_run_chunk(N: int):
                     for i in range(n):
                         mheld[0, i] = qm[i]
                         mheld[1, i] = qdm[i]
-                mass_and_bias(mkind, mpp, mpA, mpg, qm, qdm, Mc, hc, pw)
+                mass_and_bias(model.kind, model.pp, model.pA, model.pg, qm, qdm, Mc, hc, pw)
                 cfn(t, data_ptr(qm), data_ptr(qdm), data_ptr(qr), data_ptr(qdr), data_ptr(qddr), data_ptr(Mc),
                     data_ptr(hc), data_ptr(z), data_ptr(cp), data_ptr(uc), data_ptr(dzv), data_ptr(out),
                     data_ptr(ub), data_ptr(work))
@@ -360,8 +368,8 @@ def _make_run_chunk(N: int):
                 for i in range(nz):
                     zlog[i] = z[i]
                     z[i] += dt_c * dzv[i]
-                if has_bounds:
-                    clip_state(z, zlo, zhi)
+                if law.has_bounds:
+                    clip_state(z, law.zlo, law.zhi)
                 # z moves only here in sampled mode: check it once, not at every step
                 z_bad = False
                 for i in range(nz):
@@ -387,7 +395,7 @@ def _make_run_chunk(N: int):
                 for i in range(n):
                     qm[i] = xs[i]
                     qdm[i] = xs[n + i]
-                mass_and_bias(pkind, pp, pA, pg, qm, qdm, M, hb, pw)
+                mass_and_bias(plant.kind, plant.pp, plant.pA, plant.pg, qm, qdm, M, hb, pw)
                 if mode == MODE_CONTINUOUS:
                     if st != 2:  # stages 1 and 2 share t + h/2
                         reference(n, ref, ts, qr, qdr, qddr)
@@ -396,7 +404,7 @@ def _make_run_chunk(N: int):
                     if has_sensor:
                         sense(n, ts, f_int, f_real, res_q, stuck, qm, qdm)
                     if measured:
-                        mass_and_bias(mkind, mpp, mpA, mpg, qm, qdm, Mm, hm, pw)
+                        mass_and_bias(model.kind, model.pp, model.pA, model.pg, qm, qdm, Mm, hm, pw)
                     dzs = kz[st]
                     cfn(ts, data_ptr(qm), data_ptr(qdm), data_ptr(qr), data_ptr(qdr), data_ptr(qddr), data_ptr(Mc),
                         data_ptr(hc), data_ptr(zs), data_ptr(cp), data_ptr(uc), data_ptr(dzs), data_ptr(out),
@@ -406,14 +414,13 @@ def _make_run_chunk(N: int):
                         uc[i] = hold[0, i]
                         ub[i] = hold[1, i]
                 if has_act:
-                    actuate(n, k, st, mode, uc, act, dmax, dbuf, xa, ka, c, ua)
+                    actuate(n, k, st, mode, c, uc, act, ws)
                 # one inlined accel, whichever torque it gets (two copies cost the loop its i-cache)
                 tau = tstage[1, st]  # accel writes the applied torque straight where the quadrature reads it
                 if mode == MODE_CONTINUOUS:  # (sampled: the command is held over the step)
                     for i in range(n):
                         tstage[0, st, i] = uc[i]
-                accel(n, ts, xs, ua if has_act else uc, ub, M, hb, f_int, f_real, dkind, d_idx, efn, n_expr, consts,
-                      tau_lim, backup, backup_lim, vars, ev, rho, bias, L, qdd, tau)
+                accel(n, ts, xs, ua if has_act else uc, ub, M, hb, task, efn, act, ws, tau)
                 for i in range(n):
                     kx[st, i] = xs[n + i]
                     kx[st, n + i] = qdd[i]
@@ -435,22 +442,22 @@ def _make_run_chunk(N: int):
                     for i in range(nz):
                         z_log[li, i] = zlog[i]
                     for i in range(n):
-                        logs[li, Q, i] = x[i]
-                        logs[li, QD, i] = x[n + i]
-                        logs[li, QR, i] = qr[i]
-                        logs[li, QDR, i] = qdr[i]
-                        logs[li, E, i] = x[i] - qr[i]
-                        logs[li, ED, i] = x[n + i] - qdr[i]
+                        rows[li, Q, i] = x[i]
+                        rows[li, QD, i] = x[n + i]
+                        rows[li, QR, i] = qr[i]
+                        rows[li, QDR, i] = qdr[i]
+                        rows[li, E, i] = x[i] - qr[i]
+                        rows[li, ED, i] = x[n + i] - qdr[i]
                     if li == 0:  # no interval before t = 0: the samples
                         for i in range(n):
-                            logs[li, U, i] = uc[i]
-                            logs[li, TAU, i] = tau[i]
-                            logs[li, TAU_ENERGY, i] = 0.0
+                            rows[li, U, i] = uc[i]
+                            rows[li, TAU, i] = tau[i]
+                            rows[li, TAU_ENERGY, i] = 0.0
                     else:
                         for i in range(n):
-                            logs[li, U, i] = tq[2, i] + tq[0, i] / log_every
-                            logs[li, TAU, i] = tq[3, i] + tq[1, i] / log_every
-                            logs[li, TAU_ENERGY, i] = logs[li - 1, TAU_ENERGY, i] + h_step * tq[4, i]
+                            rows[li, U, i] = tq[2, i] + tq[0, i] / log_every
+                            rows[li, TAU, i] = tq[3, i] + tq[1, i] / log_every
+                            rows[li, TAU_ENERGY, i] = rows[li - 1, TAU_ENERGY, i] + h_step * tq[4, i]
                     if log_meas:
                         for i in range(n):
                             if mode == MODE_SAMPLED:
@@ -498,10 +505,10 @@ def _make_run_chunk(N: int):
             if mode == MODE_CONTINUOUS:
                 for i in range(nz):
                     z[i] += h_step * (b_rk[0] * kz[0, i] + b_rk[1] * kz[1, i] + b_rk[2] * kz[2, i] + b_rk[3] * kz[3, i])
-                if has_bounds:
-                    clip_state(z, zlo, zhi)
+                if law.has_bounds:
+                    clip_state(z, law.zlo, law.zhi)
             for i in range(2 * n):
-                if not (abs(x[i]) <= bound):
+                if not (abs(x[i]) <= limits.bound):
                     return STATUS_DIVERGED, k + 1
             if mode == MODE_CONTINUOUS:
                 for i in range(nz):
@@ -509,9 +516,9 @@ def _make_run_chunk(N: int):
                         return STATUS_DIVERGED, k + 1
             elif z_bad:
                 return STATUS_DIVERGED, k + 1
-            if enforce:
+            if limits.enforce:
                 for i in range(n):
-                    if x[i] < qlo[i] or x[i] > qhi[i]:
+                    if x[i] < limits.qlo[i] or x[i] > limits.qhi[i]:
                         return STATUS_LIMIT, k + 1
         return STATUS_OK, k1
     return run_chunk

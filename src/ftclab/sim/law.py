@@ -3,15 +3,20 @@
 Every law, built in or written by a user, is a plain Python function in numba's nopython subset,
 registered with :func:`controller`::
 
-    @controller("pd_gravity", params={"kp": Param(100.0, unit="1/s²", gt=0.0)}, doc="...")
+    @controller("pd_gravity", params={"kp": Param(100.0, unit="1/s²", gt=0.0),
+                                      "kd": Param(20.0, unit="1/s", gt=0.0, per_joint=True)}, doc="...")
     def pd_gravity(t, q, qd, qr, qdr, qddr, M, h, z, p, u, dz):
-        ...  # writes u: (n,) N m and dz: (state_size,)
+        for i in range(q.shape[0]):
+            u[i] = h[i] - p.kp * (q[i] - qr[i]) - p.kd[i] * (qd[i] - qdr[i])  # (gravity only: M = I)
 
 Arguments: ``t`` s; ``q, qd`` the measured joint positions and velocities (n,) rad, rad/s; ``qr, qdr,
 qddr`` the reference (n,) rad, rad/s, rad/s²; ``M`` (n, n) kg m² and ``h`` (n,) N m = C(q, q̇)q̇ + G(q),
-the controller's model at the measured state; ``z`` (state_size,) the law's state; ``p`` the float64
-parameter vector (declared order; a per-joint parameter takes n entries, booleans are 0.0/1.0, then
-the law's ``constants``); outputs ``u`` (n,) commanded torque N m and ``dz`` = ż (state_size,).
+the controller's model at the measured state; ``z`` (state_size,) the law's state; ``p`` the gains,
+read by name: ``p.kp`` a float, ``p.kd`` the (n,) array of a per-joint gain, a switch a bool, and the
+law's ``constants`` by the names of the mapping it returns (:mod:`ftclab.sim.gains`). The same ``p``
+still reads as the flat float64 vector of earlier plugins, ``p[0]``, ``p.shape[0]`` (declared order;
+a per-joint parameter takes n entries, switches are 0.0/1.0, then the constants), with the same
+numbers; outputs ``u`` (n,) commanded torque N m and ``dz`` = ż (state_size,).
 Optional trailing arguments, in this order, when the law declares them: ``out`` (the law's own logged
 signals, concatenated in declaration order), ``ub`` (n,) the backup actuators' torque N m (``backup=True``),
 ``work`` (rows, n) scratch memory (``work=rows``), zeroed once per run.
@@ -140,7 +145,8 @@ class LawSpec:
     fn: the Python law (compiled by :mod:`ftclab.sim.lawgen`); signals: its own logged signals,
     name -> width; state_signals: parts of z logged as signals, name -> (offset, width);
     state_bounds: ``f(n, params) -> (lo, hi)`` (state_size,) arrays z is clipped to after every
-    integration step; initial_state: ``f(n, params) -> z0``; constants: ``f(params) -> floats``
+    integration step; initial_state: ``f(n, params) -> z0``; constants: ``f(params) -> {name: float}``
+    (or a sequence)
     appended to p; checks: ``(a, "<"|">", b)`` between parameters; origin: the file defining it.
     """
 
@@ -155,7 +161,7 @@ class LawSpec:
     work: Size = 0
     initial_state: Callable[[int, Mapping[str, Any]], Sequence[float]] | None = None
     state_bounds: Callable[[int, Mapping[str, Any]], tuple[Sequence[float], Sequence[float]]] | None = None
-    constants: Callable[[Mapping[str, Any]], Sequence[float]] | None = None
+    constants: Callable[[Mapping[str, Any]], Sequence[float] | Mapping[str, float]] | None = None
     checks: tuple[tuple[str, str, str], ...] = ()
     origin: str = ""
     digest: str = ""
@@ -202,7 +208,7 @@ def controller(
     work: Size = 0,
     initial_state: Callable[[int, Mapping[str, Any]], Sequence[float]] | None = None,
     state_bounds: Callable[[int, Mapping[str, Any]], tuple[Sequence[float], Sequence[float]]] | None = None,
-    constants: Callable[[Mapping[str, Any]], Sequence[float]] | None = None,
+    constants: Callable[[Mapping[str, Any]], Sequence[float] | Mapping[str, float]] | None = None,
     checks: Sequence[tuple[str, str, str]] = (),
 ) -> Callable[[Callable[..., None]], Callable[..., None]]:
     """Register the decorated function as the control law ``name`` (a scenario's ``type``).
@@ -376,6 +382,13 @@ def sizes(spec: LawSpec, n: int, params: Mapping[str, Any]) -> Sizes:
     return Sizes(nz, off, size_of(spec.work, n, params), tuple(sig), tuple(zsig))
 
 
+def _constants(spec: LawSpec, params: Mapping[str, Any]) -> Mapping[str, float] | Sequence[float]:
+    if spec.constants is None:
+        return ()
+    got = spec.constants(params)
+    return got if isinstance(got, Mapping) else tuple(got)
+
+
 def parameter_vector(spec: LawSpec, params: Mapping[str, Any], n: int) -> np.ndarray:
     """p: the parameters in declared order (per-joint ones n wide, switches 0/1), then the constants."""
     values: list[float] = []
@@ -385,9 +398,28 @@ def parameter_vector(spec: LawSpec, params: Mapping[str, Any], n: int) -> np.nda
             values += [float(x) for x in (v if isinstance(v, (list, tuple)) else [v] * n)]
         else:
             values.append(float(v))
-    if spec.constants is not None:
-        values += [float(c) for c in spec.constants(params)]
+    consts = _constants(spec, params)
+    values += [float(c) for c in (consts.values() if isinstance(consts, Mapping) else consts)]
     return np.array(values, dtype=np.float64)
+
+
+def gain_fields(spec: LawSpec, params: Mapping[str, Any], n: int) -> tuple[tuple[str, str, int], ...]:
+    """How :func:`parameter_vector` lays out p, as (name, kind, width) in order, for the law's named
+    reads (``p.kp``: :mod:`ftclab.sim.gains`). kind: "scalar", "joint" (n wide), "switch" (0/1);
+    constants given as a mapping are scalars by their names, as a sequence one "array" named
+    ``constants``."""
+    fields = [(p.name, "switch" if p.boolean else "joint" if p.per_joint else "scalar", n if p.per_joint else 1)
+              for p in spec.params]
+    consts = _constants(spec, params)
+    if isinstance(consts, Mapping):
+        for k in consts:
+            if not _identifier(k) or k in spec.param_names:
+                raise PluginError(f"controller {spec.name!r} ({spec.function_name}): constant {k!r} must be an "
+                                  "identifier that no parameter takes", file=spec.origin or None)
+            fields.append((k, "scalar", 1))
+    elif consts:
+        fields.append(("constants", "array", len(consts)))
+    return tuple(fields)
 
 
 def state_arrays(spec: LawSpec, n: int, params: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

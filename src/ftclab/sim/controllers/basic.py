@@ -16,8 +16,8 @@ from ftclab.sim.law import Param, controller
     work=1,
 )
 def computed_torque(t, q, qd, qr, qdr, qddr, M, h, z, p, u, dz, work):  # pragma: no cover - jitted
-    kp = p[0]
-    kd = p[1]
+    kp = p.kp
+    kd = p.kd
     a = work[0]
     for i in range(q.shape[0]):
         a[i] = qddr[i] - kd * (qd[i] - qdr[i]) - kp * (q[i] - qr[i])

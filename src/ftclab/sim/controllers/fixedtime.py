@@ -65,10 +65,10 @@ def surface_time(e0: float, e1: float, a: float, m: float, b: float, r: float, s
     return total
 
 
-def _constants(params) -> list[float]:
+def _constants(params) -> dict[str, float]:
     """l1 = (2 − r) ε^(r−1) and l2 = (r − 1) ε^(r−2) of the continuation inside |e| < ε, once per run."""
     r, eps = params["r"], params["eps"]
-    return [(2.0 - r) * eps ** (r - 1.0), (r - 1.0) * eps ** (r - 2.0)]
+    return {"l1": (2.0 - r) * eps ** (r - 1.0), "l2": (r - 1.0) * eps ** (r - 2.0)}
 
 
 @controller(
@@ -98,19 +98,19 @@ def _constants(params) -> list[float]:
     constants=_constants,
 )
 def fixed_time_ntsm(t, q, qd, qr, qdr, qddr, M, h, z, p, u, dz, out, work):  # pragma: no cover - jitted
-    a = p[0]
-    m = p[1]
-    b = p[2]
-    r = p[3]
-    eps = p[4]
-    c1 = p[5]
-    pp = p[6]
-    c2 = p[7]
-    g = p[8]
-    K = p[9]
-    phi = p[10]
-    l1 = p[11]
-    l2 = p[12]
+    a = p.a
+    m = p.m
+    b = p.b
+    r = p.r
+    eps = p.eps
+    c1 = p.c1
+    pp = p.p
+    c2 = p.c2
+    g = p.g
+    K = p.K
+    phi = p.phi
+    l1 = p.l1
+    l2 = p.l2
     acc = work[0]
     for i in range(q.shape[0]):
         e = q[i] - qr[i]

@@ -48,13 +48,10 @@ REDUNDANT_PARAMS: dict[str, Param] = PARAMS | {
                         "§ Redundant controller)", "docs/paper.md, § Redundant controller"),
 }
 
-# Where the constants sit in p: after the 14 (INFTSMC) or 17 (redundant) parameters, at the end.
-_RHO_GAIN = 14
-
-
-def _constants(params) -> list[float]:
+def _constants(params) -> dict[str, float]:
     """ε_α^(γ-1) and ε_s^(p-1): the floors of the two fractional powers, once per run."""
-    return [params["eps_alpha"] ** (params["gamma"] - 1.0), params["eps_s"] ** (params["p"] - 1.0)]
+    return {"floor_alpha": params["eps_alpha"] ** (params["gamma"] - 1.0),
+            "floor_s": params["eps_s"] ** (params["p"] - 1.0)}
 
 
 def _initial(n, params) -> list[float]:
@@ -83,21 +80,21 @@ def _core(q, qd, qr, qdr, qddr, M, h, z, p, u, dz, out, work):  # pragma: no cov
     Leaves Ξ in work[1] and ϑ2 in out[n:2n] for the redundant law.
     """
     n = q.shape[0]
-    k1 = p[0]
-    k2 = p[1]
-    pw = p[2]
-    zeta = p[3]
-    beta = p[4]
-    gam = p[5]
-    vs = p[6]
-    delta = p[7]
-    omega = p[8]
-    eps_s = p[9]
-    eps_a = p[10]
-    deadzone = p[12]
-    per_joint = p[13] != 0.0
-    floor_a = p[p.shape[0] - 2]
-    floor_s = p[p.shape[0] - 1]
+    k1 = p.k1
+    k2 = p.k2
+    pw = p.p
+    zeta = p.zeta
+    beta = p.beta
+    gam = p.gamma
+    vs = p.varsigma
+    delta = p.delta
+    omega = p.omega
+    eps_s = p.eps_s
+    eps_a = p.eps_alpha
+    deadzone = p.lambda_deadzone
+    per_joint = p.lambda_per_joint
+    floor_a = p.floor_alpha
+    floor_s = p.floor_s
     a = work[0]
     xi = work[1]
     norm1 = 0.0
@@ -176,8 +173,8 @@ def inftsmc(t, q, qd, qr, qdr, qddr, M, h, z, p, u, dz, out, work):  # pragma: n
 def inftsmc_redundant(t, q, qd, qr, qdr, qddr, M, h, z, p, u, dz, out, ub, work):  # pragma: no cover - jitted
     _core(q, qd, qr, qdr, qddr, M, h, z, p, u, dz, out, work)
     n = q.shape[0]
-    gain = p[_RHO_GAIN]
-    project = p[_RHO_GAIN + 2] != 0.0
+    gain = p.rho_gain
+    project = p.projection
     xi = work[1]
     b = work[2]
     y = work[3]

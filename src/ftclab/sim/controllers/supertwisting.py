@@ -123,9 +123,9 @@ _LAM = Param(10.0, "1/s", "λ, slope of the surface s = ė + λe (the error deca
     initial_state=lambda n, params: [params["w0"]] * n,
 )
 def sta(t, q, qd, qr, qdr, qddr, M, h, z, p, u, dz, out, work):  # pragma: no cover - jitted
-    lam = p[0]
-    k1 = p[1]
-    k2 = p[2]
+    lam = p.lam
+    k1 = p.k1
+    k2 = p.k2
     a = work[0]
     for i in range(q.shape[0]):
         ed = qd[i] - qdr[i]
@@ -171,13 +171,13 @@ def _asta_initial(n, params):
 )
 def asta(t, q, qd, qr, qdr, qddr, M, h, z, p, u, dz, out, work):  # pragma: no cover - jitted
     n = q.shape[0]
-    lam = p[0]
-    alpha_m = p[2]
-    rate = p[3] * math.sqrt(0.5 * p[4])
-    mu = p[5]
-    eta = p[6]
-    eps = p[7]
-    lam_b = p[8]
+    lam = p.lam
+    alpha_m = p.alpha_m
+    rate = p.omega1 * math.sqrt(0.5 * p.gamma1)
+    mu = p.mu
+    eta = p.eta
+    eps = p.epsilon
+    lam_b = p.lam_beta
     a = work[0]
     for i in range(n):
         ed = qd[i] - qdr[i]

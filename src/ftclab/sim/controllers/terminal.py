@@ -24,10 +24,10 @@ from ftclab.sim.law import Param, controller
     work=1,
 )
 def ntsmc(t, q, qd, qr, qdr, qddr, M, h, z, p, u, dz, work):  # pragma: no cover - jitted
-    beta = p[0]
-    pq = p[1]
-    K = p[2]
-    phi = p[3]
+    beta = p.beta
+    pq = p.p_over_q
+    K = p.K
+    phi = p.phi
     a = work[0]
     for i in range(q.shape[0]):
         e = q[i] - qr[i]
@@ -58,13 +58,13 @@ def ntsmc(t, q, qd, qr, qdr, qddr, M, h, z, p, u, dz, work):  # pragma: no cover
     checks=[("gamma1", ">", "gamma2")],
 )
 def nftsmc(t, q, qd, qr, qdr, qddr, M, h, z, p, u, dz, work):  # pragma: no cover - jitted
-    k1 = p[0]
-    k2 = p[1]
-    g1 = p[2]
-    g2 = p[3]
-    K = p[4]
-    ks = p[5]
-    phi = p[6]
+    k1 = p.k1
+    k2 = p.k2
+    g1 = p.gamma1
+    g2 = p.gamma2
+    K = p.K
+    ks = p.ks
+    phi = p.phi
     a = work[0]
     for i in range(q.shape[0]):
         e = q[i] - qr[i]
