@@ -111,3 +111,26 @@ def test_every_cited_section_of_paper_md_exists():
         assert m and m.group(1) in headings, (cite, sorted(headings))
         if m.group(2):  # a numbered point of the section
             assert re.search(rf"^{m.group(2)}\. ", errata, flags=re.M), cite
+
+
+def test_committed_signals_md_is_up_to_date():
+    # docs/signals.md is generated from ftclab.sim.signals and the built-in laws' declarations
+    assert docsgen.SIGNALS_DOC_PATH.read_text(encoding="utf-8") == docsgen.generate_signals(), \
+        "docs/signals.md is stale: run `python -m ftclab.dev.docsgen` and commit the result"
+
+
+def test_signals_md_lists_every_signal_with_its_unit():
+    from ftclab.sim import signals as sg
+
+    def row(text: str, name: str) -> list[str]:
+        line = next(x for x in text.splitlines() if x.startswith(f"| `{name}` | "))
+        return [c.strip() for c in line.strip("|").split(" | ")]
+
+    text = docsgen.generate_signals()
+    for s in sg.CORE:  # columns: signal, symbol, per step, unit, from, meaning
+        assert row(text, s.name)[3] == (s.unit or "—"), s.name
+    for spec in builtins().values():
+        if spec.signal_names:
+            section = text.split(f"### `{spec.name}`", 1)[1].split("\n### ", 1)[0]
+            for r in spec.signal_records:
+                assert row(section, r.name)[3] == r.unit, f"{spec.name}.{r.name}"

@@ -18,6 +18,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from ftclab.sim import signals as sg
+
 ROOT = Path(__file__).resolve().parents[3]
 FAULT = ROOT / "scenarios" / "fault.toml"
 
@@ -89,7 +91,7 @@ def cli_bench(repeat: int = 3, scenario: str | os.PathLike[str] | None = None) -
             t0 = time.perf_counter()
             log = read_log(log_path)
             t_read = min(t_read, time.perf_counter() - t0)
-        n_msgs = sum(c["t"].shape[0] for c in log.controllers.values())
+        n_msgs = sum(c[sg.T.name].shape[0] for c in log.controllers.values())
         rows.append(("cli.log_size", size / 1e6, "MB"))
         rows.append(("cli.log_bytes_per_message", size / max(n_msgs, 1), "B"))
         rows.append(("cli.mcap_read", n_msgs / t_read, "msg/s"))
@@ -103,10 +105,10 @@ def cli_bench(repeat: int = 3, scenario: str | os.PathLike[str] | None = None) -
                 for label in log.controllers:
                     w.add_channel(label, extra=log.extra[label])
                 for label, data in log.controllers.items():
-                    sig = {k: v for k, v in data.items() if k not in ("t", "faults_active")}
-                    fa = data.get("faults_active")
-                    for i in range(0, data["t"].shape[0], 100):
-                        w.write(label, data["t"][i:i + 100], {k: v[i:i + 100] for k, v in sig.items()},
+                    sig = {k: v for k, v in data.items() if k not in (sg.T.name, sg.FAULTS_ACTIVE.name)}
+                    fa = data.get(sg.FAULTS_ACTIVE.name)
+                    for i in range(0, data[sg.T.name].shape[0], 100):
+                        w.write(label, data[sg.T.name][i:i + 100], {k: v[i:i + 100] for k, v in sig.items()},
                                 faults_active=None if fa is None else fa[i:i + 100])
                         w.flush()
             t_write = min(t_write, time.perf_counter() - t0)

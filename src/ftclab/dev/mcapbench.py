@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ftclab.sim import signals as sg
 from ftclab.store.mcaplog import SCHEMA_DATA, SCHEMA_NAME, LogWriter, Step, read_log, topic_for
 
 ROOT = Path(__file__).resolve().parents[3]
@@ -102,8 +103,8 @@ def write_mcaplog(path: Path, run: FaultRun) -> None:
 
 def read_mcaplog(path: Path) -> dict[str, Channel]:
     log = read_log(path)
-    return {label: Channel(d["t"], {k: v for k, v in d.items() if k not in ("t", "faults_active")},
-                           d.get("faults_active"))
+    return {label: Channel(d[sg.T.name], {k: v for k, v in d.items() if k not in (sg.T.name, sg.FAULTS_ACTIVE.name)},
+                           d.get(sg.FAULTS_ACTIVE.name))
             for label, d in log.controllers.items()}
 
 
@@ -136,7 +137,7 @@ def write_library(path: Path, run: FaultRun) -> None:
         # one tolist() per block: per-element numpy scalars would only be slower
         cols = {k: v.tolist() for k, v in b.signals.items()}
         if b.faults is not None:
-            cols["faults_active"] = b.faults.tolist()
+            cols[sg.FAULTS_ACTIVE.name] = b.faults.tolist()
         for i, ti in enumerate(b.t.tolist()):
             yield round(ti * 1e9), Step(t=ti, **{k: c[i] for k, c in cols.items()}).SerializeToString()
 
@@ -151,9 +152,9 @@ def _payloads(ch: Channel) -> np.ndarray:
     """
     from ftclab.store.mcaplog import SIGNALS
 
-    names, formats, offsets, head = ["t"], ["<f8"], [1], bytearray(b"\x09" + bytes(8))
+    names, formats, offsets, head = [sg.T.name], ["<f8"], [1], bytearray(b"\x09" + bytes(8))
     fields = [(name, 2 + i, ch.signals.get(name)) for i, name in enumerate(SIGNALS)]
-    fields.append(("faults_active", 14, ch.faults))
+    fields.append((sg.FAULTS_ACTIVE.name, 14, ch.faults))
     for name, number, a in fields:
         if a is None or a.shape[1] == 0:
             continue
@@ -168,7 +169,7 @@ def _payloads(ch: Channel) -> np.ndarray:
     rows = np.empty((ch.t.shape[0], len(head)), dtype=np.uint8)
     rows[:] = np.frombuffer(bytes(head), dtype=np.uint8)
     rec = rows.reshape(-1).view(dtype)
-    rec["t"] = ch.t
+    rec[sg.T.name] = ch.t
     for name, _, a in fields:
         if name in names:
             rec[name] = a
@@ -201,13 +202,13 @@ def read_library(path: Path) -> dict[str, Channel]:
             ts, cols = per[channel.topic]
             ts.append(msg.t)
             for fd, values in msg.ListFields():
-                if fd.name != "t":
+                if fd.name != sg.T.name:
                     cols.setdefault(fd.name, []).extend(values)
     out: dict[str, Channel] = {}
     for topic, (ts, cols) in per.items():
         k = len(ts)
         arrays = {name: np.array(v).reshape(k, -1) for name, v in cols.items()}
-        fa = arrays.pop("faults_active", None)
+        fa = arrays.pop(sg.FAULTS_ACTIVE.name, None)
         out[topic.split("/")[1]] = Channel(np.array(ts), arrays, fa)
     return out
 

@@ -20,6 +20,8 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
+from ftclab.sim import signals as sg
+
 ROOT = Path(__file__).resolve().parents[3]
 FAULT = ROOT / "scenarios" / "fault.toml"
 COPIES = 200
@@ -49,17 +51,17 @@ def main() -> None:
         first = execute(plan_run(FAULT), root)
         wall = float(first.manifest["wall_time"])
         log = read_log(first.run_dir / rs.SIGNALS_FILE)
-        steps = sum(v["t"].size for v in log.controllers.values())
+        steps = sum(v[sg.T.name].size for v in log.controllers.values())
         nbytes = sum(a.nbytes for v in log.controllers.values() for a in v.values())
 
         def digest_all() -> None:
             d = ChannelDigests(list(log.controllers))
             for label, sig in log.controllers.items():
-                t = sig["t"]
-                rest = {k: v for k, v in sig.items() if k not in ("t", "faults_active")}
+                t = sig[sg.T.name]
+                rest = {k: v for k, v in sig.items() if k not in (sg.T.name, sg.FAULTS_ACTIVE.name)}
                 for i0 in range(0, t.size, 100):  # the blocks of 100 steps a run hands over
                     d.update(label, t[i0:i0 + 100], {k: v[i0:i0 + 100] for k, v in rest.items()},
-                             sig["faults_active"][i0:i0 + 100] if "faults_active" in sig else None)
+                             sig[sg.FAULTS_ACTIVE.name][i0:i0 + 100] if sg.FAULTS_ACTIVE.name in sig else None)
             d.result()
 
         t_digest = _best(digest_all)

@@ -21,10 +21,11 @@ from typing import Callable
 import numpy as np
 
 from ftclab.sim import kernel as K
+from ftclab.sim import signals as sg
 from ftclab.sim.build import SimSpec
 from ftclab.sim.exprgen import native
 
-ALWAYS = ("q", "q_dot", "q_ref", "q_dot_ref", "e", "e_dot", "u", "tau", "tau_energy")
+ALWAYS = sg.KERNEL_ROWS
 """The signals of every controller. u, τ: at t = 0 the samples; after, each row holds their mean over the
 logging interval that ends at it (the RK4 quadrature of every step in it: what the plant received);
 tau_energy: ∫_0^t τ² dt (τ the applied torque) by the same quadrature, N² m² s (ftclab.sim.kernel.run_chunk)."""
@@ -98,7 +99,7 @@ def kernel_cached(n: int) -> bool:
         return True  # unknown: say nothing
 
 
-READING = ("q_meas", "q_dot_meas")
+READING = sg.READING
 """The controller's reading of q and q̇, logged when it differs from the truth (noise, sensors)."""
 
 

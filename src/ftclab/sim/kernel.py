@@ -29,11 +29,13 @@ import ftclab.sim.jit  # noqa: F401  (cache location; before any @njit)
 from ftclab.sim.exprgen import data_ptr
 from ftclab.sim.linalg import chol_solve
 from ftclab.sim.plants import PW_ROWS, mass_and_bias
+from ftclab.sim.signals import KERNEL_ROWS
 
-# Signal rows of the log array (the law's own signals go to out_log and z_log).
-Q, QD, QR, QDR, E, ED, U, TAU, TAU_ENERGY = range(9)
-N_SIGNALS = 9
-SIGNAL_NAMES = ("q", "q_dot", "q_ref", "q_dot_ref", "e", "e_dot", "u", "tau", "tau_energy")
+# Signal rows of the log array, named in ftclab.sim.signals (the law's own signals go to out_log and z_log);
+# the unpacking fails at import if the table's rows change.
+SIGNAL_NAMES = KERNEL_ROWS
+Q, QD, QR, QDR, E, ED, U, TAU, TAU_ENERGY = range(len(SIGNAL_NAMES))
+N_SIGNALS = len(SIGNAL_NAMES)
 
 FAULT_ADDITIVE = 0
 FAULT_EFFECTIVENESS = 1

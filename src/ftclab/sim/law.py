@@ -32,9 +32,10 @@ from typing import Any, Callable, Mapping, Sequence, Union
 import numpy as np
 
 from ftclab.errors import PluginError
+from ftclab.sim.signals import RESERVED, Signal, law_signal
 
 __all__ = ["Param", "LawSpec", "Sizes", "Size", "controller", "register", "registered", "unregister", "BASE_ARGS",
-           "OPTIONAL_ARGS", "RESERVED_SIGNALS"]
+           "OPTIONAL_ARGS", "RESERVED_SIGNALS", "Signal"]
 
 #: A size that may depend on the joint count n and the resolved parameters: an int, ``"n"``,
 #: ``"2n"``-style text, or ``f(n, params) -> int``.
@@ -46,8 +47,7 @@ OPTIONAL_ARGS = ("out", "ub", "work")
 # with a letter never clash with the message API (CamelCase) nor with each other's JSON names.
 _SIGNAL_RE = re.compile(r"[a-z][a-z0-9]*(?:_[a-z][a-z0-9]*)*")
 #: Signals every run logs (and the fault flags): a law's own signals may not take these names.
-RESERVED_SIGNALS = frozenset({"t", "q", "q_dot", "q_ref", "q_dot_ref", "e", "e_dot", "u", "tau", "tau_energy", "q_meas",
-                              "q_dot_meas", "faults_active"})
+RESERVED_SIGNALS = RESERVED
 
 
 @dataclass(frozen=True)
@@ -141,7 +141,9 @@ class LawSpec:
     name -> width; state_signals: parts of z logged as signals, name -> (offset, width);
     state_bounds: ``f(n, params) -> (lo, hi)`` (state_size,) arrays z is clipped to after every
     integration step; initial_state: ``f(n, params) -> z0``; constants: ``f(params) -> floats``
-    appended to p; checks: ``(a, "<"|">", b)`` between parameters; origin: the file defining it.
+    appended to p; checks: ``(a, "<"|">", b)`` between parameters; origin: the file defining it;
+    signal_records: a :class:`Signal` (unit, meaning) per name of :attr:`signal_names`, in that order
+    (a signal declared by a plain name has neither).
     """
 
     name: str
@@ -161,6 +163,7 @@ class LawSpec:
     digest: str = ""
     builtin: bool = False
     args: tuple[str, ...] = field(default=BASE_ARGS)
+    signal_records: tuple[Signal, ...] = ()
 
     def param(self, name: str) -> Param:
         for p in self.params:
@@ -196,8 +199,8 @@ def controller(
     params: Mapping[str, Param] | None = None,
     state_size: Size = 0,
     doc: str = "",
-    signals: Mapping[str, Size] | None = None,
-    state_signals: Mapping[str, tuple[Size, Size]] | None = None,
+    signals: Mapping[str | Signal, Size] | None = None,
+    state_signals: Mapping[str | Signal, tuple[Size, Size]] | None = None,
     backup: bool = False,
     work: Size = 0,
     initial_state: Callable[[int, Mapping[str, Any]], Sequence[float]] | None = None,
@@ -206,6 +209,9 @@ def controller(
     checks: Sequence[tuple[str, str, str]] = (),
 ) -> Callable[[Callable[..., None]], Callable[..., None]]:
     """Register the decorated function as the control law ``name`` (a scenario's ``type``).
+
+    ``signals`` (name -> width, out) and ``state_signals`` (name -> (offset, width), z) are keyed by the
+    signal's name, or by a :class:`Signal` that also gives its unit and meaning (the docs show them).
 
     Returns the function unchanged, so it stays callable from Python (tests). A definition that is
     unusable raises :class:`PluginError` naming the function and the reason; so does a name that
@@ -278,8 +284,16 @@ def make_spec(name: str, fn: Callable[..., None], **kw: Any) -> LawSpec:
         ):
             raise fail(f"parameter {key!r}: default {p.default!r} is not a number in {p.range_text()}")
         params[key] = replace(p, name=key, default=p.default if p.boolean else float(p.default))
+    # a signal is keyed by its name or by its Signal record: from here on by name, the records kept aside
+    def record(key: object, width: object) -> Signal:
+        return key if isinstance(key, Signal) else law_signal(key, width)  # type: ignore[arg-type]
+
+    records = [record(k, w) for k, w in kw["signals"].items()]
+    records += [record(k, v[1] if isinstance(v, tuple) and len(v) == 2 else "") for k, v in kw["state_signals"].items()]
+    kw["signals"] = {k.name if isinstance(k, Signal) else k: w for k, w in kw["signals"].items()}
+    kw["state_signals"] = {k.name if isinstance(k, Signal) else k: v for k, v in kw["state_signals"].items()}
     sig_names: list[str] = []
-    for s in list(kw["signals"]) + list(kw["state_signals"]):
+    for s in [r.name for r in records]:
         if not isinstance(s, str) or not _SIGNAL_RE.fullmatch(s):
             raise fail(f"signal name {s!r}: use snake_case words that start with a letter (e.g. s, k_hat)")
         if s in RESERVED_SIGNALS or s in sig_names:
@@ -319,6 +333,7 @@ def make_spec(name: str, fn: Callable[..., None], **kw: Any) -> LawSpec:
         digest=_digest(origin, name),
         builtin=origin.startswith(str(Path(__file__).resolve().parent)),
         args=args,
+        signal_records=tuple(records),
     )
     try:  # the sizes must make sense for the arms ftclab simulates
         for n in (1, 2, 7):

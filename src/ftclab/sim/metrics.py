@@ -22,6 +22,8 @@ from typing import Any, Literal
 
 import numpy as np
 
+from ftclab.sim import signals as sg
+
 
 @dataclass(frozen=True)
 class MetricInfo:
@@ -163,11 +165,11 @@ def compute_metrics(
     ``limit_stop``, the step that stopped an enforced run) and the most, rad ("max", 0 when within);
     per_joint["limit_violation"] the most per joint.
     """
-    e = signals["e"]
-    ed = signals["e_dot"]
-    u = signals["u"]
-    acted = "tau_energy" in signals  # a log of interval means: energy and chattering of what acted
-    w = signals["tau"] if acted else u
+    e = signals[sg.E.name]
+    ed = signals[sg.E_DOT.name]
+    u = signals[sg.U.name]
+    acted = sg.TAU_ENERGY.name in signals  # a log of interval means: energy and chattering of what acted
+    w = signals[sg.TAU.name] if acted else u
     k = t.size
     out: dict[str, Any] = {"status": status, "t_stop": t_stop, "duration": duration, "samples": int(k)}
     if k == 0:
@@ -184,7 +186,7 @@ def compute_metrics(
         # A run that stopped early has not settled, whatever its last samples show.
         "settling_time": _settling(t, e, settle_band) if status == "ok" else [None] * e.shape[1],
         "peak_u": np.max(np.abs(u), axis=0),
-        "energy": signals["tau_energy"][-1] if acted else _trapz(u**2, t),
+        "energy": signals[sg.TAU_ENERGY.name][-1] if acted else _trapz(u**2, t),
         "chattering": (np.sum(np.abs(np.diff(w, axis=0)), axis=0) / max(t[-1] - t[0], 1e-12))
         if k > 1 else np.zeros(u.shape[1]),
     }
@@ -208,14 +210,14 @@ def compute_metrics(
         after = np.asarray(pj["max_abs_e_after_fault"], dtype=float)
         overall["max_abs_e_after_fault"] = float(np.max(after)) if np.all(np.isfinite(after)) else math.nan
     if position_limits is not None:
-        ev = limit_events(t, signals["q"], position_limits[0], position_limits[1], limit_stop)
+        ev = limit_events(t, signals[sg.Q.name], position_limits[0], position_limits[1], limit_stop)
         pj["limit_violation"] = ev.pop("per_joint")
         ev["max"] = float(np.max(pj["limit_violation"])) if pj["limit_violation"].size else 0.0
         out["limits"] = ev
-    if "lambda_hat" in signals:
-        overall["lambda_hat_final"] = signals["lambda_hat"][-1].tolist()
-    if "rho_hat" in signals:
-        overall["rho_hat_final"] = signals["rho_hat"][-1].tolist()
+    if sg.LAMBDA_HAT.name in signals:
+        overall["lambda_hat_final"] = signals[sg.LAMBDA_HAT.name][-1].tolist()
+    if sg.RHO_HAT.name in signals:
+        overall["rho_hat_final"] = signals[sg.RHO_HAT.name][-1].tolist()
     out["overall"] = overall
     return _clean(out)
 

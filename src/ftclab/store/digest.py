@@ -25,12 +25,14 @@ from typing import Any
 
 import numpy as np
 
+from ftclab.sim import signals as sg
+
 __all__ = ["DIGESTS_KEY", "ChannelDigests", "array_bytes", "array_digest", "log_digests"]
 
 DIGESTS_KEY = "digests"
 """The manifest key holding ``{controller label: {signal: "sha256:<hex>"}}``."""
 
-_FAULTS = "faults_active"
+_FAULTS = sg.FAULTS_ACTIVE.name
 
 
 def array_bytes(name: str, a: Any) -> bytes | memoryview:
@@ -81,7 +83,7 @@ class ChannelDigests:
         if np.asarray(t).shape[0] == 0:  # the log writes nothing for an empty block
             return
         hashes = self._h.setdefault(label, {})
-        items: list[tuple[str, Any]] = [("t", t), *signals.items()]
+        items: list[tuple[str, Any]] = [(sg.T.name, t), *signals.items()]
         if faults_active is not None:
             items.append((_FAULTS, faults_active))
         for name, a in items:
@@ -101,7 +103,7 @@ def log_digests(controllers: Mapping[str, Mapping[str, Any]]) -> dict[str, dict[
     """
     out: dict[str, dict[str, str]] = {}
     for label, sig in controllers.items():
-        t = np.asarray(sig.get("t", np.empty(0)))
+        t = np.asarray(sig.get(sg.T.name, np.empty(0)))
         out[label] = {} if t.shape[0] == 0 else {
             name: array_digest(name, a) for name, a in sig.items() if _logged(name, a)}
     return out

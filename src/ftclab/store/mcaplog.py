@@ -19,7 +19,8 @@ File layout (``signals.mcap``)
 * A full summary (schemas, channels, statistics, chunk and metadata indexes, summary
   offsets) and the footer are written by :meth:`LogWriter.close`.
 
-Message ``ftclab.Step`` (proto3)::
+Message ``ftclab.Step`` (proto3; every signal's unit and meaning is declared in :mod:`ftclab.sim.signals`,
+listed in docs/signals.md)::
 
     double t = 1;                         // simulated time [s]
     repeated double q = 2;                // joint positions [rad], (n,)
@@ -30,8 +31,8 @@ Message ``ftclab.Step`` (proto3)::
     repeated double e_dot = 7;            // tracking error rate [rad/s], (n,)
     repeated double theta1 = 8;           // adaptive estimate 1 (controller-defined), (n_1,)
     repeated double theta2 = 9;           // adaptive estimate 2 (controller-defined), (n_2,)
-    repeated double lambda_hat = 10;      // estimated actuator effectiveness [-], (n,)
-    repeated double rho_hat = 11;         // estimated fault/disturbance bound [N m], (n,)
+    repeated double lambda_hat = 10;      // adaptive switching gain Λ̂ [1], (1,) or (n,)
+    repeated double rho_hat = 11;         // estimated effectiveness ρ̂ of the primary actuators [1], (n,)
     repeated double u = 12;               // commanded torque [N m], (n,): mean over the log interval
     repeated double tau = 13;             // torque applied to the plant [N m], (n,): mean, the same way
     repeated bool faults_active = 14;     // per fault label (see metadata "ftclab"), (m,)
@@ -56,7 +57,7 @@ per extra, in the order given::
 A run's channels always have extras (:func:`ftclab.sim.engine.signal_names`, the order of the
 fields): the controller's reading ``q_meas``, ``q_dot_meas`` [rad, rad/s] (n,) when it differs from
 the truth, the law's signals that are not fields of Step, and last ``tau_energy`` (n,) [N² m² s]:
-∫_0^t u² dt per joint, by the same quadrature over every step (0 at t = 0), from which the
+∫_0^t τ² dt per joint (τ the applied torque), by the same quadrature over every step (0 at t = 0), from which the
 ``energy`` metric is read.
 
 ``h`` (:func:`extra_hash`) is the first 8 hex digits of the SHA-256 of the names joined by
@@ -100,6 +101,7 @@ from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from google.protobuf import message as message_mod
 
 from ftclab.errors import LogError
+from ftclab.sim import signals as sg
 from ftclab.store.runstore import os_cause
 
 __all__ = [
@@ -117,26 +119,18 @@ __all__ = [
     "topic_for",
 ]
 
-#: The per-step signals of ``ftclab.Step`` (protobuf field numbers 2..13, in this order).
-SIGNALS: tuple[str, ...] = (
-    "q",
-    "q_dot",
-    "q_ref",
-    "q_dot_ref",
-    "e",
-    "e_dot",
-    "theta1",
-    "theta2",
-    "lambda_hat",
-    "rho_hat",
-    "u",
-    "tau",
+#: The per-step signals of ``ftclab.Step`` (protobuf field numbers 2..13, in this order; names, units
+#: and meanings: :mod:`ftclab.sim.signals`).
+SIGNALS: tuple[str, ...] = tuple(
+    s.name for s in (sg.Q, sg.Q_DOT, sg.Q_REF, sg.Q_DOT_REF, sg.E, sg.E_DOT, *sg.STEP_LAW, sg.U, sg.TAU)
 )
+#: Field 1 of ftclab.Step, the simulated time [s].
+TIME = sg.T.name
 
 SCHEMA_NAME = "ftclab.Step"
 SCHEMA_ENCODING = "protobuf"
 MESSAGE_ENCODING = "protobuf"
-FAULTS = "faults_active"
+FAULTS = sg.FAULTS_ACTIVE.name
 #: The protobuf field number of a channel's first extra signal (the next ones follow: 16, 17...).
 EXTRA_FIRST_FIELD = 15
 
@@ -148,7 +142,7 @@ _NAME_OF: dict[int, str] = {v: k for k, v in _FIELD_OF.items()}
 _MAX_EXTRA = 19000 - EXTRA_FIRST_FIELD
 # an extra is a protobuf field name (ASCII identifier), and must not shadow a field of ftclab.Step
 _EXTRA_RE = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
-_BASE_NAMES = frozenset((*SIGNALS, "t", FAULTS))
+_BASE_NAMES = frozenset((*SIGNALS, TIME, FAULTS))
 _EXTRA_SCHEMA_RE = re.compile(r"ftclab\.Step_([0-9a-f]{8})")
 
 
@@ -169,7 +163,7 @@ def _build_file_descriptor(extra: tuple[str, ...] = ()) -> descriptor_pb2.FileDe
     )
     msg = fdp.message_type.add(name=f"Step{suffix}")
     fd = descriptor_pb2.FieldDescriptorProto
-    msg.field.add(name="t", number=_T_FIELD, type=fd.TYPE_DOUBLE, label=fd.LABEL_OPTIONAL)
+    msg.field.add(name=TIME, number=_T_FIELD, type=fd.TYPE_DOUBLE, label=fd.LABEL_OPTIONAL)
     for name in SIGNALS:
         f = msg.field.add(
             name=name, number=_FIELD_OF[name], type=fd.TYPE_DOUBLE, label=fd.LABEL_REPEATED
@@ -384,7 +378,7 @@ def _make_layout(
 ) -> _Layout:
     """The record layout of a channel: fields in field-number order (t, SIGNALS, faults_active,
     extras), as protobuf serializes them; a signal of width 0 is left out."""
-    names = ["seq", "log", "pub", "t"]
+    names = ["seq", "log", "pub", TIME]
     formats: list[Any] = ["<u4", "<u8", "<u8", "<f8"]
     offsets = [11, 15, 23, _MSG_HEAD + 1]
     keys: dict[str, str] = {}
@@ -632,7 +626,7 @@ class LogWriter:
         rec["seq"] = (np.arange(ch.count, ch.count + k, dtype=np.uint64) & 0xFFFFFFFF).astype(np.uint32)
         rec["log"] = log_time
         rec["pub"] = log_time
-        rec["t"] = tt
+        rec[TIME] = tt
         keys = lay.keys
         for name, a in arrays.items():
             rec[keys[name]] = a
@@ -970,11 +964,11 @@ def _decode_fast(data: np.ndarray, schema: StepSchema) -> dict[str, np.ndarray] 
         if not (data[1:, head_cols] == data[0, head_cols]).all():
             return None
     n = data.shape[0]
-    out: dict[str, np.ndarray] = {"t": np.zeros(n, dtype=np.float64)}
+    out: dict[str, np.ndarray] = {TIME: np.zeros(n, dtype=np.float64)}
     for field, _, p, e in segs:
         block = np.ascontiguousarray(data[:, p:e])
         if field == _T_FIELD:
-            out["t"] = block.view("<f8").reshape(n).astype(np.float64)
+            out[TIME] = block.view("<f8").reshape(n).astype(np.float64)
         elif field == _FAULTS_FIELD:
             if (block >= 0x80).any():  # a multi-byte varint: leave it to protobuf
                 return None
@@ -1000,7 +994,7 @@ def _decode_slow(data: list[bytes], where: str, schema: StepSchema) -> dict[str,
         t[i] = msg.t
         for name in names:
             values[name].append(list(getattr(msg, name)))
-    out: dict[str, np.ndarray] = {"t": t}
+    out: dict[str, np.ndarray] = {TIME: t}
     for name, rows in values.items():
         widths = {len(r) for r in rows}
         if len(widths) > 1:
@@ -1154,7 +1148,7 @@ class _Parser:
             if m.group(1) in controllers:
                 raise _Corrupt(f"two channels for controller {m.group(1)!r}")
             labels[cid] = m.group(1)
-            controllers[m.group(1)] = {"t": np.zeros(0, dtype=np.float64)}
+            controllers[m.group(1)] = {TIME: np.zeros(0, dtype=np.float64)}
         schemas = {
             sid: _check_schema(self.schemas[sid][0], self.schemas[sid][2])
             for sid in sorted({sid for _, _, sid in self.channels.values()})
@@ -1167,12 +1161,12 @@ class _Parser:
             schema = schemas[self.channels[cid][2]]
             controllers[labels[cid]] = _decode_channel(runs, topic_for(labels[cid]), schema)
         if not truncated and self.total_in_stats is not None:
-            total = sum(c["t"].shape[0] for c in controllers.values())
+            total = sum(c[TIME].shape[0] for c in controllers.values())
             if total != self.total_in_stats:
                 raise _Corrupt(f"{total} messages but the summary says {self.total_in_stats}")
         if not truncated and self.statistics is not None:
             for cid, cnt in self.statistics.items():
-                got = controllers[labels[cid]]["t"].shape[0] if cid in labels else 0
+                got = controllers[labels[cid]][TIME].shape[0] if cid in labels else 0
                 if got != cnt:
                     raise _Corrupt(
                         f"channel {cid} has {got} messages but the summary says {cnt}"
@@ -1243,7 +1237,7 @@ def _decode_channel(runs: list[np.ndarray], where: str, schema: StepSchema) -> d
         if dec is None:
             dec = _decode_slow([row.tobytes() for row in data], where, schema)
         parts.append(dec)
-    out: dict[str, np.ndarray] = {"t": np.concatenate([p["t"] for p in parts])}
+    out: dict[str, np.ndarray] = {TIME: np.concatenate([p[TIME] for p in parts])}
     for name in schema.signals:
         widths = {p[name].shape[1] if name in p else 0 for p in parts}
         if len(widths) > 1:

@@ -21,6 +21,7 @@ from types import MappingProxyType
 from typing import TYPE_CHECKING, Any, Mapping
 
 from ftclab.errors import LogError, RunError
+from ftclab.sim import signals as sg
 from ftclab.sim.tomlinput import Refused, TomlLimit, file_type, read_toml_file
 from ftclab.store import runstore as rs
 
@@ -112,7 +113,7 @@ def load_log(rd: RunData) -> "LogData":
             file=str(log.path),
         )
     if log.truncated:
-        ends = ", ".join(f"{k} t ≤ {v['t'][-1]:g} s" if v["t"].size else f"{k} empty"
+        ends = ", ".join(f"{k} t ≤ {v[sg.T.name][-1]:g} s" if v[sg.T.name].size else f"{k} empty"
                          for k, v in log.controllers.items())
         rd.warnings.append(
             f"{log.path}: the log has no footer (its writer was killed); "
@@ -135,15 +136,15 @@ def recompute_metrics(rd: RunData) -> dict[str, Any]:
     ctrl_status = rd.info.manifest.get("controllers") or {}
     out: dict[str, Any] = {}
     for label, sig in log.controllers.items():
-        t = sig["t"]
+        t = sig[sg.T.name]
         status = (ctrl_status.get(label) or {}).get("status", "?")
         if status in ("pending", "running", "?"):
             status = "interrupted"
-        if "e" not in sig:
+        if sg.E.name not in sig:
             out[label] = {"status": "not run" if t.size == 0 else status, "t_stop": 0.0, "duration": duration,
                           "samples": int(t.size)}
             continue
-        signals = {k: v for k, v in sig.items() if k not in ("t", "faults_active")}
+        signals = {k: v for k, v in sig.items() if k not in (sg.T.name, sg.FAULTS_ACTIVE.name)}
         m = compute_metrics(
             t, signals, status=status, t_stop=float(t[-1]) if t.size else 0.0, duration=duration,
             fault_starts=starts, late_window=float(met.get("late_window", 5.0)),

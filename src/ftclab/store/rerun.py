@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from ftclab.errors import RunError
+from ftclab.sim import signals as sg
 from ftclab.store import runstore as rs
 from ftclab.store.digest import DIGESTS_KEY, log_digests
 from ftclab.store.reader import RunData, load_log
@@ -41,7 +42,7 @@ RERUN_OF_KEY = "rerun_of"
 #: Metric keys that measure the computer, not the result: left out of the comparison.
 TIMING_KEYS = frozenset({"wall_time"})
 
-_FAULTS = "faults_active"
+_FAULTS = sg.FAULTS_ACTIVE.name
 
 
 def load_stored_plugins(original: RunData) -> list[str]:
@@ -207,7 +208,7 @@ class Verification:
 def _signal_order(names: Any) -> list[str]:
     from ftclab.store.mcaplog import SIGNALS
 
-    order = ["t", *SIGNALS, _FAULTS]
+    order = [sg.T.name, *SIGNALS, _FAULTS]
     names = set(names)
     return [n for n in order if n in names] + sorted(names - set(order))
 
@@ -233,7 +234,7 @@ def verify(original: RunData, new: RunData) -> Verification:
         a_d, b_d = stored.get(label), fresh.get(label)
         r_d = recorded.get(label) if isinstance(recorded, Mapping) else None
         if a_d is None or b_d is None:
-            first = SignalDifference(label, "t", f"logged by the {'rerun' if a_d is None else 'original'} only")
+            first = SignalDifference(label, sg.T.name, f"logged by the {'rerun' if a_d is None else 'original'} only")
             break
         for name in _signal_order([*a_d, *b_d, *(r_d or {})]):
             checked += 1
@@ -282,7 +283,7 @@ def _locate(label: str, name: str, original: RunData, new: RunData, stored: str 
     nan_a, nan_b = np.isnan(x), np.isnan(y)
     d[nan_a & nan_b] = 0.0
     d[nan_a ^ nan_b] = np.inf
-    t_orig = original.log.controllers[label]["t"] if original.log is not None else np.arange(k, dtype=float)
+    t_orig = original.log.controllers[label][sg.T.name] if original.log is not None else np.arange(k, dtype=float)
     if k == 0 or not np.any(d > 0):
         if steps:
             return SignalDifference(label, name, f"{tampered}{steps} steps the values are equal")

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from ftclab.errors import FtclabError, RunError
+from ftclab.sim import signals as sg
 from ftclab.sim.metrics import METRICS, PER_JOINT
 from ftclab.store.reader import RunData
 
@@ -306,8 +307,8 @@ def _onsets(sig: dict[str, Any], labels: list[str] | None, starts: list[tuple[st
     """Fault onsets (label, t) from the log's faults_active (first rising edge), else the scenario."""
     import numpy as np
 
-    fa = sig.get("faults_active")
-    t = sig["t"]
+    fa = sig.get(sg.FAULTS_ACTIVE.name)
+    t = sig[sg.T.name]
     if fa is None or not t.size:
         return starts
     out = []
@@ -347,19 +348,19 @@ def plot(comp: Comparison, path: str | Path, *, log: bool = False) -> Path:
     n = 0
     for _, rd, lab in lines:
         sig = rd.log.controllers.get(lab) if rd.log else None
-        if sig is not None and "e" in sig:
-            n = max(n, sig["e"].shape[1])
+        if sig is not None and sg.E.name in sig:
+            n = max(n, sig[sg.E.name].shape[1])
     if n == 0:
         raise FtclabError("nothing to plot: no signals were logged for these controllers")
     fig, axes = plt.subplots(2, n, figsize=(5.2 * n + 1.0, 6.4), sharex=True, squeeze=False)
     onsets: dict[tuple[str, float], None] = {}
     for name, rd, lab in lines:
         sig = rd.log.controllers.get(lab) if rd.log else None
-        if sig is None or "e" not in sig or not sig["t"].size:
+        if sig is None or sg.E.name not in sig or not sig[sg.T.name].size:
             continue
-        t = sig["t"]
-        for j in range(sig["e"].shape[1]):
-            for row, key in enumerate(("e", "e_dot")):
+        t = sig[sg.T.name]
+        for j in range(sig[sg.E.name].shape[1]):
+            for row, key in enumerate((sg.E.name, sg.E_DOT.name)):
                 y = sig[key][:, j]
                 if log:
                     axes[row, j].semilogy(t, np.maximum(np.abs(y), 1e-300), lw=1.0, label=name)
@@ -373,7 +374,7 @@ def plot(comp: Comparison, path: str | Path, *, log: bool = False) -> Path:
     for name, t0 in onsets:
         by_time.setdefault(round(t0, 9), []).append(name)
     for j in range(n):
-        for row, (sym, unit) in enumerate((("e", "rad"), ("ė", "rad/s"))):
+        for row, (sym, unit) in enumerate(((sg.E.label, sg.E.unit), (sg.E_DOT.label, sg.E_DOT.unit))):
             ax = axes[row, j]
             ax.set_ylabel(f"|{sym}{_sub(j + 1)}| [{unit}]" if log else f"{sym}{_sub(j + 1)} [{unit}]")
             ax.grid(True, alpha=0.3, which="both" if log else "major")

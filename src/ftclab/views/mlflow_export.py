@@ -37,6 +37,7 @@ from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
 from ftclab.errors import FtclabError
+from ftclab.sim import signals as sg
 from ftclab.store import runstore as rs
 from ftclab.store.annotations import ANNOTATIONS_FILE, read_annotations
 from ftclab.store.reader import RunData, load_log
@@ -140,15 +141,15 @@ def _series(rd: RunData, label: str, points: int, metric: Callable[..., Any], no
     import numpy as np
 
     sig = load_log(rd).controllers.get(label) or {}
-    t = sig.get("t")
+    t = sig.get(sg.T.name)
     if t is None or t.size == 0:
         return []
     stride = max(1, math.ceil(t.size / points))
     idx = np.arange(0, t.size, stride)
     if idx[-1] != t.size - 1:
         idx = np.append(idx, t.size - 1)
-    out = [metric("t", float(t[i]), now, int(i)) for i in idx]
-    for name in ("e", "e_dot"):
+    out = [metric(sg.T.name, float(t[i]), now, int(i)) for i in idx]
+    for name in (sg.E.name, sg.E_DOT.name):
         arr = sig.get(name)
         if arr is None:
             continue

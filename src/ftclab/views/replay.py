@@ -75,6 +75,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ftclab.errors import LogError, RunError
+from ftclab.sim import signals as sg
 from ftclab.store import runstore as rs
 
 __all__ = ["ARM_RATE", "PLOT_SIGNALS", "TIMELINE", "replay_run", "series_name", "arm_color"]
@@ -85,17 +86,8 @@ TIMELINE = "sim_time"
 ARM_RATE = 100.0
 #: Length of the end-effector trail, s.
 TRAIL_SECONDS = 1.0
-#: Plotted signals (log name -> legend symbol), in the order of the plot tabs.
-PLOT_SIGNALS: dict[str, str] = {
-    "e": "e",
-    "e_dot": "ė",
-    "u": "u",
-    "tau": "τ",
-    "theta1": "ϑ1",
-    "theta2": "ϑ2",
-    "lambda_hat": "Λ̂",
-    "rho_hat": "ρ̂",
-}
+#: Plotted signals (log name -> legend symbol, from ftclab.sim.signals), in the order of the plot tabs.
+PLOT_SIGNALS: dict[str, str] = {s.name: s.label for s in (sg.E, sg.E_DOT, sg.U, sg.TAU, *sg.STEP_LAW)}
 
 # Tableau-10 without red (red marks faults) and grey (the reference ghost).
 _PALETTE = [
@@ -182,7 +174,7 @@ def _load(run_dir: Path, warn: Callable[[str], None]) -> tuple[Any, Any, Any]:
     log = load_log(rd)
     for w in rd.warnings:
         warn(w)
-    if not any(c["t"].shape[0] for c in log.controllers.values()):
+    if not any(c[sg.T.name].shape[0] for c in log.controllers.values()):
         what = "is truncated before its first step" if log.truncated else "holds no steps"
         raise LogError(f"signal log {what}: nothing to replay", file=str(log.path))
 
@@ -310,15 +302,15 @@ def _send_run(rr: Any, rec: Any, log: Any, plant: Any, sc: Any) -> tuple[str, st
     where = str(log.path)
     robot = None
     for index, (label, data) in enumerate(log.controllers.items()):
-        t = data["t"]
+        t = data[sg.T.name]
         k = t.shape[0]
         if k == 0:
             continue
         ns = np.rint(t * 1e9).astype(np.int64).astype("timedelta64[ns]")
-        fa = data.get("faults_active")
+        fa = data.get(sg.FAULTS_ACTIVE.name)
         joints = _fault_joints(sc, log.fault_labels, fa.shape[1], where) if fa is not None else []
         for name, arr in data.items():
-            if name in ("q", "q_ref") and arr.shape[1] != n:
+            if name in (sg.Q.name, sg.Q_REF.name) and arr.shape[1] != n:
                 raise LogError(
                     f"{label}: signal {name!r} has {arr.shape[1]} joints, the plant has {n}", file=where
                 )
@@ -337,7 +329,7 @@ def _send_arm(rr: Any, rec: Any, label: str, index: int, t: np.ndarray, ns: np.n
               lengths: np.ndarray) -> None:
     from ftclab.sim.plants import forward_kinematics_batch
 
-    if "q" not in data:
+    if sg.Q.name not in data:
         return
     n = lengths.shape[0]
     base = f"/{label}/arm"
@@ -345,7 +337,7 @@ def _send_arm(rr: Any, rec: Any, label: str, index: int, t: np.ndarray, ns: np.n
     color = _rgba32((*rgb, 255))
 
     # Static: the whole tip path.
-    pos_all = forward_kinematics_batch(lengths, data["q"])
+    pos_all = forward_kinematics_batch(lengths, data[sg.Q.name])
     pos_all[..., 1] *= -1.0  # Rerun 2D: y down
     tip_all = pos_all[:, -1, :]
     rec.log(f"{base}/path", rr.LineStrips2D([tip_all], colors=[(*rgb, 90)], radii=rr.Radius.ui_points(0.75),
@@ -382,8 +374,8 @@ def _send_arm(rr: Any, rec: Any, label: str, index: int, t: np.ndarray, ns: np.n
     )
     rec.log(f"{base}/joints", rr.Points2D.from_fields(draw_order=40.0), static=True)
 
-    if "q_ref" in data:
-        ghost = forward_kinematics_batch(lengths, data["q_ref"][idx])
+    if sg.Q_REF.name in data:
+        ghost = forward_kinematics_batch(lengths, data[sg.Q_REF.name][idx])
         ghost[..., 1] *= -1.0
         rec.send_columns(f"{base}/ghost", indexes=times, columns=rr.LineStrips2D.columns(strips=ghost))
         rec.log(f"{base}/ghost", rr.LineStrips2D.from_fields(colors=[_GHOST_COLOR], radii=rr.Radius.ui_points(3.0),
@@ -441,7 +433,7 @@ def _send_arm_3d(rr: Any, rec: Any, label: str, index: int, t: np.ndarray, ns: n
     """A URDF arm: its meshes moved by the simulated joint angles; returns the URDF's (robot name, root link)."""
     import rerun.urdf as rru
 
-    if "q" not in data:
+    if sg.Q.name not in data:
         return None
     arm = plant.arm
     env = os.environ.get("ROS_PACKAGE_PATH")
@@ -460,7 +452,7 @@ def _send_arm_3d(rr: Any, rec: Any, label: str, index: int, t: np.ndarray, ns: n
     idx = _arm_frames(t, fa)
     f = idx.shape[0]
     times = [rr.TimeColumn(TIMELINE, duration=ns[idx])]
-    q = data["q"]
+    q = data[sg.Q.name]
     for j, name in enumerate(arm.joint_names):
         joint = tree.get_joint_by_name(name)
         # clamp=False: draw what was simulated, also past a limit the run reports.
@@ -479,8 +471,8 @@ def _send_arm_3d(rr: Any, rec: Any, label: str, index: int, t: np.ndarray, ns: n
     rec.log(f"{base}/trail", rr.LineStrips3D.from_fields(colors=[(*rgb, 255)], radii=rr.Radius.ui_points(2.5)),
             static=True)
 
-    if "q_ref" in data:
-        gpos, gee, grot = _fk_3d(plant, data["q_ref"][idx])
+    if sg.Q_REF.name in data:
+        gpos, gee, grot = _fk_3d(plant, data[sg.Q_REF.name][idx])
         strips = np.concatenate([np.zeros((f, 1, 3)), gpos, gee[:, None, :]], axis=1)  # base, joints, ee
         rec.send_columns(f"{base}/ghost", indexes=times, columns=rr.LineStrips3D.columns(strips=strips))
         rec.log(f"{base}/ghost", rr.LineStrips3D.from_fields(colors=[_GHOST_COLOR], radii=rr.Radius.ui_points(3.0)),

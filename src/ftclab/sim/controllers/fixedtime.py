@@ -38,7 +38,10 @@ from __future__ import annotations
 import math
 
 from ftclab.sim.controllers.common import model_torque, sat
-from ftclab.sim.law import Param, controller
+from ftclab.sim.law import Param, Signal, controller
+
+#: The logged surface (declared once, with its unit).
+SURFACE = Signal("sigma", "n", "rad/s", "the fixed-time surface σ = ė + φ(e)", symbol="σ")
 
 __all__ = ["settling_bound", "surface_time"]
 
@@ -93,7 +96,7 @@ def _constants(params) -> list[float]:
     doc="Fixed-time nonsingular terminal SMC (after Zuo 2015): σ = ė + a e^[m] + b e^[r] (e^[r] continued "
         "by l1 e + l2 e|e| inside |e| < ε), τ = M (q̈_d − φ'(e) ė + v) + C q̇ + G, "
         "v = −c1 σ^[p] − c2 σ^[g] − K sat(σ/φ_b); settling bound independent of the initial error.",
-    signals={"sigma": "n"},
+    signals={SURFACE: "n"},
     work=1,
     constants=_constants,
 )

@@ -15,6 +15,7 @@ from numba import njit
 import ftclab.sim.jit  # noqa: F401  (cache location; before any @njit)
 from ftclab.sim.controllers.common import chol_solve, model_torque, sat, spow
 from ftclab.sim.law import Param, controller
+from ftclab.sim.signals import LAMBDA_HAT, RHO_HAT, THETA1, THETA2
 
 _POS = dict(gt=0.0)
 _NONNEG = dict(ge=0.0)
@@ -140,7 +141,7 @@ def _core(q, qd, qr, qdr, qddr, M, h, z, p, u, dz, out, work):  # pragma: no cov
     model_torque(M, h, a, u)
 
 
-_SIGNALS = {"theta1": "n", "theta2": "n"}
+_SIGNALS = {THETA1: "n", THETA2: "n"}
 
 
 @controller(
@@ -150,7 +151,7 @@ _SIGNALS = {"theta1": "n", "theta2": "n"}
     doc="The paper's integral nonsingular fast terminal SMC with adaptive Λ̂: (24) with α̇1 of "
         "Remark 3, sat (29) and the adaptation (23).",
     signals=_SIGNALS,
-    state_signals={"lambda_hat": ("n", _lambda_width)},
+    state_signals={LAMBDA_HAT: ("n", _lambda_width)},
     work=2,
     initial_state=_initial,
     constants=_constants,
@@ -166,7 +167,7 @@ def inftsmc(t, q, qd, qr, qdr, qddr, M, h, z, p, u, dz, out, work):  # pragma: n
     doc="The redundant controller (32)-(37): the INFTSMC command u_c plus u_b = (1 - ρ̂) u_c "
         "delivered by the backup actuator, with ρ̂ estimated online.",
     signals=_SIGNALS,
-    state_signals={"lambda_hat": ("n", _lambda_width), "rho_hat": ("2n", "n")},
+    state_signals={LAMBDA_HAT: ("n", _lambda_width), RHO_HAT: ("2n", "n")},
     backup=True,
     work=lambda n, params: 4 + n,
     initial_state=_initial,

@@ -37,7 +37,13 @@ from __future__ import annotations
 import math
 
 from ftclab.sim.controllers.common import model_torque
-from ftclab.sim.law import Param, controller
+from ftclab.sim.law import Param, Signal, controller
+
+#: The logged signals of both laws (declared once, with their units).
+SURFACE = Signal("s", "n", "rad/s", "the sliding variable s = ė + λe", symbol="s")
+INTEGRAL = Signal("w", "n", "rad/s²", "w, the super-twisting integral term (ẇ = −k2 sign(s), or −β sign(s))",
+                  symbol="w")
+GAIN = Signal("alpha", "n", "rad^½/s^(3/2)", "α, the adapted gain of the adaptive super-twisting law", symbol="α")
 
 __all__ = ["moreno_osorio_k2", "lyapunov_rate_max", "convergence_time_bound", "PERTURBATION_RATE", "INPUT_GAIN_JOINT2"]
 
@@ -117,8 +123,8 @@ _LAM = Param(10.0, "1/s", "λ, slope of the surface s = ė + λe (the error deca
     doc="Super-twisting SMC (Levant 1993) on s = ė + λe with the model-based equivalent control: "
         "τ = M (q̈_d − λė + v) + C q̇ + G, v = −k1 |s|^½ sign(s) + w, ẇ = −k2 sign(s); "
         "gains after Moreno & Osorio 2012.",
-    signals={"s": "n"},
-    state_signals={"w": (0, "n")},
+    signals={SURFACE: "n"},
+    state_signals={INTEGRAL: (0, "n")},
     work=1,
     initial_state=lambda n, params: [params["w0"]] * n,
 )
@@ -164,8 +170,8 @@ def _asta_initial(n, params):
     doc="Adaptive-gain super-twisting SMC (Shtessel, Taleb, Plestan 2012) on s = ė + λe through the model: "
         "v = −α |s|^½ sign(s) + w, ẇ = −β sign(s), α̇ = ω1 √(γ1/2) sign(|s| − μ) (η while α ≤ α_m), "
         "β = 2εα + λ_β + 4ε².",
-    signals={"s": "n"},
-    state_signals={"w": (0, "n"), "alpha": ("n", "n")},
+    signals={SURFACE: "n"},
+    state_signals={INTEGRAL: (0, "n"), GAIN: ("n", "n")},
     work=1,
     initial_state=_asta_initial,
 )

@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
+from ftclab.sim import signals as sg
 from ftclab.studies.paper.jobs import ALT_GAINS, BASELINES, DEADZONE, FINE_STEP
 from ftclab.studies.paper.notation import NAMES, e_, g_, s_
 from ftclab.studies.paper.runs import JobRun, controller_metrics, settle, tail
@@ -212,7 +213,7 @@ def lambda_drift(run: JobRun, label: str) -> dict[str, Any]:
     import numpy as np
 
     sig = run.sig(label)
-    t, lam = sig["t"], sig["lambda_hat"]
+    t, lam = sig[sg.T.name], sig[sg.LAMBDA_HAT.name]
     w = run.late_window
     end = lam[-1]
     i0 = int(np.searchsorted(t, t[-1] - w - 1e-9))
@@ -306,20 +307,20 @@ def check_claim4(run: JobRun) -> tuple[bool | None, dict[str, Any]]:
     band = run.settle_band
     tracks = mr.get("status") == "ok" and bool(tr) and all(x is not None and x < band for x in tr)
     sig = run.sig(red)
-    rho_hat = sig["rho_hat"][-1]
-    rho = true_effectiveness(run.resolved, sig["t"][-1:], rho_hat.size)[0]
+    rho_hat = sig[sg.RHO_HAT.name][-1]
+    rho = true_effectiveness(run.resolved, sig[sg.T.name][-1:], rho_hat.size)[0]
     faulty = sorted({int(f["joint"]) - 1 for f in run.resolved.get("faults") or [] if f.get("kind") == "effectiveness"})
     est = all(abs(rho_hat[j] - rho[j]) <= RHO_TOL for j in faulty) if faulty else None
     onsets = [float(f.get("start", 0.0)) for f in run.resolved.get("faults") or []]
     before = None
     if onsets and min(onsets) > 0:
-        i = int(np.searchsorted(sig["t"], min(onsets))) - 1
-        before = sig["rho_hat"][max(i, 0)].tolist()
+        i = int(np.searchsorted(sig[sg.T.name], min(onsets))) - 1
+        before = sig[sg.RHO_HAT.name][max(i, 0)].tolist()
     holds = bool(lost and tracks and (est is not False))
     return holds, {"plain_status": mp.get("status"), "plain_t_stop": mp.get("t_stop"), "plain_max_e": maxe,
                    "lost": lost, "redundant_status": mr.get("status"), "redundant_tail": tr, "band": band,
-                   "tracks": tracks, "rho_hat": rho_hat.tolist(), "rho": rho.tolist(), "faulty": [j + 1 for j in faulty],
-                   "estimated": est, "t_end": float(sig["t"][-1]),
+                   "tracks": tracks, sg.RHO_HAT.name: rho_hat.tolist(), "rho": rho.tolist(), "faulty": [j + 1 for j in faulty],
+                   "estimated": est, "t_end": float(sig[sg.T.name][-1]),
                    "rho_hat_max_dev": float(np.max(np.abs(rho_hat - rho))), "rho_hat_before_fault": before,
                    "first_onset": min(onsets) if onsets else None}
 
@@ -332,7 +333,7 @@ def _claim4_text(nums: dict[str, Any]) -> str:
                                                      f", max |e| after the fault {e_(nums['plain_max_e'])} rad"))
     red = (f"redundant: {nums['redundant_status']}, late RMSE " + " / ".join(e_(x) for x in nums["redundant_tail"])
            + f" rad (band {nums['band']:g})")
-    rho = ("ρ̂(T) = " + ", ".join(f"{x:.3f}" for x in nums["rho_hat"]) + " against ρ(T) = "
+    rho = ("ρ̂(T) = " + ", ".join(f"{x:.3f}" for x in nums[sg.RHO_HAT.name]) + " against ρ(T) = "
            + ", ".join(f"{x:g}" for x in nums["rho"]) + f" (faulty joint(s) {nums['faulty']})")
     return f"{plain}; {red}; {rho}"
 

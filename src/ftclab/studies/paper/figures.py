@@ -9,6 +9,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from ftclab.sim import signals as sg
 from ftclab.store import runstore as rs
 from ftclab.studies.paper.claims import Claim, lambda_drift, true_effectiveness, verdict
 from ftclab.studies.paper.jobs import BASELINES, DEADZONE
@@ -41,14 +42,14 @@ def _onsets(run: JobRun, label: str) -> list[float]:
     import numpy as np
 
     sig = run.sig(label)
-    fa = sig.get("faults_active")
-    if fa is None or not sig["t"].size:
+    fa = sig.get(sg.FAULTS_ACTIVE.name)
+    if fa is None or not sig[sg.T.name].size:
         return sorted(set(run.fault_starts()))
     out = set()
     for j in range(fa.shape[1]):
         col = fa[:, j].astype(bool)
         rise = np.nonzero(col & ~np.concatenate([[False], col[:-1]]))[0]
-        out.update(float(sig["t"][i]) for i in rise)
+        out.update(float(sig[sg.T.name][i]) for i in rise)
     return sorted(out) or sorted(set(run.fault_starts()))
 
 
@@ -79,7 +80,7 @@ def _series(run: JobRun, labels: list[str], key: str) -> list[tuple[str, str, An
             continue
         sig = run.sig(lab)
         ctype = run.params(lab).get("type", lab)
-        out.append((lab, ctype, sig["t"], sig[key], controller_metrics(run, lab)))
+        out.append((lab, ctype, sig[sg.T.name], sig[key], controller_metrics(run, lab)))
     return out
 
 
@@ -91,7 +92,8 @@ def error_figure(run: JobRun, labels: list[str], key: str, path: Path, title: st
     plt = _plt()
     series = _series(run, labels, key)
     n = series[0][3].shape[1]
-    sym, unit = ("e", "rad") if key == "e" else ("ė", "rad/s")
+    shown = sg.E if key == sg.E.name else sg.E_DOT
+    sym, unit = shown.label, shown.unit
     fig, axes = plt.subplots(2, n, figsize=(5.6 * n, 6.6), sharex=True, squeeze=False,
                              gridspec_kw={"height_ratios": [1, 1.15]})
     onsets = _onsets(run, series[0][0])
@@ -159,13 +161,13 @@ def lambda_figure(normal: JobRun, fault: JobRun, normal_dz: JobRun | None, fault
         lab = run.label("inftsmc")
         sig = run.sig(lab)
         d = lambda_drift(run, lab)
-        ax.plot(sig["t"], sig["lambda_hat"][:, 0], color="tab:red", lw=1.4,
+        ax.plot(sig[sg.T.name], sig[sg.LAMBDA_HAT.name][:, 0], color="tab:red", lw=1.4,
                 label=f"paper's law (23): late drift {e_(d['rate'][0])} /s ({d['relative'][0]:.1%} over the last "
                       f"{d['window']:.3g} s)")
         if dz is not None and dz.label("inftsmc"):
             s2 = dz.sig(dz.label("inftsmc"))
             d2 = lambda_drift(dz, dz.label("inftsmc"))
-            ax.plot(s2["t"], s2["lambda_hat"][:, 0], color="black", ls="--", lw=1.2,
+            ax.plot(s2[sg.T.name], s2[sg.LAMBDA_HAT.name][:, 0], color="black", ls="--", lw=1.2,
                     label=f"ftclab option lambda_deadzone = {DEADZONE:g}: late drift {e_(d2['rate'][0])} /s")
         _mark_onsets(ax, _onsets(run, lab), True)
         ax.axvspan(d["t_end"] - d["window"], d["t_end"], color="0.85", alpha=0.5, zorder=0, label="late window")
@@ -189,7 +191,7 @@ def rho_figure(run: JobRun, path: Path) -> Path:
     plt = _plt()
     lab = run.label("inftsmc_redundant")
     sig = run.sig(lab)
-    t, rh = sig["t"], sig["rho_hat"]
+    t, rh = sig[sg.T.name], sig[sg.RHO_HAT.name]
     rho = true_effectiveness(run.resolved, t, rh.shape[1])
     n = rh.shape[1]
     fig, axes = plt.subplots(1, n, figsize=(5.6 * n, 4.0), squeeze=False)
@@ -216,18 +218,18 @@ def sampled_figure(cont: JobRun, samp: JobRun, path: Path) -> Path:
 
     plt = _plt()
     lab = cont.label("inftsmc")
-    n = cont.sig(lab)["e"].shape[1]
+    n = cont.sig(lab)[sg.E.name].shape[1]
     fig, axes = plt.subplots(1, n + 1, figsize=(5.0 * (n + 1), 4.4), squeeze=False)
     for j in range(n):
         ax = axes[0, j]
         for b in BASELINES:
             if samp.label(b):
                 s = samp.sig(samp.label(b))
-                ax.semilogy(s["t"], np.clip(np.abs(s["e"][:, j]), 1e-12, None), color=COLORS[b], lw=0.7, alpha=0.45,
+                ax.semilogy(s[sg.T.name], np.clip(np.abs(s[sg.E.name][:, j]), 1e-12, None), color=COLORS[b], lw=0.7, alpha=0.45,
                             label=f"{NAMES[b]}, sampled 1 kHz")
         for run, style, mode in ((cont, "-", "continuous"), (samp, "-", "sampled 1 kHz")):
             s = run.sig(run.label("inftsmc"))
-            ax.semilogy(s["t"], np.clip(np.abs(s["e"][:, j]), 1e-12, None), lw=1.0,
+            ax.semilogy(s[sg.T.name], np.clip(np.abs(s[sg.E.name][:, j]), 1e-12, None), lw=1.0,
                         color="tab:red" if mode == "continuous" else "darkorange", ls=style, label=f"INFTSMC, {mode}")
         ax.set_ylim(bottom=1e-11)
         ax.set_xlabel("t [s]")
@@ -238,7 +240,7 @@ def sampled_figure(cont: JobRun, samp: JobRun, path: Path) -> Path:
     ax = axes[0, n]
     for run, mode, col in ((cont, "continuous", "tab:red"), (samp, "sampled 1 kHz", "darkorange")):
         s = run.sig(run.label("inftsmc"))
-        ax.semilogy(s["t"], np.clip(s["lambda_hat"][:, 0], 1e-6, None), color=col, lw=1.3, label=f"INFTSMC, {mode}")
+        ax.semilogy(s[sg.T.name], np.clip(s[sg.LAMBDA_HAT.name][:, 0], 1e-6, None), color=col, lw=1.3, label=f"INFTSMC, {mode}")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("Λ̂ [-], log")
     ax.set_ylim(bottom=1e-3)
@@ -265,7 +267,7 @@ def beyond_figure(cont: JobRun | None, samp: JobRun | None, path: Path) -> Path:
     plt = _plt()
     rows = [(r, m) for r, m in ((cont, "continuous"), (samp, "sampled 1 kHz")) if r is not None]
     first = rows[0][0]
-    n = first.sig(first.labels()[0])["e"].shape[1]
+    n = first.sig(first.labels()[0])[sg.E.name].shape[1]
     fig, axes = plt.subplots(len(rows), n, figsize=(5.8 * n, 3.6 * len(rows)), squeeze=False)
     for i, (run, mode) in enumerate(rows):
         ctrls = run.resolved.get("controllers") or {}
@@ -274,7 +276,7 @@ def beyond_figure(cont: JobRun | None, samp: JobRun | None, path: Path) -> Path:
             for lab in run.labels():
                 ctype = (ctrls.get(lab) or {}).get("type", lab)
                 s = run.sig(lab)
-                ax.semilogy(s["t"], np.clip(np.abs(s["e"][:, j]), 1e-12, None), lw=0.9, color=COLORS.get(ctype),
+                ax.semilogy(s[sg.T.name], np.clip(np.abs(s[sg.E.name][:, j]), 1e-12, None), lw=0.9, color=COLORS.get(ctype),
                             label=NAMES.get(ctype, lab))
             ax.set_ylim(bottom=1e-11)
             ax.set_xlabel("t [s]")
@@ -311,8 +313,8 @@ def theory_figure(cases: list[tuple[TheoryCase, JobRun | None, JobRun | None]], 
         src = fine if fine is not None else coarse
         s = src.sig(src.label("inftsmc"))
         V = v2_series(s)
-        sel = s["t"] <= horizon
-        ax.semilogy(s["t"][sel] * 1e3, V[sel], color=col, lw=1.3 if k == 0 else 1.0, zorder=3 - k,
+        sel = s[sg.T.name] <= horizon
+        ax.semilogy(s[sg.T.name][sel] * 1e3, V[sel], color=col, lw=1.3 if k == 0 else 1.0, zorder=3 - k,
                     label=f"V2, {case.case}")
         if nums.get("reach_measured") is not None:
             ax.axvline(nums["reach_measured"] * 1e3, color=col, lw=0.8, ls=":")
@@ -322,7 +324,7 @@ def theory_figure(cases: list[tuple[TheoryCase, JobRun | None, JobRun | None]], 
                                                                        else " (precondition not met)"))
         if coarse is not None and coarse.label("inftsmc"):
             c = coarse.sig(coarse.label("inftsmc"))
-            bx.semilogy(c["t"], np.clip(np.max(np.abs(c["e"]), axis=1), 1e-12, None), color=col, lw=1.0,
+            bx.semilogy(c[sg.T.name], np.clip(np.max(np.abs(c[sg.E.name]), axis=1), 1e-12, None), color=col, lw=1.0,
                         label=f"max|eᵢ|, {case.case}")
             if nums.get("converge_bound") is not None:
                 bx.axvline(nums["converge_bound"], color=col, ls="--", lw=1.0,
@@ -356,13 +358,13 @@ def make_figures(out: Path, runs: dict[str, JobRun], claims: list[Claim], cases:
     figs: list[Path] = []
     trio = ["inftsmc", "nftsmc", "ntsmc"]
     if g("normal"):
-        figs.append(error_figure(g("normal"), trio, "e", out / "fig3.png",
+        figs.append(error_figure(g("normal"), trio, sg.E.name, out / "fig3.png",
                                  "Figure 3 — position error, normal situation (no disturbance, no fault)"))
-        figs.append(error_figure(g("normal"), trio, "e_dot", out / "fig4.png", "Figure 4 — velocity error, normal situation"))
+        figs.append(error_figure(g("normal"), trio, sg.E_DOT.name, out / "fig4.png", "Figure 4 — velocity error, normal situation"))
     if g("fault"):
-        figs.append(error_figure(g("fault"), trio, "e", out / "fig5.png",
+        figs.append(error_figure(g("fault"), trio, sg.E.name, out / "fig5.png",
                                  "Figure 5 — position error, disturbance (40) and faults (41) from t = 1 s"))
-        figs.append(error_figure(g("fault"), trio, "e_dot", out / "fig6.png",
+        figs.append(error_figure(g("fault"), trio, sg.E_DOT.name, out / "fig6.png",
                                  "Figure 6 — velocity error, disturbance (40) and faults (41)"))
     if g("normal") and g("fault") and g("normal").label("inftsmc") and g("fault").label("inftsmc"):
         figs.append(lambda_figure(g("normal"), g("fault"), g("normal_deadzone"), g("fault_deadzone"), out / "fig7.png",
@@ -370,9 +372,9 @@ def make_figures(out: Path, runs: dict[str, JobRun], claims: list[Claim], cases:
     if g("tloe"):
         names = {"inftsmc": "controller (32) without redundancy", "inftsmc_redundant": "redundant controller (32)-(37)"}
         labs = g("tloe").labels()
-        figs.append(error_figure(g("tloe"), labs, "e", out / "fig8.png",
+        figs.append(error_figure(g("tloe"), labs, sg.E.name, out / "fig8.png",
                                  "Figure 8 — position error, total loss of joint 2 at t = 1 s (TLOE)", names))
-        figs.append(error_figure(g("tloe"), labs, "e_dot", out / "fig9.png", "Figure 9 — velocity error, TLOE", names))
+        figs.append(error_figure(g("tloe"), labs, sg.E_DOT.name, out / "fig9.png", "Figure 9 — velocity error, TLOE", names))
         if g("tloe").label("inftsmc_redundant"):
             figs.append(rho_figure(g("tloe"), out / "fig_rho.png"))
     if cases:

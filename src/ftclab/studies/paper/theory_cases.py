@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+from ftclab.sim import signals as sg
 from ftclab.studies.paper import theory
 from ftclab.studies.paper.notation import g_, s_
 from ftclab.studies.paper.runs import JobRun
@@ -65,9 +66,9 @@ def uncertainty_bound(run: JobRun, label: str, upto: float) -> dict[str, "np.nda
     from ftclab.sim.scenario import parse_scenario
 
     sig = run.sig(label)
-    sel = sig["t"] < upto
-    t, q, qd = sig["t"][sel], sig["q"][sel], sig["q_dot"][sel]
-    e, ed, u = sig["e"][sel], sig["e_dot"][sel], sig["u"][sel]
+    sel = sig[sg.T.name] < upto
+    t, q, qd = sig[sg.T.name][sel], sig[sg.Q.name][sel], sig[sg.Q_DOT.name][sel]
+    e, ed, u = sig[sg.E.name][sel], sig[sg.E_DOT.name][sel], sig[sg.U.name][sel]
     pr = run.params(label)
     sc, _ = parse_scenario(run.resolved)
     plant = build_plant(sc)
@@ -79,16 +80,16 @@ def uncertainty_bound(run: JobRun, label: str, upto: float) -> dict[str, "np.nda
     s = ed + pr["k1"] * e
     xi = pr["p"] * np.abs(s) ** (pr["p"] - 1.0)
     xd = np.abs(xi * delta)
-    lam = sig["lambda_hat"][sel] + pr["varsigma"]
+    lam = sig[sg.LAMBDA_HAT.name][sel] + pr["varsigma"]
     bound = xd if lam.shape[1] > 1 else xd.max(axis=1, keepdims=True)
-    return {"t": t, "bound": bound, "lam": lam}
+    return {sg.T.name: t, "bound": bound, "lam": lam}
 
 
 def v2_series(sig: dict[str, "np.ndarray"]) -> "np.ndarray":
     """V2(t) = ½(‖ϑ1‖² + ‖ϑ2‖²) from the logged ϑ1, ϑ2."""
     import numpy as np
 
-    return 0.5 * (np.sum(sig["theta1"] ** 2, axis=1) + np.sum(sig["theta2"] ** 2, axis=1))
+    return 0.5 * (np.sum(sig[sg.THETA1.name] ** 2, axis=1) + np.sum(sig[sg.THETA2.name] ** 2, axis=1))
 
 
 def _below_for_good(t: "np.ndarray", y: "np.ndarray", level: float) -> float | None:
@@ -124,7 +125,7 @@ def theory_case(case: str, fine: JobRun | None, coarse: JobRun | None) -> Theory
     lab = src.label("inftsmc")
     pr = src.params(lab)
     sig = src.sig(lab)
-    t = sig["t"]
+    t = sig[sg.T.name]
     V = v2_series(sig)
     v0 = float(V[0])
     level = REACH_FRACTION * v0
@@ -134,8 +135,8 @@ def theory_case(case: str, fine: JobRun | None, coarse: JobRun | None) -> Theory
     t_r = _below_for_good(t[win], V[win], level)
     if t_r is None and coarse is not None and src is not coarse and coarse.label("inftsmc"):
         cs = coarse.sig(coarse.label("inftsmc"))
-        cw = cs["t"] < min(onsets) if onsets else np.ones(cs["t"].size, dtype=bool)
-        t_r = _below_for_good(cs["t"][cw], v2_series(cs)[cw], level)
+        cw = cs[sg.T.name] < min(onsets) if onsets else np.ones(cs[sg.T.name].size, dtype=bool)
+        t_r = _below_for_good(cs[sg.T.name][cw], v2_series(cs)[cw], level)
     fractions = {f"{f:g}": _below_for_good(t[win], V[win], f * v0) for f in (1e-2, 1e-3, 1e-4)}
     ipk = int(np.argmax(V))
     peak = {"ratio": float(V[ipk] / v0), "t": float(t[ipk])}
@@ -146,7 +147,7 @@ def theory_case(case: str, fine: JobRun | None, coarse: JobRun | None) -> Theory
     upto = min(onsets) if onsets else math.inf
     unc = uncertainty_bound(src, lab, upto)
     ok = np.all(unc["lam"] >= unc["bound"], axis=1)
-    in_reach = unc["t"] <= (t_r if t_r is not None else unc["t"][-1])
+    in_reach = unc[sg.T.name] <= (t_r if t_r is not None else unc[sg.T.name][-1])
     lam_max = float(unc["bound"][in_reach].max()) if in_reach.any() else 0.0
     lam_med = float(np.median(unc["bound"][in_reach].max(axis=1))) if in_reach.any() else 0.0
     lhat = float(unc["lam"][in_reach].max()) if in_reach.any() else float("nan")
@@ -162,8 +163,8 @@ def theory_case(case: str, fine: JobRun | None, coarse: JobRun | None) -> Theory
     else:
         bad = np.nonzero(~ok & in_reach)[0]
         i0 = int(bad[-1]) + 1
-        if t_r is not None and i0 < in_reach.sum() and unc["t"][i0] < t_r:
-            t0 = float(unc["t"][i0])
+        if t_r is not None and i0 < in_reach.sum() and unc[sg.T.name][i0] < t_r:
+            t0 = float(unc[sg.T.name][i0])
             bound = theory.reaching_time_bound(float(V[np.searchsorted(t, t0)]), pr["zeta"], pr["beta"],
                                                pr["gamma"], t0)
             how = "holds from t0"
@@ -186,17 +187,17 @@ def theory_case(case: str, fine: JobRun | None, coarse: JobRun | None) -> Theory
     conv: dict[str, Any] = {}
     if t_r is not None:
         k = int(np.searchsorted(t, t_r)) if t_r <= t[-1] else None
-        e_tr = sig["e"][k] if k is not None else None
+        e_tr = sig[sg.E.name][k] if k is not None else None
         if e_tr is None and coarse is not None:
             cs = coarse.sig(coarse.label("inftsmc"))
-            e_tr = cs["e"][int(np.searchsorted(cs["t"], t_r))]
+            e_tr = cs[sg.E.name][int(np.searchsorted(cs[sg.T.name], t_r))]
         tc = theory.convergence_time_bound(list(e_tr), pr["k1"], pr["k2"], pr["p"])
         ideal = max(theory.surface_time(x, pr["k1"], pr["k2"], pr["p"], to=CONVERGED_RAD) for x in e_tr)
         measured = None
         if coarse is not None and coarse.label("inftsmc"):
             cs = coarse.sig(coarse.label("inftsmc"))
             if (coarse.metrics.get(coarse.label("inftsmc")) or {}).get("status") == "ok":
-                measured = _below_for_good(cs["t"], np.max(np.abs(cs["e"]), axis=1), CONVERGED_RAD)
+                measured = _below_for_good(cs[sg.T.name], np.max(np.abs(cs[sg.E.name]), axis=1), CONVERGED_RAD)
         conv = {"e_tr": list(map(float, e_tr)), "t_c_bound": tc, "converge_bound": t_r + tc,
                 "surface_ideal": t_r + ideal, "measured": measured,
                 "run_end": coarse.duration if coarse is not None else None}
@@ -212,8 +213,8 @@ def theory_case(case: str, fine: JobRun | None, coarse: JobRun | None) -> Theory
                      "is why “reached” is judged for good.")
     floor = float(np.median(V[t >= t[-1] * 0.8])) if t.size > 10 else None
     nums = {"params": {k: pr[k] for k in ("k1", "k2", "p", "zeta", "beta", "gamma", "varsigma", "eps_s", "eps_alpha")},
-            "v2_0": v0, "theta1_0": sig["theta1"][0].tolist(), "theta2_0": sig["theta2"][0].tolist(),
-            "e_0": sig["e"][0].tolist(), "t0": t0, "precondition": how, "reach_bound": bound,
+            "v2_0": v0, "theta1_0": sig[sg.THETA1.name][0].tolist(), "theta2_0": sig[sg.THETA2.name][0].tolist(),
+            "e_0": sig[sg.E.name][0].tolist(), "t0": t0, "precondition": how, "reach_bound": bound,
             "reach_bound_t0_0": b0, "reach_measured": t_r, "reach_fractions": fractions,
             "lambda_true_median": lam_med, "lambda_true_max": lam_max, "lambda_hat_plus_varsigma_max": lhat,
             "v2_floor": floor, "v2_peak": peak, "v2_after_reach": after, "log_period": float(t[1] - t[0]) if t.size > 1 else None, **conv}
