@@ -57,8 +57,8 @@ per extra, in the order given::
 A run's channels always have extras (:func:`ftclab.sim.engine.signal_names`, the order of the
 fields): the controller's reading ``q_meas``, ``q_dot_meas`` [rad, rad/s] (n,) when it differs from
 the truth, the law's signals that are not fields of Step, and last ``tau_energy`` (n,) [N² m² s]:
-∫_0^t τ² dt per joint (τ the applied torque), by the same quadrature over every step (0 at t = 0), from which the
-``energy`` metric is read.
+∫_0^t τ² dt per joint (τ the applied torque), by the same quadrature over every step (0 at t = 0),
+from which the ``energy`` metric is read.
 
 ``h`` (:func:`extra_hash`) is the first 8 hex digits of the SHA-256 of the names joined by
 commas (``"s,k_hat"``): the schema name says which extras its fields are, channels with the
