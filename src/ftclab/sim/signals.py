@@ -1,16 +1,17 @@
 """The signals a run logs, each declared once: its name, shape, unit, meaning and where it comes from.
 
-Every other module takes a signal's name from here (``sig[E.name]``), never from a string of its own:
-the kernel's log rows, the engine's log order, the reserved names a law may not take, the MCAP
-fields, the reader, replay, compare, export, metrics, the paper's studies and docs/signals.md.
+Every other module takes a signal's name from here (``sig[E.name]``), not from a string of its own
+(tests/test_signals.py counts the files that spell one): the kernel's log rows, the engine's log
+order, the names a law may not take, the MCAP fields, the reader, replay, compare, the exports, the
+metrics, the paper's studies and docs/signals.md.
 
 :data:`CORE` are the signals of every run, in log order; a controller's channel holds, in this order,
 ``t``, the state and error (``q`` .. ``e_dot``), the reading (``q_meas``, ``q_dot_meas``: only when it
 differs from the truth), the law's own signals, then ``u``, ``tau``, ``tau_energy`` and
-``faults_active`` (``ftclab.sim.engine.signal_names``). A law declares its own signals beside it, in ``@controller``'s
-``signals=`` / ``state_signals=``, with a :class:`Signal` as the key to give their unit and meaning;
-the four of the paper's laws that have fields of their own in the MCAP message ``ftclab.Step``
-(:data:`STEP_LAW`) are declared here, since the log format names them.
+``faults_active`` (``ftclab.sim.engine.signal_names``). A law declares its own signals beside it, in
+``@controller``'s ``signals=`` / ``state_signals=``, with a :class:`Signal` as the key to give their
+unit and meaning; the four of the paper's laws that have fields of their own in the MCAP message
+``ftclab.Step`` (:data:`STEP_LAW`) are declared here, since the log format names them.
 
 Pure data: no numpy, no numba.
 """
