@@ -258,16 +258,20 @@ def test_period_of_too_many_steps(capsys: pytest.CaptureFixture[str]) -> None:
 
 
 def test_a_run_whose_buffers_would_not_fit_is_refused_at_validation(capsys: pytest.CaptureFixture[str]) -> None:
-    """1e5 s logged at 1 kHz is 1e8 rows x (12 signals x 2 joints + t) x 8 B = 18.8 GiB: more than 2 GiB."""
+    """1e5 s logged at 1 kHz is 1e8 rows. inftsmc's row: t, the kernel's 9 signals of 2 joints, its state (4)
+    and signals (4), 8 B each, and 2 fault flags of 1 B: 218 B, 20.3 GiB; nftsmc (no state, no signals of its
+    own) runs while inftsmc's log is still held: 154 B a row, 14.3 GiB, and its metrics' 3 arrays of
+    2 joints, 4.47 GiB: 39.1 GiB, the most at any time."""
     fault = Path(__file__).resolve().parents[1] / "scenarios" / "fault.toml"
     assert main(["validate", str(fault), "--set", "sim.duration=1e5"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "sim.log_period: 18.8 GiB of logged signals" in err[0]
+    assert len(err) == 1 and ("sim.log_period: the run would hold 39.1 GiB of buffers while nftsmc runs, more than "
+                              "the 2 GiB a run may hold; the biggest: 20.3 GiB of inftsmc's logs") in err[0], err
     assert main(["validate", str(fault), "--set", "sim.duration=1e5", "--set", "sim.log_period=1"]) == 0
     # noise is drawn per step in continuous mode: 1e4 s / 1e-4 s = 1e8 rows x 4 x 8 B = 2.98 GiB
     assert main(["validate", str(fault), "--set", "sim.duration=1e4", "--set", "sim.log_period=1",
                  "--set", "sensor.noise_q=1e-4"]) == 2
-    assert "sensor: 2.98 GiB of sensor noise drawn up front" in capsys.readouterr().err
+    assert "sensor: the run would hold 2.98 GiB of buffers" in capsys.readouterr().err
 
 
 # ----------------------------------------------------------------------------- integers beyond int()'s 4300 digits

@@ -138,8 +138,8 @@ def test_shipped_scenarios_are_valid():
 # --- several errors at once: each reported as it would be alone, one line each ---------------------
 
 # Independent mistakes, one per check: the schema (pydantic), the cross-field shapes, a controller
-# gain and an expression. The schema ones are reported without the others, which need a valid model.
-# Listed in the order they are reported: the schema's field order, unknown keys after the fields.
+# gain and an expression. All are reported in one pass, the schema's first (in its field order, unknown
+# keys after the fields), then the checks' in ftclab.sim.scenario.CHECKS order.
 SCHEMA_EDITS = [("duration = 10.0", "duration = -1.0"), ('mode = "continuous"', 'mode = "fast"'),
                 ("seed = 0", "seed = 0\nsteps = 3")]
 CHECK_EDITS = [("q0 = [0.0, 0.0]", "q0 = [0.0, 0.0, 0.0]"),
@@ -154,7 +154,8 @@ def _alone(tmp_path, change, name: str) -> list[str]:
     return info.value.lines()
 
 
-@pytest.mark.parametrize("edits", [SCHEMA_EDITS, CHECK_EDITS], ids=["schema", "checks"])
+@pytest.mark.parametrize("edits", [SCHEMA_EDITS, CHECK_EDITS, SCHEMA_EDITS + CHECK_EDITS],
+                         ids=["schema", "checks", "schema_and_checks"])
 def test_every_error_is_reported_as_it_would_be_alone(tmp_path, edits):
     text = fault_text()
     for change in edits:
@@ -204,3 +205,75 @@ def test_the_cli_prints_one_error_line_per_error(tmp_path, capsys):
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 4  # q0, zeta, p, the expression
     assert all(line.startswith(f"error: {p}: ") for line in err), err
+
+
+def test_a_bad_sim_value_a_bad_gain_and_an_unknown_key_are_one_error(tmp_path):
+    """Once staged (the schema's errors hid the gains'): all three now, each on its own line naming the field."""
+    text = fault_text()
+    for change in [("duration = 10.0", "duration = -1.0"), ("[controllers.inftsmc]", "[controllers.inftsmc]\nzeta = -1"),
+                   ("[sim]", "colour = 1\n[sim]")]:
+        text = edit(text, *change)
+    p = write(tmp_path, text, "fault.toml")
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(p)
+    valid = ("name, description, sim, plant, actuators, sensor, reference, disturbance, faults, metrics, controllers, "
+             "model")
+    assert info.value.lines() == [
+        f"{p}: sim.duration: -1.0 is outside its valid range: must be > 0.0",
+        f"{p}: colour: unknown key 'colour'; valid keys: {valid}",
+        f"{p}: controllers.inftsmc.zeta: zeta = -1 is outside its valid range (0, inf); source: (16), (19)",
+    ]
+
+
+def test_the_cli_prints_the_three_and_exits_2(tmp_path, capsys):
+    from ftclab.cli.root import main
+
+    text = edit(edit(fault_text(), "duration = 10.0", "duration = -1.0"), "[controllers.ntsmc]", "[controllers.nstmc]")
+    p = write(tmp_path, edit(text, "seed = 0", "seed = 0\nsteps = 3"))
+    assert main(["validate", str(p)]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert [line.split(": ")[2] for line in err] == ["sim.duration", "sim.steps", "controllers.nstmc"], err
+    assert "unknown controller 'nstmc'" in err[2]
+
+
+def test_a_check_that_needs_an_invalid_section_is_skipped_and_only_it():
+    # A planar plant whose lengths do not match its masses: no joint count, so q0's and the reference's
+    # lengths and the expressions go unchecked; the gains are still checked (but for per-joint lengths).
+    data = minimal(plant={"model": "planar", "masses": [1.0, 1.0], "lengths": [1.0], "com": [0.5, 0.5],
+                          "inertias": [0.1, 0.1], "q0": [0.0, 0.0, 0.0]},
+                   controllers={"inftsmc": {"zeta": -1.0}})
+    with pytest.raises(ScenarioError) as info:
+        parse_scenario(data, file="f.toml")
+    fields = [e.field for e in info.value.errors]
+    assert fields == ["plant", "controllers.inftsmc.zeta"], info.value.lines()
+    # The same plant valid: the three-entry q0 is an error too (2 joints).
+    data["plant"]["lengths"] = [1.0, 1.0]
+    with pytest.raises(ScenarioError) as info:
+        parse_scenario(data, file="f.toml")
+    assert [e.field for e in info.value.errors] == ["plant.q0", "controllers.inftsmc.zeta"]
+
+
+def test_a_bad_sim_leaves_the_actuators_against_the_step_unchecked_not_the_gains():
+    # A delay of 1.5 steps is an error against a valid step; with the step itself invalid it cannot be judged.
+    data = minimal(actuators={"delay": 1.5e-4}, controllers={"inftsmc": {"gamma": 2.0}})
+    with pytest.raises(ScenarioError) as info:
+        parse_scenario(data, file="f.toml")
+    assert [e.field for e in info.value.errors] == ["actuators.delay", "controllers.inftsmc.gamma"]
+    data["sim"]["step"] = -1.0
+    with pytest.raises(ScenarioError) as info:
+        parse_scenario(data, file="f.toml")
+    assert [e.field for e in info.value.errors] == ["sim.step", "controllers.inftsmc.gamma"]
+
+
+def test_every_name_of_the_module_is_still_exported():
+    """ftclab.sim.scenario was one module: every name it defined or re-exported is still importable from it."""
+    import ftclab.sim.scenario as S
+
+    names = """ActuatorConfig ControllerConfig DisturbanceConfig FaultConfig FloatList INPUT_LIMITS_DOC LawSpec
+    MAX_BUFFER_BYTES MAX_DEPTH MAX_FILE_BYTES MAX_STEPS MAX_STEPS_TEXT MetricsConfig NotRegular PayloadConfig
+    PlanarPlant PlantConfig ReferenceConfig Scenario ScenarioError SensorConfig SetpointReference SimConfig
+    SinusoidReference Strict TomlLimit TooLarge TwoLinkToolPlant UrdfPlant check_name data_too_deep dump_toml
+    expression_fields how_to_load laws load_scenario loads parse_scenario parse_toml read_input read_regular
+    read_toml resolve_controllers resolved_dict resolved_toml set_override toml_limit_error toml_value""".split()
+    assert [n for n in names if not hasattr(S, n)] == []
+    assert set(names) <= set(S.__all__)
