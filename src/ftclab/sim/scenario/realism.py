@@ -147,7 +147,8 @@ def sensor_errors(sensor: SensorConfig, sim: SimConfig, faults: list[Any] | None
         " and the sensor faults' offsets" if reach > sim.divergence_bound + NOISE_SIGMAS * sensor.noise_q else "")
     return [ScenarioError(
         f"{res:g} rad is too fine to count in float64: a reading of up to {reach:g} rad ({what}) is {reach / res:.3g} "
-        f"quanta, more than 2^52 = {QUANTA:.3g}; must be 0 (no quantisation) or ≥ {reach / QUANTA:.3g} rad",
+        f"quanta, more than 2^52 = {QUANTA:.3g}; must be 0 (no quantisation) or ≥ {reach / QUANTA:.3g} rad, or lower "
+        "sim.divergence_bound",
         file=file, field="sensor.resolution_q")]
 
 
