@@ -10,9 +10,13 @@ its axis is +z (Pinocchio's frame i = ours · axis_turnᵀ); link inertias are e
 
 from __future__ import annotations
 
+import contextlib
 import importlib.metadata
 import math
+import os
 import sys
+import tempfile
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -162,17 +166,209 @@ def _axes(pin: Any, model: Any) -> list[tuple[np.ndarray, bool] | None]:
     return out
 
 
+@contextlib.contextmanager
+def _stderr_captured() -> Iterator[list[str]]:
+    """The process's fd 2 captured while the block runs: urdfdom (Pinocchio's URDF parser, C++) writes its
+    reasons there, several lines each, whether or not it then refuses the file. Yields the lines, filled
+    when the block ends."""
+    lines: list[str] = []
+    try:
+        saved = os.dup(2)
+    except OSError:  # no fd 2 to capture: let the parser write where it would
+        yield lines
+        return
+    with tempfile.TemporaryFile(mode="w+b") as tmp:
+        sys.stderr.flush()
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield lines
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            lines += tmp.read(1 << 16).decode("utf-8", "replace").splitlines()
+
+
+def _parser_reason(lines: list[str]) -> str | None:
+    """The first reason urdfdom gave ("Error:   <reason>" then "at line ... in ...cpp"), None if none."""
+    for line in lines:
+        if line.strip().startswith("Error:"):
+            return line.strip()[len("Error:"):].strip() or None
+    return None
+
+
 def read_model(path: Path, file: str | None = None, field: str = "plant.urdf") -> tuple[Any, Any]:
-    """(pinocchio, model) of a URDF file; ScenarioError naming the field when Pinocchio refuses it."""
+    """(pinocchio, model) of a URDF file; ScenarioError naming the field when it is not a physical arm
+    (:func:`urdf_problems`, every problem found) or Pinocchio refuses it (with the parser's reason)."""
     pin = import_pinocchio(file=file)
     if not path.is_file():
         raise ScenarioError(f"{path}: no such URDF file", file=file, field=field)
-    try:
-        model = pin.buildModelFromUrdf(str(path))
-    except Exception as err:  # Pinocchio raises ValueError/RuntimeError with the parser's text
-        why = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        raise ScenarioError(f"{path}: Pinocchio cannot read it: {why}", file=file, field=field) from None
+    problems = urdf_problems(path)
+    if problems:
+        raise ScenarioError.of([ScenarioError(f"{path}: {p}", file=file, field=field) for p in problems])
+    with _stderr_captured() as said:
+        try:
+            model = pin.buildModelFromUrdf(str(path))
+        except Exception as err:  # Pinocchio raises ValueError/RuntimeError with the parser's text
+            model, why = None, str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+    reason = _parser_reason(said)
+    if model is None or reason is not None:  # urdfdom may skip an element it cannot read and go on
+        raise ScenarioError(f"{path}: Pinocchio cannot read it: {reason or why}", file=file, field=field)
     return pin, model
+
+
+# ----------------------------------------------------------------------------- a physical arm
+
+#: Relative tolerance of the inertia checks: URDF numbers are printed to ~6 digits, so a body on a bound
+#: (a thin rod's zero moment, a flat plate's I_zz = I_xx + I_yy) may miss it by that much.
+INERTIA_RTOL = 1e-6
+
+
+def _numbers(element: Any, attr: str, count: int, default: str | None, what: str) -> tuple[list[float] | None, str | None]:
+    """``count`` finite numbers from an attribute (absent: ``default``); (values, None) or (None, problem)."""
+    text = element.get(attr, default) if element is not None else default
+    if text is None:
+        return None, f"{what} is missing"
+    try:
+        values = [float(x) for x in text.split()]
+    except ValueError:
+        return None, f"{what} {text!r} is not {'a number' if count == 1 else f'{count} numbers'}"
+    if len(values) != count:
+        return None, f"{what} {text!r} is not {'a number' if count == 1 else f'{count} numbers'}"
+    if not all(math.isfinite(v) for v in values):
+        return None, f"{what} {text!r} is not finite"
+    return values, None
+
+
+def _link_problems(link: Any) -> list[str]:
+    name = f"link {link.get('name')!r}"
+    inertial = link.find("inertial")
+    if inertial is None:
+        return []  # a massless frame, as URDF means it
+    out: list[str] = []
+    origin = inertial.find("origin")
+    for attr in ("xyz", "rpy"):
+        _, bad = _numbers(origin, attr, 3, "0 0 0", f"{name}: inertial origin {attr}")
+        if bad:
+            out.append(bad)
+    mass_el = inertial.find("mass")
+    mass, bad = _numbers(mass_el, "value", 1, None, f"{name}: mass")
+    if bad:
+        out.append(bad)
+    inertia_el = inertial.find("inertia")
+    moments: dict[str, float] = {}
+    for key in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz"):
+        v, bad = _numbers(inertia_el, key, 1, "0", f"{name}: inertia {key}")
+        if bad:
+            out.append(bad)
+        else:
+            moments[key] = v[0]  # type: ignore[index]
+    if mass is not None and mass[0] < 0:
+        out.append(f"{name}: mass {mass[0]:g} kg is negative")
+    if len(moments) < 6:
+        return out
+    m = moments
+    inertia = np.array([[m["ixx"], m["ixy"], m["ixz"]], [m["ixy"], m["iyy"], m["iyz"]], [m["ixz"], m["iyz"], m["izz"]]])
+    lam = np.linalg.eigvalsh(inertia)  # principal moments, ascending
+    tol = INERTIA_RTOL * float(np.abs(lam).max())
+    moments_text = ", ".join(f"{x:.4g}" for x in lam)
+    if mass is not None and mass[0] == 0 and np.abs(inertia).max() > 0:
+        out.append(f"{name}: mass 0 kg with a non-zero inertia: a body without mass has no inertia (omit "
+                   "<inertial> for a massless frame, or give its mass)")
+    elif lam[0] < -tol:
+        out.append(f"{name}: inertia has a negative principal moment: its principal moments are {moments_text} kg m²")
+    elif lam[0] + lam[1] < lam[2] - tol:
+        out.append(f"{name}: inertia's principal moments {moments_text} kg m² break the triangle inequality "
+                   "(the two smaller add up to at least the largest, for every rigid body)")
+    return out
+
+
+_MOVING = ("revolute", "continuous", "prismatic")
+
+
+def _joint_problems(joint: Any) -> list[str]:
+    name = f"joint {joint.get('name')!r}"
+    kind = joint.get("type")
+    out: list[str] = []
+    origin = joint.find("origin")
+    for attr in ("xyz", "rpy"):
+        _, bad = _numbers(origin, attr, 3, "0 0 0", f"{name}: origin {attr}")
+        if bad:
+            out.append(bad)
+    if kind in _MOVING:
+        axis, bad = _numbers(joint.find("axis"), "xyz", 3, "1 0 0", f"{name}: axis")
+        if bad:
+            out.append(bad)
+        elif not sum(a * a for a in axis) > 0:  # type: ignore[union-attr]  # as Pinocchio normalises it
+            out.append(f"{name}: axis {' '.join(f'{a:g}' for a in axis)} has no direction")  # type: ignore[union-attr]
+    limit = joint.find("limit")
+    if limit is not None and kind in _MOVING:
+        values: dict[str, float] = {}
+        for attr in ("lower", "upper", "effort", "velocity"):
+            if limit.get(attr) is None:
+                continue
+            v, bad = _numbers(limit, attr, 1, None, f"{name}: limit {attr}")
+            if bad:
+                out.append(bad)
+            else:
+                values[attr] = v[0]  # type: ignore[index]
+        unit = "m" if kind == "prismatic" else "rad"
+        if kind != "continuous" and "lower" in values and "upper" in values and values["lower"] > values["upper"]:
+            out.append(f"{name}: lower limit {values['lower']:g} {unit} is above its upper limit "
+                       f"{values['upper']:g} {unit}")
+        for attr, what in (("effort", "N m" if kind != "prismatic" else "N"), ("velocity", f"{unit}/s")):
+            if values.get(attr, 0.0) < 0:
+                out.append(f"{name}: {attr} limit {values[attr]:g} {what} is negative")
+    dynamics = joint.find("dynamics")
+    if dynamics is not None:
+        units = {"damping": "N s/m" if kind == "prismatic" else "N m s", "friction": "N" if kind == "prismatic" else "N m"}
+        for attr in ("damping", "friction"):
+            if dynamics.get(attr) is None:
+                continue
+            v, bad = _numbers(dynamics, attr, 1, None, f"{name}: {attr}")
+            if bad:
+                out.append(bad)
+            elif v[0] < 0:  # type: ignore[index]
+                out.append(f"{name}: {attr} {v[0]:g} {units[attr]} is negative: it would feed energy to the arm")  # type: ignore[index]
+    return out
+
+
+def urdf_problems(path: Path) -> list[str]:
+    """What makes a URDF file not a physical arm, one entry per problem, each naming its link or joint:
+    a mass that is negative (or 0 with an inertia), an inertia that is not positive (semi-)definite or
+    breaks the triangle inequality of principal moments, a moving joint's axis of no direction, a
+    lower limit above the upper, a negative effort or velocity limit, damping or friction, and any of
+    these numbers not finite. A link without <inertial> is a massless frame (the shipped Panda's and
+    UR's tool frames), a point mass (inertia 0) is allowed: whether the arm as a whole moves some inertia
+    about every joint is :func:`_mass_matrix_problems`'. An unreadable file is left to Pinocchio."""
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.parse(path).getroot()
+    except (ET.ParseError, OSError):
+        return []
+    out: list[str] = []
+    for link in root.iter("link"):
+        out += _link_problems(link)
+    for joint in root.iter("joint"):
+        out += _joint_problems(joint)
+    return out
+
+
+def _mass_matrix_problems(pin: Any, model: Any) -> list[str]:
+    """M(q) at the neutral configuration must be positive definite: a joint whose diagonal entry is 0 moves
+    no inertia (nothing after it has mass away from its axis), and the arm's acceleration is undefined."""
+    data = model.createData()
+    M = np.array(pin.crba(model, data, pin.neutral(model)), dtype=float)
+    M = np.triu(M) + np.triu(M, 1).T  # crba fills the upper triangle
+    scale = max(float(np.abs(np.diag(M)).max()), 1e-300)
+    dead = [model.names[j] for j in range(1, model.njoints) if not M[j - 1, j - 1] > 1e-12 * scale]
+    if dead:
+        return [f"joint {nm!r} moves no inertia: the links after it have no mass off its axis (M(q) is singular)"
+                for nm in dead]
+    if not np.linalg.eigvalsh(M).min() > 1e-12 * scale:
+        return ["M(q) at q = 0 is not positive definite: some joints move the same inertia the same way"]
+    return []
 
 
 def load_arm(
@@ -219,6 +415,9 @@ def load_arm(
         if unknown:
             raise ScenarioError(f"no joint {unknown[0]!r} in {path.name}; its joints: {', '.join(kinds)}",
                                 file=file, field="plant.locked_joints")
+        twice = [x for i, x in enumerate(locked_joints) if x in locked_joints[:i]]
+        if twice:  # Pinocchio's buildReducedModel raises ValueError on a repeated joint
+            raise ScenarioError(f"joint {twice[0]!r} is named twice", file=file, field="plant.locked_joints")
         locked_names = list(locked_joints)
     q_lock = pin.neutral(model)
     locked: list[tuple[str, float]] = []
@@ -245,6 +444,9 @@ def load_arm(
     if payload_mass > 0.0:  # on the last moving joint's body, after the locked joints merged into it
         model.inertias[n] = model.inertias[n] + pin.Inertia(
             float(payload_mass), np.array(payload_com, dtype=float), np.zeros((3, 3)))
+    singular = _mass_matrix_problems(pin, model)
+    if singular:
+        raise ScenarioError.of([ScenarioError(f"{path}: {p}", file=file, field="plant.urdf") for p in singular])
     turns = np.empty((n, 3, 3))
     continuous = np.zeros(n, dtype=bool)
     for j, found in enumerate(_axes(pin, model), start=1):

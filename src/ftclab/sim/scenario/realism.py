@@ -56,6 +56,13 @@ def actuator_errors(act: ActuatorConfig, plant: Any, n: int, file: str | None) -
         if not isinstance(plant, UrdfPlant):
             errors.append(ScenarioError("\"urdf\" takes the limits of a urdf plant; this plant is "
                                         f"{plant.model}: give the limits, N m", file=file, field="actuators.torque_limit"))
+        else:  # a limit of 0 (an effort the URDF leaves out is 0) would let the joint exert nothing
+            zero = [nm for nm, e in zip(plant.arm.joint_names, plant.arm.effort) if not e > 0]
+            if zero:
+                errors.append(ScenarioError(f"\"urdf\": the URDF's effort limit of joint {zero[0]!r} is "
+                                            f"{float(plant.arm.effort[list(plant.arm.joint_names).index(zero[0])]):g} "
+                                            "N m, it must be > 0: give the limits, N m", file=file,
+                                            field="actuators.torque_limit"))
     else:
         need("actuators.torque_limit", act.torque_limit)
     need("actuators.backup_limit", act.backup_limit)

@@ -121,15 +121,19 @@ def _memory(p: Parts) -> list[ScenarioError]:
 
 CHECKS: tuple[Check, ...] = (
     Check("the plant's joints", ("plant",), "plant.urdf, plant.robot, plant.locked_joints",
-          "a urdf plant's URDF is read (docs/robots.md): a file Pinocchio refuses, a link or joint that is not "
-          "physical, an unknown or twice-named locked joint", _joints, gives="joints"),
+          "a urdf plant's URDF is read (docs/robots.md): a file Pinocchio refuses (with its parser's reason); per "
+          "link or joint, named: a number that is not finite, a negative mass (or 0 with an inertia), an inertia "
+          "with a negative principal moment or whose moments break the triangle inequality, a moving joint's axis "
+          "of no direction, a lower limit above the upper, a negative effort or velocity limit, damping or "
+          "friction, a joint that moves no inertia (M(q) singular); a locked joint unknown, named twice or not of "
+          "one coordinate; a joint left moving that is not revolute", _joints, gives="joints"),
     Check("initial state", ("joints",), "plant.q0, plant.qd0", "one angle and one rate per joint",
           lambda p: plant_errors(p.sections["plant"], p.n, p.file)),
     Check("reference", ("joints", "reference"), "reference.*", "one value per joint in every list",
           lambda p: reference_errors(p.sections["reference"], p.n, p.file)),
     Check("actuators", ("joints", "actuators"), "actuators.*",
-          "one value per joint (or one for all), limits > 0, \"urdf\" limits of a urdf plant only, lag, delay ≥ 0, "
-          "rate limit > 0", lambda p: actuator_errors(p.sections["actuators"], p.sections["plant"], p.n, p.file)),
+          "one value per joint (or one for all), limits > 0, \"urdf\" limits of a urdf plant only (its effort "
+          "limits > 0), lag, delay ≥ 0, rate limit > 0", lambda p: actuator_errors(p.sections["actuators"], p.sections["plant"], p.n, p.file)),
     Check("actuators against the step", ("actuators", "sim"), "actuators.time_constant, actuators.delay",
           "a lag of 0 or at least one step; a delay of whole steps, within the run",
           lambda p: actuator_step_errors(p.sections["actuators"], p.sections["sim"], p.file), gives="delay"),
