@@ -144,3 +144,22 @@ def test_a_locked_joint_named_twice_is_one_line(capfd, tmp_path):
     err = _refused(capfd, scenario, tmp_path / "runs")
     assert err == [f"error: {scenario}: plant.locked_joints: joint 'finger_joint' is named twice"], err
     assert main(["validate", str(scenario), "--set", 'plant.locked_joints=["finger_joint"]']) == 0
+
+
+def test_a_moving_mimic_joint_is_refused(capfd, tmp_path):
+    """Pinocchio reads <mimic> as an independent joint: a second revolute joint mimicking the first would be
+    simulated as free, not what the URDF says. (Panda's finger_joint2 mimics finger_joint1, locked by default.)"""
+    text = URDF.format(**GOOD).replace('<joint name="tool_joint" type="fixed"><parent link="l1"/><child link="tool"/>',
+                                       '<joint name="j2" type="revolute"><parent link="l1"/><child link="tool"/>'
+                                       '<origin xyz="0.3 0 0"/><axis xyz="0 0 1"/><mimic joint="j1"/>'
+                                       '<limit lower="-1" upper="1" effort="10" velocity="1"/>')
+    (tmp_path / "arm.urdf").write_text(text.replace('<mass value="0"/>\n    <inertia ixx="0" ixy="0" ixz="0" iyy="0" '
+                                                    'iyz="0" izz="0"/>', '<mass value="0.5"/>\n    <inertia '
+                                                    'ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/>'))
+    scenario = tmp_path / "s.toml"
+    scenario.write_text(SCENARIO.replace("[0.0]", "[0.0, 0.0]"))
+    err = _refused(capfd, scenario, tmp_path / "runs")
+    assert err == [f"error: {scenario}: plant.locked_joints: joint 'j2' mimics 'j1' in arm.urdf: ftclab moves every "
+                   "joint on its own; lock it with plant.locked_joints"], err
+    assert main(["validate", str(scenario), "--set", 'plant.locked_joints=["j2"]', "--set",
+                 "reference.position=[0.0]"]) == 0, capfd.readouterr().err

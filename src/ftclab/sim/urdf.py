@@ -355,6 +355,17 @@ def urdf_problems(path: Path) -> list[str]:
     return out
 
 
+def _mimics(path: Path) -> dict[str, str]:
+    """The URDF's mimic joints: name -> the joint it mimics."""
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.parse(path).getroot()
+    except (ET.ParseError, OSError):
+        return {}
+    return {str(j.get("name")): str(m.get("joint")) for j in root.iter("joint") if (m := j.find("mimic")) is not None}
+
+
 def _mass_matrix_problems(pin: Any, model: Any) -> list[str]:
     """M(q) at the neutral configuration must be positive definite: a joint whose diagonal entry is 0 moves
     no inertia (nothing after it has mass away from its axis), and the arm's acceleration is undefined."""
@@ -457,6 +468,12 @@ def load_arm(
                 "only; lock it with plant.locked_joints", file=file, field="plant.locked_joints")
         turns[j - 1] = _turn_to_z(found[0])
         continuous[j - 1] = found[1]
+    mimics = _mimics(path)
+    for j in range(1, model.njoints):
+        if model.names[j] in mimics:  # Pinocchio reads <mimic> as an independent joint: not what the URDF says
+            raise ScenarioError(
+                f"joint {model.names[j]!r} mimics {mimics[model.names[j]]!r} in {path.name}: ftclab moves every joint "
+                "on its own; lock it with plant.locked_joints", file=file, field="plant.locked_joints")
     pp = np.zeros(HEAD + STRIDE * n)
     pp[0:3] = (0.0, 0.0, float(g))  # a₀ = -g with g along -z
     pp[3] = n
