@@ -84,7 +84,7 @@ def sigint_after_points(cmd: list[str], cwd: Path, env: dict[str, str], runs: Pa
     import subprocess
     import time
 
-    from ftclab.studies.campaign_layout import POINTS_FILE
+    from ftclab.studies.campaign.layout import POINTS_FILE
 
     proc = subprocess.Popen(cmd, cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)

@@ -1,7 +1,7 @@
 """Campaign errors: a point that cannot write its files stops the campaign whatever the error's
 wording; the sweep file copied as it was read; compare --plot with a path the system refuses.
 
-The worker task (:func:`ftclab.studies.campaign_workers.run_batch`) runs here in a thread of the
+The worker task (:func:`ftclab.studies.campaign.workers.run_batch`) runs here in a thread of the
 test process (``_ThreadBackend``), so a writer patched to fail is the one the task calls.
 """
 
@@ -21,8 +21,8 @@ import pytest
 from ftclab.cli import main
 from ftclab.errors import RunError
 from ftclab.store import runstore as rs
-from ftclab.studies import campaign as cp
-from ftclab.studies import campaign_workers as cw
+from ftclab.studies.campaign import run as cp
+from ftclab.studies.campaign import workers as cw
 from ftclab.studies.sweep import load_sweep
 
 ROOT = Path(__file__).resolve().parents[1]

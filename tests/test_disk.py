@@ -286,8 +286,8 @@ def test_sweep_with_full_logs_stops_at_the_first_run_it_cannot_write(
 
 def test_a_torn_points_line_does_not_swallow_the_next_record(tmp_path: Path) -> None:
     """A full disk can cut points.jsonl inside a line; the next session's first record starts a new one."""
-    from ftclab.studies.campaign import _PointsFile
-    from ftclab.studies.campaign_layout import read_records
+    from ftclab.studies.campaign.run import _PointsFile
+    from ftclab.studies.campaign.layout import read_records
 
     (tmp_path / "points.jsonl").write_text('{"hash": "a", "status": "complete"}\n{"hash": "b", "sta')
     with _PointsFile(tmp_path) as pf:

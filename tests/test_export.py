@@ -20,7 +20,7 @@ import pytest
 from ftclab.cli import main
 from ftclab.store import runstore as rs
 from ftclab.store.mcaplog import read_log
-from ftclab.studies import campaign_report as cr
+from ftclab.studies.campaign import report as cr
 from helpers import single_error
 
 pa = pytest.importorskip("pyarrow")

@@ -105,7 +105,7 @@ def test_the_walk_sees_imports_inside_functions_and_in_strings() -> None:
     # known edges the walk must see: a lazy import inside a function (the runner loads the signal
     # log in execute), a module named in a string (the forkserver's preload list), a parent package
     assert "ftclab.store.mcaplog" in GRAPH["ftclab.store.runner"]
-    assert "ftclab.studies.preload" in GRAPH["ftclab.studies.campaign_backends"]
+    assert "ftclab.studies.campaign.preload" in GRAPH["ftclab.studies.campaign.backends"]
     assert "ftclab.store" in GRAPH["ftclab.cli.runs"]
     assert len(MODULES) > 30
 

@@ -19,7 +19,7 @@ from ftclab.errors import RunError
 from ftclab.sim import engine
 from ftclab.sim.build import build
 from ftclab.sim.scenario import parse_scenario
-from ftclab.studies.campaign_layout import LOCK_FILE, CampaignLock
+from ftclab.studies.campaign.layout import LOCK_FILE, CampaignLock
 from helpers import ROOT, SCENARIOS, minimal, scenario_data
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc, flock, forkserver")

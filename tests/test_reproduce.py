@@ -395,7 +395,7 @@ def test_importing_the_command_module_stays_light():
 
 
 def test_the_realism_studies_judge_claim_2_point_by_point(short):
-    from ftclab.studies.campaign_layout import read_records
+    from ftclab.studies.campaign.layout import read_records
 
     res, _, _ = short
     report = res.report.read_text(encoding="utf-8")
@@ -477,7 +477,7 @@ def test_an_override_a_study_sets_itself_is_named(tmp_path):
 
 
 def test_ctrl_c_during_a_study_stops_the_reproduction_and_names_the_campaign_to_resume(tmp_path):
-    from ftclab.studies import campaign_layout as cl
+    from ftclab.studies.campaign import layout as cl
 
     # the encoder study (15 points, 6 laws, 10 s each: ~1 s a point per worker) is caught while it runs
     ftc, env = cli_subprocess(tmp_path)

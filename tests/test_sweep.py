@@ -1,4 +1,4 @@
-"""Sweeps and campaigns (ftclab.studies.sweep, ftclab.studies.campaign, ftclab.studies.campaign_report).
+"""Sweeps and campaigns (ftclab.studies.sweep, ftclab.studies.campaign.run, ftclab.studies.campaign.report).
 
 Covers: grid / zip / seeds expansion and the overrides each point gets; seeded random draws shared by
 every controller and grid level (common random numbers); bad sweep files exit 2 with one line naming
@@ -25,9 +25,9 @@ import pytest
 
 from ftclab.cli import main
 from ftclab.store import runstore as rs
-from ftclab.studies import campaign as cp
-from ftclab.studies import campaign_layout as cl
-from ftclab.studies import campaign_report as cr
+from ftclab.studies.campaign import run as cp
+from ftclab.studies.campaign import layout as cl
+from ftclab.studies.campaign import report as cr
 from ftclab.studies.sweep import load_sweep
 from helpers import cli_subprocess, sigint_after_points
 

@@ -53,8 +53,8 @@ def compare(
             raise FtclabError(f"--plot: no such directory {p.parent}", file=plot)
     root = rs.runs_dir(runs_dir)
     if len(runs) == 1:
-        from ftclab.studies.campaign_layout import find_campaign
-        from ftclab.studies.campaign_report import compare_campaign
+        from ftclab.studies.campaign.layout import find_campaign
+        from ftclab.studies.campaign.report import compare_campaign
 
         camp = find_campaign(runs[0], root)
         if camp is not None:

@@ -1,7 +1,7 @@
 """Progress on stderr: rich bars on a terminal, plain lines in logs and pipes.
 
 The library reports through two small interfaces, :class:`ftclab.store.runner.Reporter` (a run)
-and :class:`ftclab.studies.campaign_reporter.Reporter` (a campaign), whose methods are no-ops;
+and :class:`ftclab.studies.campaign.reporter.Reporter` (a campaign), whose methods are no-ops;
 the classes here are the command line's implementations of them. They share how they are chosen
 (:func:`progress_style`), the bars' console and notices (:class:`_Bars`) and the line writer
 (:class:`_Lines`).
@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable
 
 from ftclab.store.runner import Reporter as RunReporter
-from ftclab.studies.campaign_reporter import Reporter as CampaignReporter
+from ftclab.studies.campaign.reporter import Reporter as CampaignReporter
 
 if TYPE_CHECKING:  # pragma: no cover
     from rich.console import Console

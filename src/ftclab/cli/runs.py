@@ -258,7 +258,7 @@ def runs_cmd(
         raise FtclabError(f"--limit {limit}: must be ≥ 0")
     camp = None
     if campaign is not None:
-        from ftclab.studies.campaign_layout import resolve_campaign
+        from ftclab.studies.campaign.layout import resolve_campaign
 
         camp = resolve_campaign(campaign, root).name
     with open_index(root) as idx:

@@ -22,7 +22,7 @@ from ftclab.cli.progress import campaign_reporter, isatty
 from ftclab.errors import FtclabError, RunError
 
 if TYPE_CHECKING:  # pragma: no cover
-    from ftclab.studies.campaign import CampaignOutcome
+    from ftclab.studies.campaign.run import CampaignOutcome
 
 
 @app.command("sweep")
@@ -77,9 +77,9 @@ def run_command(sweep_file: str, *, workers: int | None = None, scheduler: str |
                 json_out: bool = False, argv: Sequence[str] | None = None) -> int:
     """The body of ``ftclab sweep``: returns the exit code (FtclabError for user errors)."""
     from ftclab.store import runstore as rs
-    from ftclab.studies import campaign as cp
-    from ftclab.studies.campaign_backends import prestart_workers
-    from ftclab.studies.campaign_layout import resolve_campaign
+    from ftclab.studies.campaign import run as cp
+    from ftclab.studies.campaign.backends import prestart_workers
+    from ftclab.studies.campaign.layout import resolve_campaign
     from ftclab.studies.sweep import controller_labels, load_sweep
 
     if workers is not None and workers < 1:
@@ -143,8 +143,8 @@ def print_outcome(o: "CampaignOutcome") -> None:
     from rich.console import Console
     from rich.markup import escape
 
-    from ftclab.studies import campaign_report as cr
-    from ftclab.studies.campaign_layout import PLOTS_DIR
+    from ftclab.studies.campaign import report as cr
+    from ftclab.studies.campaign.layout import PLOTS_DIR
 
     width = None if isatty(sys.stdout) else int(os.environ.get("COLUMNS", 0) or 100)
     con = Console(highlight=False, width=width, soft_wrap=False)
@@ -166,7 +166,7 @@ def print_outcome(o: "CampaignOutcome") -> None:
 
 def _sweep_arg(o: "CampaignOutcome") -> str:
     """The sweep file as the campaign recorded it (for the continue line)."""
-    from ftclab.studies.campaign_layout import read_campaign
+    from ftclab.studies.campaign.layout import read_campaign
 
     try:
         return str(read_campaign(o.dir)["sweep"]["file"])

@@ -123,7 +123,7 @@ def note_cmd(
 
 def _cited(cdir: Path) -> set[str]:
     """The run ids a campaign's points.jsonl names."""
-    from ftclab.studies.campaign_layout import read_records
+    from ftclab.studies.campaign.layout import read_records
 
     return {str(r["run_id"]) for r in read_records(cdir).values() if r.get("run_id")}
 
@@ -272,7 +272,7 @@ def _held(lock: Path) -> bool:
 @app.command("campaigns")
 def campaigns_cmd(runs_dir: RunsDir = None, json_out: JsonOpt = False) -> None:
     """List the campaigns (oldest first): points done of all, status, log, sweep file."""
-    from ftclab.studies.campaign_layout import list_campaigns, read_campaign
+    from ftclab.studies.campaign.layout import list_campaigns, read_campaign
 
     root = rs.runs_dir(runs_dir)
     if root.exists() and not root.is_dir():

@@ -53,9 +53,9 @@ def sweep_bench(points: int = 200, workers: int | None = None, dask: bool = True
 
     from ftclab.sim.build import build
     from ftclab.sim.engine import simulate
-    from ftclab.studies.campaign import Reporter, run_campaign
-    from ftclab.studies.campaign_backends import prestart_workers
-    from ftclab.studies.campaign_workers import METRICS_CHUNK
+    from ftclab.studies.campaign.run import Reporter, run_campaign
+    from ftclab.studies.campaign.backends import prestart_workers
+    from ftclab.studies.campaign.workers import METRICS_CHUNK
 
     cores = os.cpu_count() or 1
     workers = workers or cores

@@ -5,8 +5,8 @@
 A *sweep file* names a base scenario and the axes to vary; a *campaign* runs every *point* (the
 base scenario with the point's overrides, every controller on it) and gathers the metrics into
 ``campaign.parquet`` and ``summary.md``. This module only reads sweep files and makes points; see
-:mod:`ftclab.studies.campaign` for the execution, :mod:`ftclab.studies.campaign_layout` for the
-directory, :mod:`ftclab.studies.campaign_report` for the statistics.
+:mod:`ftclab.studies.campaign.run` for the execution, :mod:`ftclab.studies.campaign.layout` for the
+directory, :mod:`ftclab.studies.campaign.report` for the statistics.
 
 The sweep file
 --------------

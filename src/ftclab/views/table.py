@@ -1,6 +1,6 @@
 """The table of runs: one row per run (or campaign point) × controller, written as CSV, Parquet or JSON.
 
-One schema for campaign tables (``campaign.parquet``, :mod:`ftclab.studies.campaign_report`) and
+One schema for campaign tables (``campaign.parquet``, :mod:`ftclab.studies.campaign.report`) and
 exports of tracked runs (``ftclab export``, :mod:`ftclab.views.export`), so that the two concatenate::
 
     campaign, point, point_id, sample, scenario, controller, type,   who: campaign id and point (null for

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ftclab.studies.campaign_layout import read_campaign, read_records
+from ftclab.studies.campaign.layout import read_campaign, read_records
 from ftclab.studies.paper.claims import check_claim2
 
 __all__ = ["PAPER_BASELINES", "PAPER", "PointVerdict", "Threshold", "verdicts", "summary", "threshold", "quantity"]

@@ -50,7 +50,7 @@ def study_result(study: Any, cdir: Path) -> dict[str, Any]:
     """
     from dataclasses import asdict
 
-    from ftclab.studies.campaign_layout import read_campaign, read_records
+    from ftclab.studies.campaign.layout import read_campaign, read_records
     from ftclab.studies.paper.realism import summary, threshold, verdicts
 
     manifest = read_campaign(cdir)

@@ -44,7 +44,7 @@ from ftclab.studies.paper.theory_cases import CONVERGED_RAD, REACH_FRACTION, The
 
 if TYPE_CHECKING:  # pragma: no cover
     from ftclab.store.runner import Reporter
-    from ftclab.studies.campaign_reporter import Reporter as CampaignReporter
+    from ftclab.studies.campaign.reporter import Reporter as CampaignReporter
 
 #: Makes the runner's Reporter for one job: (index from 1, number of jobs, the job).
 ReporterFactory = Callable[[int, int, Job], "Reporter"]
@@ -128,7 +128,7 @@ def reproduce(out: str | os.PathLike[str] = DEFAULT_OUT, runs_dir: str | os.Path
     from ftclab.errors import FtclabError
     from ftclab.store.annotations import Annotations
     from ftclab.store.runner import execute
-    from ftclab.studies.campaign import run_campaign
+    from ftclab.studies.campaign.run import run_campaign
 
     say = progress or (lambda s: None)
     out_dir = Path(out)

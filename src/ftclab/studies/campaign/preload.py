@@ -14,7 +14,7 @@ import gc
 
 def _warm() -> None:
     from ftclab.sim.scenario import parse_scenario
-    from ftclab.studies.campaign_workers import prepare
+    from ftclab.studies.campaign.workers import prepare
 
     data = {
         "name": "preload",

@@ -5,32 +5,62 @@ once, on the campaign's first point; they ignore SIGINT (the parent handles it) 
 campaign process is gone (killed included: they read a lifeline pipe whose only writer is the
 campaign process, so its death is an EOF); then the forkserver (its "alive" pipe closed by every
 holder) and the resource tracker (likewise) exit by themselves. They are forked by
-a forkserver that preloaded :mod:`ftclab.studies.preload` (a fresh single-threaded process: safe
+a forkserver that preloaded :mod:`ftclab.studies.campaign.preload` (a fresh single-threaded process: safe
 to fork with numba), or spawned where there is no forkserver; never forked from the campaign's own
 process, which has threads. With a scheduler address the same :func:`run_batch` runs on a Dask
 cluster; its workers must have ftclab installed and, for ``log = "full"``, see the runs directory
 at the same path (a shared file system).
 
-Both backends offer ``workers``, ``label``, ``submit(ctx, batch) -> future``,
-``wait(futures, timeout) -> the done ones``, ``request_stop()`` and ``close(abandon)``.
+Both backends implement :class:`Backend`, the one interface the campaign's loop
+(:mod:`ftclab.studies.campaign.run`) drives them through.
 """
 
 from __future__ import annotations
 
 import os
-from typing import Any, Sequence
+from typing import Any, Protocol, Sequence, runtime_checkable
 
 from ftclab.errors import FtclabError
-from ftclab.studies.campaign_workers import PointTask, WorkerContext, init_worker, run_batch, warm_dask
+from ftclab.studies.campaign.workers import PointTask, WorkerContext, init_worker, run_batch, warm_dask
+
+
+@runtime_checkable
+class Backend(Protocol):
+    """Where a campaign's batches run: what :class:`LocalBackend` and :class:`DaskBackend` both offer.
+
+    A future is whatever :meth:`submit` returns (``concurrent.futures.Future`` or a Dask future):
+    the loop only calls its ``result()``, ``cancel()`` and ``done()``.
+    """
+
+    workers: int
+    """How many batches run at once (processes, or the cluster's threads); the loop keeps 2 per worker in flight."""
+    label: str
+    """What runs the points, for the progress line and campaign.json ("4 local worker processes")."""
+
+    def submit(self, ctx: WorkerContext, batch: list[PointTask]) -> Any:
+        """Start :func:`run_batch` on ``batch``; its future (its result: one record per point)."""
+        ...
+
+    def wait(self, futures: Sequence[Any], timeout: float) -> set[Any]:
+        """The futures of ``futures`` that are done, waiting at most ``timeout`` s for the first one."""
+        ...
+
+    def request_stop(self) -> None:
+        """Ask the running points to stop at their next poll (they end "interrupted")."""
+        ...
+
+    def close(self, abandon: bool = False) -> None:
+        """Release the workers: after the running batches end, or at once with ``abandon``."""
+        ...
 
 
 def _mp_context() -> Any:
-    """forkserver (preloading ftclab.studies.preload: the numeric stack and the kernel), else spawn."""
+    """forkserver (preloading ftclab.studies.campaign.preload: the numeric stack and the kernel), else spawn."""
     import multiprocessing as mp
 
     if os.environ.get("FTCLAB_SWEEP_START") != "spawn" and "forkserver" in mp.get_all_start_methods():
         ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload(["ftclab.studies.preload"])
+        ctx.set_forkserver_preload(["ftclab.studies.campaign.preload"])
         return ctx
     return mp.get_context("spawn")
 
@@ -48,7 +78,10 @@ def prestart_workers() -> None:
 
 
 class LocalBackend:
-    """Persistent worker processes (concurrent.futures), the kernel loaded once."""
+    """Persistent worker processes (concurrent.futures), the kernel loaded once: a :class:`Backend`."""
+
+    workers: int
+    label: str
 
     def __init__(self, workers: int, warm: Any, full: bool) -> None:
         from concurrent.futures import ProcessPoolExecutor
@@ -88,7 +121,10 @@ class LocalBackend:
 
 
 class DaskBackend:
-    """The same batches on a Dask distributed cluster."""
+    """The same batches on a Dask distributed cluster: a :class:`Backend`."""
+
+    workers: int
+    label: str
 
     def __init__(self, address: str, warm: Any, full: bool) -> None:
         try:

@@ -22,7 +22,7 @@ from typing import Any, Sequence
 from ftclab.errors import RunError
 from ftclab.sim.metrics import METRICS
 from ftclab.store import runstore as rs
-from ftclab.studies.campaign_layout import (CAMPAIGN_FILE, SUMMARY_FILE, TABLE_CSV, TABLE_PARQUET, is_campaign,
+from ftclab.studies.campaign.layout import (CAMPAIGN_FILE, SUMMARY_FILE, TABLE_CSV, TABLE_PARQUET, is_campaign,
                                             read_campaign)
 from ftclab.views.table import TEXT_COLUMNS, parquet_available, scenario_keys, table_row, write_rows
 

@@ -1,8 +1,8 @@
 """Running a campaign: the points of a sweep on worker processes or a Dask cluster, stored for resume.
 
-The directory it writes is described in :mod:`ftclab.studies.campaign_layout`, the workers in
-:mod:`ftclab.studies.campaign_workers` and :mod:`ftclab.studies.campaign_backends`, the outputs in
-:mod:`ftclab.studies.campaign_report`.
+The directory it writes is described in :mod:`ftclab.studies.campaign.layout`, the workers in
+:mod:`ftclab.studies.campaign.workers` and :mod:`ftclab.studies.campaign.backends`, the outputs in
+:mod:`ftclab.studies.campaign.report`.
 
 Execution. Points are grouped in batches of about 10^5 RK4 steps (one 10 s point of the paper's
 arm; short points are batched so that dispatch stays negligible) and at most two batches per
@@ -32,12 +32,12 @@ from ftclab.errors import RunError
 from ftclab.store import runstore as rs
 from ftclab.store.provenance import environment, git_state
 from ftclab.store.stopper import Stopper
-from ftclab.studies import campaign_report as cr
-from ftclab.studies.campaign_backends import DaskBackend, LocalBackend
-from ftclab.studies.campaign_layout import (BASE_COPY, CAMPAIGN_FILE, CAMPAIGN_FORMAT, PLOTS_DIR, POINTS_FILE,
+from ftclab.studies.campaign import report as cr
+from ftclab.studies.campaign.backends import Backend, DaskBackend, LocalBackend
+from ftclab.studies.campaign.layout import (BASE_COPY, CAMPAIGN_FILE, CAMPAIGN_FORMAT, PLOTS_DIR, POINTS_FILE,
                                             SWEEP_COPY, CampaignLock, read_campaign, read_records)
-from ftclab.studies.campaign_reporter import Reporter
-from ftclab.studies.campaign_workers import PointTask, WorkerContext, shipped_plugins
+from ftclab.studies.campaign.reporter import Reporter
+from ftclab.studies.campaign.workers import PointTask, WorkerContext, shipped_plugins
 from ftclab.studies.sweep import Point, Sweep, base_data, controller_labels
 
 #: RK4 steps (× controllers) per batch: one 10 s point of the paper's arm at h = 1e-4 s.
@@ -135,7 +135,7 @@ def _batches(todo: list[Point], workers: int) -> list[list[Point]]:
     return [todo[i:i + size] for i in range(0, len(todo), size)]
 
 
-def _start_backend(todo: list[Point], full: bool, workers: int | None, scheduler: str | None) -> Any:
+def _start_backend(todo: list[Point], full: bool, workers: int | None, scheduler: str | None) -> Backend | None:
     """The executor of the points to run (None when every point is done). It starts before anything
     is written, so a bad --scheduler leaves nothing behind; its workers warm up on the first point."""
     if not todo:
@@ -321,7 +321,7 @@ def _record(res: dict[str, Any], p: Point, ex: _Execution, jf: _PointsFile, done
     rep.point_done(st == "complete")
 
 
-def _stop(ex: _Execution, backend: Any, inflight: dict[Any, list[Point]], pending: list[list[Point]]) -> None:
+def _stop(ex: _Execution, backend: Backend, inflight: dict[Any, list[Point]], pending: list[list[Point]]) -> None:
     """No batch starts any more; the running points end "interrupted" (no run is left half-written)."""
     ex.stopping = True
     backend.request_stop()
@@ -331,7 +331,7 @@ def _stop(ex: _Execution, backend: Any, inflight: dict[Any, list[Point]], pendin
     pending.clear()
 
 
-def _execute(backend: Any, ctx: WorkerContext, todo: list[Point], sw: Sweep, cdir: Path, campaign_id: str,
+def _execute(backend: Backend, ctx: WorkerContext, todo: list[Point], sw: Sweep, cdir: Path, campaign_id: str,
              done: dict[str, Any], records: dict[str, Any], rep: Reporter, stopper: Stopper,
              should_stop: Callable[[], bool] | None) -> _Execution:
     """Run the points on the backend, at most two batches per worker in flight, until done or stopped."""
@@ -475,7 +475,7 @@ def run_campaign(
     stopper = Stopper()
     if handle_signals:
         stopper.install()
-    backend: Any = None
+    backend: Backend | None = None
     lock: CampaignLock | None = None
     try:
         labels = controller_labels(points)
