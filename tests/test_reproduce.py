@@ -22,6 +22,7 @@ import pytest
 
 from ftclab.cli.progress import JobLines
 from ftclab.store import runstore as rs
+from ftclab.store.reader import list_runs
 from ftclab.studies.paper import claims, jobs, notation, theory, theory_cases
 from ftclab.studies.paper.reproduce import reproduce
 from ftclab.errors import FtclabError, ScenarioError
@@ -222,7 +223,7 @@ def test_report_numbers_come_from_the_logs_and_the_cited_runs_exist(short):
     res, base, lines = short
     report = res.report.read_text(encoding="utf-8")
     ids = set(re.findall(r"\d{8}-\d{6}-[A-Za-z0-9_.-]+-[0-9a-f]{4}", report))
-    stored = {r.run_id for r in rs.list_runs(base / "runs")}
+    stored = {r.id for r in list_runs(base / "runs")}
     assert len(stored) == len(jobs.JOBS)
     campaigns = {p.parent.name for p in (base / "runs").glob("*/campaign.json")}
     assert len(campaigns) == len(STUDIES_RUN)

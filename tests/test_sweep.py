@@ -25,6 +25,7 @@ import pytest
 
 from ftclab.cli import main
 from ftclab.store import runstore as rs
+from ftclab.store.reader import list_runs
 from ftclab.studies.campaign import run as cp
 from ftclab.studies.campaign import layout as cl
 from ftclab.studies.campaign import report as cr
@@ -306,7 +307,7 @@ def test_campaign_end_to_end_tracked_runs_table_and_summary(full_campaign: tuple
     for name in (cl.CAMPAIGN_FILE, cl.POINTS_FILE, cl.SWEEP_COPY, cl.BASE_COPY, cl.TABLE_PARQUET, cl.SUMMARY_FILE):
         assert (cdir / name).is_file(), name
     # every point is an ordinary tracked run, addressed by the hash of its resolved scenario
-    runs = rs.list_runs(cdir)
+    runs = list_runs(cdir)
     assert len(runs) == 4 and all(r.status == "complete" for r in runs)
     by_hash = {r.manifest["scenario"]["hash"]: r for r in runs}
     assert set(by_hash) == {p.hash for p in pts}
@@ -348,7 +349,7 @@ def test_campaign_end_to_end_tracked_runs_table_and_summary(full_campaign: tuple
     assert (cdir / cl.PLOTS_DIR / "onset.png").stat().st_size > 10_000
     assert (cdir / cl.PLOTS_DIR / "plant.q0.0.png").is_file()
     # a campaign is not a run: ftclab runs does not list it
-    assert rs.list_runs(cdir.parent) == []
+    assert list_runs(cdir.parent) == []
 
 
 def test_paired_statistics_and_compare_campaign(full_campaign: tuple[Path, Path, dict], tmp_path: Path,
@@ -437,7 +438,7 @@ def test_resume_skips_done_points_and_runs_only_new_ones(kernel: None, tmp_path:
     assert first.status == "interrupted"
     assert 1 <= first.executed < 8 and first.executed + first.not_run == 8
     cdir = first.dir
-    complete = [r for r in rs.list_runs(cdir) if r.status == "complete"]
+    complete = [r for r in list_runs(cdir) if r.status == "complete"]
     assert len(complete) == first.executed
     assert json.loads((cdir / cl.CAMPAIGN_FILE).read_text())["status"] == "interrupted"
     assert len(cr.load_table(cdir)) == 8 * 2  # the table has every point; those not run say so
@@ -448,7 +449,7 @@ def test_resume_skips_done_points_and_runs_only_new_ones(kernel: None, tmp_path:
     assert code == 0, err
     second = json.loads(out)
     assert second["executed"] == 8 - first.executed and second["skipped"] == first.executed
-    complete = [r for r in rs.list_runs(cdir) if r.status == "complete"]
+    complete = [r for r in list_runs(cdir) if r.status == "complete"]
     assert sorted(r.manifest["scenario"]["hash"] for r in complete) == sorted(p.hash for p in pts)
 
     # resuming a complete campaign runs nothing; extending the sweep runs only the new points
@@ -461,7 +462,7 @@ def test_resume_skips_done_points_and_runs_only_new_ones(kernel: None, tmp_path:
     assert code == 0, err
     fourth = json.loads(out)
     assert (fourth["points"], fourth["executed"], fourth["skipped"]) == (16, 8, 8)
-    assert len([r for r in rs.list_runs(cdir) if r.status == "complete"]) == 16
+    assert len([r for r in list_runs(cdir) if r.status == "complete"]) == 16
     man = json.loads((cdir / cl.CAMPAIGN_FILE).read_text())
     assert len(man["sessions"]) == 4 and man["sessions"][-1]["sweep_changed"] is True
 

@@ -681,7 +681,7 @@ def test_reproduce_tags_its_runs(tmp_path: Path, capsys: pytest.CaptureFixture[s
 
 
 def test_find_runs_is_the_query_from_python(synthetic: Path) -> None:
-    from ftclab.store.reader import find_runs
+    from ftclab.store.resolve import find_runs
 
     runs = find_runs('scenario.sim.mode == "sampled"', sort="metrics.inftsmc.rmse", limit=4, runs_dir=synthetic)
     want = sorted((r for r in on_disk(synthetic) if r["scenario"]["sim"]["mode"] == "sampled"),

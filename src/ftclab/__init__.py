@@ -27,7 +27,8 @@ if TYPE_CHECKING:  # pragma: no cover
     from typing import Any, Sequence
 
     from ftclab.sim.law import Param, controller
-    from ftclab.store.reader import Run, find_runs, open_run
+    from ftclab.store.reader import Run
+    from ftclab.store.resolve import find_runs, open_run
     from ftclab.store.runner import Plan
 
 __all__ = [
@@ -51,8 +52,8 @@ __all__ = [
 
 # name -> the module that defines it, imported by __getattr__ on first access
 _LAZY = {
-    "open_run": "ftclab.store.reader",
-    "find_runs": "ftclab.store.reader",
+    "open_run": "ftclab.store.resolve",
+    "find_runs": "ftclab.store.resolve",
     "Run": "ftclab.store.reader",
     "Plan": "ftclab.store.runner",
     "controller": "ftclab.sim.law",
@@ -118,7 +119,7 @@ def run_scenario(
     anything is written, RunError when the runs directory cannot be used.
     """
     from ftclab.store import runstore as rs
-    from ftclab.store.reader import Run, load_run
+    from ftclab.store.reader import Run
     from ftclab.store.runner import Plan, execute, plan_run
 
     if isinstance(scenario, Plan):
@@ -129,5 +130,4 @@ def run_scenario(
     else:
         plan = plan_run(scenario, only=list(only or ()), overrides=list(overrides or ()))
     outcome = execute(plan, rs.runs_dir(runs_dir))
-    info = rs.RunInfo(outcome.run_id, outcome.run_dir, manifest=rs.read_manifest(outcome.run_dir))
-    return Run(load_run(info, signals=False))
+    return Run(outcome.run_id, outcome.run_dir, manifest=rs.read_manifest(outcome.run_dir)).load()

@@ -38,7 +38,6 @@ def compare(
     json_out: JsonOpt = False,
 ) -> None:
     """Compare metrics side by side with differences, then the scenario keys that differ."""
-    from ftclab.store.reader import load_run
     from ftclab.views import compare as cmp
 
     if plot is not None:
@@ -60,10 +59,9 @@ def compare(
         if camp is not None:
             compare_campaign(camp, controllers=only or None, json_out=json_out, console=console())
             return
-    from ftclab.store.reader import resolve_run
+    from ftclab.store.resolve import resolve_run
 
-    infos = [resolve_run(r, root) for r in runs]
-    data = [load_run(i, signals=True) for i in infos]
+    data = [resolve_run(r, root).load(signals=True) for r in runs]
     comp = cmp.build_comparison(data, controllers=only or None, joints=joints)
     for rd in data:
         for w in rd.warnings:

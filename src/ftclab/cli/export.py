@@ -31,17 +31,17 @@ def _check_output(out: str) -> Path:
 
 
 def _runs(refs: list[str], where: Optional[str], root: Path) -> list[Any]:
-    """The RunData of the runs selected: REFs (each must be readable and whole: else one error), or
+    """The runs selected (each a loaded Run): REFs (each must be readable and whole: else one error), or
     those --where selects, or every run (campaigns' too); of these, one unreadable or damaged is
     skipped with a warning."""
     from ftclab.store.index import open_index, select_runs
-    from ftclab.store.reader import load_run, open_run, resolve_run
+    from ftclab.store.resolve import open_run, resolve_run
     from ftclab.views.export import check_exportable
 
     if refs:
         out, seen = [], set()
         for ref in refs:
-            rd = open_run(ref, root).data
+            rd = open_run(ref, root)
             if rd.run_id not in seen:
                 seen.add(rd.run_id)
                 out.append(rd)
@@ -51,7 +51,7 @@ def _runs(refs: list[str], where: Optional[str], root: Path) -> list[Any]:
     out = []
     for d in dirs:
         try:
-            rd = load_run(resolve_run(str(d), root), signals=False)
+            rd = resolve_run(str(d), root).load()
             check_exportable(rd)
         except FtclabError as err:
             warn(f"{err.lines()[0]}: skipped")

@@ -31,7 +31,8 @@ def rerun_cmd(
 
     Warns (one line each) when the git commit, the dirty flag or package versions differ from the original's manifest. Ctrl-C stops the rerun like a run (kept, no verification).
     """
-    from ftclab.store.reader import load_run, open_run
+    from ftclab.store.reader import Run
+    from ftclab.store.resolve import open_run
     from ftclab.store.rerun import RERUN_OF_KEY, plan_rerun, provenance_changes, verify
     from ftclab.store.runner import execute
 
@@ -39,7 +40,7 @@ def rerun_cmd(
     original = open_run(run_, root)
     for w in original.warnings:
         warn(w)
-    plan = plan_rerun(original.data)
+    plan = plan_rerun(original)
     if plan.scenario_hash != (original.manifest.get("scenario") or {}).get("hash"):
         warn(f"the stored scenario resolves differently with this ftclab (hash {plan.scenario_hash[:19]}…, "
              f"the original's {str((original.manifest.get('scenario') or {}).get('hash'))[:19]}…)")
@@ -68,8 +69,7 @@ def rerun_cmd(
         if verify_:
             warn(f"{stopper.name}: the rerun was stopped, nothing verified")
     elif verify_:
-        info = rs.RunInfo(outcome.run_id, outcome.run_dir, manifest=outcome.manifest)
-        found = verify(original.data, load_run(info, signals=False))
+        found = verify(original, Run(outcome.run_id, outcome.run_dir, manifest=outcome.manifest).load())
         result["verify"] = found.as_dict()
         lines = found.lines()
         code = 0 if found.exact else EXIT_DIFFERS

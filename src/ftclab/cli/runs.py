@@ -169,7 +169,7 @@ def replay_cmd(
     runs_dir: RunsDir = None,
 ) -> None:
     """Replay a run's MCAP log into a Rerun recording: the arms moving beside their error traces."""
-    from ftclab.store.reader import resolve_run
+    from ftclab.store.resolve import resolve_run
 
     root = rs.runs_dir(runs_dir)
     info = resolve_run(run_, root)
@@ -409,24 +409,17 @@ def show(
     json_out: JsonOpt = False,
 ) -> None:
     """Print a run's manifest, its name, tags and note, and its metrics."""
-    from ftclab.store.annotations import Annotations, read_annotations
-    from ftclab.store.reader import resolve_run
+    from ftclab.store.annotations import Annotations
+    from ftclab.store.resolve import resolve_run
 
     info = resolve_run(run_, rs.runs_dir(runs_dir))
     try:
-        notes = read_annotations(info.path)
+        notes = info.annotations
     except RunError as err:
         warn(str(err))
         notes = Annotations()
-    metrics = rs.read_metrics(info.path)
-    if metrics is None:
-        from ftclab.store.reader import load_run
-
-        rd = load_run(info, signals=False)  # checks the files too (rd.warnings)
-        metrics, warnings = rd.metrics, rd.warnings
-    else:
-        warnings = [p.warning(info.path) for p in rs.check_run(info)]
-    for w in warnings:
+    metrics = info.metrics  # recomputed from the log when metrics.json is missing (then a warning says so)
+    for w in info.warnings:  # the checks of the files first
         warn(w)
     if json_out:
         print_json({"run_id": info.run_id, "path": str(info.path), "manifest": info.manifest, "metrics": metrics,

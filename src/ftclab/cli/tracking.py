@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Annotated, Any, Optional
+from typing import TYPE_CHECKING, Annotated, Any, Optional
 
 import typer
 from typer.core import TyperCommand
@@ -13,6 +13,9 @@ from ftclab.cli.app import app
 from ftclab.cli.common import JsonOpt, RunArg, RunsDir, complete_run, console, print_json, warn
 from ftclab.errors import FtclabError, RunError
 from ftclab.store import runstore as rs
+
+if TYPE_CHECKING:  # pragma: no cover
+    from ftclab.store.reader import Run
 
 
 def _size(n: int) -> str:
@@ -24,8 +27,8 @@ def _size(n: int) -> str:
     return f"{n} B"  # pragma: no cover
 
 
-def _finished(spec: str, root: Path) -> rs.RunInfo:
-    from ftclab.store.reader import resolve_run
+def _finished(spec: str, root: Path) -> "Run":
+    from ftclab.store.resolve import resolve_run
 
     info = resolve_run(spec, root)
     if info.unfinished:

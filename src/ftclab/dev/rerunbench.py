@@ -38,7 +38,8 @@ def main() -> None:
     from ftclab.store import runstore as rs
     from ftclab.store.digest import ChannelDigests
     from ftclab.store.mcaplog import read_log
-    from ftclab.store.reader import load_run
+    from ftclab.store.reader import list_runs
+    from ftclab.store.resolve import resolve_run
     from ftclab.store.rerun import plan_rerun, verify
     from ftclab.store.runner import execute, plan_run
     from ftclab.views.export import export_table
@@ -67,17 +68,17 @@ def main() -> None:
               f"{nbytes / 1e6:.2f} MB of arrays; run wall time {wall:.3f} s")
         print(f"digests while writing: {1e3 * t_digest:.1f} ms ({100 * t_digest / wall:.2f} % of the run)")
 
-        original = load_run(rs.resolve_run(str(first.run_dir), root), signals=False)
+        original = resolve_run(str(first.run_dir), root).load()
         again = execute(plan_rerun(original), root, extra={"rerun_of": original.run_id})
 
         def with_digests() -> None:
-            a = load_run(rs.resolve_run(str(first.run_dir), root), signals=False)
-            b = load_run(rs.resolve_run(str(again.run_dir), root), signals=False)
+            a = resolve_run(str(first.run_dir), root).load()
+            b = resolve_run(str(again.run_dir), root).load()
             assert verify(a, b).exact
 
         def without() -> None:
-            a = load_run(rs.resolve_run(str(first.run_dir), root), signals=False)
-            b = load_run(rs.resolve_run(str(again.run_dir), root), signals=False)
+            a = resolve_run(str(first.run_dir), root).load()
+            b = resolve_run(str(again.run_dir), root).load()
             a.info.manifest.pop("digests")
             b.info.manifest.pop("digests")
             assert verify(a, b).exact
@@ -88,11 +89,11 @@ def main() -> None:
 
         for i in range(COPIES):
             shutil.copytree(first.run_dir, root / f"{first.run_id[:-4]}{i:04x}")
-        runs = [load_run(info, signals=False) for info in rs.list_runs(root)]
+        runs = [run.load() for run in list_runs(root)]
         for fmt in ("csv", "parquet"):
             t = _best(lambda: export_table(runs, Path(tmp) / f"t.{fmt}", fmt), n=3)
             print(f"export {len(runs)} runs ({3 * len(runs)} rows) as {fmt}: {1e3 * t:.0f} ms")
-        t_read = _best(lambda: [load_run(info, signals=False) for info in rs.list_runs(root)], n=3)
+        t_read = _best(lambda: [run.load() for run in list_runs(root)], n=3)
         print(f"(reading those {len(runs)} runs: {1e3 * t_read:.0f} ms)")
 
 

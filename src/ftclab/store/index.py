@@ -47,6 +47,7 @@ from ftclab.errors import RunError
 from ftclab.store import runstore as rs
 from ftclab.store.annotations import ANNOTATIONS_FILE, read_annotations
 from ftclab.store.query import KnownKeys
+from ftclab.store.reader import Run
 
 INDEX_FILE = ".index.sqlite"
 LOCK_FILE = ".index.lock"
@@ -61,33 +62,6 @@ BUSY_TIMEOUT_S = 30.0
 
 
 # ----------------------------------------------------------------------------- scanning
-
-
-class Entry:
-    """A run directory found on disk: its path relative to the runs directory, its fingerprint."""
-
-    __slots__ = ("rel", "where", "fp", "campaign")
-
-    def __init__(self, rel: str, where: str, fp: int, campaign: str | None) -> None:
-        self.rel, self.where, self.fp, self.campaign = rel, where, fp, campaign
-
-    @property
-    def path(self) -> Path:
-        """The run directory (made on demand: 10,000 Paths cost a listing 0.1 s)."""
-        return Path(self.where)
-
-    @property
-    def name(self) -> str:
-        return self.rel.rpartition("/")[2]
-
-    def __repr__(self) -> str:
-        return f"Entry({self.rel!r})"
-
-    def __getstate__(self) -> tuple[str, str, int, str | None]:
-        return (self.rel, self.where, self.fp, self.campaign)
-
-    def __setstate__(self, state: tuple[str, str, int, str | None]) -> None:
-        self.rel, self.where, self.fp, self.campaign = state
 
 
 _SUFFIXES = tuple(f"/{name}" for name in FINGERPRINT_FILES)
@@ -140,17 +114,18 @@ def _kind(path: str, name: str, campaign: str | None) -> str:
     return "other"
 
 
-def scan(root: Path, kinds: Kinds | None = None) -> tuple[list[Entry], Kinds]:
+def scan(root: Path, kinds: Kinds | None = None) -> tuple[list[Run], Kinds]:
     """Every finished run under ``root`` and in its campaigns' directories (``list_runs``' rule),
     and what each directory is; a directory whose quick fingerprint is the one in ``kinds`` is
-    not looked into again (what it is cannot have changed)."""
-    out: list[Entry] = []
+    not looked into again (what it is cannot have changed). Each run a :class:`Run` of which
+    nothing is read yet, its ``rel``, ``campaign`` and ``fp`` (the quick fingerprint) set."""
+    out: list[Run] = []
     seen: Kinds = {}
     _scan_dir(root, None, out, kinds or {}, seen)
     return out, seen
 
 
-def _scan_dir(d: Path, campaign: str | None, out: list[Entry], kinds: Kinds, seen: Kinds) -> None:
+def _scan_dir(d: Path, campaign: str | None, out: list[Run], kinds: Kinds, seen: Kinds) -> None:
     try:
         it = os.scandir(d)
     except OSError:
@@ -173,7 +148,7 @@ def _scan_dir(d: Path, campaign: str | None, out: list[Entry], kinds: Kinds, see
             kind = prev[1] if prev is not None and prev[0] == qfp else _kind(path, name, campaign)
             seen[rel] = (qfp, kind)
             if kind == "run":
-                out.append(Entry(rel, path, qfp, campaign))
+                out.append(Run(name, path, rel=rel, campaign=campaign, fp=qfp))
             elif kind == "campaign":
                 _scan_dir(Path(path), name, out, kinds, seen)
 
@@ -219,7 +194,7 @@ def metric_values(metrics: dict[str, Any], out: dict[str, Any]) -> None:
                     out[f"metrics.{label}.{name}.{j}"] = x
 
 
-def record(entry: Entry) -> dict[str, Any]:
+def record(entry: Run) -> dict[str, Any]:
     """What the index keeps of one run: the query keys and the display-only ``_`` keys.
 
     Never raises for a damaged run: what cannot be read is said in ``_error`` / ``_warnings``
@@ -227,33 +202,26 @@ def record(entry: Entry) -> dict[str, Any]:
     """
     from ftclab.sim.tomlinput import read_toml_file
 
-    path = entry.path
-    info = rs.RunInfo(path.name, path)
-    if not os.path.exists(path / rs.MANIFEST_FILE):
-        info.failure = RunError("missing: the run directory has its files but no manifest",
-                                file=str(path / rs.MANIFEST_FILE))
-    else:
-        try:
-            info.manifest = rs.read_manifest(path)
-        except RunError as err:
-            info.failure = err
-    rs.check_run(info)
-    m = info.manifest
+    # read through a Run of its own: the index's Run stays a reference (10,000 of them hold no files)
+    run = Run(entry.id, entry.where)
+    path = run.path
+    m = run.manifest
+    ctrls = run.recorded_controllers
     sc = m.get("scenario") if isinstance(m.get("scenario"), dict) else {}
     out: dict[str, Any] = {
-        "id": info.run_id,
+        "id": run.id,
         "campaign": entry.campaign,
-        "status": info.status,
+        "status": run.status,
         "started": m.get("started_at"),
         "wall": m.get("wall_time"),
-        "controllers": list(info.controllers()),
+        "controllers": list(ctrls),
         "overrides": list(sc.get("overrides") or []),
         "_path": str(path),
-        "_scenario": info.scenario_name,
-        "_ctrl": {k: v.get("status") for k, v in info.controllers().items()},
-        "_error": info.error,
-        "_error_short": info.error_short,
-        "_problems": [p.short for p in info.problems],
+        "_scenario": run.scenario_name,
+        "_ctrl": {k: v.get("status") for k, v in ctrls.items()},
+        "_error": run.error,
+        "_error_short": run.error_short,
+        "_problems": [p.short for p in run.problems],
         "_ended": m.get("ended_at"),
     }
     warnings: list[str] = []
@@ -262,8 +230,8 @@ def record(entry: Entry) -> dict[str, Any]:
         out.update(name=a.name, tags=list(a.tags), note=a.note)
     except RunError as err:
         warnings.append(str(err))
-    if info.failure is None:
-        sc_problem = any(p.file == rs.SCENARIO_FILE for p in info.problems)
+    if run.failure is None:
+        sc_problem = any(p.file == rs.SCENARIO_FILE for p in run.problems)
         try:
             if not sc_problem and isinstance(sc.get("hash"), str):
                 # the bytes ftclab wrote (check_run matched their hash): no need for the limits' pre-scan
@@ -385,9 +353,8 @@ def fast_toml(text: str) -> dict[str, Any] | None:
     return root
 
 
-def _sort_stamp(entry: Entry, rec: dict[str, Any]) -> str:
-    info = rs.RunInfo(entry.name, entry.path, manifest={"started_at": rec.get("started")})
-    started, rid = info.sort_key()
+def _sort_stamp(entry: Run, rec: dict[str, Any]) -> str:
+    started, rid = rs.sort_key(entry.id, str(rec.get("started") or ""))
     return f"{started}\x00{rid}\x00{entry.rel}"
 
 
@@ -395,13 +362,13 @@ Encoded = tuple[str, int, dict[str, Any]]
 """A run's record as stored: its sort stamp, its files' fingerprint and its values by key (:func:`_encode`)."""
 
 
-def encoded(entry: Entry) -> Encoded:
+def encoded(entry: Run) -> Encoded:
     full = fingerprint(entry.where)[0]  # before the files are read: a change meanwhile shows next time
     rec = record(entry)
     return _sort_stamp(entry, rec), full, {k: _encode(v) for k, v in rec.items() if v is not None}
 
 
-def _records(entries: Sequence[Entry]) -> list[Encoded]:
+def _records(entries: Sequence[Run]) -> list[Encoded]:
     if len(entries) < PARALLEL_AT or (os.cpu_count() or 1) < 2:
         return [encoded(e) for e in entries]
     import multiprocessing as mp
@@ -496,7 +463,7 @@ class Index:
 
     root: Path
     con: sqlite3.Connection
-    entries: list[Entry]
+    entries: list[Run]
     rids: dict[str, int]  # rel -> rid of the runs whose stored fingerprint is the scanned one
     local: dict[str, dict[str, Any]] = field(default_factory=dict)  # rel -> record read by this process
     persistent: bool = True
@@ -505,7 +472,7 @@ class Index:
     _metrics: tuple[str, ...] = ()
     _full: dict[str, int] = field(default_factory=dict)
 
-    def verify(self, entries: Sequence[Entry]) -> list[Entry]:
+    def verify(self, entries: Sequence[Run]) -> list[Run]:
         """Check these runs' files one by one (:func:`fingerprint`) and read again those changed in
         place since they were indexed (an edit that kept the directory as it was); returns them.
 
@@ -541,7 +508,7 @@ class Index:
         ctrls = frozenset(k.split(".")[1] for k in names if k.startswith("metrics.") and k.count(".") >= 2)
         return KnownKeys(scenario, ctrls, self._metrics, len(self.entries))
 
-    def values(self, keys: Iterable[str], entries: Sequence[Entry] | None = None) -> dict[str, dict[str, Any]]:
+    def values(self, keys: Iterable[str], entries: Sequence[Run] | None = None) -> dict[str, dict[str, Any]]:
         """rel -> {key: value} for ``keys``, of ``entries`` (default: every run); keys a run lacks are absent."""
         keys = list(dict.fromkeys(keys))
         wanted = self.entries if entries is None else entries
@@ -575,7 +542,7 @@ class Index:
                 out[e.rel] = {k: rec[k] for k in keys if k in rec}
         return out
 
-    def all_values(self, entries: Sequence[Entry]) -> dict[str, dict[str, Any]]:
+    def all_values(self, entries: Sequence[Run]) -> dict[str, dict[str, Any]]:
         """rel -> every stored key and value of these runs."""
         names = {f"c{v}": k for k, v in self.kids().items()}
         out: dict[str, dict[str, Any]] = {e.rel: {} for e in entries}
@@ -694,7 +661,7 @@ def _update(root: Path, con: sqlite3.Connection, *, persistent: bool) -> Index:
         raise
 
 
-def _write(con: sqlite3.Connection, changed: Sequence[Entry], records: Sequence[Encoded],
+def _write(con: sqlite3.Connection, changed: Sequence[Run], records: Sequence[Encoded],
            gone: Sequence[str], kinds: Kinds | None = None) -> None:
     con.execute("BEGIN IMMEDIATE")
     try:
@@ -795,11 +762,15 @@ def rebuild_time(root: Path) -> float:
     return time.perf_counter() - t0
 
 
+Entry = Run
+"""Deprecated alias of :class:`ftclab.store.reader.Run`, for one release: the index's entries are
+Runs (``Entry(rel, where, fp, campaign)`` is ``Run(id, where, rel=rel, fp=fp, campaign=campaign)``)."""
+
 __all__ = ["INDEX_FILE", "Index", "Entry", "open_index", "scan", "record", "flatten", "fingerprint"]
 
 
 def select_runs(idx: Index, *, where: str | None = None, sort: str | None = None, limit: int | None = None,
-                campaign: str | None = None) -> list[Entry]:
+                campaign: str | None = None) -> list[Run]:
     """The runs of an index that fit ``where`` (the query language, :mod:`ftclab.store.query`),
     in the order of ``sort`` (``KEY[:desc]``; default oldest first), at most ``limit`` of them (the
     most recent without ``sort``, the first with it), of the campaign ``campaign`` only if given.
@@ -822,7 +793,7 @@ def select_runs(idx: Index, *, where: str | None = None, sort: str | None = None
     for _ in range(3):  # the runs chosen are verified file by file; chosen again if one had changed
         values = idx.values(keys, None if len(entries) == len(idx.entries) else entries) if keys else {}
 
-        def get(e: Entry, key: str) -> Any:
+        def get(e: Run, key: str) -> Any:
             if key == "campaign":
                 return e.campaign
             return values[e.rel].get(key)

@@ -1,10 +1,14 @@
-"""Reading a stored run back: its resolved scenario, manifest, metrics and signal log.
+"""Reading a stored run back: :class:`Run`, the one reference to a stored run, and its files.
 
-This is the one reader of run directories: ``ftclab compare`` and ``ftclab show`` work on
-:class:`RunData`, notebooks and scripts on :class:`Run` (``ftclab.open_run``), which wraps it.
-Signals are read from ``signals.mcap`` through :func:`ftclab.store.mcaplog.read_log` (never from
-in-memory state); metrics come from ``metrics.json`` and are recomputed from the log when that
-file is missing (e.g. a run whose process was killed).
+A :class:`Run` is what every part of ftclab holds for a stored run: the index lists them (one a
+run directory, nothing read yet), :func:`ftclab.store.resolve.resolve_run` returns one for what a
+user types, ``ftclab.open_run`` / ``find_runs`` / ``run_scenario`` return them, ``ftclab show``,
+``compare``, ``export`` and ``rerun`` work on them. Its files are read on first use, once each:
+the manifest, scenario.toml, metrics.json, annotations.toml, the checks of the files against the
+manifest, and the signal log. Signals are read from ``signals.mcap`` through
+:func:`ftclab.store.mcaplog.read_log` (never from in-memory state); metrics come from
+``metrics.json`` and are recomputed from the log when that file is missing (e.g. a run whose
+process was killed).
 
 Light at import (standard library and :mod:`ftclab.sim.tomlinput`, no pydantic): numpy and the
 MCAP reader are loaded with the first log.
@@ -15,7 +19,6 @@ from __future__ import annotations
 import os
 import stat
 import tomllib
-from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
 from typing import TYPE_CHECKING, Any, Mapping
@@ -23,32 +26,12 @@ from typing import TYPE_CHECKING, Any, Mapping
 from ftclab.errors import LogError, RunError
 from ftclab.sim.tomlinput import Refused, TomlLimit, file_type, read_toml_file
 from ftclab.store import runstore as rs
+from ftclab.store.annotations import Annotations, read_annotations
 
 if TYPE_CHECKING:  # pragma: no cover
     import numpy as np
 
     from ftclab.store.mcaplog import LogData
-
-
-@dataclass
-class RunData:
-    """A run as read from disk."""
-
-    info: rs.RunInfo
-    resolved: dict[str, Any]
-    metrics: dict[str, Any]
-    log: "LogData | None" = None  # read by load_log
-    warnings: list[str] = field(default_factory=list)
-    recomputed: bool = False
-
-    @property
-    def run_id(self) -> str:
-        return self.info.run_id
-
-    @property
-    def labels(self) -> list[str]:
-        order = list((self.resolved.get("controllers") or {}).keys())
-        return order or list(self.metrics)
 
 
 def read_scenario(run_dir: Path) -> dict[str, Any]:
@@ -71,33 +54,24 @@ def read_scenario(run_dir: Path) -> dict[str, Any]:
         raise RunError(err.reason, file=str(path)) from None
 
 
-def load_run(info: rs.RunInfo, *, signals: bool = True) -> RunData:
-    """Read a run's scenario, metrics and (with ``signals``) its log; recompute missing metrics."""
-    resolved = read_scenario(info.path)
-    metrics = rs.read_metrics(info.path)
-    rd = RunData(info, resolved, metrics or {})
-    # files edited or cut since the run: said first (a cut log is refused below when it is read)
-    rd.warnings.extend(p.warning(info.path) for p in rs.check_run(info))
-    if signals or metrics is None:
-        load_log(rd)
-    if metrics is None:
-        rd.metrics = recompute_metrics(rd)
-        rd.recomputed = True
-        rd.warnings.append(f"{info.path / rs.METRICS_FILE}: missing; metrics recomputed from the log")
-    return rd
+def load_run(run: "Run", *, signals: bool = True) -> "Run":
+    """``run.load(signals=signals)``: kept for one release, use :meth:`Run.load`."""
+    return run.load(signals=signals)
 
 
-def load_log(rd: RunData) -> "LogData":
-    """The run's signal log, read once (then kept in ``rd.log``); a truncated log adds a warning.
+def load_log(run: "Run") -> "LogData":
+    """``run.log``: the run's signal log, read once (see :attr:`Run.log`)."""
+    return run.log
+
+
+def _read_log(run: "Run") -> "LogData":
+    """The run's signal log; a truncated log adds a warning.
 
     Raises LogError when the log is unreadable, or has no footer although the run was finalised.
     """
-    if rd.log is not None:
-        return rd.log
     from ftclab.store.mcaplog import read_log
 
-    info = rd.info
-    path = info.path / rs.SIGNALS_FILE
+    path = run.path / rs.SIGNALS_FILE
     try:  # read_log would block on a FIFO: refuse a special file first (read_log says the rest)
         mode = os.stat(path).st_mode
     except OSError:
@@ -105,34 +79,33 @@ def load_log(rd: RunData) -> "LogData":
     if not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
         raise LogError(f"signal log is not a regular file ({file_type(mode)})", file=str(path))
     log = read_log(path)
-    if log.truncated and not info.unfinished:
+    if log.truncated and not run.unfinished:
         # a finalised run always closes its log: a missing footer means the file was damaged
         raise LogError(
-            f"truncated: the log has no footer, but run {info.run_id} was finalised (the file is damaged)",
+            f"truncated: the log has no footer, but run {run.id} was finalised (the file is damaged)",
             file=str(log.path),
         )
     if log.truncated:
         ends = ", ".join(f"{k} t ≤ {v['t'][-1]:g} s" if v["t"].size else f"{k} empty"
                          for k, v in log.controllers.items())
-        rd.warnings.append(
+        run.warnings.append(
             f"{log.path}: the log has no footer (its writer was killed); "
             f"read up to the last complete chunk: {ends or 'no messages'}"
         )
-    rd.log = log
     return log
 
 
-def recompute_metrics(rd: RunData) -> dict[str, Any]:
+def recompute_metrics(run: "Run") -> dict[str, Any]:
     """Metrics of every controller of a run from its log (ftclab.sim.metrics.compute_metrics)."""
     from ftclab.sim.metrics import compute_metrics
 
-    log = load_log(rd)
-    sc = rd.resolved
+    log = run.log
+    sc = run.scenario
     sim = sc.get("sim") or {}
     met = sc.get("metrics") or {}
     starts = tuple(float(f.get("start", 0.0)) for f in sc.get("faults") or [])
     duration = float(sim.get("duration", 0.0))
-    ctrl_status = rd.info.manifest.get("controllers") or {}
+    ctrl_status = run.manifest.get("controllers") or {}
     out: dict[str, Any] = {}
     for label, sig in log.controllers.items():
         t = sig["t"]
@@ -154,77 +127,225 @@ def recompute_metrics(rd: RunData) -> dict[str, Any]:
     return out
 
 
-# ----------------------------------------------------------------------------- the public face
+# ----------------------------------------------------------------------------- the one reference
 
 
 class Run:
-    """A stored run (``ftclab.open_run``, ``ftclab.run_scenario``): files read on demand.
+    """A stored run: a reference to its directory whose files are read on first use, once each.
 
-    The scenario, manifest and metrics are read when the Run is made; the signal log with the
-    first :meth:`signals` call, once. The underlying :class:`RunData` (what ``ftclab compare``
-    works on) is :attr:`data`.
+    ``Run(run_id, path)`` reads nothing (the index makes one for each of 10,000 runs at every
+    query); ``rel`` and ``campaign`` say where the index found it (``<campaign>/<id>`` in a
+    campaign's directory), ``fp`` the directory's fingerprint then. ``manifest``: the manifest
+    already read (then it is not read again). ``unfinished``: a ``.tmp-`` directory whose writer
+    is gone, read by its path. ``ftclab.open_run`` returns one :meth:`load`-ed (its scenario and
+    metrics read, so a damaged run fails there, not at first use).
     """
 
-    __slots__ = ("data",)
+    __slots__ = ("id", "where", "rel", "campaign", "fp", "unfinished", "_manifest", "_failure", "_problems",
+                 "_warnings", "_scenario", "_metrics", "_recomputed", "_log", "_annotations")
 
-    def __init__(self, data: RunData) -> None:
-        self.data = data
+    def __init__(self, run_id: str, path: str | os.PathLike[str], *, manifest: dict[str, Any] | None = None,
+                 unfinished: bool = False, rel: str | None = None, campaign: str | None = None,
+                 fp: int = 0) -> None:
+        self.id = run_id
+        self.where = os.fspath(path)  # a str: 10,000 Paths cost a listing 0.1 s (made on demand: path)
+        self.rel = run_id if rel is None else rel
+        self.campaign = campaign
+        self.fp = fp
+        self.unfinished = unfinished
+        if manifest is not None:
+            self._manifest, self._failure = manifest, None
 
-    @property
-    def id(self) -> str:
-        """The run id, ``YYYYMMDD-HHMMSS-<scenario>-<hex>``."""
-        return self.data.run_id
+    # what a pool's worker process gets (the index's rebuild): the reference, never what was read
+    def __getstate__(self) -> tuple[str, str, str, str | None, int, bool]:
+        return (self.id, self.where, self.rel, self.campaign, self.fp, self.unfinished)
+
+    def __setstate__(self, state: tuple[str, str, str, str | None, int, bool]) -> None:
+        self.id, self.where, self.rel, self.campaign, self.fp, self.unfinished = state
 
     @property
     def path(self) -> Path:
         """The run directory."""
-        return self.data.info.path
+        return Path(self.where)
+
+    # ------------------------------------------------------------------ the manifest and the checks
+
+    def _read_manifest(self) -> None:
+        path = self.path
+        self._manifest, self._failure = {}, None
+        if not os.path.exists(self.where + "/" + rs.MANIFEST_FILE):
+            self._failure = RunError("missing: the run directory has its files but no manifest",
+                                     file=str(path / rs.MANIFEST_FILE))
+            return
+        try:
+            self._manifest = rs.read_manifest(path)
+        except RunError as err:
+            self._failure = err
 
     @property
-    def info(self) -> rs.RunInfo:
-        return self.data.info
+    def manifest(self) -> dict[str, Any]:
+        """manifest.json: versions, git, hash, seed, command line, times, statuses ({} if unreadable: :attr:`failure`)."""
+        try:
+            return self._manifest
+        except AttributeError:
+            self._read_manifest()
+            return self._manifest
+
+    @property
+    def failure(self) -> RunError | None:
+        """Why the manifest cannot be used (the RunError names the file and field), else None."""
+        try:
+            return self._failure
+        except AttributeError:
+            self._read_manifest()
+            return self._failure
+
+    @property
+    def error(self) -> str | None:
+        """Why the manifest is unreadable ("started_at: must be a string, not a number"), else None."""
+        f = self.failure
+        if f is None:
+            return None
+        return f"{f.field}: {f.message}" if f.field else f.message
+
+    @property
+    def error_short(self) -> str | None:
+        """The file and field of :attr:`error`: "manifest.json: started_at", "manifest.json missing"."""
+        f = self.failure
+        if f is None:
+            return None
+        name = Path(f.file).name if f.file else rs.MANIFEST_FILE
+        if f.field:
+            return f"{name}: {f.field}"
+        return f"{name} missing" if f.message.startswith("missing") else f"{name}: {f.message.split(':')[0]}"
+
+    @property
+    def problems(self) -> list[rs.Problem]:
+        """What the checks of the files against the manifest found (:func:`ftclab.store.runstore.check_files`):
+        damaged or modified files. Reads scenario.toml and metrics.json (small) and the log's last 8 bytes."""
+        try:
+            return self._problems
+        except AttributeError:
+            pass
+        self._problems = ([] if self.failure is not None
+                          else rs.check_files(self.path, self.manifest, self.id, self.unfinished))
+        return self._problems
+
+    @property
+    def warnings(self) -> list[str]:
+        """What reading noticed: files edited or cut since the run (first), a log without footer, metrics recomputed."""
+        try:
+            return self._warnings
+        except AttributeError:
+            self._warnings = [p.warning(self.path) for p in self.problems]
+            return self._warnings
+
+    @property
+    def status(self) -> str:
+        """What ``ftclab runs`` shows and ``--where status`` tests: ``unreadable`` (the manifest),
+        ``unfinished`` (a killed run read by its path), ``damaged`` or ``modified`` (see
+        :attr:`problems`), else the manifest's (``complete``, ``interrupted``)."""
+        if self.failure is not None:
+            return "unreadable"
+        if self.unfinished:
+            return "unfinished"
+        for kind in ("damaged", "modified"):
+            if any(p.kind == kind for p in self.problems):
+                return kind
+        return str(self.manifest.get("status") or "?")
+
+    @property
+    def started(self) -> str:
+        """The manifest's ``started_at`` (ISO 8601), "" when it has none."""
+        return str(self.manifest.get("started_at") or "")
+
+    @property
+    def scenario_name(self) -> str:
+        return rs.scenario_name(self.id, self.manifest)
+
+    @property
+    def recorded_controllers(self) -> dict[str, dict[str, Any]]:
+        """The manifest's controllers: label → {type, status, wall_time}."""
+        c = self.manifest.get("controllers") or {}
+        return c if isinstance(c, dict) else {}
+
+    def sort_key(self) -> tuple[str, str]:
+        """Runs sort oldest first (:func:`ftclab.store.runstore.sort_key`)."""
+        return rs.sort_key(self.id, self.started)
+
+    # ------------------------------------------------------------------ the other files
+
+    def load(self, *, signals: bool = False) -> "Run":
+        """Read the scenario, the metrics (recomputed from the log if metrics.json is missing) and,
+        with ``signals``, the log now; return the run. RunError for an unreadable manifest or
+        scenario.toml, LogError for a log that cannot be read when it is needed."""
+        if self.failure is not None:
+            raise self.failure
+        self.scenario
+        if not hasattr(self, "_metrics"):
+            stored = rs.read_metrics(self.path)
+            if stored is not None:
+                self._metrics, self._recomputed = stored, False
+        self.warnings  # noqa: B018 - the checks' warnings come first
+        if signals:
+            self.log  # noqa: B018
+        self.metrics  # noqa: B018
+        return self
 
     @property
     def scenario(self) -> dict[str, Any]:
         """The resolved scenario (scenario.toml): every value the run used, re-runnable as is."""
-        return self.data.resolved
-
-    @property
-    def manifest(self) -> dict[str, Any]:
-        """manifest.json: versions, git, hash, seed, command line, times, statuses."""
-        return self.data.info.manifest
+        try:
+            return self._scenario
+        except AttributeError:
+            self._scenario: dict[str, Any] = read_scenario(self.path)
+            return self._scenario
 
     @property
     def metrics(self) -> dict[str, Any]:
         """metrics.json: controller label → metrics (recomputed from the log if the file is missing)."""
-        return self.data.metrics
-
-    @property
-    def status(self) -> str:
-        """``complete`` or ``interrupted`` (``unfinished`` for a killed run read by its path)."""
-        if self.data.info.unfinished:
-            return "unfinished"
-        return str(self.data.info.manifest.get("status") or "?")  # as recorded; damage is in warnings
-
-    @property
-    def controllers(self) -> list[str]:
-        """The controller labels, in scenario order."""
-        return self.data.labels
-
-    @property
-    def warnings(self) -> list[str]:
-        """What reading noticed: files edited or cut since the run, metrics recomputed, a log without footer."""
-        return self.data.warnings
+        try:
+            return self._metrics
+        except AttributeError:
+            pass
+        stored = rs.read_metrics(self.path)
+        if stored is None:
+            self.warnings  # noqa: B018 - the checks' warnings before the log's
+            self._metrics, self._recomputed = recompute_metrics(self), True
+            self.warnings.append(f"{self.path / rs.METRICS_FILE}: missing; metrics recomputed from the log")
+        else:
+            self._metrics, self._recomputed = stored, False
+        return self._metrics
 
     @property
     def recomputed(self) -> bool:
         """True when metrics.json was missing and :attr:`metrics` were recomputed from the log."""
-        return self.data.recomputed
+        self.metrics  # noqa: B018
+        return self._recomputed
+
+    @property
+    def annotations(self) -> Annotations:
+        """annotations.toml: ``.name``, ``.tags``, ``.note`` (empty when the file is missing; RunError when it is malformed)."""
+        try:
+            return self._annotations
+        except AttributeError:
+            self._annotations: Annotations = read_annotations(self.path)
+            return self._annotations
+
+    @property
+    def controllers(self) -> list[str]:
+        """The controller labels, in scenario order."""
+        order = list((self.scenario.get("controllers") or {}).keys())
+        return order or list(self.metrics)
 
     @property
     def log(self) -> "LogData":
         """The whole signal log (read on first use, once)."""
-        return load_log(self.data)
+        try:
+            return self._log
+        except AttributeError:
+            self._log: "LogData" = _read_log(self)
+            return self._log
 
     def signals(self, label: str) -> Mapping[str, "np.ndarray"]:
         """One controller's logged signals: name → array (read-only mapping).
@@ -243,136 +364,70 @@ class Run:
         return MappingProxyType(sig)
 
     def __repr__(self) -> str:
-        name = self.data.resolved.get("name") or self.data.info.scenario_name
+        if not hasattr(self, "_scenario"):  # a reference nothing was read of: repr reads nothing
+            return f"Run({self.id!r}, path={self.where!r})"
+        name = self.scenario.get("name") or self.scenario_name
         return (f"Run({self.id!r}, scenario={name!r}, status={self.status!r}, "
                 f"controllers={self.controllers!r}, path={str(self.path)!r})")
 
+    # ------------------------------------------------------------------ the names of one release ago
+    # RunInfo and RunData were this class's halves (and Run a wrapper of RunData): their
+    # attribute names, kept for one release.
 
-# ----------------------------------------------------------------------------- RUN arguments
+    @property
+    def run_id(self) -> str:
+        """Deprecated: :attr:`id`."""
+        return self.id
+
+    @property
+    def resolved(self) -> dict[str, Any]:
+        """Deprecated: :attr:`scenario`."""
+        return self.scenario
+
+    @property
+    def labels(self) -> list[str]:
+        """Deprecated: :attr:`controllers`."""
+        return self.controllers
+
+    @property
+    def info(self) -> "Run":
+        """Deprecated: the run itself (``RunData.info`` was its RunInfo)."""
+        return self
+
+    @property
+    def data(self) -> "Run":
+        """Deprecated: the run itself (``Run.data`` was its RunData)."""
+        return self
 
 
-def resolve_run(spec: str, root: Path) -> rs.RunInfo:
-    """A RUN argument, for every command: what :func:`ftclab.store.runstore.resolve_run` accepts
-    (an id, a unique prefix, ``latest``, ``latest~N``, a run directory), ``name:N`` and ``tag:T``
-    (the one run with that name or tag), and the id (or a unique prefix) of a campaign's run.
+RunInfo = Run
+"""Deprecated alias of :class:`Run` (a run found on disk, its manifest read), for one release."""
+RunData = Run
+"""Deprecated alias of :class:`Run` (a run as read from disk), for one release; its constructor
+is :class:`Run`'s (``RunData(info, resolved, metrics)`` is ``Run(run_id, path).load()``)."""
 
-    RunError when nothing or more than one run fits (the matches listed).
+
+def list_runs(root: Path) -> list[Run]:
+    """The finished runs directly under ``root``, oldest first (by start time, then id), their manifests read.
+
+    The directories :func:`ftclab.store.runstore.is_run_dir` counts as runs: one whose manifest is
+    unreadable is listed with :attr:`Run.failure` set, and so is one named like a run id that
+    holds run files but no manifest (a campaign directory, which holds none, is not a run).
     """
-    text = spec.strip()
-    for prefix, key in (("name:", "name"), ("tag:", "tags")):
-        if text.startswith(prefix):
-            return _by_annotation(text[len(prefix):], key, root, spec)
-    try:
-        info = rs.resolve_run(text, root)
-    except RunError as err:
-        if not err.message.startswith("no such run in"):
-            raise
-        found = _campaign_run(text, root)
-        if found is None:
-            raise
-        return found
-    if text != info.run_id and not text.startswith("latest") and os.sep not in text and not os.path.isdir(text):
-        # a prefix of a top-level run: campaign runs that share it make it ambiguous too
-        others = _campaign_hits(text, root)
-        if others:
-            raise RunError(f"ambiguous: {1 + len(others)} runs start with it: "
-                           f"{_shown([info.run_id] + [f'{h.parent.name}/{h.name}' for h in others])}", run=text)
-    return info
-
-
-def _shown(ids: list[str]) -> str:
-    return ", ".join(ids[:5]) + (f", ... ({len(ids)} in all)" if len(ids) > 5 else "")
-
-
-def _by_annotation(value: str, key: str, root: Path, spec: str) -> rs.RunInfo:
-    from ftclab.store.index import open_index
-
-    what = "name" if key == "name" else "tag"
-    if not value:
-        raise RunError(f"empty {what} after '{what}:'", run=spec)
-    with open_index(root) as idx:
-        values = idx.values([key])
-        entries = idx.entries
-    hits = [e for e in entries
-            if (values[e.rel].get(key) == value if key == "name" else value in (values[e.rel].get(key) or []))]
-    if len(hits) == 1:
-        return rs.resolve_run(str(hits[0].path), root)
-    if hits:
-        raise RunError(f"ambiguous: {len(hits)} runs have the {what} {value!r}: {_shown([e.rel for e in hits])}"
-                       + (" (use a run id)" if key == "name" else " (use a run id, or --where 'tags has ...')"),
-                       run=spec)
-    import difflib
-
-    known = sorted({v for e in entries for v in ([values[e.rel].get(key)] if key == "name"
-                                                 else values[e.rel].get(key) or []) if isinstance(v, str)})
-    near = difflib.get_close_matches(value, known, n=3, cutoff=0.6)
-    hint = f" (did you mean {', '.join(near)}?)" if near else (
-        f"; {what}s: {_shown(known)}" if known else f"; no run has a {what} yet")
-    raise RunError(f"no run has the {what} {value!r} in {root}/{hint}", run=spec)
-
-
-def _campaign_hits(text: str, root: Path) -> list[Path]:
-    """The campaign runs whose id starts with ``text`` (campaign directories' listings only)."""
-    if os.sep in text or not rs.is_dir(root):
+    if not rs.is_dir(root):
         return []
-    hits: list[Path] = []
-    try:
-        camps = [Path(e.path) for e in os.scandir(root)
-                 if not e.name.startswith(".") and e.is_dir() and os.path.isfile(os.path.join(e.path, rs.CAMPAIGN_MARK))]
-        for c in camps:
-            hits += [Path(e.path) for e in os.scandir(c) if e.name.startswith(text) and rs.looks_like_run_id(e.name)
-                     and e.is_dir()]
-    except OSError:
-        return []
-    return hits
+    out = []
+    for entry in os.scandir(root):
+        if entry.name.startswith(".") or not entry.is_dir():
+            continue
+        path = Path(entry.path)
+        if not rs.is_run_dir(path):
+            continue
+        run = Run(entry.name, entry.path)
+        run.manifest  # noqa: B018 - read now: the order needs it
+        out.append(run)
+    out.sort(key=Run.sort_key)
+    return out
 
 
-def _campaign_run(text: str, root: Path) -> rs.RunInfo | None:
-    """The one campaign run whose id is ``text`` or starts with it (None when none or several).
-
-    Reads the campaign directories' listings only (no index: a mistyped id changes nothing on disk).
-    """
-    if os.sep in text or not rs.is_dir(root):
-        return None
-    hits = _campaign_hits(text, root)
-    exact = [h for h in hits if h.name == text]
-    if len(exact) == 1 or len(hits) == 1:
-        return rs.resolve_run(str((exact or hits)[0]), root)
-    if hits:
-        raise RunError(f"ambiguous: {len(hits)} campaign runs start with it: "
-                       f"{_shown([f'{h.parent.name}/{h.name}' for h in hits])}", run=text)
-    return None
-
-
-def open_run(ref: str | os.PathLike[str], runs_dir: str | os.PathLike[str] | None = None) -> Run:
-    """A stored run by id, unique id prefix, ``latest``, ``latest~N``, run directory path,
-    ``name:N`` or ``tag:T`` (see :func:`resolve_run`).
-
-    ``runs_dir``: where ids are looked up; default ``$FTCLAB_RUNS_DIR``, else ``./runs`` (like
-    the CLI). A ``pathlib.Path`` is always taken as a run directory. Raises RunError (unknown,
-    ambiguous or incomplete run) or LogError (its log is unreadable and metrics.json missing).
-    """
-    text = os.fspath(ref)
-    if not isinstance(ref, str) and not os.path.dirname(text):
-        text = os.path.join(os.curdir, text)  # a bare Path("name") is a directory, not an id
-    info = resolve_run(text, rs.runs_dir(runs_dir))
-    return Run(load_run(info, signals=False))
-
-
-def find_runs(where: str | None = None, *, sort: str | None = None, limit: int | None = None,
-              campaign: str | None = None, runs_dir: str | os.PathLike[str] | None = None) -> list[Run]:
-    """The runs that fit a query, as ``ftclab runs --where/--sort/--limit/--campaign`` selects them
-    (the language: docs/runs.md), campaigns' runs included; each a :class:`Run` (files read on demand).
-
-    ``campaign``: a campaign's id (exact). Raises QueryError (a FtclabError) for a malformed
-    expression or an unknown key, RunError for a run that cannot be read.
-    """
-    from ftclab.store.index import open_index, select_runs
-
-    root = rs.runs_dir(runs_dir)
-    with open_index(root) as idx:
-        entries = select_runs(idx, where=where, sort=sort, limit=limit, campaign=campaign)
-    return [Run(load_run(rs.resolve_run(str(e.path), root), signals=False)) for e in entries]
-
-
-__all__ = ["RunData", "Run", "open_run", "find_runs", "resolve_run", "load_run", "load_log", "read_scenario", "recompute_metrics"]
+__all__ = ["Run", "list_runs", "load_run", "load_log", "read_scenario", "recompute_metrics", "RunData", "RunInfo"]

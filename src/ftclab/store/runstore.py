@@ -1,4 +1,4 @@
-"""Runs on disk: ids, the temporary directory of a run in progress, the manifest, resolving RUN.
+"""Runs on disk: ids, the temporary directory of a run in progress, the manifest, the checks of a run's files.
 
 Layout of a runs directory (``./runs`` by default, ``$FTCLAB_RUNS_DIR``, or ``--runs-dir``)::
 
@@ -19,6 +19,9 @@ writer dies, kill -9 included): :func:`pending_alive` tells a run in progress fr
 leftovers by it, and ``ftclab tag``, ``rm`` and ``gc`` take the same lock (:func:`locked_dir`)
 before they change a run, so they never touch a run another process is writing.
 
+A stored run is read through :class:`ftclab.store.reader.Run` (the one reference to it), found
+from what a user types by :func:`ftclab.store.resolve.resolve_run`.
+
 This module is light (standard library and :mod:`ftclab.sim.tomlinput` only) so that ``ftclab runs`` and ``ftclab show`` start
 fast.
 """
@@ -27,7 +30,6 @@ from __future__ import annotations
 
 import contextlib
 import datetime as _dt
-import difflib
 import errno
 import hashlib
 import json
@@ -38,7 +40,7 @@ import shutil
 import stat
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
@@ -58,7 +60,6 @@ SIGNALS_FILE = "signals.mcap"
 MANIFEST_FORMAT = 1
 
 _ID_RE = re.compile(r"^(\d{8})-(\d{6})-(.+)-([0-9a-f]{4,})$")
-_LATEST_RE = re.compile(r"^latest(?:~(\d+))?$")
 
 
 def runs_dir(option: str | os.PathLike[str] | None = None) -> Path:
@@ -424,68 +425,23 @@ class Problem:
         return f"{run_dir / self.file}: {self.message}"
 
 
-@dataclass
-class RunInfo:
-    """A finished run found on disk (its manifest read, or the reason it could not be)."""
+def sort_key(run_id: str, started: str) -> tuple[str, str]:
+    """How runs are ordered (oldest first): by the manifest's ``started_at``, then by id; a run
+    without one (unreadable) by the local time its id was made at, written like ``started_at``."""
+    if started:
+        return (started, run_id)
+    m = _ID_RE.match(run_id)
+    d, t = (m.group(1), m.group(2)) if m else ("", "")
+    return (f"{d[:4]}-{d[4:6]}-{d[6:]}T{t[:2]}:{t[2:4]}:{t[4:]}" if m else "", run_id)
 
-    run_id: str
-    path: Path
-    manifest: dict[str, Any] = field(default_factory=dict)
-    failure: RunError | None = None  # why the manifest cannot be used (it names the file and field)
-    unfinished: bool = False  # a .tmp- directory whose process is gone (read only by path)
-    problems: list[Problem] = field(default_factory=list)  # filled by check_run
 
-    @property
-    def error(self) -> str | None:
-        """Why the manifest is unreadable ("started_at: must be a string, not a number"), else None."""
-        f = self.failure
-        if f is None:
-            return None
-        return f"{f.field}: {f.message}" if f.field else f.message
-
-    @property
-    def error_short(self) -> str | None:
-        """The file and field of :attr:`error`: "manifest.json: started_at", "manifest.json missing"."""
-        f = self.failure
-        if f is None:
-            return None
-        name = Path(f.file).name if f.file else MANIFEST_FILE
-        if f.field:
-            return f"{name}: {f.field}"
-        return f"{name} missing" if f.message.startswith("missing") else f"{name}: {f.message.split(':')[0]}"
-
-    @property
-    def started(self) -> str:
-        return str(self.manifest.get("started_at") or "")
-
-    @property
-    def scenario_name(self) -> str:
-        sc = self.manifest.get("scenario") or {}
-        if isinstance(sc, dict) and sc.get("name"):
-            return str(sc["name"])
-        m = _ID_RE.match(self.run_id)
-        return m.group(3) if m else "?"
-
-    @property
-    def status(self) -> str:
-        """unreadable, damaged, modified (see :func:`check_run`), else the manifest's status."""
-        if self.failure is not None:
-            return "unreadable"
-        for kind in ("damaged", "modified"):
-            if any(p.kind == kind for p in self.problems):
-                return kind
-        return str(self.manifest.get("status") or "?")
-
-    def controllers(self) -> dict[str, dict[str, Any]]:
-        c = self.manifest.get("controllers") or {}
-        return c if isinstance(c, dict) else {}
-
-    def sort_key(self) -> tuple[str, str]:
-        m = _ID_RE.match(self.run_id)
-        # the id's local time written like started_at (ISO), so unreadable runs sort among the others
-        d, t = (m.group(1), m.group(2)) if m else ("", "")
-        stamp = f"{d[:4]}-{d[4:6]}-{d[6:]}T{t[:2]}:{t[2:4]}:{t[4:]}" if m else ""
-        return (self.started or stamp, self.run_id)
+def scenario_name(run_id: str, manifest: dict[str, Any]) -> str:
+    """A run's scenario name: the manifest's, else the one its id was made from, else "?"."""
+    sc = manifest.get("scenario") or {}
+    if isinstance(sc, dict) and sc.get("name"):
+        return str(sc["name"])
+    m = _ID_RE.match(run_id)
+    return m.group(3) if m else "?"
 
 
 MAX_RUN_FILE_BYTES = 16 << 20
@@ -560,46 +516,16 @@ def is_run_dir(d: Path, runs_root: Path | None = None) -> bool:
     """
     name = d.name[len(TMP_PREFIX):] if d.name.startswith(TMP_PREFIX) else d.name
     if looks_like_run_id(name):
-        if any(_exists(d / f) for f in (MANIFEST_FILE, *_RUN_FILES)):
+        if any(exists(d / f) for f in (MANIFEST_FILE, *_RUN_FILES)):
             return True
-        return runs_root is not None and d.parent == runs_root and not _exists(d / CAMPAIGN_MARK)
-    if _exists(d / SCENARIO_FILE) and _exists(d / SIGNALS_FILE):
+        return runs_root is not None and d.parent == runs_root and not exists(d / CAMPAIGN_MARK)
+    if exists(d / SCENARIO_FILE) and exists(d / SIGNALS_FILE):
         return True
     try:
         manifest = read_json(d / MANIFEST_FILE)
     except (OSError, RunError):
         return False
     return "format" in manifest and "run_id" in manifest
-
-
-def list_runs(root: Path) -> list[RunInfo]:
-    """The finished runs under ``root``, oldest first (by start time, then id).
-
-    The directories :func:`is_run_dir` counts as runs: one whose manifest is unreadable is listed
-    with :attr:`RunInfo.failure` set, and so is one named like a run id that holds run files but no
-    manifest (a campaign directory, which holds none, is not a run).
-    """
-    if not is_dir(root):
-        return []
-    out = []
-    for entry in os.scandir(root):
-        if entry.name.startswith(".") or not entry.is_dir():
-            continue
-        path = Path(entry.path)
-        if not is_run_dir(path):
-            continue
-        info = RunInfo(entry.name, path)
-        if not _exists(path / MANIFEST_FILE):
-            info.failure = RunError("missing: the run directory has its files but no manifest",
-                                    file=str(path / MANIFEST_FILE))
-        else:
-            try:
-                info.manifest = read_manifest(path)
-            except RunError as err:
-                info.failure = err
-        out.append(info)
-    out.sort(key=RunInfo.sort_key)
-    return out
 
 
 _MCAP_MAGIC = b"\x89MCAP0\r\n"  # ftclab.store.mcaplog.MAGIC: an MCAP file starts and ends with it
@@ -633,8 +559,10 @@ def sha256_text(text: str) -> str:
     return sha256_bytes(text.encode("utf-8"))
 
 
-def check_run(info: RunInfo) -> list[Problem]:
-    """Cheap checks of a finished run's files against its manifest; sets and returns ``info.problems``.
+def check_files(d: Path, m: dict[str, Any], run_id: str, unfinished: bool = False) -> list[Problem]:
+    """Cheap checks of the files of the run ``run_id`` in ``d`` against its manifest ``m``
+    (:attr:`ftclab.store.reader.Run.problems` keeps them). ``unfinished``: a ``.tmp-`` directory
+    whose writer is gone, read by its path (its log is not checked: it has no footer).
 
     damaged: scenario.toml or signals.mcap missing, or the log without its footer although the
     run was finalised (it was cut). modified: scenario.toml no longer has the manifest's hash,
@@ -642,11 +570,6 @@ def check_run(info: RunInfo) -> list[Problem]:
     scenario.toml and metrics.json (small) and the log's last 8 bytes, never the log.
     """
     problems: list[Problem] = []
-    if info.failure is not None:
-        info.problems = problems
-        return problems
-    m = info.manifest
-    d = info.path
     sizes = m.get("files") or {}
     scenario_hash = (m.get("scenario") or {}).get("hash")
     checksums = {SCENARIO_FILE: scenario_hash, **(m.get("checksums") or {})}
@@ -669,7 +592,7 @@ def check_run(info: RunInfo) -> list[Problem]:
                 name, "modified", "hash differs",
                 f"does not match the manifest's hash ({want[:19]}…): the file was edited after the run"))
     log = d / SIGNALS_FILE
-    if not info.unfinished:
+    if not unfinished:
         try:
             st: os.stat_result | None = log.stat()
         except OSError:
@@ -683,12 +606,11 @@ def check_run(info: RunInfo) -> list[Problem]:
         elif not log_has_footer(log):
             problems.append(Problem(
                 SIGNALS_FILE, "damaged", "no footer",
-                f"truncated: the log has no footer, but run {info.run_id} was finalised (the file is damaged)"))
+                f"truncated: the log has no footer, but run {run_id} was finalised (the file is damaged)"))
         elif isinstance(sizes.get(SIGNALS_FILE), int) and sizes[SIGNALS_FILE] != size:
             problems.append(Problem(
                 SIGNALS_FILE, "modified", "size differs",
                 f"{size} bytes, but the run wrote {sizes[SIGNALS_FILE]}: the file was replaced after the run"))
-    info.problems = problems
     return problems
 
 
@@ -733,80 +655,6 @@ def pid_alive(pid: int) -> bool:
     return True
 
 
-def _close_ids(text: str, ids: list[str]) -> str:
-    near = difflib.get_close_matches(text, ids, n=3, cutoff=0.5)
-    if not near:
-        # ids are long: also try matching against the part after the timestamp
-        tails = {i.split("-", 2)[-1]: i for i in ids}
-        near = [tails[t] for t in difflib.get_close_matches(text, list(tails), n=3, cutoff=0.5)]
-    return f" (did you mean {', '.join(near)}?)" if near else ""
-
-
-def resolve_run(spec: str, root: Path) -> RunInfo:
-    """A RUN argument: a run id, a unique prefix of one, a path to a run directory, ``latest``
-    (or ``latest~N``, the N-th before the latest)."""
-    text = spec.strip()
-    if not text:
-        raise RunError("empty run id")
-    m = _LATEST_RE.match(text)
-    if m:
-        runs = list_runs(root)
-        back = int(m.group(1) or 0)
-        if not runs:
-            raise RunError(f"no runs yet in {root}/ (start one with: ftclab run SCENARIO.toml)", run=text)
-        if back >= len(runs):
-            raise RunError(f"only {len(runs)} run(s) in {root}/", run=text)
-        return _checked(runs[-1 - back])
-    p = Path(text)
-    looks_like_path = os.sep in text or text.startswith(".") or (os.altsep and os.altsep in text)
-    if looks_like_path or (is_dir(p) and not is_dir(root / text)):
-        if not _exists(p):
-            raise RunError("no such run directory", file=text)
-        if not is_dir(p):
-            raise RunError("is not a run directory", file=text)
-        name = p.resolve().name
-        info = RunInfo(name, p)
-        info.manifest = read_manifest(p)
-        if name.startswith(TMP_PREFIX):
-            pid = info.manifest.get("pid")
-            if pid != os.getpid() and pending_alive(p, pid if isinstance(pid, int) else None):
-                raise RunError(f"is a run still in progress (pid {pid})", file=text)
-            info.run_id = name[len(TMP_PREFIX):]
-            info.unfinished = True
-        return info
-    if text.startswith(TMP_PREFIX) or is_dir(root / f"{TMP_PREFIX}{text}"):
-        raise RunError(_UNFINISHED.format(path=root / (text if text.startswith(TMP_PREFIX) else TMP_PREFIX + text)),
-                       run=text)
-    runs = list_runs(root)
-    ids = [r.run_id for r in runs]
-    exact = [r for r in runs if r.run_id == text]
-    if exact:
-        return _checked(exact[0])
-    matches = [r for r in runs if r.run_id.startswith(text)]
-    if len(matches) == 1:
-        return _checked(matches[0])
-    if len(matches) > 1:
-        shown = ", ".join(r.run_id for r in matches[:5]) + (", ..." if len(matches) > 5 else "")
-        raise RunError(f"ambiguous: {len(matches)} runs start with it: {shown}", run=text)
-    pending = [p for p in list_pending(root) if p.run_id.startswith(text)]
-    if pending:
-        raise RunError(_UNFINISHED.format(path=pending[0].path), run=pending[0].run_id)
-    if not is_dir(root):
-        raise RunError(f"no such run: {root}/ does not exist (set --runs-dir or ${ENV_RUNS_DIR})", run=text)
-    shown = text if len(text) <= 80 else f"{text[:60]}… ({len(text)} characters)"
-    raise RunError(f"no such run in {root}/{_close_ids(text, ids) or ' (ftclab runs lists them)'}", run=shown)
-
-
-_UNFINISHED = ("is unfinished (still running, or its process was killed); "
-               "to read what it logged, pass its directory: {path}")
-
-
-def _checked(info: RunInfo) -> RunInfo:
-    if info.failure is not None:
-        raise info.failure
-    return info
-
-
 def is_dir(p: Path) -> bool:
     """``p.is_dir()`` that answers False instead of raising (a name too long, a path under a file)."""
     try:  # a name longer than the system allows (ENAMETOOLONG) is no directory either
@@ -815,7 +663,8 @@ def is_dir(p: Path) -> bool:
         return False
 
 
-def _exists(p: Path) -> bool:
+def exists(p: Path) -> bool:
+    """``p.exists()`` that answers False instead of raising."""
     try:
         return p.exists()
     except OSError:

@@ -53,7 +53,7 @@ def run_rows(rd: RunData, keys: Sequence[str] = ()) -> list[dict[str, Any]]:
     scenario_hash = sc.get("hash")
     point_id = scenario_hash.split(":", 1)[-1][:12] if isinstance(scenario_hash, str) else None
     n_joints = len(((rd.resolved.get("plant") or {}).get("q0")) or [])
-    ctrls = rd.info.controllers()
+    ctrls = rd.recorded_controllers
     campaign = campaign_of(rd.info.path)
     rows = []
     for label in rd.labels:

@@ -190,7 +190,7 @@ def _export_one(client: Any, experiment_id: str, rd: RunData, *, series: bool, s
             client.log_artifact(pid, str(path))
     now = end or start or 0
     n_joints = len(((rd.resolved.get("plant") or {}).get("q0")) or [])
-    ctrls = rd.info.controllers()
+    ctrls = rd.recorded_controllers
     for label in rd.labels:
         met = rd.metrics.get(label)
         entry = ctrls.get(label) or {}

@@ -163,7 +163,7 @@ def _fault_joints(sc: Any, fault_labels: list[str] | None, m: int, where: str) -
 
 def _load(run_dir: Path, warn: Callable[[str], None]) -> tuple[Any, Any, Any]:
     """(log, plant model, scenario) of a run directory, with one-line errors."""
-    from ftclab.store.reader import RunData, load_log
+    from ftclab.store.reader import Run
 
     if not run_dir.exists():
         raise RunError("run directory not found", file=str(run_dir))
@@ -177,10 +177,9 @@ def _load(run_dir: Path, warn: Callable[[str], None]) -> tuple[Any, Any, Any]:
     # complete chunk, with a warning.
     name = run_dir.resolve().name
     unfinished = name.startswith(rs.TMP_PREFIX)
-    info = rs.RunInfo(name[len(rs.TMP_PREFIX):] if unfinished else name, run_dir, unfinished=unfinished)
-    rd = RunData(info, {}, {})
-    log = load_log(rd)
-    for w in rd.warnings:
+    run = Run(name[len(rs.TMP_PREFIX):] if unfinished else name, run_dir, unfinished=unfinished)
+    log = run.log
+    for w in run.warnings:
         warn(w)
     if not any(c["t"].shape[0] for c in log.controllers.values()):
         what = "is truncated before its first step" if log.truncated else "holds no steps"

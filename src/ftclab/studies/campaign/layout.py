@@ -81,7 +81,9 @@ def find_campaign(spec: str, root: Path, *, latest: bool = False) -> Path | None
     matches = [c for c in list_campaigns(root) if c.name.startswith(text)]
     if len(matches) != 1:
         return None
-    if any(r.run_id.startswith(text) for r in rs.list_runs(root)):
+    from ftclab.store.reader import list_runs
+
+    if any(r.id.startswith(text) for r in list_runs(root)):
         return None
     return matches[0]
 

@@ -31,6 +31,7 @@ from typing import IO, Any, Callable, Sequence
 from ftclab.errors import RunError
 from ftclab.store import runstore as rs
 from ftclab.store.provenance import environment, git_state
+from ftclab.store.reader import list_runs
 from ftclab.store.stopper import Stopper
 from ftclab.studies.campaign import report as cr
 from ftclab.studies.campaign.backends import Backend, DaskBackend, LocalBackend
@@ -97,7 +98,7 @@ def outcome_json(o: CampaignOutcome) -> dict[str, Any]:
 def _recover_runs(cdir: Path, records: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
     """Complete runs in the campaign directory that points.jsonl lacks (the parent died first)."""
     found = []
-    for info in rs.list_runs(cdir):
+    for info in list_runs(cdir):
         if info.error or info.status != "complete":
             continue
         h = (info.manifest.get("scenario") or {}).get("hash")
@@ -109,8 +110,8 @@ def _recover_runs(cdir: Path, records: dict[str, dict[str, Any]]) -> list[dict[s
             continue
         if metrics is None:
             continue
-        sim = sum(float(v.get("wall_time") or 0.0) for v in info.controllers().values())
-        found.append({"hash": h, "status": "complete", "run_id": info.run_id, "metrics": metrics,
+        sim = sum(float(v.get("wall_time") or 0.0) for v in info.recorded_controllers.values())
+        found.append({"hash": h, "status": "complete", "run_id": info.id, "metrics": metrics,
                       "sim_time": sim, "recovered": True})
     return found
 

@@ -68,10 +68,9 @@ class JobRun:
 def read_run(job: Job, run_dir: Path) -> JobRun:
     """Read a run from its directory: the MCAP log, and the metrics recomputed from it."""
     from ftclab.store import runstore as rs
-    from ftclab.store.reader import load_run, recompute_metrics
+    from ftclab.store.reader import Run, recompute_metrics
 
-    info = rs.RunInfo(run_dir.name, run_dir, manifest=rs.read_manifest(run_dir))
-    rd = load_run(info, signals=True)
+    rd = Run(run_dir.name, run_dir, manifest=rs.read_manifest(run_dir)).load(signals=True)
     return JobRun(job, rd, recompute_metrics(rd))
 
 
