@@ -148,7 +148,8 @@ class Run:
                  unfinished: bool = False, rel: str | None = None, campaign: str | None = None,
                  fp: int = 0) -> None:
         self.id = run_id
-        self.where = os.fspath(path)  # a str: 10,000 Paths cost a listing 0.1 s (made on demand: path)
+        # a str: 10,000 Paths cost a listing 0.1 s (made on demand: path); the index passes a str
+        self.where = path if type(path) is str else os.fspath(path)
         self.rel = run_id if rel is None else rel
         self.campaign = campaign
         self.fp = fp
