@@ -234,7 +234,7 @@ def record(entry: Run) -> dict[str, Any]:
         sc_problem = any(p.file == rs.SCENARIO_FILE for p in run.problems)
         try:
             if not sc_problem and isinstance(sc.get("hash"), str):
-                # the bytes ftclab wrote (check_run matched their hash): no need for the limits' pre-scan
+                # the bytes ftclab wrote (the checks matched their hash): no need for the limits' pre-scan
                 text = rs.read_file(path / rs.SCENARIO_FILE).decode("utf-8")
                 resolved = fast_toml(text)
                 if resolved is None:
@@ -242,11 +242,11 @@ def record(entry: Run) -> dict[str, Any]:
             else:
                 resolved = read_toml_file(path / rs.SCENARIO_FILE, rs.MAX_RUN_FILE_BYTES)
             flatten("scenario", resolved, out)
-        except Exception:  # noqa: BLE001 - damaged or missing: check_run said so in the status
+        except Exception:  # noqa: BLE001 - damaged or missing: the checks said so in the status
             pass
         try:
             metrics = rs.read_json(path / rs.METRICS_FILE)  # types checked where used (metric_values)
-        except (OSError, RunError):  # check_run put it in the status (damaged), as ftclab runs showed it
+        except (OSError, RunError):  # the checks put it in the status (damaged), as ftclab runs showed it
             metrics = None
         if metrics:
             metric_values(metrics, out)

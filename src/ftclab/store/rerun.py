@@ -30,7 +30,7 @@ from typing import Any
 from ftclab.errors import RunError
 from ftclab.store import runstore as rs
 from ftclab.store.digest import DIGESTS_KEY, log_digests
-from ftclab.store.reader import RunData, load_log
+from ftclab.store.reader import Run, load_log
 
 __all__ = ["RERUN_OF_KEY", "SignalDifference", "MetricDifference", "Verification", "load_stored_plugins",
            "plan_rerun", "provenance_changes", "verify"]
@@ -44,7 +44,7 @@ TIMING_KEYS = frozenset({"wall_time"})
 _FAULTS = "faults_active"
 
 
-def load_stored_plugins(original: RunData) -> list[str]:
+def load_stored_plugins(original: Run) -> list[str]:
     """Load the plugin files the original run used, from the copies stored with it (``plugins/``),
     each checked against the sha256 its manifest records; returns the controller types they define.
 
@@ -74,7 +74,7 @@ def load_stored_plugins(original: RunData) -> list[str]:
     return types
 
 
-def plan_rerun(original: RunData) -> Any:
+def plan_rerun(original: Run) -> Any:
     """The :class:`~ftclab.store.runner.Plan` of a new run of ``original``'s resolved scenario, its
     stored plugin files loaded first (:func:`load_stored_plugins`).
 
@@ -212,7 +212,7 @@ def _signal_order(names: Any) -> list[str]:
     return [n for n in order if n in names] + sorted(names - set(order))
 
 
-def verify(original: RunData, new: RunData) -> Verification:
+def verify(original: Run, new: Run) -> Verification:
     """Compare every logged signal and metric of ``new`` (a rerun) with ``original``.
 
     Signals in scenario order of the controllers, then log order (t, q, …, faults_active); the
@@ -249,7 +249,7 @@ def verify(original: RunData, new: RunData) -> Verification:
     return Verification(signals=checked, metrics=mcount, method=method, signal=first, metric=mdiff)
 
 
-def _locate(label: str, name: str, original: RunData, new: RunData, stored: str | None, fresh: str | None,
+def _locate(label: str, name: str, original: Run, new: Run, stored: str | None, fresh: str | None,
             recorded: str | None) -> SignalDifference:
     """How a signal whose digests differ differs: decode the rerun's log and compare the arrays."""
     import numpy as np

@@ -4,7 +4,7 @@
 * Several runs: for each controller, the runs side by side (the first run is the reference),
   then the resolved scenario keys whose values differ between the runs.
 
-Runs are read by :mod:`ftclab.store.reader` (:class:`RunData`, :func:`load_run`):
+Runs are read by :mod:`ftclab.store.reader` (:class:`Run`, :meth:`Run.load`):
 signals from each run's ``signals.mcap``, metrics from ``metrics.json`` or recomputed from the log.
 """
 
@@ -17,7 +17,7 @@ from typing import Any
 
 from ftclab.errors import FtclabError, RunError
 from ftclab.sim.metrics import METRICS, PER_JOINT
-from ftclab.store.reader import RunData
+from ftclab.store.reader import Run
 
 # The rows of a comparison, from the one metric table: status and simulated time first, the
 # overall metrics (key, label, unit, lower-is-better, scientific notation), then the wall time.
@@ -70,7 +70,7 @@ class Group:
 
 @dataclass
 class Comparison:
-    runs: list[RunData]
+    runs: list[Run]
     groups: list[Group]
     scenario_diff: list[tuple[str, list[Any]]]
     letters: list[str]
@@ -104,7 +104,7 @@ def _letters(k: int) -> list[str]:
     return out
 
 
-def _rows(runs: list[RunData], columns: list[Column], joints: bool) -> list[Row]:
+def _rows(runs: list[Run], columns: list[Column], joints: bool) -> list[Row]:
     ms = [runs[c.run].metrics.get(c.label) for c in columns]
     rows = [Row(k, lab, unit, [_metric(m, k) for m in ms]) for k, lab, unit in TOP[:2]]
     n = 0
@@ -206,7 +206,7 @@ def scenario_diff(resolved: list[dict[str, Any]]) -> list[tuple[str, list[Any]]]
     return out
 
 
-def build_comparison(runs: list[RunData], *, controllers: list[str] | None = None, joints: bool = False) -> Comparison:
+def build_comparison(runs: list[Run], *, controllers: list[str] | None = None, joints: bool = False) -> Comparison:
     """Group the metrics of runs for display: see the module docstring."""
     letters = _letters(len(runs))
     all_labels: list[str] = []
@@ -241,7 +241,7 @@ def build_comparison(runs: list[RunData], *, controllers: list[str] | None = Non
     return Comparison(runs, groups, diff, letters, unpaired)
 
 
-def _with_code(run: RunData) -> dict[str, Any]:
+def _with_code(run: Run) -> dict[str, Any]:
     """The resolved scenario plus the code of its plugin laws (``plugins.<type>``: the file's sha256,
     12 digits), so that the same scenario run with different plugin code shows as a difference."""
     code = {c: str(e.get("sha256", ""))[:12] for e in run.info.manifest.get("plugins") or []

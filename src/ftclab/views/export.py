@@ -20,7 +20,7 @@ from typing import Any, Callable, Sequence
 from ftclab.errors import RunError
 from ftclab.store import runstore as rs
 from ftclab.store.annotations import read_annotations
-from ftclab.store.reader import RunData
+from ftclab.store.reader import Run
 from ftclab.views.table import scenario_keys, table_row, write_rows
 
 __all__ = ["campaign_of", "run_rows", "table_rows", "export_table", "check_exportable"]
@@ -32,14 +32,14 @@ def campaign_of(run_dir: Path) -> str | None:
     return parent.name if (parent / rs.CAMPAIGN_MARK).is_file() else None
 
 
-def check_exportable(rd: RunData) -> None:
+def check_exportable(rd: Run) -> None:
     """RunError when a run cannot be exported: a file of it is damaged (cut, missing, not a file)."""
     damaged = [p for p in rd.info.problems if p.kind == "damaged"]
     if damaged:
         raise RunError(f"damaged ({'; '.join(p.short for p in damaged)}): not exported", run=rd.run_id)
 
 
-def run_rows(rd: RunData, keys: Sequence[str] = ()) -> list[dict[str, Any]]:
+def run_rows(rd: Run, keys: Sequence[str] = ()) -> list[dict[str, Any]]:
     """The rows of one run, one per controller in scenario order; ``keys``: the scenario key columns
     of the whole table (those the run has no value for are null)."""
     m = rd.info.manifest
@@ -69,7 +69,7 @@ def run_rows(rd: RunData, keys: Sequence[str] = ()) -> list[dict[str, Any]]:
     return rows
 
 
-def table_rows(runs: Sequence[RunData]) -> list[dict[str, Any]]:
+def table_rows(runs: Sequence[Run]) -> list[dict[str, Any]]:
     """The rows of several runs (in the order given), with the union of their scenario key columns."""
     keys: dict[str, None] = {}
     for rd in runs:
@@ -80,7 +80,7 @@ def table_rows(runs: Sequence[RunData]) -> list[dict[str, Any]]:
     return out
 
 
-def export_table(runs: Sequence[RunData], path: Path, fmt: str, *,
+def export_table(runs: Sequence[Run], path: Path, fmt: str, *,
                  warn: Callable[[str], None] | None = None) -> int:
     """Write the rows of ``runs`` to ``path`` (``csv``, ``parquet``, ``json``); returns the number of rows.
 

@@ -39,7 +39,7 @@ from typing import Any, Callable, Mapping, Sequence
 from ftclab.errors import FtclabError
 from ftclab.store import runstore as rs
 from ftclab.store.annotations import ANNOTATIONS_FILE, read_annotations
-from ftclab.store.reader import RunData, load_log
+from ftclab.store.reader import Run, load_log
 from ftclab.views.export import check_exportable
 from ftclab.views.table import metric_columns
 
@@ -135,7 +135,7 @@ def _experiment(client: Any, name: str, uri: str) -> str:
     return str(client.create_experiment(name, artifact_location=location))
 
 
-def _series(rd: RunData, label: str, points: int, metric: Callable[..., Any], now: int) -> list[Any]:
+def _series(rd: Run, label: str, points: int, metric: Callable[..., Any], now: int) -> list[Any]:
     """The metrics of a controller's error series, downsampled to at most ``points`` steps."""
     import numpy as np
 
@@ -158,7 +158,7 @@ def _series(rd: RunData, label: str, points: int, metric: Callable[..., Any], no
     return out
 
 
-def _export_one(client: Any, experiment_id: str, rd: RunData, *, series: bool, series_points: int) -> tuple[str, int]:
+def _export_one(client: Any, experiment_id: str, rd: Run, *, series: bool, series_points: int) -> tuple[str, int]:
     """Create the parent and child runs of one ftclab run; returns the parent's id and how many MLflow runs were made."""
     from mlflow.entities import Metric, RunTag
 
@@ -233,7 +233,7 @@ def _log(client: Any, run_id: str, params: Mapping[str, str], metrics: Sequence[
         ps, ms = ps[len(p_now):], ms[len(m_now):]
 
 
-def export_mlflow(runs: Sequence[RunData], tracking_uri: str, *, experiment: str = DEFAULT_EXPERIMENT,
+def export_mlflow(runs: Sequence[Run], tracking_uri: str, *, experiment: str = DEFAULT_EXPERIMENT,
                   series: bool = False, series_points: int = SERIES_POINTS,
                   progress: Callable[[str, str], None] | None = None) -> MlflowExport:
     """Log each run to the MLflow store at ``tracking_uri`` (see the module docstring); skip those there.

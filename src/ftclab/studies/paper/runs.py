@@ -12,7 +12,7 @@ from ftclab.studies.paper.jobs import Job
 if TYPE_CHECKING:  # pragma: no cover
     import numpy as np
 
-    from ftclab.store.reader import RunData
+    from ftclab.store.reader import Run
 
 
 @dataclass
@@ -20,7 +20,7 @@ class JobRun:
     """One job's run as the reproduction reads it (through ``store.reader``): log, metrics recomputed from it."""
 
     job: Job
-    data: "RunData"
+    data: "Run"
     metrics: dict[str, Any]
 
     @property
