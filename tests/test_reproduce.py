@@ -22,6 +22,7 @@ import pytest
 
 from ftclab.cli.progress import JobLines
 from ftclab.store import runstore as rs
+from ftclab.store.reader import list_runs
 from ftclab.studies.paper import claims, jobs, notation, theory, theory_cases
 from ftclab.studies.paper.reproduce import reproduce
 from ftclab.errors import FtclabError, ScenarioError
@@ -222,7 +223,7 @@ def test_report_numbers_come_from_the_logs_and_the_cited_runs_exist(short):
     res, base, lines = short
     report = res.report.read_text(encoding="utf-8")
     ids = set(re.findall(r"\d{8}-\d{6}-[A-Za-z0-9_.-]+-[0-9a-f]{4}", report))
-    stored = {r.run_id for r in rs.list_runs(base / "runs")}
+    stored = {r.id for r in list_runs(base / "runs")}
     assert len(stored) == len(jobs.JOBS)
     campaigns = {p.parent.name for p in (base / "runs").glob("*/campaign.json")}
     assert len(campaigns) == len(STUDIES_RUN)
@@ -395,7 +396,7 @@ def test_importing_the_command_module_stays_light():
 
 
 def test_the_realism_studies_judge_claim_2_point_by_point(short):
-    from ftclab.studies.campaign_layout import read_records
+    from ftclab.studies.campaign.layout import read_records
 
     res, _, _ = short
     report = res.report.read_text(encoding="utf-8")
@@ -477,7 +478,7 @@ def test_an_override_a_study_sets_itself_is_named(tmp_path):
 
 
 def test_ctrl_c_during_a_study_stops_the_reproduction_and_names_the_campaign_to_resume(tmp_path):
-    from ftclab.studies import campaign_layout as cl
+    from ftclab.studies.campaign import layout as cl
 
     # the encoder study (15 points, 6 laws, 10 s each: ~1 s a point per worker) is caught while it runs
     ftc, env = cli_subprocess(tmp_path)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Annotated, Any, Optional
+from typing import TYPE_CHECKING, Annotated, Any, Optional
 
 import typer
 from typer.core import TyperCommand
@@ -13,6 +13,9 @@ from ftclab.cli.app import app
 from ftclab.cli.common import JsonOpt, RunArg, RunsDir, complete_run, console, print_json, warn
 from ftclab.errors import FtclabError, RunError
 from ftclab.store import runstore as rs
+
+if TYPE_CHECKING:  # pragma: no cover
+    from ftclab.store.reader import Run
 
 
 def _size(n: int) -> str:
@@ -24,8 +27,8 @@ def _size(n: int) -> str:
     return f"{n} B"  # pragma: no cover
 
 
-def _finished(spec: str, root: Path) -> rs.RunInfo:
-    from ftclab.store.reader import resolve_run
+def _finished(spec: str, root: Path) -> "Run":
+    from ftclab.store.resolve import resolve_run
 
     info = resolve_run(spec, root)
     if info.unfinished:
@@ -123,7 +126,7 @@ def note_cmd(
 
 def _cited(cdir: Path) -> set[str]:
     """The run ids a campaign's points.jsonl names."""
-    from ftclab.studies.campaign_layout import read_records
+    from ftclab.studies.campaign.layout import read_records
 
     return {str(r["run_id"]) for r in read_records(cdir).values() if r.get("run_id")}
 
@@ -272,7 +275,7 @@ def _held(lock: Path) -> bool:
 @app.command("campaigns")
 def campaigns_cmd(runs_dir: RunsDir = None, json_out: JsonOpt = False) -> None:
     """List the campaigns (oldest first): points done of all, status, log, sweep file."""
-    from ftclab.studies.campaign_layout import list_campaigns, read_campaign
+    from ftclab.studies.campaign.layout import list_campaigns, read_campaign
 
     root = rs.runs_dir(runs_dir)
     if root.exists() and not root.is_dir():
