@@ -65,11 +65,65 @@ class Token:
 
 
 _WORDS = {"and", "or", "not", "in", "has", "true", "false", "null"}
-_KEY_CHARS = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_.")
+
+MAX_CHARS = 131072
+"""The longest text of a --where, --sort or --columns: the longest single argument Linux passes to a
+program (MAX_ARG_STRLEN), so no command line is refused; it bounds what the Python API is given."""
+MAX_DEPTH = 32
+"""How deep parentheses and ``not`` nest, like the nesting of a scenario file: a query is read by
+recursion, and a thousand levels would end in Python's RecursionError."""
+
+
+def _bare(c: str) -> bool:
+    """A character of a bare key segment: a letter or digit (Unicode, as str.isalnum: a controller
+    label may be ``métrique``) or ``_``."""
+    return c == "_" or c.isalnum()
+
+
+def _key(text: str, i: int, option: str) -> tuple[str, int]:
+    """The key starting at ``text[i]`` and the index after it: segments joined by ``.``, each bare
+    (:func:`_bare`) or, after the first, quoted (``metrics."fast-1".rmse_late``, any character but
+    ``.``; the backslash escapes of strings). QueryError at the column of what fits no key."""
+    parts: list[str] = []
+    n = len(text)
+    while True:
+        seg_start = i
+        if parts and i < n and text[i] in "\"'":
+            seg, i = _string(text, i, option)
+            if not seg or "." in seg:
+                raise QueryError(f"{option}: at column {seg_start + 1}: a quoted key segment holds one name, "
+                                 f"not {'nothing' if not seg else repr(seg)} (no '.' in it)")
+        elif i < n and _bare(text[i]):
+            j = i
+            while j < n and _bare(text[j]):
+                j += 1
+            seg, i = text[i:j], j
+        else:
+            found = "the end" if i >= n else repr(text[i])
+            raise QueryError(f"{option}: at column {i + 1}: expected a key segment after '.', found {found}")
+        parts.append(seg)
+        if i < n and text[i] == "-" and i + 1 < n and _bare(text[i + 1]):
+            j = i
+            while j < n and (_bare(text[j]) or text[j] == "-"):
+                j += 1
+            raise QueryError(f"{option}: at column {i + 1}: '-' in a key: quote that segment, "
+                             f'"{text[seg_start:j]}" (e.g. metrics."fast-1".rmse_late)')
+        if i < n and text[i] == ".":
+            i += 1
+            continue
+        return ".".join(parts), i
+
+
+def _bounded(text: str, option: str) -> None:
+    if len(text) > MAX_CHARS:
+        raise QueryError(f"{option}: {len(text)} characters, more than the {MAX_CHARS} a query may have")
 
 
 def tokenize(text: str, option: str = "--where") -> list[Token]:
-    """The tokens of ``text``; QueryError at the column of the first character that fits none."""
+    """The tokens of ``text``; QueryError at the column of the first character that fits none.
+
+    Every token takes at least one character, so there are at most ``len(text) + 1`` of them."""
+    _bounded(text, option)
     out: list[Token] = []
     i, n = 0, len(text)
     while i < n:
@@ -91,9 +145,9 @@ def tokenize(text: str, option: str = "--where") -> list[Token]:
         elif c in "\"'":
             s, i = _string(text, i, option)
             out.append(Token("str", s, col))
-        elif c.isdigit() or (c in "+-." and i + 1 < n and (text[i + 1].isdigit() or text[i + 1] == ".")):
+        elif c in _DIGITS or (c in "+-." and i + 1 < n and (text[i + 1] in _DIGITS or text[i + 1] == ".")):
             j = i + 1
-            while j < n and (text[j].isalnum() or text[j] in ".+-_") and not (
+            while j < n and ((text[j].isascii() and text[j].isalnum()) or text[j] in ".+-_") and not (
                     text[j] in "+-" and text[j - 1] not in "eE"):
                 j += 1
             word = text[i:j]
@@ -106,16 +160,15 @@ def tokenize(text: str, option: str = "--where") -> list[Token]:
             out.append(Token("num", num, col))
             i = j
         elif c.isalpha() or c == "_":
-            j = i
-            while j < n and text[j] in _KEY_CHARS:
-                j += 1
-            word = text[i:j]
+            word, i = _key(text, i, option)
             out.append(Token("word", word, col) if word in _WORDS else Token("key", word, col))
-            i = j
         else:
             raise QueryError(f"{option}: at column {col}: unexpected character {c!r}")
     out.append(Token("end", None, n + 1))
     return out
+
+
+_DIGITS = "0123456789"  # ASCII: str.isdigit() holds for '²' and '٣', which int() and float() refuse or read
 
 
 def _string(text: str, i: int, option: str) -> tuple[str, int]:
@@ -168,6 +221,7 @@ class _Parser:
         self.toks = tokenize(text, option)
         self.i = 0
         self.option = option
+        self.depth = 0  # of parentheses and 'not' around the current position (at most MAX_DEPTH)
 
     def peek(self) -> Token:
         return self.toks[self.i]
@@ -210,18 +264,27 @@ class _Parser:
 
     def not_(self) -> Any:
         t = self.peek()
-        if t.kind == "word" and t.value == "not":
-            self.take()
-            return Not(self.not_())
-        if t.kind == "(":
-            self.take()
-            node = self.or_()
-            close = self.peek()
-            if close.kind != ")":
-                raise self.fail(close, f"')' to close the '(' of column {t.col}")
-            self.take()
-            return node
+        if (t.kind == "word" and t.value == "not") or t.kind == "(":
+            if self.depth >= MAX_DEPTH:
+                raise QueryError(f"{self.option}: at column {t.col}: nested deeper than {MAX_DEPTH} levels "
+                                 "of parentheses and 'not'")
+            self.depth += 1
+            try:
+                return self._nested(t)
+            finally:
+                self.depth -= 1
         return self.test()
+
+    def _nested(self, t: Token) -> Any:
+        self.take()
+        if t.kind != "(":
+            return Not(self.not_())
+        node = self.or_()
+        close = self.peek()
+        if close.kind != ")":
+            raise self.fail(close, f"')' to close the '(' of column {t.col}")
+        self.take()
+        return node
 
     def test(self) -> Test:
         t = self.take()
@@ -450,7 +513,7 @@ def check_key(key: str, col: int, known: KnownKeys, option: str = "--where") -> 
             hint = _near(metric, known.metrics) if metric else ""
             raise QueryError(f"{where}: unknown key {key!r}{hint}; a metric key is metrics.<controller>.<metric>"
                              f"[.<joint>]; known metrics: {', '.join(known.metrics)}")
-        if len(parts) == 3 and not parts[2].isdigit():
+        if len(parts) == 3 and not (parts[2] and all(c in _DIGITS for c in parts[2])):
             raise QueryError(f"{where}: unknown key {key!r}: a joint is a number from 0 ({key.rsplit('.', 1)[0]}.0)")
         if known.runs and label not in known.controllers:
             raise QueryError(f"{where}: unknown key {key!r}: no run has a controller {label!r}"
@@ -474,38 +537,55 @@ class SortSpec:
     descending: bool
 
 
+def _skip(text: str, i: int) -> int:
+    while i < len(text) and text[i].isspace():
+        i += 1
+    return i
+
+
+def _one_key(text: str, i: int, option: str, what: str) -> tuple[str, int]:
+    """A key of ``--sort``/``--columns`` at ``text[i]`` (the syntax of --where's keys, :func:`_key`)."""
+    if i >= len(text) or text[i] == ",":
+        raise QueryError(f"{option}: at column {i + 1}: expected {what}")
+    if not (text[i].isalpha() or text[i] == "_"):
+        raise QueryError(f"{option}: at column {i + 1}: unexpected character {text[i]!r}")
+    return _key(text, i, option)
+
+
 def parse_sort(text: str, known: KnownKeys) -> SortSpec:
     """``KEY`` or ``KEY:desc`` / ``KEY:asc`` (QueryError at the column)."""
-    key, sep, order = text.strip().partition(":")
-    offset = len(text) - len(text.lstrip()) + 1
-    if not key:
+    _bounded(text, "--sort")
+    start = _skip(text, 0)
+    if start >= len(text):
         raise QueryError("--sort: at column 1: expected a key, e.g. --sort metrics.inftsmc.rmse_late:desc")
-    if any(c not in _KEY_CHARS for c in key):
-        bad = next(i for i, c in enumerate(key) if c not in _KEY_CHARS)
-        raise QueryError(f"--sort: at column {offset + bad}: unexpected character {key[bad]!r}")
-    if sep and order not in ("asc", "desc"):
-        raise QueryError(f"--sort: at column {offset + len(key) + 1}: expected asc or desc after ':', "
-                         f"found {order!r}")
-    check_key(key, offset, known, "--sort")
+    key, i = _one_key(text, start, "--sort", "a key")
+    order = ""
+    if i < len(text) and text[i] == ":":
+        order = text[i + 1:].strip()
+        if order not in ("asc", "desc"):
+            raise QueryError(f"--sort: at column {i + 2}: expected asc or desc after ':', found {order!r}")
+    elif (j := _skip(text, i)) < len(text):
+        raise QueryError(f"--sort: at column {j + 1}: unexpected character {text[j]!r}")
+    check_key(key, start + 1, known, "--sort")
     return SortSpec(key, order == "desc")
 
 
 def parse_columns(text: str, known: KnownKeys) -> list[str]:
     """``K1,K2,...`` (QueryError at the column of the first unknown key)."""
+    _bounded(text, "--columns")
     out: list[str] = []
-    pos = 0
-    for part in text.split(","):
-        key = part.strip()
-        col = pos + len(part) - len(part.lstrip()) + 1
-        if not key:
-            raise QueryError(f"--columns: at column {col}: expected a key between the commas")
-        bad = [i for i, c in enumerate(key) if c not in _KEY_CHARS]
-        if bad:
-            raise QueryError(f"--columns: at column {col + bad[0]}: unexpected character {key[bad[0]]!r}")
-        check_key(key, col, known, "--columns")
+    i = 0
+    while True:
+        start = _skip(text, i)
+        key, i = _one_key(text, start, "--columns", "a key between the commas")
+        check_key(key, start + 1, known, "--columns")
         out.append(key)
-        pos += len(part) + 1
-    return out
+        i = _skip(text, i)
+        if i >= len(text):
+            return out
+        if text[i] != ",":
+            raise QueryError(f"--columns: at column {i + 1}: unexpected character {text[i]!r}")
+        i += 1
 
 
 def select(rows: Sequence[Any], get: Callable[[Any, str], Any], *, where: Any = None,
@@ -532,6 +612,6 @@ def select(rows: Sequence[Any], get: Callable[[Any, str], Any], *, where: Any = 
     return out
 
 
-__all__ = ["QueryError", "TOP_KEYS", "Test", "Not", "BoolOp", "tokenize", "parse", "tests", "evaluate",
+__all__ = ["QueryError", "TOP_KEYS", "MAX_CHARS", "MAX_DEPTH", "Test", "Not", "BoolOp", "tokenize", "parse", "tests", "evaluate",
            "check", "check_key", "KnownKeys", "SortSpec", "parse_sort", "parse_columns", "select", "sort_key",
            "equal"]
