@@ -284,3 +284,30 @@ def test_where_and_every_run_select_through_the_index(capsys: pytest.CaptureFixt
     code, _, err = cli(capsys, "export", str(store["other_run"]), "--where", "status == 'complete'", "-o",
                        str(out), "--runs-dir", root)
     single_error(code, err, "not both")
+
+
+def test_a_tracking_store_that_keeps_nothing_is_refused(capsys: pytest.CaptureFixture[str],
+                                                         store: dict[str, Path], tmp_path: Path,
+                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    """Was: sqlite:/// exported into an in-memory database that vanished at exit (and its artifacts
+    into ../mlartifacts). Refused before anything is read or written: the stores in memory, on the
+    null device, in a run's directory, and an empty URI (MLflow would pick ./mlruns unasked)."""
+    work = tmp_path / "cwd"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    run = store["other_run"]
+    before = sorted((p.relative_to(store["root"]), p.stat().st_mtime_ns) for p in store["root"].rglob("*")
+                    if not p.name.startswith(".index"))
+    memory = "it is in memory"
+    for uri, part in (("sqlite:///", memory), ("sqlite://", memory), ("sqlite:///:memory:", memory),
+                      ("sqlite:///file::memory:?cache=shared&uri=true", memory),
+                      ("sqlite:///file:m.db?mode=memory&uri=true", memory),
+                      ("sqlite:////dev/null", "not a regular file (a character device)"),
+                      (f"sqlite:///{run / 'm.db'}", f"a run ({run.name})"),
+                      (f"file://{run / 'mlruns'}", f"a run ({run.name})"), ("", "the URI is empty")):
+        code, _, err = cli(capsys, "export", str(run), "-f", "mlflow", "--tracking-uri", uri)
+        single_error(code, err, "--tracking-uri", "cannot use the tracking store", part)
+    assert list(tmp_path.iterdir()) == [work] and list(work.iterdir()) == []
+    after = sorted((p.relative_to(store["root"]), p.stat().st_mtime_ns) for p in store["root"].rglob("*")
+                   if not p.name.startswith(".index"))
+    assert after == before

@@ -41,16 +41,13 @@ def compare(
     from ftclab.store.reader import load_run
     from ftclab.views import compare as cmp
 
+    target = None
     if plot is not None:
-        p = Path(plot)
-        if p.suffix.lower() not in (".png", ".pdf", ".svg"):
+        from ftclab.store.output import check_output
+
+        if Path(plot).suffix.lower() not in (".png", ".pdf", ".svg"):
             raise FtclabError("--plot: the file must end in .png, .pdf or .svg", file=plot)
-        try:  # a name too long (ENAMETOOLONG), a parent that is a file (ENOTDIR: False)
-            parent_ok = p.parent.is_dir()
-        except OSError as err:
-            raise FtclabError(f"--plot: {rs.os_cause(err)}", file=plot) from None
-        if not parent_ok:
-            raise FtclabError(f"--plot: no such directory {p.parent}", file=plot)
+        target = check_output(plot, runs_root=rs.runs_dir(runs_dir), field="--plot")  # before any run is read
     root = rs.runs_dir(runs_dir)
     if len(runs) == 1:
         from ftclab.studies.campaign_layout import find_campaign
@@ -70,7 +67,9 @@ def compare(
             warn(w)
         if rd.info.unfinished:
             warn(f"{rd.info.path}: an unfinished run (its process was killed)")
-    plotted = cmp.plot(comp, plot, log=log) if plot is not None else None
+    if target is not None and target.kind == "link":
+        warn(str(target.notice()))
+    plotted = cmp.plot(comp, target, log=log) if target is not None else None
     if json_out:
         out = cmp.to_json(comp)
         out["plot"] = str(plotted) if plotted else None
@@ -78,7 +77,7 @@ def compare(
         return
     _print_comparison(comp)
     if plotted:
-        console().print(f"plot → {plotted}")
+        console(stderr=target is not None and target.to_stdout).print(f"plot → {plotted}")
 
 
 def _print_comparison(comp: Any) -> None:

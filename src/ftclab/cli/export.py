@@ -13,21 +13,9 @@ from ftclab.cli.app import app
 from ftclab.cli.common import QuietOpt, RunsDir, complete_run, console, warn, whole_number
 from ftclab.errors import FtclabError, RunError
 from ftclab.store import runstore as rs
+from ftclab.store.output import check_output
 
 FORMATS = ("csv", "parquet", "json", "mlflow")
-
-
-def _check_output(out: str) -> Path:
-    """The -o path, refused before any run is read when it cannot be written (one line naming it)."""
-    path = Path(out)
-    parent = path.parent if str(path.parent) else Path(".")
-    if rs.is_dir(path):
-        raise FtclabError("is a directory (give a file name)", file=out)
-    if not rs.is_dir(parent):
-        raise FtclabError("cannot write: its directory does not exist", file=out)
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise FtclabError("cannot write: permission denied", file=out)
-    return path
 
 
 def _runs(refs: list[str], where: Optional[str], root: Path) -> list[Any]:
@@ -113,13 +101,18 @@ def export_cmd(
             raise FtclabError(f"--format {fmt} needs --output FILE", field="--output")
         if tracking_uri is not None or series:
             raise FtclabError("--tracking-uri and --series are for --format mlflow", field="--format")
-    path = _check_output(out) if out is not None else None
+    root = rs.runs_dir(runs_dir)
+    target = check_output(out, runs_root=root, field="--output") if out is not None else None
+    if fmt == "mlflow":
+        from ftclab.views.mlflow_export import check_tracking_uri
+
+        assert tracking_uri is not None
+        check_tracking_uri(tracking_uri, runs_root=root)
     if fmt == "parquet":
         from ftclab.views.table import parquet_available
 
         if not parquet_available():
             raise FtclabError("--format parquet needs pyarrow: pip install 'ftclab[parquet]'", field="--format")
-    root = rs.runs_dir(runs_dir)
     runs = _runs(list(refs or []), where, root)
     con = console()
     if fmt == "mlflow":
@@ -143,6 +136,10 @@ def export_cmd(
         return
     from ftclab.views.export import export_table
 
-    assert path is not None
-    n = export_table(runs, path, fmt, warn=warn)
-    con.print(f"wrote {n} row(s) ({len(runs)} run(s) × controllers) → {path}", soft_wrap=True, markup=False)
+    assert target is not None
+    if target.kind == "link":
+        warn(str(target.notice()))
+    n = export_table(runs, target, fmt, warn=warn)
+    # the table on stdout (-o /dev/stdout): what was done goes to stderr, not into the table
+    console(stderr=target.to_stdout).print(f"wrote {n} row(s) ({len(runs)} run(s) × controllers) → {target.path}",
+                                           soft_wrap=True, markup=False)

@@ -17,6 +17,7 @@ from typing import Any
 
 from ftclab.errors import FtclabError, RunError
 from ftclab.sim.metrics import METRICS, PER_JOINT
+from ftclab.store.output import Output, check_output
 from ftclab.store.reader import RunData
 
 # The rows of a comparison, from the one metric table: status and simulated time first, the
@@ -319,25 +320,26 @@ def _onsets(sig: dict[str, Any], labels: list[str] | None, starts: list[tuple[st
     return out or starts
 
 
-def plot(comp: Comparison, path: str | Path, *, log: bool = False) -> Path:
+def plot(comp: Comparison, path: str | Path | Output, *, log: bool = False) -> Path:
     """Overlay e and ė per joint (rows e, ė; one column per joint) with fault onsets marked.
 
+    ``path``: the file, checked by :func:`ftclab.store.output.check_output` (or already checked):
+    a FIFO gets the plot as a stream, a run's directory or a device is refused.
     ``log``: plot |e| and |ė| on a logarithmic axis (shows the steady-state error).
     """
+    target = path if isinstance(path, Output) else check_output(path, field="--plot")
     try:
         import matplotlib
     except ImportError:
-        raise FtclabError("--plot needs matplotlib: pip install matplotlib", file=str(path)) from None
+        raise FtclabError("--plot needs matplotlib: pip install matplotlib", file=str(target.path)) from None
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
 
-    out = Path(path)
+    out = target.path
     if out.suffix.lower() not in (".png", ".pdf", ".svg"):
         raise FtclabError("the plot file must end in .png, .pdf or .svg", file=str(out))
-    if not out.parent.exists():
-        raise FtclabError(f"no such directory: {out.parent}", file=str(out))
     lines = []  # (legend label, run data, controller label)
     for g in comp.groups:
         for c in g.columns:
@@ -397,11 +399,8 @@ def plot(comp: Comparison, path: str | Path, *, log: bool = False) -> Path:
     if fault_note:
         fig.text(0.5, 0.045, "fault onsets (dashed): " + fault_note, ha="center", fontsize=7, color="crimson")
     fig.tight_layout(rect=(0, 0.07, 1, 1))
-    from ftclab.store.runstore import write_atomic
-
     try:  # through a temp file: a full disk leaves neither a partial plot nor a temp file
-        write_atomic(out, lambda tmp: fig.savefig(tmp, dpi=120, format=out.suffix[1:].lower()),
-                     what=" the plot", fsync=False)
+        target.write(lambda tmp: fig.savefig(tmp, dpi=120, format=out.suffix[1:].lower()), what=" the plot")
     finally:
         plt.close(fig)
     return out

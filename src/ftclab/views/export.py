@@ -21,7 +21,8 @@ from ftclab.errors import RunError
 from ftclab.store import runstore as rs
 from ftclab.store.annotations import read_annotations
 from ftclab.store.reader import RunData
-from ftclab.views.table import scenario_keys, table_row, write_rows
+from ftclab.store.output import Output, check_output
+from ftclab.views.table import scenario_keys, table_row, table_writer
 
 __all__ = ["campaign_of", "run_rows", "table_rows", "export_table", "check_exportable"]
 
@@ -80,13 +81,16 @@ def table_rows(runs: Sequence[RunData]) -> list[dict[str, Any]]:
     return out
 
 
-def export_table(runs: Sequence[RunData], path: Path, fmt: str, *,
+def export_table(runs: Sequence[RunData], path: Path | Output, fmt: str, *,
                  warn: Callable[[str], None] | None = None) -> int:
     """Write the rows of ``runs`` to ``path`` (``csv``, ``parquet``, ``json``); returns the number of rows.
 
-    Refuses a damaged run (RunError) before anything is written; the file is written through a
-    temporary file and a rename, so a failure leaves no partial file.
+    Refuses a damaged run (RunError) before anything is written. ``path`` is an output as
+    :func:`ftclab.store.output.check_output` checks it (a path is checked here): a file is written
+    through a temporary file and a rename, so a failure leaves no partial file; a FIFO, /dev/null or
+    /dev/stdout gets the table as a stream once it is whole; a device, a run's directory are refused.
     """
+    out = path if isinstance(path, Output) else check_output(path)
     for rd in runs:
         check_exportable(rd)
     if warn is not None:
@@ -94,5 +98,5 @@ def export_table(runs: Sequence[RunData], path: Path, fmt: str, *,
             for w in rd.warnings:
                 warn(w)
     rows = table_rows(runs)
-    write_rows(rows, path, fmt)
+    out.write(table_writer(rows, fmt, out.path))
     return len(rows)

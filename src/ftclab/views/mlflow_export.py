@@ -43,7 +43,8 @@ from ftclab.store.reader import RunData, load_log
 from ftclab.views.export import check_exportable
 from ftclab.views.table import metric_columns
 
-__all__ = ["DEFAULT_EXPERIMENT", "SERIES_POINTS", "MlflowExport", "export_mlflow", "flatten_params"]
+__all__ = ["DEFAULT_EXPERIMENT", "SERIES_POINTS", "MlflowExport", "export_mlflow", "flatten_params",
+           "check_tracking_uri"]
 
 DEFAULT_EXPERIMENT = "ftclab"
 SERIES_POINTS = 500
@@ -84,6 +85,54 @@ def _uri_error(uri: str, err: BaseException) -> FtclabError:
     if isinstance(err, ImportError):  # e.g. a sqlite:// store without SQLAlchemy
         text = f"{text} ({INSTALL})"
     return FtclabError(f"cannot use the tracking store: {text[:300]}", field="--tracking-uri", file=uri)
+
+
+_MEMORY = "it is in memory: what is exported vanishes when ftclab exits; give a file, e.g. sqlite:///mlflow.db"
+
+
+def check_tracking_uri(uri: str, *, runs_root: Path | None = None) -> None:
+    """FtclabError (naming the URI and ``--tracking-uri``) for a store that keeps nothing or lands where
+    it must not, before any run is read: an empty URI (MLflow would pick ./mlruns unasked), an
+    in-memory SQLite database (``sqlite://``, ``sqlite:///``, ``sqlite:///:memory:``, a ``file:`` URI
+    with ``mode=memory`` or ``:memory:``), a database or a file store on a device, a FIFO, a special
+    file system or inside a run's or campaign's directory (:mod:`ftclab.store.output`). Other schemes
+    (http, postgresql, databricks, …) are left to MLflow."""
+    from urllib.parse import unquote, urlsplit
+
+    from ftclab.errors import RunError
+    from ftclab.store.output import check_output_dir, store_location
+
+    def refuse(message: str) -> FtclabError:
+        return FtclabError(f"cannot use the tracking store: {message}", file=uri, field="--tracking-uri")
+
+    text = uri.strip()
+    if not text:
+        raise refuse("the URI is empty; give one, e.g. sqlite:///mlflow.db")
+    scheme, sep, rest = text.partition(":")
+    scheme = scheme.lower()
+    try:
+        if scheme == "sqlite" and sep:
+            if rest in ("", "/", "//", "///"):
+                raise refuse(_MEMORY)
+            if not rest.startswith("///"):
+                return  # sqlite://host/…: MLflow says what is wrong with it
+            path, _, query = rest[3:].partition("?")
+            params = query.replace("&", " ").split()
+            if path.startswith("file:"):  # an SQLite URI filename
+                path = unquote(urlsplit(path).path)
+            if path in ("", ":memory:") or ":memory:" in path or "mode=memory" in params:
+                raise refuse(_MEMORY)
+            real = store_location(path, runs_root=runs_root)
+            check_output_dir(real.parent / "mlartifacts", runs_root=runs_root)  # its artifacts go beside it
+        elif scheme == "file" and sep:
+            path = unquote(urlsplit(text).path)
+            if not path:
+                raise refuse("the URI names no directory; give one, e.g. file:///tmp/mlruns")
+            check_output_dir(path, runs_root=runs_root)
+        elif not sep or len(scheme) == 1 or "/" in scheme:  # a plain path (C: on Windows): a file store
+            check_output_dir(text, runs_root=runs_root)
+    except RunError as err:
+        raise refuse(f"{err.file}: {err.message}") from None
 
 
 def flatten_params(data: Any, prefix: str = "") -> dict[str, str]:
@@ -242,6 +291,7 @@ def export_mlflow(runs: Sequence[RunData], tracking_uri: str, *, experiment: str
     package is missing (what to install), the store cannot be used (the URI and the reason), a run is
     damaged (before anything is written).
     """
+    check_tracking_uri(tracking_uri)
     for rd in runs:
         check_exportable(rd)
     client_class = _mlflow()

@@ -75,7 +75,9 @@ from typing import Any, Callable
 import numpy as np
 
 from ftclab.errors import LogError, RunError
+from ftclab.store import output
 from ftclab.store import runstore as rs
+from ftclab.store.output import Output
 
 __all__ = ["ARM_RATE", "PLOT_SIGNALS", "TIMELINE", "replay_run", "series_name", "arm_color"]
 
@@ -195,52 +197,19 @@ def _load(run_dir: Path, warn: Callable[[str], None]) -> tuple[Any, Any, Any]:
 
 
 #: Where a recording never goes: kernel and device file systems.
-_SPECIAL_ROOTS = (Path("/proc"), Path("/sys"), Path("/dev"))
-
-
-def check_output(out: Path, run_dir: Path, runs_root: Path | None = None) -> str | None:
-    """Refuse an output path a recording must not be written to; returns what replacing it means
-    (None for a new file).
+def check_output(out: Path, run_dir: Path, runs_root: Path | None = None) -> Output:
+    """Refuse an output path a recording must not be written to: :func:`ftclab.store.output.check_output`
+    with no stream (a recording goes to a file) and ``run_dir`` the one run whose directory may hold it.
 
     Refused (RunError naming ``out``): a missing directory, a path in /proc, /sys or /dev, an
     existing directory or special file (FIFO, device, socket), and a path inside the directory of
     another run than ``run_dir`` (a run's directory holds that run's files only). An existing
     ``.rrd`` file is replaced; an existing symbolic link is replaced by the new file (its target is
     left as it is: the target may be anywhere, e.g. in another run). A path the system refuses
-    (a name too long) is a RunError naming it and the cause.
+    (a name too long) is a RunError naming it and the cause. The Output's ``notice()`` says what
+    replacing it means (None for a new file).
     """
-    try:
-        return _check_output(out, run_dir, runs_root)
-    except OSError as err:
-        raise RunError(rs.os_cause(err), file=str(out)) from None
-
-
-def _check_output(out: Path, run_dir: Path, runs_root: Path | None) -> str | None:
-    if not out.parent.is_dir():
-        raise RunError("output directory does not exist", file=str(out.parent))
-    parent = out.parent.resolve()
-    for special in _SPECIAL_ROOTS:
-        if parent == special or special in parent.parents:
-            raise RunError(f"is on a special file system ({special}), not a place for a recording", file=str(out))
-    notice = None
-    if out.is_symlink():
-        notice = (f"replacing the symbolic link {out} (to {os.readlink(out)}) with the recording; "
-                  "its target is left as it is")
-    elif out.exists():
-        if out.is_dir():
-            raise RunError("is a directory", file=str(out))
-        if not out.is_file():
-            raise RunError("is not a regular file (a FIFO, device or socket)", file=str(out))
-        notice = f"replacing {out}"
-    own = run_dir.resolve()
-    root = runs_root.resolve() if runs_root is not None else None
-    for d in (parent, *parent.parents):
-        if d == own:
-            break
-        if rs.is_run_dir(d, root):
-            raise RunError(f"is inside the directory of another run ({d.name}); a run's directory holds "
-                           f"only its own files: write the recording of {own.name} elsewhere", file=str(out))
-    return notice
+    return output.check_output(out, streams=False, runs_root=runs_root, own_run=run_dir)
 
 
 def replay_run(run_dir: Path, out: Path | None = None, *, runs_root: Path | None = None,
@@ -270,7 +239,8 @@ def replay_run(run_dir: Path, out: Path | None = None, *, runs_root: Path | None
     explicit = out is not None  # replacing the run's own replay.rrd goes without saying
     out = Path(out) if out is not None else run_dir / "replay.rrd"
     log, plant, sc = _load(run_dir, say)
-    notice = check_output(out, run_dir, runs_root)
+    target = check_output(out, run_dir, runs_root)
+    notice = target.notice()
 
     import rerun as rr  # here, not at module level: the CLI must start fast
     from rerun.error_utils import catch_and_log_exceptions
@@ -294,7 +264,7 @@ def replay_run(run_dir: Path, out: Path | None = None, *, runs_root: Path | None
         raise RunError("rerun wrote no recording", file=str(out))
     if notice and explicit:
         say(notice)
-    rs.write_atomic(out, lambda tmp: tmp.write_bytes(data), what=" the recording", fsync=False)
+    target.write(lambda tmp: tmp.write_bytes(data), what=" the recording")
     return out
 
 

@@ -31,14 +31,14 @@ import json
 import math
 import shlex
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 from ftclab.errors import FtclabError, ScenarioError
 from ftclab.sim.metrics import OVERALL_METRICS, PER_JOINT
 from ftclab.store import runstore as rs
 
 __all__ = ["HEAD", "TAIL", "FORMATS", "value_columns", "override_values", "scenario_keys", "metric_columns",
-           "table_row", "columns", "write_rows", "parquet_available"]
+           "table_row", "columns", "write_rows", "table_writer", "parquet_available"]
 
 HEAD = ("campaign", "point", "point_id", "sample", "scenario", "controller", "type")
 """The first columns of every row."""
@@ -208,15 +208,23 @@ def write_rows(rows: Sequence[Mapping[str, Any]], path: Path, fmt: str) -> Path:
     JSON: an array of objects, every column in every object. Raises FtclabError when pyarrow is missing
     for parquet, RunError when the file cannot be written (naming it and the cause).
     """
+    rs.write_atomic(path, table_writer(rows, fmt, path), fsync=False)
+    return path
+
+
+def table_writer(rows: Sequence[Mapping[str, Any]], fmt: str, path: Path | None = None) -> Callable[[Path], None]:
+    """What :func:`write_rows` writes, as a function of the file to write it to (for a writer that
+    places the file itself: :mod:`ftclab.store.output`). ``path``: named in the errors."""
     cols = columns(rows)
+    where = None if path is None else str(path)
     if fmt == "parquet":
         if not parquet_available():
-            raise FtclabError("--format parquet needs pyarrow: pip install 'ftclab[parquet]'", file=str(path))
+            raise FtclabError("--format parquet needs pyarrow: pip install 'ftclab[parquet]'", file=where)
         import pyarrow.parquet as pq
 
         table = _parquet_table(rows, cols)
-        rs.write_atomic(path, lambda tmp: pq.write_table(table, tmp), fsync=False)
-    elif fmt == "csv":
+        return lambda tmp: pq.write_table(table, tmp)
+    if fmt == "csv":
         def write_csv(tmp: Path) -> None:
             with open(tmp, "w", newline="", encoding="utf-8") as f:
                 w = csv.DictWriter(f, fieldnames=cols)
@@ -225,11 +233,9 @@ def write_rows(rows: Sequence[Mapping[str, Any]], path: Path, fmt: str) -> Path:
                     w.writerow({k: ("" if r.get(k) is None else repr(r[k]) if isinstance(r.get(k), float) else r[k])
                                 for k in cols})
 
-        rs.write_atomic(path, write_csv, fsync=False)
-    elif fmt == "json":
+        return write_csv
+    if fmt == "json":
         data = [{k: r.get(k) for k in cols} for r in rows]
         text = json.dumps(data, indent=1, ensure_ascii=False, allow_nan=False) + "\n"
-        rs.write_atomic(path, lambda tmp: tmp.write_text(text, encoding="utf-8"), fsync=False)
-    else:
-        raise FtclabError(f"unknown table format {fmt!r}; one of {', '.join(FORMATS)}")
-    return path
+        return lambda tmp: tmp.write_text(text, encoding="utf-8")
+    raise FtclabError(f"unknown table format {fmt!r}; one of {', '.join(FORMATS)}")

@@ -9,7 +9,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from ftclab.store import runstore as rs
+from ftclab.store.output import write_output
 from ftclab.studies.paper.claims import Claim, lambda_drift, true_effectiveness, verdict
 from ftclab.studies.paper.jobs import BASELINES, DEADZONE
 from ftclab.studies.paper.notation import NAMES, e_
@@ -28,7 +28,7 @@ def _save(fig: Any, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     try:
-        rs.write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=110, format=path.suffix[1:] or "png"), fsync=False)
+        write_output(path, lambda tmp: fig.savefig(tmp, dpi=110, format=path.suffix[1:] or "png"), streams=False)
     finally:
         plt.close(fig)
 

@@ -9,7 +9,7 @@ import math
 from pathlib import Path
 from typing import Any, Sequence
 
-from ftclab.store import runstore as rs
+from ftclab.store.output import write_output
 from ftclab.studies.paper.claims import CLAIM2_FACTOR, Claim, verdict
 from ftclab.studies.paper.jobs import BASELINES, BEYOND_SCENARIO, DEADZONE, FINE_STEP, MODERN
 from ftclab.studies.paper.notation import NAMES, e_, g_, s_
@@ -452,5 +452,6 @@ def write_report(out: Path, runs: dict[str, JobRun], claims: list[Claim], theory
         add("")
         lines += _figure_lines(figures)
     path = out / report_name(meta.get("part", "all"))
-    rs.write_text_atomic(path, "\n".join(lines), fsync=False)  # RunError naming it on a full disk
+    text = "\n".join(lines)  # a RunError naming it on a full disk, a FIFO or device in its place
+    write_output(path, lambda tmp: tmp.write_bytes(text.encode("utf-8")), streams=False)
     return path

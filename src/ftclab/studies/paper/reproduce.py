@@ -127,6 +127,7 @@ def reproduce(out: str | os.PathLike[str] = DEFAULT_OUT, runs_dir: str | os.Path
     from ftclab.store import runstore as rs
     from ftclab.errors import FtclabError
     from ftclab.store.annotations import Annotations
+    from ftclab.store.output import check_output_dir, write_output
     from ftclab.store.runner import execute
     from ftclab.studies.campaign import run_campaign
 
@@ -137,6 +138,7 @@ def reproduce(out: str | os.PathLike[str] = DEFAULT_OUT, runs_dir: str | os.Path
     root = rs.runs_dir(runs_dir)
     if root.exists() and not root.is_dir():
         raise FtclabError("is not a directory", file=str(root))
+    check_output_dir(out_dir, runs_root=root, field="--out")  # before the runs: not into a run's directory
     planned = plan_jobs(Path(scenarios), overrides, jobs, part)
     skipped: list[str] = []
     studies = plan_studies(Path(scenarios), overrides, jobs, part, skipped)
@@ -193,6 +195,7 @@ def reproduce(out: str | os.PathLike[str] = DEFAULT_OUT, runs_dir: str | os.Path
             "criteria": {"claim2_factor": CLAIM2_FACTOR, "settle_rel": SETTLE_REL, "unstable_rad": UNSTABLE_RAD,
                          "rho_tol": RHO_TOL, "reach_fraction": REACH_FRACTION, "converged_rad": CONVERGED_RAD,
                          "deadzone": DEADZONE, "alt_gains": ALT_GAINS}}
-    rs.write_text_atomic(summary, json.dumps(_jsonable(data), indent=2, ensure_ascii=False) + "\n", fsync=False)
+    text = json.dumps(_jsonable(data), indent=2, ensure_ascii=False) + "\n"
+    write_output(summary, lambda tmp: tmp.write_bytes(text.encode("utf-8")), streams=False, runs_root=root)
     say(f"done in {time.perf_counter() - t_start:.1f} s")
     return Reproduction(out_dir, report, summary, figs, runs, claims, cases, audits, modern, realism)
