@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 from typing import Annotated, Any
 
 import typer
@@ -24,11 +25,41 @@ def _plain_flags(params: list[Any]) -> list[Any]:
     return params
 
 
+class PipeClosed(Exception):
+    """The reader of an output went away (EPIPE: ``ftclab runs | head``). Not an OSError, so that
+    click's main does not turn it into ``exit 1`` (ftclab's code for its own bugs) as it does EPIPE."""
+
+
+def closed_pipe(err: BaseException) -> bool:
+    """Whether ``err`` says the reader of an output went away: EPIPE, or the ``SystemExit(1)`` a
+    library raises while handling it (rich's Console.on_broken_pipe, click's main)."""
+    if isinstance(err, SystemExit):
+        err = err.__context__  # type: ignore[assignment]
+    return isinstance(err, BrokenPipeError) or (isinstance(err, OSError) and err.errno == errno.EPIPE)
+
+
 class _Group(TyperGroup):
-    """The ftclab group: its own flags and every subcommand's flags shown without a value placeholder."""
+    """The ftclab group: its own flags and every subcommand's flags shown without a value placeholder;
+    a closed pipe, while the help is printed or a command runs, raised as :class:`PipeClosed`."""
 
     def get_params(self, ctx: Any) -> list[Any]:
         return _plain_flags(super().get_params(ctx))
+
+    def make_context(self, *args: Any, **kwargs: Any) -> Any:  # ftclab --help is printed here
+        try:
+            return super().make_context(*args, **kwargs)
+        except (OSError, SystemExit) as err:
+            if closed_pipe(err):
+                raise PipeClosed() from None
+            raise
+
+    def invoke(self, ctx: Any) -> Any:  # every command, and its --help
+        try:
+            return super().invoke(ctx)
+        except (OSError, SystemExit) as err:
+            if closed_pipe(err):
+                raise PipeClosed() from None
+            raise
 
     def get_command(self, ctx: Any, cmd_name: str) -> Any:
         cmd = super().get_command(ctx, cmd_name)

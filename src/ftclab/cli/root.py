@@ -14,7 +14,7 @@ from pathlib import Path
 
 import typer
 
-from ftclab.cli.app import State, app
+from ftclab.cli.app import PipeClosed, State, app, closed_pipe
 from ftclab.cli.common import error_line as _error_line
 from ftclab.errors import FtclabError
 
@@ -46,6 +46,25 @@ def _exit_now(code: int) -> None:
     os._exit(code)
 
 
+EXIT_PIPE = 141
+"""A closed pipe (``ftclab runs | head``): 128 + SIGPIPE, what the shell reports for ``cat`` or
+``yes`` there (they die of the signal), so that ``set -o pipefail`` sees ftclab as it sees them;
+not 0, which would say the whole output was delivered."""
+
+
+def _pipe_closed() -> int:
+    """End quietly when the reader of stdout went away, as Unix tools do (the recipe of Python's
+    signal module documentation): stdout pointed at /dev/null, so that flushing what is left of its
+    buffer at exit raises nothing; no message."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError):
+        pass
+    return EXIT_PIPE
+
+
 def main(argv: list[str] | None = None) -> int:
     """Console entry point: returns the exit code (0 ok, 1 internal error, 2 user error, 130/143 signal)."""
     args = list(sys.argv[1:] if argv is None else argv)
@@ -58,6 +77,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         rv = app(args=args, prog_name="ftclab", standalone_mode=False)
         code = rv if isinstance(rv, int) else 0
+        sys.stdout.flush()  # here, not at the interpreter's exit, where a closed pipe is a traceback
         if argv is None and State.fast_exit:
             _exit_now(code)
         return code
@@ -77,14 +97,11 @@ def main(argv: list[str] | None = None) -> int:
     except (KeyboardInterrupt, typer.Abort):
         sys.stderr.write("interrupted\n")
         return 130
-    except BrokenPipeError:
-        try:  # stdout was closed (e.g. piped into head): no noise at exit
-            devnull = os.open(os.devnull, os.O_WRONLY)
-            os.dup2(devnull, sys.stdout.fileno())
-        except OSError:
-            pass
-        return 141
+    except (BrokenPipeError, PipeClosed):
+        return _pipe_closed()
     except SystemExit as err:
+        if closed_pipe(err):
+            return _pipe_closed()
         return err.code if isinstance(err.code, int) else (0 if err.code is None else 1)
     except Exception as err:  # an internal error: short message, traceback with --debug
         if State.debug:
