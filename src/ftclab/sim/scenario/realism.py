@@ -1,7 +1,8 @@
 """Realism: what stands between the law and the arm. The actuators (limits, backup, lag, rate limit,
 delay), the sensor (noise, encoder quantisation) and ``[model]``, the controllers' nominal plant.
 
-:func:`actuator_errors` checks the actuators against the joint count and the step;
+:func:`actuator_errors` checks the actuators against the plant, :func:`actuator_step_errors` against the
+step; :func:`sensor_errors` the encoder resolution against the readings it must count (:data:`QUANTA`);
 :func:`nominal_model` resolves ``[model]`` into the plant the controllers' M, C q̇ + G come from.
 """
 
@@ -57,11 +58,10 @@ def actuator_errors(act: ActuatorConfig, plant: Any, n: int, file: str | None) -
             errors.append(ScenarioError("\"urdf\" takes the limits of a urdf plant; this plant is "
                                         f"{plant.model}: give the limits, N m", file=file, field="actuators.torque_limit"))
         else:  # a limit of 0 (an effort the URDF leaves out is 0) would let the joint exert nothing
-            zero = [nm for nm, e in zip(plant.arm.joint_names, plant.arm.effort) if not e > 0]
+            zero = [(nm, float(e)) for nm, e in zip(plant.arm.joint_names, plant.arm.effort) if not e > 0]
             if zero:
-                errors.append(ScenarioError(f"\"urdf\": the URDF's effort limit of joint {zero[0]!r} is "
-                                            f"{float(plant.arm.effort[list(plant.arm.joint_names).index(zero[0])]):g} "
-                                            "N m, it must be > 0: give the limits, N m", file=file,
+                errors.append(ScenarioError(f"\"urdf\": the URDF's effort limit of joint {zero[0][0]!r} is "
+                                            f"{zero[0][1]:g} N m, it must be > 0: give the limits, N m", file=file,
                                             field="actuators.torque_limit"))
     else:
         need("actuators.torque_limit", act.torque_limit)

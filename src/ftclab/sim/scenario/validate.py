@@ -126,7 +126,7 @@ CHECKS: tuple[Check, ...] = (
           "with a negative principal moment or whose moments break the triangle inequality, a moving joint's axis "
           "of no direction, a lower limit above the upper, a negative effort or velocity limit, damping or "
           "friction, a joint that moves no inertia (M(q) singular); a locked joint unknown, named twice or not of "
-          "one coordinate; a joint left moving that is not revolute", _joints, gives="joints"),
+          "one coordinate; a joint left moving that is not revolute or that mimics another", _joints, gives="joints"),
     Check("initial state", ("joints",), "plant.q0, plant.qd0", "one angle and one rate per joint",
           lambda p: plant_errors(p.sections["plant"], p.n, p.file)),
     Check("reference", ("joints", "reference"), "reference.*", "one value per joint in every list",
