@@ -277,3 +277,19 @@ def test_every_name_of_the_module_is_still_exported():
     read_toml resolve_controllers resolved_dict resolved_toml set_override toml_limit_error toml_value""".split()
     assert [n for n in names if not hasattr(S, n)] == []
     assert set(names) <= set(S.__all__)
+
+
+def test_every_kind_of_error_at_once(tmp_path):
+    """One of each: the schema's (an unknown top-level key), a shape (q0), [model]'s, a gain's and the memory's
+    (1e5 s logged at 1 kHz: 1e8 rows, tests/test_input_limits.py), in CHECKS order after the schema's."""
+    text = fault_text()
+    for change in [("[sim]", "colour = 1\n[sim]"), ("duration = 10.0", "duration = 1e5"),
+                   ("q0 = [0.0, 0.0]", "q0 = [0.0, 0.0, 0.0]"),
+                   ("[controllers.inftsmc]", "[model]\nmass = 2.0\n[controllers.inftsmc]\nzeta = -1")]:
+        text = edit(text, *change)
+    p = write(tmp_path, text)
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(p)
+    assert [e.field for e in info.value.errors] == ["colour", "plant.q0", "model.mass", "controllers.inftsmc.zeta",
+                                                    "sim.log_period"], info.value.lines()
+    assert "GiB of buffers" in info.value.errors[-1].message

@@ -41,7 +41,8 @@ class SensorConfig(Strict):
     noise_q: float = Field(0.0, ge=0, description="Std. dev. of white noise on measured q, rad (seeded by sim.seed).")
     noise_qd: float = Field(0.0, ge=0, description="Std. dev. of white noise on measured q̇, rad/s.")
     resolution_q: float = Field(0.0, ge=0, description="Encoder quantisation: the position reading is the nearest "
-                                "multiple of this (2π / counts per revolution; 0: none), rad.")
+                                "multiple of this (2π / counts per revolution; 0: none; at least the largest reading, "
+                                "sim.divergence_bound and the sensor faults' offsets, over 2^52), rad.")
 
 
 def actuator_errors(act: ActuatorConfig, plant: Any, n: int, file: str | None) -> list[ScenarioError]:
