@@ -24,6 +24,7 @@ from typing import Any
 import pytest
 
 from ftclab.cli.root import main
+from ftclab.errors import RunError
 from helpers import single_error
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -206,6 +207,8 @@ def test_outputs_inside_a_run_are_refused(store: dict[str, Path], tmp_path: Path
     campaign = root / "20260101-000000-camp-abcd"  # a campaign's directory: its campaign.json marks it
     campaign.mkdir()
     (campaign / "campaign.json").write_text("{}")
+    (root / ".trash").mkdir(exist_ok=True)
+    index = (root / ".index.sqlite").read_bytes()  # what tree() leaves out
     before = tree(root)
     cases = [
         (["export", "-o", run / "table.csv"], "--output", f"a run ({run.name})"),
@@ -214,13 +217,15 @@ def test_outputs_inside_a_run_are_refused(store: dict[str, Path], tmp_path: Path
         (["export", "-o", campaign / "campaign.parquet"], "--output", f"a campaign ({campaign.name})"),
         (["compare", run, "--plot", run / "e.png"], "--plot", f"a run ({run.name})"),
         (["compare", run, "--plot", tmp_path / "via" / "e.png"], "--plot", f"a run ({run.name})"),
+        (["export", "-o", root / ".index.sqlite"], "--output", "the run store's own"),
+        (["export", "-o", root / ".trash" / "t.csv"], "--output", "the run store's own"),
     ]
     (root / "x").mkdir()
     for args, option, part in cases:
         code, _, err = cli(capsys, *args, "--runs-dir", root)
-        single_error(code, err, option, part, "holds only its own files")
+        single_error(code, err, option, part)
     (root / "x").rmdir()
-    assert tree(root) == before
+    assert tree(root) == before and (root / ".index.sqlite").read_bytes() == index
     # beside the runs, in the runs directory itself: fine
     code, _, err = cli(capsys, "export", "-o", root / "table.csv", "--runs-dir", root)
     assert code == 0, err
@@ -244,7 +249,7 @@ def test_every_refusal_is_checked_before_the_work() -> None:
 
     assert check_output("/dev/null").stream
     assert check_output(os.devnull, streams=True).kind == "stream"
-    with pytest.raises(Exception, match="this output is written to a file only"):
+    with pytest.raises(RunError, match="this output is written to a file only"):
         check_output(os.devnull, streams=False)
-    with pytest.raises(Exception, match="special file system"):
+    with pytest.raises(RunError, match="special file system"):
         check_output("/proc/x.csv")

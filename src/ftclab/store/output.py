@@ -17,10 +17,11 @@
     directory                            device)``
     under /proc, /sys or /dev            refused unless it is a stream above (/dev/shm holds files)
     inside a run's or a campaign's       refused: a run's directory holds only that run's files (rerun
-    directory                            --verify and the digests would see the new file as damage), a
-                                         campaign's only what ftclab sweep writes; the real location is
-                                         checked (``..`` and symbolic links resolved), the runs directory
-                                         itself and other directories in it are fine
+    directory, or a dot-name of the      --verify and the digests would see the new file as damage), a
+    runs directory                       campaign's only what ftclab sweep writes, the runs directory's
+                                         dot-names are the store's (.index.sqlite, .trash/); the real
+                                         location is checked (``..`` and symbolic links resolved); the runs
+                                         directory itself and its other directories are fine
 
 A stream gets the output only when it is complete: it is first written to a temporary file, so a
 failure half-way sends nothing. Errors are :class:`~ftclab.errors.RunError` naming the path (and
@@ -226,12 +227,9 @@ def _check(p: Path, streams: bool, runs_root: Path | None, own_run: Path | None,
     if not rs.is_dir(p.parent):
         raise refuse("cannot write: its directory does not exist")
     real_parent = p.parent.resolve()
-    owner = _store_owner(real_parent, own_run, runs_root)
-    if owner is not None:
-        who = ("a campaign" if (owner / rs.CAMPAIGN_MARK).is_file() else
-               "another run" if own_run is not None else "a run")
-        raise refuse(f"is inside the directory of {who} ({owner.name}), which holds only its own files: "
-                     "write it elsewhere")
+    refusal = _in_store(real_parent / p.name, own_run, runs_root)
+    if refusal:
+        raise refuse(refusal)
     if st is not None and stat.S_ISDIR(st.st_mode):
         raise refuse("is a directory (give a file name)")
     if st is not None and (linked or not stat.S_ISREG(st.st_mode)) and _stream_ok(st, linked):
@@ -251,6 +249,23 @@ def _check(p: Path, streams: bool, runs_root: Path | None, own_run: Path | None,
         read_only = bool(os.statvfs(p.parent).f_flag & os.ST_RDONLY)
         raise refuse(f"cannot write: {'read-only file system' if read_only else 'permission denied'}")
     return Output(p, "file" if lst is not None else "new", streams, runs_root, own_run, field)
+
+
+def _in_store(path: Path, own_run: Path | None, runs_root: Path | None) -> str | None:
+    """Why the real path ``path`` (its directory resolved) belongs to the run store, None if it does
+    not: inside a run's or a campaign's directory (but ``own_run``'s), or a dot-name of the runs
+    directory (.index.sqlite, .trash/, .tmp-<id>/: what the store keeps for itself)."""
+    owner = _store_owner(path.parent, own_run, runs_root)
+    if owner is not None:
+        who = ("a campaign" if (owner / rs.CAMPAIGN_MARK).is_file() else
+               "another run" if own_run is not None else "a run")
+        return f"is inside the directory of {who} ({owner.name}), which holds only its own files: write it elsewhere"
+    if runs_root is None or (own_run is not None and own_run.resolve() in path.parents):
+        return None
+    root = runs_root.resolve()
+    if root in path.parents and path.relative_to(root).parts[0].startswith("."):
+        return "is the run store's own (its index, its trash, a run in progress): write it elsewhere"
+    return None
 
 
 def _is_fd(st: os.stat_result, fd: int) -> bool:
@@ -282,11 +297,9 @@ def check_output_dir(path: str | os.PathLike[str], *, runs_root: Path | None = N
         if os.path.lexists(p) and not p.is_dir():
             raise RunError("is not a directory", file=str(path), field=field)
         real = Path(os.path.realpath(p))
-        owner = _store_owner(real, None, runs_root)
-        if owner is not None:
-            who = "a campaign" if (owner / rs.CAMPAIGN_MARK).is_file() else "a run"
-            raise RunError(f"is inside the directory of {who} ({owner.name}); it holds only its own files: "
-                           "write elsewhere", file=str(path), field=field)
+        refusal = _in_store(real / "file", None, runs_root)  # what a file in it would be
+        if refusal:
+            raise RunError(refusal, file=str(path), field=field)
         special = _under(real, SPECIAL_ROOTS)
         if special is not None and _under(real, _FILE_ROOTS) is None:
             raise RunError(f"is on a special file system ({special}), not a place for files", file=str(path),
