@@ -183,7 +183,13 @@ def test_the_counted_buffers_are_what_a_run_allocates() -> None:
 
 
 def test_the_kernel_signal_count_is_the_checks() -> None:
+    # both from the signal table: the logs the kernel is given are what the memory check counts
     from ftclab.sim import kernel
+    from ftclab.sim.build import allocate, build
+    from ftclab.sim.scenario import load_scenario
     from ftclab.sim.scenario.settings import KERNEL_SIGNALS
 
     assert kernel.N_SIGNALS == KERNEL_SIGNALS
+    sc, ctrls, _ = load_scenario(ROOT / "scenarios" / "fault.toml", ["sim.duration=0.01"])
+    logs = allocate(build(sc, ctrls[:1])[0])[2]
+    assert logs.rows.shape[1] == KERNEL_SIGNALS

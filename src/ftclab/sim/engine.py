@@ -113,8 +113,8 @@ def signal_names(spec: SimSpec) -> tuple[str, ...]:
 def _views(spec: SimSpec, logs: Logs, stop: int) -> tuple:
     sig = {name: logs.rows[:stop, K.SIGNAL_NAMES.index(name), :] for name in ALWAYS[:6]}
     if spec.logs_reading:
-        sig["q_meas"] = logs.meas[:stop, 0, :]
-        sig["q_dot_meas"] = logs.meas[:stop, 1, :]
+        sig[sg.Q_MEAS.name] = logs.meas[:stop, 0, :]
+        sig[sg.Q_DOT_MEAS.name] = logs.meas[:stop, 1, :]
     for name, off, width in spec.sizes.signals:
         sig[name] = logs.out[:stop, off : off + width]
     for name, off, width in spec.sizes.state_signals:

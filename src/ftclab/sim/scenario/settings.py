@@ -12,6 +12,7 @@ from typing import Any, Literal
 from pydantic import Field
 
 from ftclab.errors import ScenarioError
+from ftclab.sim.signals import KERNEL_ROWS
 from ftclab.sim.scenario.table import Strict
 
 MAX_STEPS = 1e10
@@ -25,9 +26,8 @@ MAX_BUFFER_BYTES = 2 * 2**30
 sensor noise, the actuators' delay line, ...). 2 GiB is 10^7 logged rows of the two-link arm (the
 paper's 10 s run needs 10^4, 2 MB); beyond it a run is a MemoryError after validation said OK."""
 
-# (n,) signals of a logged row the kernel writes (kernel.N_SIGNALS; that module needs numba: not
-# imported here, tests/test_input_limits.py checks the two agree)
-KERNEL_SIGNALS = 9
+# (n,) signals of a logged row the kernel writes (kernel.N_SIGNALS), from the signal table
+KERNEL_SIGNALS = len(KERNEL_ROWS)
 # (rows, n) arrays the metrics of a controller make at a time from its log (e², |e|, ... of
 # ftclab.sim.metrics), on top of the log itself
 METRICS_ARRAYS = 3
