@@ -282,7 +282,7 @@ class Run:
         scenario.toml, LogError for a log that cannot be read when it is needed."""
         if self.failure is not None:
             raise self.failure
-        self.scenario
+        self.scenario  # noqa: B018 - read now: a damaged scenario.toml fails here
         if not hasattr(self, "_metrics"):
             stored = rs.read_metrics(self.path)
             if stored is not None:
