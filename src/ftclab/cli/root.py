@@ -30,6 +30,7 @@ from ftclab.cli import runs as _runs  # noqa: E402,F401  (run, replay, validate,
 from ftclab.cli import compare as _compare  # noqa: E402,F401
 from ftclab.cli import reproduce as _reproduce  # noqa: E402,F401
 from ftclab.cli import sweep as _sweep  # noqa: E402,F401
+from ftclab.cli import tune as _tune  # noqa: E402,F401
 from ftclab.cli import rerun as _rerun  # noqa: E402,F401
 from ftclab.cli import export as _export  # noqa: E402,F401
 from ftclab.cli import robots as _robots  # noqa: E402,F401

@@ -1,0 +1,170 @@
+"""The tune command: an Optuna study over a tuning file's [space], its best points stored as runs.
+
+Imports only typer at module level (the study, Optuna and the workers load when the command runs).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Annotated, Any, Optional
+
+import typer
+
+from ftclab.cli.app import State, app
+from ftclab.cli.common import JsonOpt, QuietOpt, RunsDir, whole_number
+from ftclab.cli.plugins import with_plugins
+from ftclab.errors import FtclabError
+
+
+@app.command("tune")
+@with_plugins
+def tune_cmd(
+    tune_file: Annotated[str, typer.Argument(metavar="TUNE.toml", help="The tuning file.", show_default=False)],
+    trials: Annotated[
+        Optional[int],
+        typer.Option("--trials", "-n", metavar="N", show_default=False, parser=whole_number,
+                     help="Trials to finish (overrides the file's trials; with --resume, the total)."),
+    ] = None,
+    workers: Annotated[
+        int,
+        typer.Option("--workers", "-w", metavar="N", parser=whole_number,
+                     help="Trials evaluated at once, on local worker processes (1: in this process)."),
+    ] = 1,
+    resume: Annotated[
+        Optional[str],
+        typer.Option("--resume", "-r", metavar="ID", show_default=False,
+                     help="Continue a tune: its id, a unique prefix, its directory or 'latest'."),
+    ] = None,
+    runs_dir: RunsDir = None,
+    quiet: QuietOpt = False,
+    json_out: JsonOpt = False,
+) -> None:
+    """Tune a controller's gains (or any scenario key) with Optuna: see docs/tune.md.
+
+    The study, trials.csv, best.toml (one objective) or pareto/<trial>.toml (several) and report.md land in runs/tunes/<id>/; the best points are re-run and stored as tracked runs. Ctrl-C (or SIGTERM) stops after the running trials (exit 130, 143); --resume ID continues.
+    """
+    code = run_command(tune_file, trials=trials, workers=workers, resume=resume, runs_dir=runs_dir, quiet=quiet,
+                       json_out=json_out)
+    if code:
+        raise typer.Exit(code)
+
+
+class _Lines:
+    """Progress lines on stderr: trials done of all, the best so far, the time left."""
+
+    every = 2.0  # s of wall time between lines (and the last trial's)
+
+    def __init__(self) -> None:
+        self.t0 = self.last = time.monotonic()
+        self.first = 0
+
+    def _out(self, text: str) -> None:
+        sys.stderr.write(text + "\n")
+        sys.stderr.flush()
+
+    def started(self, tune_id: str, tdir: Path, target: int, done: int, executor: str) -> None:
+        self.t0 = self.last = time.monotonic()
+        self.first = done
+        self._out(f"ftclab: tune {tune_id}: {target} trials" + (f", {done} done before" if done else "")
+                  + f", on {executor}")
+
+    def trial_done(self, number: int, state: str, done: int, target: int, best: str | None) -> None:
+        now = time.monotonic()
+        if now - self.last < self.every and done < target and state.startswith("complete"):
+            return
+        self.last = now
+        run = done - self.first
+        eta = (target - done) * (now - self.t0) / run if run > 0 else float("nan")
+        extra = "" if state == "complete" else f" (trial {number}: {state})"
+        self._out(f"  {done}/{target} trials; {best or 'no feasible trial yet'}; eta {eta:.0f} s{extra}")
+
+    def notice(self, text: str) -> None:
+        self._out(f"ftclab: {text}")
+
+    def close(self) -> None:
+        pass
+
+
+def run_command(tune_file: str, *, trials: int | None = None, workers: int = 1, resume: str | None = None,
+                runs_dir: str | None = None, quiet: bool = False, json_out: bool = False) -> int:
+    """The body of ``ftclab tune``: returns the exit code (FtclabError for user errors)."""
+    from ftclab.store import runstore as rs
+    from ftclab.store.stopper import Stopper
+    from ftclab.studies.tune import outputs as out
+    from ftclab.studies.tune import study as st
+    from ftclab.studies.tune.spec import TuneError, load_tune
+
+    if workers < 1:
+        raise FtclabError(f"--workers {workers}: must be ≥ 1")
+    if trials is not None and trials < 1:
+        raise FtclabError(f"--trials {trials}: must be ≥ 1")
+    root = rs.runs_dir(runs_dir)
+    if root.exists() and not root.is_dir():
+        raise FtclabError("is not a directory", file=str(root))
+    if resume is not None:
+        tdir = st.resolve_tune(resume, root)
+        spec = load_tune(tdir / st.TUNE_COPY, base=tdir / st.BASE_COPY)
+        given = load_tune(tune_file)  # validated too: a bad file is an error even when resuming
+        if given.raw != spec.raw:
+            raise TuneError(f"differs from the tuning file tune {tdir.name} was started with ({tdir / st.TUNE_COPY})",
+                            file=tune_file)
+        spec.file = tune_file
+    else:
+        spec = load_tune(tune_file)
+        tdir = None
+    try:
+        import optuna  # noqa: F401
+    except ImportError:
+        raise FtclabError("ftclab tune needs Optuna: pip install 'ftclab[tune]'") from None
+    stopper = Stopper()
+    stopper.install()
+    reporter: Any = st.Reporter() if quiet else _Lines()
+    told = [False]
+
+    def should_stop() -> bool:
+        if stopper.signum is not None and not told[0]:
+            told[0] = True
+            reporter.notice(f"{stopper.name}: stopping after the running trials (again: at once); "
+                            f"continue with --resume")
+        return stopper.signum is not None
+
+    try:
+        if tdir is None:
+            tdir = st.create_tune_dir(spec, root)
+        outcome = st.run_tune(spec, tdir, workers=workers, target=trials, reporter=reporter,
+                              should_stop=should_stop, hard_stop=lambda: stopper.count > 1)
+        trials_all = st.open_study(tdir, spec).get_trials(deepcopy=False)
+        points = out.best_points(spec, trials_all)
+        runs: dict[int, str] = {}
+        if outcome.status == "complete" and stopper.signum is None and points:
+            out.write_scenarios(spec, tdir, points)
+            runs = out.store_runs(spec, tdir, points, root, State.argv or ["ftclab", "tune", tune_file])
+        files = out.write_outputs(spec, tdir, trials_all, runs)
+    finally:
+        reporter.close()
+        stopper.restore()
+    code = stopper.exit_code if stopper.signum is not None else 0
+    best = [{"number": t.number, "params": dict(t.params), "values": dict(zip([o.metric for o in spec.objectives],
+                                                                               t.values)),
+             "run": runs.get(t.number)} for t in points]
+    if json_out:
+        sys.stdout.write(json.dumps({"id": tdir.name, "dir": str(tdir), "status": outcome.status,
+                                     "trials": outcome.counted, "best": best}, indent=2, default=str) + "\n")
+        sys.stdout.flush()
+        return code
+    w = sys.stdout.write
+    w(f"tune {tdir.name}  {outcome.status}: {outcome.counted}/{outcome.target} trials on {outcome.executor}\n")
+    for b in best:
+        vals = ", ".join(f"{k} = {v:.6g}" for k, v in b["values"].items())
+        pars = ", ".join(f"{k} = {v:.6g}" if isinstance(v, float) else f"{k} = {v}" for k, v in b["params"].items())
+        w(f"  trial {b['number']}: {vals}  ({pars})" + (f"  run {b['run']}" if b["run"] else "") + "\n")
+    if not best:
+        w("  no feasible finished trial\n")
+    w(f"  → {tdir}/  {', '.join(p.name if p.parent == tdir else f'{p.parent.name}/{p.name}' for p in files)}\n")
+    if outcome.status != "complete":
+        w(f"continue: ftclab tune {tune_file} --resume {tdir.name}\n")
+    sys.stdout.flush()
+    return code

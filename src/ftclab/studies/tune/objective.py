@@ -1,0 +1,127 @@
+"""One trial's parameters over the cases: the scenarios it runs, and its objective and constraint values.
+
+A trial's scenario of a case is the base scenario's TOML with the case's overrides and then the
+trial's values applied, validated by :func:`ftclab.sim.scenario.parse_scenario`, with only the
+tuned controller: exactly what ``ftclab run`` builds from best.toml, so a trial's metrics are a
+stored run's metrics bit for bit. The simulation is the campaign workers' metrics-only point
+(:func:`ftclab.sim.session.simulate_all`, no log written).
+
+A run that did not end "ok" (diverged, left the position limits) never looks better than one
+that did: each of its objectives is +inf as a loss (inf for :min, -inf for :max) and each of its
+constraints +inf (violated), whatever metrics it had up to the stop; a metric that is null for an
+ok run (``settling_time`` when it never settles) counts likewise. Cases are combined per objective
+on the losses: ``max`` the worst case, ``mean``, ``cvar`` the mean of the worst ceil(alpha k) of
+the k cases; a constraint must hold in every case (its largest value counts).
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping, Sequence
+
+from ftclab.errors import FtclabError
+from ftclab.studies.tune.space import overrides
+from ftclab.studies.tune.spec import TuneSpec
+
+
+@dataclass(frozen=True)
+class CaseScenario:
+    """One case of one trial, validated: what a worker runs and what best.toml holds."""
+
+    case: int
+    scenario: Any  # ftclab.sim.scenario.Scenario
+    controllers: list[Any]  # [the tuned ControllerConfig]
+    resolved_toml: str
+    hash: str
+
+
+def trial_overrides(spec: TuneSpec, params: Mapping[str, Any]) -> list[str]:
+    return overrides(spec.dims, params, spec.joint_base)
+
+
+def case_scenario(spec: TuneSpec, params: Mapping[str, Any], case_index: int,
+                  extra: Sequence[str] = ()) -> CaseScenario:
+    """The validated scenario of ``params`` in case ``case_index`` (ScenarioError when the values do not
+    validate together, e.g. a gain check between two tuned gains). ``extra``: overrides applied first."""
+    from ftclab.sim.scenario import parse_scenario, resolved_toml, set_override
+
+    data = copy.deepcopy(spec.base_data)
+    bfile = str(spec.base)
+    for ov in [*extra, *spec.cases[case_index].overrides, *trial_overrides(spec, params)]:
+        set_override(data, ov, file=bfile)
+    sc, ctrls = parse_scenario(data, file=bfile)
+    ctrls = [c for c in ctrls if c.label == spec.controller]
+    text = resolved_toml(sc, ctrls)
+    return CaseScenario(case_index, sc, ctrls, text, "sha256:" + hashlib.sha256(text.encode()).hexdigest())
+
+
+@dataclass
+class Evaluation:
+    """What one trial gives Optuna: its objective values and constraints, or the error that failed it."""
+
+    values: list[float] | None
+    constraints: list[float]
+    feasible: bool
+    error: str | None
+    interrupted: bool
+    statuses: list[str]
+    metrics: list[dict[str, Any]]  # per case: the objectives' and constraints' metrics (None: missing)
+    wall_time: float
+
+
+def _metric(m: Mapping[str, Any], name: str) -> float | None:
+    v = (m.get("overall") or {}).get(name)
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        return None
+    return float(v)
+
+
+def aggregate(losses: Sequence[float], how: str, alpha: float) -> float:
+    """The cases' losses combined: max, mean, or cvar (the mean of the worst ceil(alpha k))."""
+    if how == "max" or len(losses) == 1:
+        return max(losses)
+    if how == "mean":
+        return math.fsum(losses) / len(losses)
+    worst = sorted(losses, reverse=True)[: max(1, math.ceil(alpha * len(losses) - 1e-12))]
+    return math.fsum(worst) / len(worst)
+
+
+def evaluate(spec: TuneSpec, results: Sequence[Mapping[str, Any]]) -> Evaluation:
+    """The trial's values from its cases' worker results (``run_batch``'s dicts, in case order)."""
+    wall = math.fsum(float(r.get("task_time") or 0.0) for r in results)
+    if any(r.get("status") == "interrupted" for r in results):
+        return Evaluation(None, [], False, None, True, [], [], wall)
+    failed = [r for r in results if r.get("status") != "complete"]
+    if failed:
+        return Evaluation(None, [], False, str(failed[0].get("error") or "failed"), False, [], [], wall)
+    names = list(dict.fromkeys([o.metric for o in spec.objectives] + [c.metric for c in spec.constraints]))
+    statuses: list[str] = []
+    per_case: list[dict[str, Any]] = []
+    losses: list[list[float]] = [[] for _ in spec.objectives]
+    cons: list[list[float]] = [[] for _ in spec.constraints]
+    for r in results:
+        m = r["metrics"][spec.controller]
+        status = str(m.get("status"))
+        ok = status == "ok"
+        statuses.append(status)
+        vals = {k: _metric(m, k) for k in names}
+        per_case.append(vals)
+        for i, o in enumerate(spec.objectives):
+            v = vals[o.metric]
+            losses[i].append(o.loss(v) if ok and v is not None else math.inf)
+        for i, c in enumerate(spec.constraints):
+            cons[i].append(c.violation(vals[c.metric]) if ok else math.inf)
+    values = []
+    for i, o in enumerate(spec.objectives):
+        loss = aggregate(losses[i], spec.aggregate, spec.alpha)
+        values.append(o.loss(loss) if math.isfinite(loss) else (math.inf if o.direction == "minimize" else -math.inf))
+    constraints = [max(c) for c in cons]
+    feasible = all(c <= 0 for c in constraints)
+    return Evaluation(values, constraints, feasible, None, False, statuses, per_case, wall)
+
+
+def scenario_error_text(err: FtclabError) -> str:
+    return "; ".join(err.lines())

@@ -1,0 +1,309 @@
+"""The Optuna study of a tune: its directory and journal, the sampler, and the ask/tell loop.
+
+The study lives in ``<runs dir>/tunes/<id>/study.journal`` (Optuna's JournalStorage on a
+JournalFileBackend: an append-only log that survives a kill; Optuna advises against SQLite for
+parallel trials). Only this process writes it: the workers just simulate.
+
+Determinism: each round asks ``workers`` trials from the seeded sampler, evaluates them at once
+(on the campaign's persistent local worker processes, or in this process for one worker) and
+tells the results in trial order, so the same file, seed and ``--workers`` give the same trials.
+
+Counting: a trial counts toward ``trials`` when it is COMPLETE, or FAIL with an ``error`` (its
+evaluation raised: the message is kept). A trial cut short (this process killed while it ran, so
+it is still RUNNING in the journal; or stopped by a second Ctrl-C) is marked FAIL with
+``interrupted`` and its parameters are enqueued, so ``--resume`` redoes it under a new number.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from ftclab.errors import FtclabError, RunError
+from ftclab.studies.tune.objective import Evaluation, case_scenario, evaluate, scenario_error_text
+from ftclab.studies.tune.space import distributions
+from ftclab.studies.tune.spec import TuneSpec
+
+TUNES_DIR = "tunes"
+JOURNAL = "study.journal"
+TUNE_COPY = "tune.toml"
+BASE_COPY = "base.toml"
+STUDY_NAME = "tune"
+
+
+class Reporter:
+    """Progress of a tune; no-ops here (the command line draws it)."""
+
+    def started(self, tune_id: str, tdir: Path, target: int, done: int, executor: str) -> None: ...
+
+    def trial_done(self, number: int, state: str, done: int, target: int, best: str | None) -> None: ...
+
+    def notice(self, text: str) -> None: ...
+
+    def close(self) -> None: ...
+
+
+@dataclass
+class TuneOutcome:
+    tune_id: str
+    dir: Path
+    status: str  # "complete" | "interrupted"
+    counted: int
+    target: int
+    executor: str
+    best: list[dict[str, Any]] = field(default_factory=list)
+    files: list[str] = field(default_factory=list)
+    exit_code: int = 0
+
+
+def make_sampler(spec: TuneSpec, earlier: int = 0) -> Any:
+    """The sampler, seeded by the file's seed; ``earlier``: trials the study holds already (a resumed
+    study's sampler gets a seed of its own, derived from both, or it would propose its first trials again)."""
+    import numpy as np
+    import optuna
+
+    seed = spec.seed if not earlier else int(np.random.SeedSequence([spec.seed, earlier]).generate_state(1)[0])
+
+    if spec.sampler == "tpe":
+        return optuna.samplers.TPESampler(seed=seed)
+    if spec.sampler == "nsga2":
+        return optuna.samplers.NSGAIISampler(seed=seed, population_size=spec.population or 50)
+    if spec.sampler == "cmaes":
+        return optuna.samplers.CmaEsSampler(seed=seed)
+    if spec.sampler == "grid":
+        return optuna.samplers.GridSampler({d.key: d.grid() for d in spec.dims}, seed=seed)
+    return optuna.samplers.RandomSampler(seed=seed)
+
+
+def grid_size(spec: TuneSpec) -> int | None:
+    if spec.sampler != "grid":
+        return None
+    n = 1
+    for d in spec.dims:
+        n *= len(d.grid() or ())
+    return n
+
+
+def open_study(tdir: Path, spec: TuneSpec) -> Any:
+    import optuna
+    from optuna.storages import JournalStorage
+    from optuna.storages.journal import JournalFileBackend
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    storage = JournalStorage(JournalFileBackend(str(tdir / JOURNAL)))
+    earlier = 0
+    if any(s.study_name == STUDY_NAME for s in storage.get_all_studies()):
+        earlier = len(optuna.load_study(study_name=STUDY_NAME, storage=storage).get_trials(deepcopy=False))
+    return optuna.create_study(study_name=STUDY_NAME, storage=storage, sampler=make_sampler(spec, earlier),
+                               directions=spec.directions, load_if_exists=True)
+
+
+def counts(trial: Any) -> bool:
+    """Whether a finished trial counts toward the requested number (see the module docstring)."""
+    from optuna.trial import TrialState
+
+    return trial.state == TrialState.COMPLETE or (trial.state == TrialState.FAIL and "error" in trial.user_attrs)
+
+
+def resolve_tune(ref: str, root: Path) -> Path:
+    """A tune directory from an id, a unique prefix, a directory or 'latest' (RunError otherwise)."""
+    p = Path(ref)
+    if (p / JOURNAL).is_file():
+        return p
+    tunes = root / TUNES_DIR
+    try:
+        ids = sorted(e.name for e in os.scandir(tunes) if e.is_dir() and (Path(e.path) / JOURNAL).is_file())
+    except OSError:
+        ids = []
+    if ref == "latest" and ids:
+        return tunes / ids[-1]
+    hits = [i for i in ids if i.startswith(ref)]
+    if len(hits) == 1:
+        return tunes / hits[0]
+    if len(hits) > 1:
+        raise RunError(f"--resume {ref}: ambiguous: {', '.join(hits[:5])}", file=str(tunes))
+    raise RunError(f"--resume {ref}: no such tune" + (f"; tunes: {', '.join(ids[-5:])}" if ids else ""),
+                   file=str(tunes))
+
+
+class _InProcess:
+    """One worker: the trials run here, through the campaign workers' own batch function."""
+
+    workers = 1
+    label = "this process"
+
+    def __init__(self) -> None:
+        self._results: list[Any] = []
+
+    def run(self, ctx: Any, batches: list[list[Any]]) -> list[list[dict[str, Any]]]:
+        from ftclab.studies.campaign_workers import run_batch
+
+        return [run_batch(ctx, b) for b in batches]
+
+    def request_stop(self) -> None:
+        pass
+
+    def close(self, abandon: bool = False) -> None:
+        pass
+
+
+class _Pool:
+    """``workers`` persistent local processes (the campaign's LocalBackend: the kernel loaded once)."""
+
+    def __init__(self, workers: int, warm: Any) -> None:
+        from ftclab.studies.campaign_backends import LocalBackend
+
+        self.backend = LocalBackend(workers, warm, False)
+        self.workers = workers
+        self.label = self.backend.label
+
+    def run(self, ctx: Any, batches: list[list[Any]]) -> list[list[dict[str, Any]]]:
+        futs = [self.backend.submit(ctx, b) for b in batches]
+        pending = set(futs)
+        while pending:
+            pending -= self.backend.wait(list(pending), 0.05)
+        return [f.result() for f in futs]
+
+    def request_stop(self) -> None:
+        self.backend.request_stop()
+
+    def close(self, abandon: bool = False) -> None:
+        self.backend.close(abandon)
+
+
+def _best_text(spec: TuneSpec, study: Any) -> str | None:
+    from ftclab.studies.tune.outputs import best_points
+
+    pts = best_points(spec, study.get_trials(deepcopy=False))
+    if not pts:
+        return None
+    if len(spec.objectives) == 1:
+        t = pts[0]
+        return f"best {spec.objectives[0].metric} = {t.values[0]:.4g} (trial {t.number})"
+    return f"{len(pts)} Pareto point{'s' if len(pts) > 1 else ''}"
+
+
+def create_tune_dir(spec: TuneSpec, root: Path) -> Path:
+    from ftclab.store import runstore as rs
+
+    tunes = root / TUNES_DIR
+    try:
+        tunes.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise RunError(f"cannot create the tunes directory: {rs.os_cause(err)}", file=str(tunes)) from None
+    tdir = rs.reserve_dir(tunes, spec.name, kind="tune")
+    rs.write_bytes_atomic(tdir / TUNE_COPY, spec.raw)
+    rs.write_bytes_atomic(tdir / BASE_COPY, spec.base_raw)
+    return tdir
+
+
+def run_tune(spec: TuneSpec, tdir: Path, *, workers: int = 1, target: int | None = None,
+             reporter: Reporter | None = None, should_stop: Callable[[], bool] | None = None,
+             hard_stop: Callable[[], bool] | None = None) -> TuneOutcome:
+    """Run the study of ``tdir`` (made by :func:`create_tune_dir`, or resumed) until ``target`` trials
+    count (default: the file's ``trials``). ``should_stop()``: stop after the running trials;
+    ``hard_stop()``: also cut them short (they are redone on resume)."""
+    import optuna
+    from optuna.trial import TrialState
+
+    from ftclab.store import runstore as rs
+    from ftclab.studies.campaign_workers import PointTask, WorkerContext, shipped_plugins
+
+    rep = reporter or Reporter()
+    stop = should_stop or (lambda: False)
+    hard = hard_stop or (lambda: False)
+    fd = rs.lock_dir(tdir)
+    if fd is None:
+        raise RunError("the tune is running in another process (its directory is locked)", file=str(tdir))
+    try:
+        study = open_study(tdir, spec)
+        # a trial RUNNING in the journal belongs to a process gone (we hold the lock): fail and redo it
+        for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+            optuna.trial.Trial(study, t._trial_id).set_user_attr("interrupted", True)
+            study.tell(t.number, state=TrialState.FAIL)
+            study.enqueue_trial(dict(t.params), skip_if_exists=False)
+        target = target if target is not None else spec.trials
+        gsize = grid_size(spec)
+        if gsize is not None and target > gsize:
+            rep.notice(f"the grid has {gsize} points: {target} trials requested, {gsize} run")
+            target = gsize
+        dists = distributions(spec.dims)
+        base = case_scenario(spec, {d.key: d.extremes()[0] for d in spec.dims}, 0)
+        plugins = shipped_plugins(base.controllers)
+        ctx = WorkerContext(log="metrics", root=str(tdir), base_file=str(spec.base), argv=[], git=None,
+                            plugins=plugins)
+        done = sum(1 for t in study.get_trials(deepcopy=False) if counts(t))
+        backend: Any = None
+        status = "complete"
+        try:
+            while done < target:
+                if stop():
+                    status = "interrupted"
+                    break
+                if backend is None:
+                    backend = (_InProcess() if workers == 1 else
+                               _Pool(workers, (base.scenario, base.controllers, plugins)))
+                    rep.started(tdir.name, tdir, target, done, backend.label)
+                k = min(workers, target - done)
+                trials = [study.ask(dists) for _ in range(k)]
+                batches: list[list[Any]] = []
+                errors: dict[int, str] = {}
+                for i, trial in enumerate(trials):
+                    tasks = []
+                    try:
+                        for c in range(len(spec.cases)):
+                            cs = case_scenario(spec, trial.params, c)
+                            tasks.append(PointTask(c, cs.hash, cs.scenario, cs.controllers))
+                    except FtclabError as err:  # the values do not make a valid scenario together
+                        errors[i] = scenario_error_text(err)
+                        tasks = []
+                    batches.append(tasks)
+                results = backend.run(ctx, batches)
+                for i, trial in enumerate(trials):
+                    if i in errors:
+                        ev = Evaluation(None, [], False, errors[i], False, [], [], 0.0)
+                    else:
+                        ev = evaluate(spec, results[i])
+                    state = _tell(study, trial, ev, spec)
+                    if ev.interrupted:
+                        status = "interrupted"
+                    else:
+                        done += 1
+                    rep.trial_done(trial.number, state, done, target, _best_text(spec, study))
+                if hard():
+                    backend.request_stop()
+            if status == "complete" and done < target:  # pragma: no cover - the loop ends at target
+                status = "interrupted"
+        finally:
+            if backend is not None:
+                backend.close(abandon=status != "complete")
+        return TuneOutcome(tdir.name, tdir, status, done, target, backend.label if backend else "no trial left to run")
+    finally:
+        os.close(fd)
+
+
+def _tell(study: Any, trial: Any, ev: Evaluation, spec: TuneSpec) -> str:
+    from optuna.trial import TrialState
+
+    trial.set_user_attr("wall_time", ev.wall_time)
+    if ev.interrupted:
+        trial.set_user_attr("interrupted", True)
+        study.tell(trial, state=TrialState.FAIL)
+        study.enqueue_trial(dict(trial.params), skip_if_exists=False)
+        return "interrupted"
+    if ev.error is not None:
+        trial.set_user_attr("error", ev.error)
+        study.tell(trial, state=TrialState.FAIL)
+        return "fail"
+    for i, c in enumerate(ev.constraints):  # tpe and nsga2 read them (values <= 0: feasible)
+        trial.set_constraint(str(i), c)
+    trial.set_user_attr("feasible", ev.feasible)
+    trial.set_user_attr("status", ev.statuses)
+    if len(spec.cases) > 1:
+        trial.set_user_attr("cases", ev.metrics)
+    study.tell(trial, ev.values)
+    return "complete" if all(math.isfinite(v) for v in ev.values or ()) else "complete (not ok: penalised)"

@@ -1,0 +1,353 @@
+"""ftclab tune (docs/tune.md): gain tuning with Optuna, checked against cases whose answer is known.
+
+The law of these tests is a plugin written here: computed torque minus a constant offset c per
+joint. On an exact model with the arm starting at a setpoint and a constant bias torque b on joint
+1, the command cancels the bias exactly when c1 = b: the arm then never moves (RMSE 0), and any
+other c1 leaves a steady error. So the tuned optimum is known exactly, independently of Optuna.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+from ftclab.cli import main
+from helpers import cli_subprocess, single_error
+
+PLUGIN = '''
+from ftclab import Param, controller
+
+
+@controller("offset_ct", params={
+    "kp": Param(100.0, unit="1/s^2", doc="proportional gain", gt=0.0),
+    "kd": Param(20.0, unit="1/s", doc="derivative gain", gt=0.0),
+    "c": Param(0.0, unit="N m", doc="torque offset subtracted from the command", per_joint=True),
+}, doc="Computed torque minus a constant offset per joint (a test law).")
+def offset_ct(t, q, qd, qr, qdr, qddr, M, h, z, p, u, dz):
+    n = q.shape[0]
+    for i in range(n):
+        acc = h[i] - p.c[i]
+        for j in range(n):
+            acc += M[i, j] * (qddr[j] - p.kd * (qd[j] - qdr[j]) - p.kp * (q[j] - qr[j]))
+        u[i] = acc
+'''
+
+BIAS = 1.5  # N m on joint 1: a multiple of the 0.25 step below, so the grid holds the exact answer
+
+# The arm held at a setpoint it starts at, a bias torque from t = 0; 0.5 s is enough for an
+# uncancelled bias to show (the error grows from 0 at once).
+BASE = f'''
+name = "bias"
+[sim]
+duration = 0.5
+[plant]
+model = "two_link_tool"
+q0 = [0.3, 0.4]
+[reference]
+kind = "setpoint"
+position = [0.3, 0.4]
+[[faults]]
+joint = 1
+kind = "bias"
+torque = {BIAS}
+start = 0.0
+[controllers.oc]
+type = "offset_ct"
+[controllers.pd]
+type = "computed_torque"
+'''
+
+# The paper's sinusoid from rest away from it: every metric is non-trivial (for exact comparisons).
+TRACK = '''
+name = "track"
+[sim]
+duration = 0.3
+[plant]
+model = "two_link_tool"
+[reference]
+kind = "sinusoid"
+offset = [0.33, 0.41]
+amplitude = [0.1, 0.1]
+omega = [3.0, 3.0]
+phase = [0.54, 2.1108]
+[[faults]]
+joint = 1
+kind = "bias"
+torque = 1.5
+start = 0.1
+[controllers.oc]
+type = "offset_ct"
+'''
+
+
+@pytest.fixture(scope="module")
+def plugin(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One plugin file for the module: a law's name is registered once per process."""
+    p = tmp_path_factory.mktemp("plugin") / "offset_ct.py"
+    p.write_text(PLUGIN)
+    return p
+
+
+def _tune_file(tmp_path: Path, body: str, base: str = BASE, name: str = "t.toml") -> Path:
+    (tmp_path / "base.toml").write_text(base)
+    f = tmp_path / name
+    f.write_text(body)
+    return f
+
+
+def _tune(capsys: pytest.CaptureFixture[str], f: Path, plugin: Path, runs: Path, *args: str) -> tuple[int, dict]:
+    code = main(["tune", str(f), "--plugin", str(plugin), "--runs-dir", str(runs), "--json", *args])
+    out, err = capsys.readouterr()
+    assert code == 0, err
+    return code, json.loads(out)
+
+
+def _csv(path: Path) -> list[dict[str, str]]:
+    with path.open() as fh:
+        return list(csv.DictReader(fh))
+
+
+OPTIMUM = '''
+[tune]
+name = "offset"
+base = "base.toml"
+controller = "oc"
+objectives = ["rmse:min"]
+trials = 30
+seed = 3
+[space]
+"controllers.oc.c[1]" = { uniform = [0.0, 4.0], step = 0.25 }
+'''
+
+
+def test_the_offset_that_cancels_the_bias_is_found(tmp_path: Path, plugin: Path,
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    # 30 TPE trials over the 17 values of [0, 4] by 0.25: the sampler's resolution is the step, and
+    # the exact value lies on it; joint 1 ([1], counted from 1) is the biased one
+    f = _tune_file(tmp_path, OPTIMUM)
+    _, res = _tune(capsys, f, plugin, tmp_path / "runs")
+    (best,) = res["best"]
+    assert best["params"]["controllers.oc.c[1]"] == BIAS
+    # the bias cancelled exactly: the arm does not move (every other offset leaves an error)
+    assert best["values"]["rmse"] < 1e-12  # float rounding of h - c + b only
+    rows = _csv(Path(res["dir"]) / "trials.csv")
+    others = [float(r["values.rmse"]) for r in rows if float(r["params.controllers.oc.c[1]"]) != BIAS]
+    assert others and min(others) > 1e-6  # 0.25 N m off already moves the arm by far more
+    # best.toml holds the tuned controller only, with joint 2's offset left at the base value
+    text = (Path(res["dir"]) / "best.toml").read_text()
+    assert "[controllers.oc]" in text and "[controllers.pd]" not in text
+    assert "c = [\n    1.5,\n    0.0,\n]" in text
+
+
+def test_best_toml_reproduces_the_objective_exactly(tmp_path: Path, plugin: Path,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    # random sampling of two gains on a tracking task: the best value is an ordinary float
+    body = '''
+[tune]
+name = "repro"
+base = "base.toml"
+controller = "oc"
+objectives = ["rmse_late:min"]
+constraints = ["peak_u <= 1e6"]
+trials = 4
+seed = 2
+sampler = "random"
+[space]
+"controllers.oc.kp" = { log_uniform = [10.0, 400.0] }
+"controllers.oc.c[1]" = { uniform = [0.0, 3.0] }
+'''
+    f = _tune_file(tmp_path, body, base=TRACK)
+    _, res = _tune(capsys, f, plugin, tmp_path / "runs")
+    (best,) = res["best"]
+    value = best["values"]["rmse_late"]
+    assert 0 < value < 1  # rad: a real tracking error
+    code = main(["run", str(Path(res["dir"]) / "best.toml"), "--runs-dir", str(tmp_path / "runs2"), "--json",
+                 "--plugin", str(plugin)])
+    out, err = capsys.readouterr()
+    assert code == 0, err
+    assert json.loads(out)["metrics"]["oc"]["overall"]["rmse_late"] == value  # the same float
+    # the stored run the tune made of it says the same
+    from ftclab import open_run
+
+    run = open_run(best["run"], runs_dir=tmp_path / "runs")
+    assert run.metrics["oc"]["overall"]["rmse_late"] == value
+
+
+PARETO = '''
+[tune]
+name = "front"
+base = "base.toml"
+controller = "oc"
+objectives = ["rmse:min", "peak_u:min"]
+constraints = ["peak_u <= 600"]
+trials = 14
+seed = 5
+sampler = "random"
+[space]
+"controllers.oc.kp" = { log_uniform = [5.0, 2000.0] }
+"controllers.oc.kd" = { uniform = [2.0, 80.0] }
+'''
+
+
+def test_every_reported_point_is_feasible_and_non_dominated(tmp_path: Path, plugin: Path,
+                                                            capsys: pytest.CaptureFixture[str]) -> None:
+    # stiffer gains track better and ask for more torque (the start 0.33 rad off): a real trade-off; peak_u <= 600 N m rules
+    # some trials out (the gain range spans 400x)
+    f = _tune_file(tmp_path, PARETO, base=TRACK)
+    _, res = _tune(capsys, f, plugin, tmp_path / "runs")
+    rows = [r for r in _csv(Path(res["dir"]) / "trials.csv") if r["state"] == "COMPLETE"]
+    feas = [r for r in rows if r["feasible"] == "true"]
+    assert 0 < len(feas) < len(rows)  # the constraint bites both ways, or the test says nothing
+    for r in rows:  # feasible exactly when the constraint holds (checked from the values themselves)
+        assert (r["feasible"] == "true") == (float(r["values.peak_u"]) <= 600)
+    pts = {int(r["number"]): (float(r["values.rmse"]), float(r["values.peak_u"])) for r in feas}
+
+    def dominated(v: tuple[float, float]) -> bool:
+        return any(w[0] <= v[0] and w[1] <= v[1] and w != v for w in pts.values())
+
+    reported = {b["number"] for b in res["best"]}
+    assert reported and reported <= set(pts)
+    assert all(not dominated(pts[n]) for n in reported)
+    # and nothing non-dominated is missing (up to equal value vectors)
+    assert {pts[n] for n in pts if not dominated(pts[n])} == {pts[n] for n in reported}
+    for n in reported:
+        assert (Path(res["dir"]) / "pareto" / f"{n}.toml").is_file()
+        assert res["best"][0]["run"]
+    assert (Path(res["dir"]) / "pareto.png").is_file()
+    assert "## Pareto front" in (Path(res["dir"]) / "report.md").read_text()
+
+
+GOOD_HEAD = '''[tune]
+name = "bad"
+base = "base.toml"
+controller = "oc"
+objectives = ["rmse:min"]
+trials = 3
+'''
+GOOD_SPACE = '''[space]
+"controllers.oc.kp" = { uniform = [10.0, 100.0] }
+'''
+
+
+@pytest.mark.parametrize("body, field, words", [
+    (GOOD_HEAD + "colour = 1\n" + GOOD_SPACE, "tune", "unknown key 'colour'"),
+    (GOOD_HEAD + '[space]\n"controllers.oc.kp" = { uniform = [10.0, 10.0] }\n', 'space."controllers.oc.kp".uniform',
+     "empty"),
+    (GOOD_HEAD + '[space]\n"controllers.oc.kp" = { uniform = [100.0, 10.0] }\n', 'space."controllers.oc.kp".uniform',
+     "reversed"),
+    (GOOD_HEAD + '[space]\n"controllers.oc.kp" = { log_uniform = [0.0, 10.0] }\n',
+     'space."controllers.oc.kp".log_uniform', "low > 0"),
+    (GOOD_HEAD + '[space]\n"controllers.oc.kp" = { uniform = [-1.0, 10.0] }\n', 'space."controllers.oc.kp"',
+     "outside kp's valid range (0, inf)"),
+    (GOOD_HEAD + '[space]\n"controllers.oc.kq" = { uniform = [1.0, 10.0] }\n', 'space."controllers.oc.kq"',
+     "no gain 'kq'"),
+    (GOOD_HEAD + '[space]\n"controllers.oc.kp[1]" = { uniform = [1.0, 10.0] }\n', 'space."controllers.oc.kp[1]"',
+     "not per joint"),
+    (GOOD_HEAD + '[space]\n"controllers.oc.c[3]" = { uniform = [1.0, 10.0] }\n', 'space."controllers.oc.c[3]"',
+     "2 joints"),
+    (GOOD_HEAD + '[space]\n"plant.m9" = { uniform = [1.0, 10.0] }\n', 'space."plant.m9"', "no such field"),
+    (GOOD_HEAD + '[space]\n"plant.m1" = { uniform = [-1.0, 10.0] }\n', 'space."plant.m1"', "at -1"),
+    (GOOD_HEAD + '[space]\n"controllers.oc.kp" = { normal = [1.0, 10.0] }\n', 'space."controllers.oc.kp"',
+     "unknown key 'normal'"),
+    (GOOD_HEAD + "[space]\n", "space", "tunes nothing"),
+    (GOOD_HEAD.replace('"rmse:min"', '"rmsx:min"') + GOOD_SPACE, "tune.objectives.0", "unknown metric 'rmsx'"),
+    (GOOD_HEAD.replace('"rmse:min"', '"rmse:least"') + GOOD_SPACE, "tune.objectives.0", "unknown direction"),
+    (GOOD_HEAD.replace('controller = "oc"', 'controller = "ocx"') + GOOD_SPACE, "tune.controller",
+     "no controller 'ocx'"),
+    (GOOD_HEAD + 'constraints = ["peak_u < = 3"]\n' + GOOD_SPACE, "tune.constraints.0", "a constraint is"),
+    (GOOD_HEAD + 'constraints = ["peak_u <= lots"]\n' + GOOD_SPACE, "tune.constraints.0", "not a number"),
+    (GOOD_HEAD + 'sampler = "annealing"\n' + GOOD_SPACE, "tune.sampler", "annealing"),
+    (GOOD_HEAD + 'sampler = "grid"\n' + GOOD_SPACE, "tune.sampler", "continuous"),
+    (GOOD_HEAD + GOOD_SPACE + '[cases]\nvariants = [{ "plant.m1" = -2.0 }]\n', 'cases.variants.0', "m1"),
+    (GOOD_HEAD + GOOD_SPACE + '[cases]\naggregate = "median"\nvariants = [{}]\n', "cases.aggregate", "median"),
+])
+def test_a_bad_tuning_file_is_one_line_exit_2_and_creates_nothing(tmp_path: Path, plugin: Path, body: str, field: str,
+                                                                  words: str,
+                                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    f = _tune_file(tmp_path, body)
+    runs = tmp_path / "runs"
+    code = main(["tune", str(f), "--plugin", str(plugin), "--runs-dir", str(runs)])
+    _, err = capsys.readouterr()
+    single_error(code, err, str(f), field, words)
+    assert not runs.exists()
+
+
+def test_a_base_that_does_not_validate_names_the_base(tmp_path: Path, plugin: Path,
+                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    f = _tune_file(tmp_path, GOOD_HEAD + GOOD_SPACE, base=BASE.replace("duration = 0.5", "duration = -1"))
+    runs = tmp_path / "runs"
+    code = main(["tune", str(f), "--plugin", str(plugin), "--runs-dir", str(runs)])
+    _, err = capsys.readouterr()
+    single_error(code, err, str(tmp_path / "base.toml"), "sim.duration", "the base scenario does not validate")
+    assert not runs.exists()
+
+
+def _without_wall_time(path: Path) -> list[dict[str, str]]:
+    return [{k: v for k, v in r.items() if k != "wall_time"} for r in _csv(path)]
+
+
+def test_two_workers_give_the_same_trials_twice(tmp_path: Path, plugin: Path,
+                                                capsys: pytest.CaptureFixture[str]) -> None:
+    # TPE's first 10 trials are its random start-up: 12 trials reach its model-based proposals
+    body = OPTIMUM.replace("trials = 30", "trials = 12").replace(
+        '"controllers.oc.c[1]" = { uniform = [0.0, 4.0], step = 0.25 }',
+        '"controllers.oc.c[1]" = { uniform = [0.0, 4.0] }\n"controllers.oc.kp" = { log_uniform = [20.0, 400.0] }')
+    f = _tune_file(tmp_path, body)
+    _, a = _tune(capsys, f, plugin, tmp_path / "runs_a", "--workers", "2")
+    _, b = _tune(capsys, f, plugin, tmp_path / "runs_b", "--workers", "2")
+    ta, tb = _without_wall_time(Path(a["dir"]) / "trials.csv"), _without_wall_time(Path(b["dir"]) / "trials.csv")
+    assert len(ta) == 12 and ta == tb
+    assert [(x["number"], x["params"], x["values"]) for x in a["best"]] == \
+        [(x["number"], x["params"], x["values"]) for x in b["best"]]
+
+
+def test_resume_after_kill_9_finishes_the_trials_once_each(tmp_path: Path, plugin: Path,
+                                                           capsys: pytest.CaptureFixture[str]) -> None:
+    import optuna
+
+    from ftclab.studies.tune.study import JOURNAL, STUDY_NAME
+
+    body = OPTIMUM.replace("trials = 30", "trials = 10").replace('sampler = "auto"', "")
+    # 10 s simulated: a trial takes a few tenths of a second, so the kill lands during one mostly
+    f = _tune_file(tmp_path, body, base=BASE.replace("duration = 0.5", "duration = 10.0"))
+    runs = tmp_path / "runs"
+    cmd, env = cli_subprocess(tmp_path)
+    proc = subprocess.Popen([*cmd, "tune", str(f), "--plugin", str(plugin), "--runs-dir", str(runs)], cwd=tmp_path,
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+    deadline = time.monotonic() + 120  # s: the law's first compilation in a fresh process included
+    finished = 0
+    journal = None
+    while time.monotonic() < deadline and finished < 3 and proc.poll() is None:
+        found = list(runs.glob(f"tunes/*/{JOURNAL}")) if runs.exists() else []
+        if found:
+            journal = found[0]
+            st = optuna.load_study(study_name=STUDY_NAME, storage=optuna.storages.JournalStorage(
+                optuna.storages.journal.JournalFileBackend(str(journal))))
+            finished = sum(1 for t in st.get_trials(deepcopy=False) if t.state.is_finished())
+        time.sleep(0.02)
+    assert proc.poll() is None and journal is not None and finished >= 3, proc.communicate(timeout=30)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.communicate(timeout=30)
+    tune_id = journal.parent.name
+    assert not (journal.parent / "trials.csv").exists()  # killed: nothing was written at the end
+
+    _, res = _tune(capsys, f, plugin, runs, "--resume", tune_id)
+    assert res["id"] == tune_id and res["trials"] == 10
+    rows = _csv(journal.parent / "trials.csv")
+    numbers = [int(r["number"]) for r in rows]
+    assert len(numbers) == len(set(numbers))
+    assert sum(r["state"] == "COMPLETE" for r in rows) == 10  # as requested: each trial counted once
+    # a trial the kill cut short is FAIL and marked interrupted, not counted, and its values redone
+    for r in rows:
+        if r["state"] == "FAIL":
+            assert r["error"] == "interrupted"
+            again = [s for s in rows if s["state"] == "COMPLETE"
+                     and s["params.controllers.oc.c[1]"] == r["params.controllers.oc.c[1]"]]
+            assert again
