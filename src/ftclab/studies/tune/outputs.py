@@ -171,6 +171,10 @@ def pareto_figure(spec: TuneSpec, trials: Sequence[Any], points: Sequence[Any], 
                    label="infeasible")
     front = sorted(points, key=lambda t: t.values[0])
     ax.plot([t.values[0] for t in front], [t.values[1] for t in front], "o-", color="C3", label="Pareto front")
+    for i, setter in enumerate((ax.set_xscale, ax.set_yscale)):  # errors span decades: log when it can be
+        vals = [t.values[i] for t in fin]
+        if vals and min(vals) > 0 and max(vals) > 100 * min(vals):
+            setter("log")
     ax.set_xlabel(spec.objectives[0].text)
     ax.set_ylabel(spec.objectives[1].text)
     ax.legend(fontsize=7)
@@ -236,7 +240,8 @@ def report_text(spec: TuneSpec, tune_id: str, trials: Sequence[Any], points: Seq
             lines.append("| " + " | ".join([str(t.number), *[_num(t.params[d.key]) for d in spec.dims],
                                              *[_num(v) for v in t.values], runs.get(t.number, "—"), scen]) + " |")
         lines.append("")
-    lines += ["## Optimisation history", ""]
+    lines += ["## Figures", "", "The optimisation history (each objective per trial; for one objective the best so far)"
+              + (" and the Pareto front (feasible trials, the front in red)" if len(figures) > 1 else "") + ":", ""]
     lines += [f"![{f}]({f})" for f in figures] + [""]
     lines += ["## Parameter importances", "",
               "optuna.importance.get_param_importances (PED-ANOVA) over the feasible finished trials.", ""]
