@@ -351,3 +351,69 @@ def test_resume_after_kill_9_finishes_the_trials_once_each(tmp_path: Path, plugi
             again = [s for s in rows if s["state"] == "COMPLETE"
                      and s["params.controllers.oc.c[1]"] == r["params.controllers.oc.c[1]"]]
             assert again
+
+
+def test_a_diverged_run_never_looks_better(tmp_path: Path, plugin: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    # maximising the error (an objective a diverged run would win at face value): an offset of
+    # 3000 N m throws the arm past a divergence bound of 10 rad/s within the 0.5 s, the others do not
+    # (2 N m leaves 0.5 N m of bias: a slow drift of a few mrad)
+    body = OPTIMUM.replace('"rmse:min"', '"rmse:max"').replace("trials = 30", 'trials = 3\nsampler = "grid"').replace(
+        '{ uniform = [0.0, 4.0], step = 0.25 }', "{ choice = [1.5, 2.0, 3000.0] }")
+    f = _tune_file(tmp_path, body, base=BASE.replace("duration = 0.5", "duration = 0.5\ndivergence_bound = 10.0"))
+    _, res = _tune(capsys, f, plugin, tmp_path / "runs")
+    rows = {float(r["params.controllers.oc.c[1]"]): r for r in _csv(Path(res["dir"]) / "trials.csv")}
+    assert rows[3000.0]["state"] == "COMPLETE" and rows[3000.0]["values.rmse"] == "-inf"
+    (best,) = res["best"]
+    assert best["params"]["controllers.oc.c[1]"] == 2.0 and best["values"]["rmse"] > 0
+
+
+def test_values_that_do_not_validate_together_fail_the_trial_with_the_message(
+        tmp_path: Path, plugin: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    # each end of each range is valid against the base (start 0, end 0.45), but start 0.3 with
+    # end 0.1 is not: that trial fails, its message kept, and it counts (4 grid points, 4 trials)
+    body = OPTIMUM.replace("trials = 30", 'trials = 4\nsampler = "grid"').replace(
+        '"controllers.oc.c[1]" = { uniform = [0.0, 4.0], step = 0.25 }',
+        '"faults.0.start" = { choice = [0.0, 0.3] }\n"faults.0.end" = { choice = [0.1, 0.4] }')
+    f = _tune_file(tmp_path, body, base=BASE.replace("start = 0.0", "start = 0.0\nend = 0.45"))
+    _, res = _tune(capsys, f, plugin, tmp_path / "runs")
+    rows = _csv(Path(res["dir"]) / "trials.csv")
+    assert res["trials"] == 4 and len(rows) == 4
+    (bad,) = [r for r in rows if r["state"] == "FAIL"]
+    assert (bad["params.faults.0.start"], bad["params.faults.0.end"]) == ("0.3", "0.1")
+    assert "must be after start" in bad["error"] and "faults.0" in bad["error"]
+
+
+def test_the_aggregates_of_the_cases() -> None:
+    from ftclab.studies.tune.objective import aggregate
+
+    losses = [1.0, 4.0, 2.0, 3.0]
+    assert aggregate(losses, "max", 0.25) == 4.0
+    assert aggregate(losses, "mean", 0.25) == 2.5
+    assert aggregate(losses, "cvar", 0.25) == 4.0  # ceil(0.25 * 4) = 1 worst case
+    assert aggregate(losses, "cvar", 0.5) == 3.5  # the worst 2: (4 + 3) / 2
+    assert aggregate(losses, "cvar", 0.3) == 3.5  # ceil(1.2) = 2
+    assert aggregate(losses, "cvar", 1.0) == 2.5  # all cases: the mean
+
+
+def test_ctrl_c_stops_after_the_running_trials_and_resumes(tmp_path: Path, plugin: Path,
+                                                           capsys: pytest.CaptureFixture[str]) -> None:
+    body = OPTIMUM.replace("trials = 30", "trials = 40")
+    f = _tune_file(tmp_path, body, base=BASE.replace("duration = 0.5", "duration = 10.0"))
+    runs = tmp_path / "runs"
+    cmd, env = cli_subprocess(tmp_path)
+    proc = subprocess.Popen([*cmd, "tune", str(f), "--plugin", str(plugin), "--runs-dir", str(runs), "--json"],
+                            cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    deadline = time.monotonic() + 120  # s: a fresh process compiles nothing new, but loads the kernel
+    while time.monotonic() < deadline and not list(runs.glob("tunes/*/study.journal")):
+        time.sleep(0.02)
+    time.sleep(1.5)  # s: a few trials of a few tenths of a second each
+    os.killpg(proc.pid, signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    res = json.loads(out)
+    assert res["status"] == "interrupted" and 0 < res["trials"] < 40
+    rows = _csv(Path(res["dir"]) / "trials.csv")
+    assert all(r["state"] == "COMPLETE" for r in rows) and len(rows) == res["trials"]  # none cut short
+    _, again = _tune(capsys, f, plugin, runs, "--resume", res["id"])
+    assert again["trials"] == 40 and len(_csv(Path(res["dir"]) / "trials.csv")) == 40

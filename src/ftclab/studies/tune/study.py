@@ -75,8 +75,19 @@ def make_sampler(spec: TuneSpec, earlier: int = 0) -> Any:
     if spec.sampler == "cmaes":
         return optuna.samplers.CmaEsSampler(seed=seed)
     if spec.sampler == "grid":
-        return optuna.samplers.GridSampler({d.key: d.grid() for d in spec.dims}, seed=seed)
+        return _grid_sampler({d.key: d.grid() for d in spec.dims}, seed)
     return optuna.samplers.RandomSampler(seed=seed)
+
+
+def _grid_sampler(space: dict[str, Any], seed: int) -> Any:
+    import optuna
+
+    class Grid(optuna.samplers.GridSampler):
+        def after_trial(self, study: Any, trial: Any, state: Any, values: Any) -> None:
+            """No ``study.stop()`` at the grid's end (it raises outside ``study.optimize``): the loop
+            stops at the grid's size itself."""
+
+    return Grid(space, seed=seed)
 
 
 def grid_size(spec: TuneSpec) -> int | None:
