@@ -417,3 +417,16 @@ def test_ctrl_c_stops_after_the_running_trials_and_resumes(tmp_path: Path, plugi
     assert all(r["state"] == "COMPLETE" for r in rows) and len(rows) == res["trials"]  # none cut short
     _, again = _tune(capsys, f, plugin, runs, "--resume", res["id"])
     assert again["trials"] == 40 and len(_csv(Path(res["dir"]) / "trials.csv")) == 40
+
+
+def test_a_journal_cut_mid_line_and_a_stale_lock_are_repaired(tmp_path: Path) -> None:
+    from ftclab.studies.tune.study import repair_journal
+
+    j = tmp_path / "study.journal"
+    j.write_bytes(b'{"a":1}\n{"b":2}\n{"c":')  # a kill in the middle of the third append
+    (tmp_path / "study.journal.lock").symlink_to(tmp_path / "nowhere")
+    repair_journal(j)
+    assert j.read_bytes() == b'{"a":1}\n{"b":2}\n'
+    assert not os.path.lexists(tmp_path / "study.journal.lock")
+    repair_journal(j)  # a whole journal is left as it is
+    assert j.read_bytes() == b'{"a":1}\n{"b":2}\n'

@@ -9,7 +9,7 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import Annotated, Any, Optional
+from typing import Annotated, Any, Callable, Optional
 
 import typer
 
@@ -71,7 +71,7 @@ class _Lines:
         self._out(f"ftclab: tune {tune_id}: {target} trials" + (f", {done} done before" if done else "")
                   + f", on {executor}")
 
-    def trial_done(self, number: int, state: str, done: int, target: int, best: str | None) -> None:
+    def trial_done(self, number: int, state: str, done: int, target: int, best: Callable[[], str | None]) -> None:
         now = time.monotonic()
         if now - self.last < self.every and done < target and state.startswith("complete"):
             return
@@ -79,7 +79,7 @@ class _Lines:
         run = done - self.first
         eta = (target - done) * (now - self.t0) / run if run > 0 else float("nan")
         extra = "" if state == "complete" else f" (trial {number}: {state})"
-        self._out(f"  {done}/{target} trials; {best or 'no feasible trial yet'}; eta {eta:.0f} s{extra}")
+        self._out(f"  {done}/{target} trials; {best() or 'no feasible trial yet'}; eta {eta:.0f} s{extra}")
 
     def notice(self, text: str) -> None:
         self._out(f"ftclab: {text}")

@@ -40,7 +40,8 @@ class Reporter:
 
     def started(self, tune_id: str, tdir: Path, target: int, done: int, executor: str) -> None: ...
 
-    def trial_done(self, number: int, state: str, done: int, target: int, best: str | None) -> None: ...
+    def trial_done(self, number: int, state: str, done: int, target: int, best: Callable[[], str | None]) -> None:
+        """A trial was told; ``best()``: the best so far in words (computed on demand: it scans every trial)."""
 
     def notice(self, text: str) -> None: ...
 
@@ -212,6 +213,30 @@ def create_tune_dir(spec: TuneSpec, root: Path) -> Path:
     return tdir
 
 
+def repair_journal(path: Path) -> None:
+    """Make a journal left by a killed process appendable again (we hold the tune's lock: no other
+    process of ours writes it): drop Optuna's lock file (a symlink the writer removes after each
+    append; left behind, Optuna waits 30 s for it) and a last line cut mid-write (Optuna skips it
+    when it is last, but a line appended after it would join it and spoil the journal)."""
+    try:
+        os.unlink(str(path) + ".lock")
+    except FileNotFoundError:
+        pass
+    try:
+        with open(path, "rb+") as f:
+            size = f.seek(0, os.SEEK_END)
+            if size == 0:
+                return
+            f.seek(size - 1)
+            if f.read(1) == b"\n":
+                return
+            f.seek(0)
+            data = f.read()
+            f.truncate(data.rfind(b"\n") + 1)
+    except FileNotFoundError:
+        pass
+
+
 def run_tune(spec: TuneSpec, tdir: Path, *, workers: int = 1, target: int | None = None,
              reporter: Reporter | None = None, should_stop: Callable[[], bool] | None = None,
              hard_stop: Callable[[], bool] | None = None) -> TuneOutcome:
@@ -231,6 +256,7 @@ def run_tune(spec: TuneSpec, tdir: Path, *, workers: int = 1, target: int | None
     if fd is None:
         raise RunError("the tune is running in another process (its directory is locked)", file=str(tdir))
     try:
+        repair_journal(tdir / JOURNAL)
         study = open_study(tdir, spec)
         # a trial RUNNING in the journal belongs to a process gone (we hold the lock): fail and redo it
         for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
@@ -284,7 +310,7 @@ def run_tune(spec: TuneSpec, tdir: Path, *, workers: int = 1, target: int | None
                         status = "interrupted"
                     else:
                         done += 1
-                    rep.trial_done(trial.number, state, done, target, _best_text(spec, study))
+                    rep.trial_done(trial.number, state, done, target, lambda: _best_text(spec, study))
                 if hard():
                     backend.request_stop()
             if status == "complete" and done < target:  # pragma: no cover - the loop ends at target
