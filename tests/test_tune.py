@@ -265,6 +265,9 @@ GOOD_SPACE = '''[space]
     (GOOD_HEAD + 'constraints = ["peak_u <= lots"]\n' + GOOD_SPACE, "tune.constraints.0", "not a number"),
     (GOOD_HEAD + 'sampler = "annealing"\n' + GOOD_SPACE, "tune.sampler", "annealing"),
     (GOOD_HEAD + 'sampler = "grid"\n' + GOOD_SPACE, "tune.sampler", "continuous"),
+    (GOOD_HEAD.replace('"rmse:min"', '"rmse:min", "peak_u:min"') + 'sampler = "cmaes"\n' + GOOD_SPACE, "tune.sampler",
+     "one objective"),
+    (GOOD_HEAD.replace('"rmse:min"', '"rmse:min", "rmse:max"') + GOOD_SPACE, "tune.objectives.1", "already"),
     (GOOD_HEAD + GOOD_SPACE + '[cases]\nvariants = [{ "plant.m1" = -2.0 }]\n', 'cases.variants.0', "m1"),
     (GOOD_HEAD + GOOD_SPACE + '[cases]\naggregate = "median"\nvariants = [{}]\n', "cases.aggregate", "median"),
 ])

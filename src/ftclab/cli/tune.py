@@ -16,6 +16,7 @@ import typer
 from ftclab.cli.app import State, app
 from ftclab.cli.common import JsonOpt, QuietOpt, RunsDir, whole_number
 from ftclab.cli.plugins import with_plugins
+from ftclab.cli.progress import _Bars, _Lines, progress_style
 from ftclab.errors import FtclabError
 
 
@@ -52,18 +53,14 @@ def tune_cmd(
         raise typer.Exit(code)
 
 
-class _Lines:
-    """Progress lines on stderr: trials done of all, the best so far, the time left."""
+class TuneLines(_Lines):
+    """Progress lines on stderr (logs, pipes): trials done of all, the best so far, the time left."""
 
-    every = 2.0  # s of wall time between lines (and the last trial's)
+    every = 2.0  # s of wall time between lines (and the last trial's, and any trial not complete)
 
     def __init__(self) -> None:
         self.t0 = self.last = time.monotonic()
         self.first = 0
-
-    def _out(self, text: str) -> None:
-        sys.stderr.write(text + "\n")
-        sys.stderr.flush()
 
     def started(self, tune_id: str, tdir: Path, target: int, done: int, executor: str) -> None:
         self.t0 = self.last = time.monotonic()
@@ -73,19 +70,65 @@ class _Lines:
 
     def trial_done(self, number: int, state: str, done: int, target: int, best: Callable[[], str | None]) -> None:
         now = time.monotonic()
-        if now - self.last < self.every and done < target and state.startswith("complete"):
+        if now - self.last < self.every and done < target and state == "complete":
             return
         self.last = now
-        run = done - self.first
-        eta = (target - done) * (now - self.t0) / run if run > 0 else float("nan")
+        eta = _eta(self.t0, now, done - self.first, target - done)
         extra = "" if state == "complete" else f" (trial {number}: {state})"
-        self._out(f"  {done}/{target} trials; {best() or 'no feasible trial yet'}; eta {eta:.0f} s{extra}")
+        self._out(f"  {done}/{target} trials; {best() or 'no feasible trial yet'}; eta {eta}{extra}")
 
-    def notice(self, text: str) -> None:
-        self._out(f"ftclab: {text}")
 
-    def close(self) -> None:
-        pass
+class TuneBars(_Bars):
+    """A rich bar on stderr over the trials: done of all, the best so far, elapsed and ETA."""
+
+    every = 0.5  # s between two updates of the best so far (it scans every trial)
+
+    def __init__(self, console: Any) -> None:
+        from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
+                                   TimeRemainingColumn)
+
+        super().__init__(console, Progress(
+            TextColumn("[bold]{task.description}"), BarColumn(bar_width=30), MofNCompleteColumn(),
+            TextColumn("{task.fields[best]}"), TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn(),
+            console=console, transient=False,
+        ))
+        self.task: Any = None
+        self.last = 0.0
+
+    def started(self, tune_id: str, tdir: Path, target: int, done: int, executor: str) -> None:
+        self.console.print(f"[dim]tune[/] [bold cyan]{tune_id}[/]: {target} trials"
+                           + (f", {done} done before" if done else "") + f", on {executor}")
+        self.task = self.progress.add_task("trials", total=target, completed=done, best="")
+        self.progress.start()
+
+    def trial_done(self, number: int, state: str, done: int, target: int, best: Callable[[], str | None]) -> None:
+        now = time.monotonic()
+        fields: dict[str, Any] = {}
+        if now - self.last >= self.every or done >= target:
+            self.last = now
+            fields["best"] = best() or "no feasible trial yet"
+        self.progress.update(self.task, completed=done, **fields)
+        if state not in ("complete",):
+            self.notice(f"trial {number}: {state}")
+
+
+def _eta(t0: float, now: float, run: int, left: int) -> str:
+    if run <= 0:
+        return "?"
+    return f"{left * (now - t0) / run:.0f} s"
+
+
+def _reporter(quiet: bool) -> Any:
+    from ftclab.studies.tune.study import Reporter
+
+    style = progress_style(quiet)
+    if style == "quiet":
+        return Reporter()
+    if style == "lines":
+        return TuneLines()
+    from rich.console import Console
+
+    return TuneBars(Console(file=sys.stderr, highlight=False))
 
 
 def run_command(tune_file: str, *, trials: int | None = None, workers: int = 1, resume: str | None = None,
@@ -121,7 +164,7 @@ def run_command(tune_file: str, *, trials: int | None = None, workers: int = 1, 
         raise FtclabError("ftclab tune needs Optuna: pip install 'ftclab[tune]'") from None
     stopper = Stopper()
     stopper.install()
-    reporter: Any = st.Reporter() if quiet else _Lines()
+    reporter = _reporter(quiet)
     told = [False]
 
     def should_stop() -> bool:

@@ -174,11 +174,17 @@ class _Pool:
         self.label = self.backend.label
 
     def run(self, ctx: Any, batches: list[list[Any]]) -> list[list[dict[str, Any]]]:
-        futs = [self.backend.submit(ctx, b) for b in batches]
-        pending = set(futs)
-        while pending:
-            pending -= self.backend.wait(list(pending), 0.05)
-        return [f.result() for f in futs]
+        from concurrent.futures.process import BrokenProcessPool
+
+        try:
+            futs = [self.backend.submit(ctx, b) for b in batches]
+            pending = set(futs)
+            while pending:
+                pending -= self.backend.wait(list(pending), 0.05)
+            return [f.result() for f in futs]
+        except BrokenProcessPool:
+            raise FtclabError("a worker process died (killed, or out of memory); the trials it ran are "
+                              "redone with --resume") from None
 
     def request_stop(self) -> None:
         self.backend.request_stop()
