@@ -77,6 +77,8 @@ def trials_csv(spec: TuneSpec, trials: Sequence[Any]) -> str:
                 *[f"values.{o.metric}" for o in spec.objectives],
                 *[f"constraints.{i}" for i in range(len(spec.constraints))], "feasible", "wall_time", "error"])
     for t in sorted(trials, key=lambda t: t.number):
+        if t.state.name == "WAITING":  # values enqueued to be tried again: not a trial yet
+            continue
         cons = [t.constraints.get(str(i)) for i in range(len(spec.constraints))]
         vals = list(t.values) if t.values is not None else [None] * len(spec.objectives)
         err = t.user_attrs.get("error") or ("interrupted" if t.user_attrs.get("interrupted") else "")

@@ -148,16 +148,12 @@ class _InProcess:
     workers = 1
     label = "this process"
 
-    def __init__(self) -> None:
-        self._results: list[Any] = []
-
-    def run(self, ctx: Any, batches: list[list[Any]]) -> list[list[dict[str, Any]]]:
+    def run(self, ctx: Any, batches: list[list[Any]], hard: Callable[[], bool]) -> list[list[dict[str, Any]]]:
+        """``hard`` is not polled: the campaign's batch function polls only a worker pool's stop event,
+        so a running trial here always finishes (a trial is one short simulation per case)."""
         from ftclab.studies.campaign_workers import run_batch
 
         return [run_batch(ctx, b) for b in batches]
-
-    def request_stop(self) -> None:
-        pass
 
     def close(self, abandon: bool = False) -> None:
         pass
@@ -173,21 +169,22 @@ class _Pool:
         self.workers = workers
         self.label = self.backend.label
 
-    def run(self, ctx: Any, batches: list[list[Any]]) -> list[list[dict[str, Any]]]:
+    def run(self, ctx: Any, batches: list[list[Any]], hard: Callable[[], bool]) -> list[list[dict[str, Any]]]:
         from concurrent.futures.process import BrokenProcessPool
 
         try:
             futs = [self.backend.submit(ctx, b) for b in batches]
             pending = set(futs)
+            stopping = False
             while pending:
                 pending -= self.backend.wait(list(pending), 0.05)
+                if not stopping and hard():
+                    stopping = True
+                    self.backend.request_stop()  # the running simulations end "interrupted" at their next poll
             return [f.result() for f in futs]
         except BrokenProcessPool:
             raise FtclabError("a worker process died (killed, or out of memory); the trials it ran are "
                               "redone with --resume") from None
-
-    def request_stop(self) -> None:
-        self.backend.request_stop()
 
     def close(self, abandon: bool = False) -> None:
         self.backend.close(abandon)
@@ -305,7 +302,7 @@ def run_tune(spec: TuneSpec, tdir: Path, *, workers: int = 1, target: int | None
                         errors[i] = scenario_error_text(err)
                         tasks = []
                     batches.append(tasks)
-                results = backend.run(ctx, batches)
+                results = backend.run(ctx, batches, hard)
                 for i, trial in enumerate(trials):
                     if i in errors:
                         ev = Evaluation(None, [], False, errors[i], False, [], [], 0.0)
@@ -317,8 +314,6 @@ def run_tune(spec: TuneSpec, tdir: Path, *, workers: int = 1, target: int | None
                     else:
                         done += 1
                     rep.trial_done(trial.number, state, done, target, lambda: _best_text(spec, study))
-                if hard():
-                    backend.request_stop()
             if status == "complete" and done < target:  # pragma: no cover - the loop ends at target
                 status = "interrupted"
         finally:
