@@ -433,3 +433,26 @@ def test_a_journal_cut_mid_line_and_a_stale_lock_are_repaired(tmp_path: Path) ->
     assert not os.path.lexists(tmp_path / "study.journal.lock")
     repair_journal(j)  # a whole journal is left as it is
     assert j.read_bytes() == b'{"a":1}\n{"b":2}\n'
+
+
+def test_space_keys_become_the_overrides_of_run_set() -> None:
+    from ftclab.studies.tune.space import Dimension, overrides
+
+    gain = Dimension("controllers.x.lam[2]", "uniform", 0.5, 20.0, target="controllers.x.lam", joint=1)
+    other = Dimension("controllers.x.lam[1]", "uniform", 0.5, 20.0, target="controllers.x.lam", joint=0)
+    count = Dimension("plant.q0.1", "int", 0, 6, 2, target="plant.q0.1")
+    base = {"controllers.x.lam": [5.0, 5.0, 5.0]}  # a three-joint arm's per-joint gain
+    import tomllib
+
+    def read(ovs: list[str]) -> list[tuple[str, object]]:  # as set_override reads "key=value"
+        return [(k, tomllib.loads(f"v = {v}")["v"]) for k, _, v in (o.partition("=") for o in ovs)]
+
+    # joint 2 (from 1) is element 1 of the list; the third joint keeps its base value
+    assert read(overrides([gain, count], {"controllers.x.lam[2]": 7.5, "plant.q0.1": 4}, base)) == \
+        [("plant.q0.1", 4), ("controllers.x.lam", [5.0, 7.5, 5.0])]
+    assert read(overrides([gain, other], {"controllers.x.lam[2]": 7.5, "controllers.x.lam[1]": 1.0}, base)) == \
+        [("controllers.x.lam", [1.0, 7.5, 5.0])]
+    assert base["controllers.x.lam"] == [5.0, 5.0, 5.0]  # not edited in place
+    assert count.grid() == [0, 2, 4, 6]
+    assert Dimension("k", "uniform", 0.0, 1.0, 0.25).grid() == [0.0, 0.25, 0.5, 0.75, 1.0]
+    assert Dimension("k", "log_uniform", 0.1, 1.0).grid() is None  # continuous: no grid

@@ -260,6 +260,7 @@ def write_outputs(spec: TuneSpec, tdir: Path, trials: Sequence[Any], runs: dict[
     """trials.csv, the best scenarios, the figures and report.md; returns the paths written."""
     from ftclab.store import runstore as rs
 
+    trials = [t for t in trials if t.state.name != "WAITING"]  # values enqueued to be tried again
     points = best_points(spec, trials)
     out = [tdir / TRIALS_CSV]
     rs.write_text_atomic(out[0], trials_csv(spec, trials))
