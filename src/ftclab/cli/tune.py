@@ -179,12 +179,15 @@ def run_command(tune_file: str, *, trials: int | None = None, workers: int = 1, 
             tdir = st.create_tune_dir(spec, root)
         outcome = st.run_tune(spec, tdir, workers=workers, target=trials, reporter=reporter,
                               should_stop=should_stop, hard_stop=lambda: stopper.count > 1)
-        trials_all = st.open_study(tdir, spec).get_trials(deepcopy=False)
+        study = st.open_study(tdir, spec)
+        trials_all = study.get_trials(deepcopy=False)
         points = out.best_points(spec, trials_all)
         runs: dict[int, str] = {}
         if outcome.status == "complete" and stopper.signum is None and points:
             out.write_scenarios(spec, tdir, points)
-            runs = out.store_runs(spec, tdir, points, root, State.argv or ["ftclab", "tune", tune_file])
+            runs = out.store_runs(spec, tdir, points, root, State.argv or ["ftclab", "tune", tune_file],
+                                  known=study.user_attrs.get("runs"))
+            study.set_user_attr("runs", {str(k): v for k, v in runs.items()})  # a resume keeps them
         files = out.write_outputs(spec, tdir, trials_all, runs)
     finally:
         reporter.close()

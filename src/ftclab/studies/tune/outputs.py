@@ -279,14 +279,20 @@ def write_outputs(spec: TuneSpec, tdir: Path, trials: Sequence[Any], runs: dict[
     return out
 
 
-def store_runs(spec: TuneSpec, tdir: Path, points: Sequence[Any], root: Path, argv: Sequence[str]) -> dict[int, str]:
+def store_runs(spec: TuneSpec, tdir: Path, points: Sequence[Any], root: Path, argv: Sequence[str],
+               known: dict[str, str] | None = None) -> dict[int, str]:
     """Re-run each best scenario as a tracked run (the runner of ``ftclab run``), tagged tune and
-    tune:<id>; trial number -> run id."""
+    tune:<id>; trial number -> run id. ``known``: runs made before ("number" -> run id, a resumed
+    tune's), kept when the run is still in ``root``."""
     from ftclab.store.annotations import new_annotations
     from ftclab.store.runner import execute, plan_run
 
     runs: dict[int, str] = {}
     for t in points:
+        old = (known or {}).get(str(t.number))
+        if old and (root / old).is_dir():
+            runs[t.number] = old
+            continue
         path = tdir / BEST_TOML if len(spec.objectives) == 1 else tdir / PARETO_DIR / f"{t.number}.toml"
         plan = plan_run(path)
         notes = new_annotations(None, ["tune", f"tune:{tdir.name}"], None)
