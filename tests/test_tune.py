@@ -456,3 +456,27 @@ def test_space_keys_become_the_overrides_of_run_set() -> None:
     assert count.grid() == [0, 2, 4, 6]
     assert Dimension("k", "uniform", 0.0, 1.0, 0.25).grid() == [0.0, 0.25, 0.5, 0.75, 1.0]
     assert Dimension("k", "log_uniform", 0.1, 1.0).grid() is None  # continuous: no grid
+
+
+@pytest.mark.parametrize("how", ["max", "mean"])
+def test_robust_tuning_combines_the_cases(tmp_path: Path, plugin: Path, how: str,
+                                          capsys: pytest.CaptureFixture[str]) -> None:
+    # two biases, 1.5 and 2.5 N m: no one offset cancels both; the worst case picks the offset
+    # between them (2.0: 0.5 N m off in both, where 1.5 and 2.5 leave 1 N m off in one); the mean is
+    # close between all three, so it is checked against the cases' own values only
+    body = OPTIMUM.replace("trials = 30", 'trials = 3\nsampler = "grid"').replace(
+        '{ uniform = [0.0, 4.0], step = 0.25 }', "{ choice = [1.5, 2.0, 2.5] }") + \
+        f'[cases]\naggregate = "{how}"\nvariants = [{{}}, {{ "faults.0.torque" = 2.5 }}]\n'
+    f = _tune_file(tmp_path, body)
+    _, res = _tune(capsys, f, plugin, tmp_path / "runs")
+    rows = _csv(Path(res["dir"]) / "trials.csv")
+    for r in rows:
+        cases = [float(r["cases.0.rmse"]), float(r["cases.1.rmse"])]
+        want = max(cases) if how == "max" else (cases[0] + cases[1]) / 2
+        assert float(r["values.rmse"]) == want
+    (best,) = res["best"]
+    assert best["number"] == int(min(rows, key=lambda r: float(r["values.rmse"]))["number"])
+    if how == "max":
+        assert best["params"]["controllers.oc.c[1]"] == 2.0
+    # best.toml is the first case's scenario: the base's own bias
+    assert "torque = 1.5" in (Path(res["dir"]) / "best.toml").read_text()

@@ -70,12 +70,17 @@ def _cell(v: Any) -> str:
 
 
 def trials_csv(spec: TuneSpec, trials: Sequence[Any]) -> str:
-    """number, state, params.<key>, values.<metric>, constraints.<i>, feasible, wall_time, error."""
+    """number, state, params.<key>, values.<metric>, constraints.<i>, feasible, wall_time, error; with
+    several cases then cases.<i>.status and cases.<i>.<metric> (each case's own values)."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
+    names = list(dict.fromkeys([o.metric for o in spec.objectives] + [c.metric for c in spec.constraints]))
+    per_case = len(spec.cases) > 1
+    case_cols = [f"cases.{c}.{k}" for c in range(len(spec.cases)) for k in ["status", *names]] if per_case else []
     w.writerow(["number", "state", *[f"params.{d.key}" for d in spec.dims],
                 *[f"values.{o.metric}" for o in spec.objectives],
-                *[f"constraints.{i}" for i in range(len(spec.constraints))], "feasible", "wall_time", "error"])
+                *[f"constraints.{i}" for i in range(len(spec.constraints))], "feasible", "wall_time", "error",
+                *case_cols])
     for t in sorted(trials, key=lambda t: t.number):
         if t.state.name == "WAITING":  # values enqueued to be tried again: not a trial yet
             continue
@@ -85,8 +90,17 @@ def trials_csv(spec: TuneSpec, trials: Sequence[Any]) -> str:
         w.writerow([t.number, t.state.name, *[_cell(t.params.get(d.key)) for d in spec.dims],
                     *[_cell(v) for v in vals],
                     *[_cell(c) for c in cons],
-                    _cell(feasible(t)), _cell(t.user_attrs.get("wall_time")), err])
+                    _cell(feasible(t)), _cell(t.user_attrs.get("wall_time")), err, *_case_cells(t, names, per_case,
+                                                                                             len(spec.cases))])
     return buf.getvalue()
+
+
+def _case_cells(t: Any, names: list[str], per_case: bool, k: int) -> list[str]:
+    if not per_case:
+        return []
+    metrics = t.user_attrs.get("cases") or [{}] * k
+    status = t.user_attrs.get("status") or [None] * k
+    return [_cell(v) for c in range(k) for v in [status[c], *[metrics[c].get(n) for n in names]]]
 
 
 def best_scenario_text(spec: TuneSpec, trial: Any, tune_id: str) -> str:
