@@ -480,3 +480,18 @@ def test_robust_tuning_combines_the_cases(tmp_path: Path, plugin: Path, how: str
         assert best["params"]["controllers.oc.c[1]"] == 2.0
     # best.toml is the first case's scenario: the base's own bias
     assert "torque = 1.5" in (Path(res["dir"]) / "best.toml").read_text()
+
+
+def test_resume_refuses_a_changed_tuning_file_or_base(tmp_path: Path, plugin: Path,
+                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    body = OPTIMUM.replace("trials = 30", "trials = 2")
+    f = _tune_file(tmp_path, body)
+    runs = tmp_path / "runs"
+    _, res = _tune(capsys, f, plugin, runs)
+    f.write_text(body.replace("seed = 3", "seed = 4"))
+    code = main(["tune", str(f), "--plugin", str(plugin), "--runs-dir", str(runs), "--resume", res["id"]])
+    single_error(code, capsys.readouterr().err, str(f), "differs from the tuning file")
+    f.write_text(body)
+    (tmp_path / "base.toml").write_text(BASE.replace("torque = 1.5", "torque = 1.75"))
+    code = main(["tune", str(f), "--plugin", str(plugin), "--runs-dir", str(runs), "--resume", res["id"]])
+    single_error(code, capsys.readouterr().err, str(tmp_path / "base.toml"), "differs from the base scenario")

@@ -149,12 +149,18 @@ def run_command(tune_file: str, *, trials: int | None = None, workers: int = 1, 
         raise FtclabError("is not a directory", file=str(root))
     if resume is not None:
         tdir = st.resolve_tune(resume, root)
-        spec = load_tune(tdir / st.TUNE_COPY, base=tdir / st.BASE_COPY)
-        given = load_tune(tune_file)  # validated too: a bad file is an error even when resuming
-        if given.raw != spec.raw:
-            raise TuneError(f"differs from the tuning file tune {tdir.name} was started with ({tdir / st.TUNE_COPY})",
-                            file=tune_file)
-        spec.file = tune_file
+        # the files themselves (a base's relative paths, a URDF, resolve from where it is), checked
+        # against the copies the tune made: its trials so far were made of exactly these bytes
+        spec = load_tune(tune_file)
+        for got, copy, what, name in ((spec.raw, st.TUNE_COPY, "tuning file", tune_file),
+                                      (spec.base_raw, st.BASE_COPY, "base scenario", str(spec.base))):
+            try:
+                same = (tdir / copy).read_bytes() == got
+            except OSError:
+                same = False
+            if not same:
+                raise TuneError(f"differs from the {what} tune {tdir.name} was started with ({tdir / copy})",
+                                file=name)
     else:
         spec = load_tune(tune_file)
         tdir = None

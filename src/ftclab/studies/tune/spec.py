@@ -310,7 +310,7 @@ def _lookup(data: Any, key: str) -> bool:
 
 def load_tune(path: str | os.PathLike[str], *, base: str | os.PathLike[str] | None = None) -> TuneSpec:
     """Read and validate a tuning file and its base scenario; ``base``: read that file instead of the
-    one the tuning file names (a resumed tune reads its own copy). Raises TuneError / ScenarioError."""
+    one the tuning file names. Raises TuneError / ScenarioError."""
     from ftclab.sim.scenario import parse_toml, read_input
 
     file = str(path)
