@@ -46,6 +46,7 @@ def test_all_is_pinned() -> None:
         "LogError",
         "SweepError",
         "PluginError",
+        "TuneError",
     ]
     for name in ftclab.__all__:
         assert getattr(ftclab, name) is not None, name
@@ -60,7 +61,7 @@ def test_exceptions_are_one_tree() -> None:
     assert (ftclab.FtclabError, ftclab.ScenarioError, ftclab.RunError, ftclab.LogError) == (
         FtclabError, ScenarioError, RunError, LogError)
     assert ftclab.SweepError is SweepError
-    for cls in (ScenarioError, RunError, LogError, SweepError, ftclab.PluginError):
+    for cls in (ScenarioError, RunError, LogError, SweepError, ftclab.PluginError, ftclab.TuneError):
         assert cls.__mro__[1] is FtclabError, cls
 
 

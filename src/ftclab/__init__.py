@@ -19,7 +19,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from ftclab.errors import FtclabError, LogError, PluginError, RunError, ScenarioError, SweepError
+from ftclab.errors import FtclabError, LogError, PluginError, RunError, ScenarioError, SweepError, TuneError
 from ftclab.version import __version__
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -48,6 +48,7 @@ __all__ = [
     "LogError",
     "SweepError",
     "PluginError",
+    "TuneError",
 ]
 
 # name -> the module that defines it, imported by __getattr__ on first access

@@ -5,6 +5,7 @@
     FtclabError          a user-facing error: .message, .file, .field, .run; .errors when it holds several
     ├── ScenarioError    a scenario file or override: malformed, unknown key, value out of range
     ├── SweepError       a sweep file, or a point it makes
+    ├── TuneError        a tuning file: malformed, or names what the base scenario or the laws lack
     ├── RunError         a run id or directory: unknown, ambiguous, incomplete; a controller the run lacks
     ├── LogError         a signal log: missing, corrupt, truncated beyond use
     └── PluginError      a controller plugin: fails to import, wrong signature, bad parameters, does not compile
@@ -100,3 +101,7 @@ class LogError(FtclabError):
 class PluginError(FtclabError):
     """A controller plugin fails to import, has the wrong signature, declares bad parameters or sizes,
     or does not compile in numba's nopython mode; ``file`` is the plugin file."""
+
+
+class TuneError(FtclabError):
+    """A tuning file is malformed or names something the base scenario or the laws do not have."""

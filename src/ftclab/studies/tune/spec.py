@@ -39,17 +39,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from ftclab.errors import FtclabError, ScenarioError
+from ftclab.errors import ScenarioError, TuneError
 from ftclab.sim.metrics import OVERALL_METRICS
 from ftclab.studies.tune.space import JOINT_KEY, KINDS, Dimension, finite_pair
 
 MAX_TRIALS = 100_000
 SAMPLERS = ("auto", "tpe", "nsga2", "cmaes", "random", "grid")
 TABLES = ("tune", "space", "cases")
-
-
-class TuneError(FtclabError):
-    """A tuning file is malformed or names something the base scenario or the laws do not have."""
 
 
 @dataclass(frozen=True)

@@ -151,7 +151,7 @@ class _InProcess:
     def run(self, ctx: Any, batches: list[list[Any]], hard: Callable[[], bool]) -> list[list[dict[str, Any]]]:
         """``hard`` is not polled: the campaign's batch function polls only a worker pool's stop event,
         so a running trial here always finishes (a trial is one short simulation per case)."""
-        from ftclab.studies.campaign_workers import run_batch
+        from ftclab.studies.campaign.workers import run_batch
 
         return [run_batch(ctx, b) for b in batches]
 
@@ -163,7 +163,7 @@ class _Pool:
     """``workers`` persistent local processes (the campaign's LocalBackend: the kernel loaded once)."""
 
     def __init__(self, workers: int, warm: Any) -> None:
-        from ftclab.studies.campaign_backends import LocalBackend
+        from ftclab.studies.campaign.backends import LocalBackend
 
         self.backend = LocalBackend(workers, warm, False)
         self.workers = workers
@@ -250,7 +250,7 @@ def run_tune(spec: TuneSpec, tdir: Path, *, workers: int = 1, target: int | None
     from optuna.trial import TrialState
 
     from ftclab.store import runstore as rs
-    from ftclab.studies.campaign_workers import PointTask, WorkerContext, shipped_plugins
+    from ftclab.studies.campaign.workers import PointTask, WorkerContext, shipped_plugins
 
     rep = reporter or Reporter()
     stop = should_stop or (lambda: False)
