@@ -1,10 +1,14 @@
-"""Shared helpers for the tests: build and run scenarios from dicts or the shipped files."""
+"""Shared helpers for the tests: build and run scenarios from dicts or the shipped files, and run the
+command line in this process (:func:`run_cli`) or as a real process (:func:`ftclab_process`)."""
 
 from __future__ import annotations
 
 import copy
+import os
+import subprocess
+import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from ftclab.sim.build import build
 from ftclab.sim.engine import Result
@@ -47,6 +51,52 @@ def minimal(**extra: Any) -> dict[str, Any]:
     return data
 
 
+class CliResult(NamedTuple):
+    """What a command printed: its exit code, stdout and stderr."""
+
+    code: int
+    out: str
+    err: str
+
+
+def run_cli(capsys: Any, *args: str | os.PathLike[str]) -> CliResult:
+    """``ftclab ARGS`` in this process (``ftclab.cli.main``), its output captured by pytest's capsys."""
+    from ftclab.cli import main
+
+    capsys.readouterr()
+    code = main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return CliResult(code, out, err)
+
+
+def cli_env(**extra: str) -> dict[str, str]:
+    """The environment of a real ftclab process in a test: this checkout's sources first, and none of the
+    caller's FTCLAB_RUNS_DIR, FTCLAB_DEBUG or FTCLAB_SWEEP_START; ``extra`` on top."""
+    env = dict(os.environ)
+    for name in ("FTCLAB_RUNS_DIR", "FTCLAB_DEBUG", "FTCLAB_SWEEP_START"):
+        env.pop(name, None)
+    src = str(ROOT / "src")
+    env["PYTHONPATH"] = src + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    env.update(extra)
+    return env
+
+
+def ftclab_process(*args: str | os.PathLike[str], cwd: str | os.PathLike[str] | None = None,
+                   env: dict[str, str] | None = None, timeout: float = 300,
+                   **kw: Any) -> subprocess.CompletedProcess[str]:
+    """``python -m ftclab ARGS`` as a real process, to its end or ``timeout`` s (a hang fails the test);
+    ``env``: variables on top of :func:`cli_env`."""
+    return subprocess.run([sys.executable, "-m", "ftclab", *map(str, args)], capture_output=True, text=True,
+                          cwd=cwd, env=cli_env(**(env or {})), timeout=timeout, **kw)
+
+
+def ftclab_popen(*args: str | os.PathLike[str], cwd: str | os.PathLike[str] | None = None,
+                 env: dict[str, str] | None = None, **kw: Any) -> subprocess.Popen[str]:
+    """``python -m ftclab ARGS`` started as a real process (to signal or race it), stdout and stderr piped."""
+    return subprocess.Popen([sys.executable, "-m", "ftclab", *map(str, args)], cwd=cwd, env=cli_env(**(env or {})),
+                            text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, **kw)
+
+
 def single_error(code: int, err: str | list[str], *parts: str) -> str:
     """A user error as the CLI reports it: exit 2 and exactly one ``error: ...`` line on stderr, holding
     every part, with no traceback and no "internal error"; the line is returned."""
@@ -63,15 +113,9 @@ def single_error(code: int, err: str | list[str], *parts: str) -> str:
 def cli_subprocess(tmp_path: Path) -> tuple[list[str], dict[str, str]]:
     """``python ftc.py`` (the CLI's main, run as a script) and its environment: the start of a command line
     for tests that signal a real ftclab process."""
-    import os
-    import sys
-
-    root = Path(__file__).resolve().parents[1]
     script = tmp_path / "ftc.py"
     script.write_text("import sys\nfrom ftclab.cli import main\nif __name__ == '__main__':\n    sys.exit(main())\n")
-    env = {**os.environ, "PYTHONPATH": str(root / "src")}
-    env.pop("FTCLAB_RUNS_DIR", None)
-    return [sys.executable, str(script)], env
+    return [sys.executable, str(script)], cli_env()
 
 
 def sigint_after_points(cmd: list[str], cwd: Path, env: dict[str, str], runs: Path, points: int,
@@ -79,9 +123,7 @@ def sigint_after_points(cmd: list[str], cwd: Path, env: dict[str, str], runs: Pa
     """Start ``cmd`` in its own process group, wait (at most ``wait`` s) until a campaign under ``runs`` has
     recorded ``points`` points, then SIGINT the group, like Ctrl-C in a terminal (the workers get it too).
     Returns the exit code, stdout, stderr and the campaign's points file."""
-    import os
     import signal
-    import subprocess
     import time
 
     from ftclab.studies.campaign.layout import POINTS_FILE

@@ -18,12 +18,12 @@ from typing import Any, Sequence
 
 import pytest
 
-from ftclab.cli import main
 from ftclab.errors import RunError
 from ftclab.store import runstore as rs
 from ftclab.studies.campaign import run as cp
 from ftclab.studies.campaign import workers as cw
 from ftclab.studies.sweep import load_sweep
+from helpers import run_cli as _cli
 
 ROOT = Path(__file__).resolve().parents[1]
 FAULT = ROOT / "scenarios" / "fault.toml"
@@ -80,11 +80,6 @@ def _sweep(tmp_path: Path) -> Path:
     return p
 
 
-def _cli(capsys: pytest.CaptureFixture[str], *args: str | os.PathLike[str]) -> tuple[int, str, str]:
-    capsys.readouterr()
-    code = main([str(a) for a in args])
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def _records(cdir: Path) -> list[dict[str, Any]]:

@@ -22,7 +22,7 @@ from typing import Any
 import pytest
 
 from ftclab.cli import main
-from helpers import single_error
+from helpers import ftclab_process, run_cli, single_error
 
 ROOT = Path(__file__).resolve().parents[1]
 GOOD = "20261215-120000-fault-0001"  # the untouched copy
@@ -54,9 +54,7 @@ def runs(made_run: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Pat
 
 
 def cli(capsys: pytest.CaptureFixture[str], root: Path, *args: str) -> tuple[int, str, list[str]]:
-    capsys.readouterr()
-    code = main([*args, "--runs-dir", str(root)])
-    out, err = capsys.readouterr()
+    code, out, err = run_cli(capsys, *args, "--runs-dir", root)
     return code, out, err.splitlines()
 
 
@@ -275,10 +273,7 @@ def test_a_very_long_run_id_is_no_such_run(capsys: pytest.CaptureFixture[str], r
 
 def _cli_proc(root: Path, *args: str) -> subprocess.CompletedProcess[str]:
     """``python -m ftclab ARGS --runs-dir ROOT`` in a subprocess with a timeout: a hang fails the test."""
-    env = dict(os.environ, PYTHONPATH=str(ROOT / "src"), COLUMNS="250")
-    env.pop("FTCLAB_DEBUG", None)
-    return subprocess.run([sys.executable, "-m", "ftclab", *args, "--runs-dir", str(root)], capture_output=True,
-                          text=True, env=env, timeout=60)
+    return ftclab_process(*args, "--runs-dir", root, env={"COLUMNS": "250"}, timeout=60)
 
 
 @pytest.mark.parametrize("name", ["scenario.toml", "metrics.json", "signals.mcap", "manifest.json"])

@@ -21,6 +21,7 @@ import pytest
 
 from ftclab.cli.root import main
 from ftclab.errors import RunError
+from helpers import run_cli as cli
 
 ROOT = Path(__file__).resolve().parents[1]
 FAULT = ROOT / "scenarios" / "fault.toml"
@@ -74,11 +75,6 @@ def _fill(disk: Path, leave: int) -> None:
     (disk / "filler").write_bytes(b"\0" * max(0, free - leave))
 
 
-def cli(capsys: pytest.CaptureFixture[str], *args: str | os.PathLike[str]) -> tuple[int, str, str]:
-    capsys.readouterr()
-    code = main([str(a) for a in args])
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def _one_error(err: str, *needles: str) -> str:

@@ -21,7 +21,7 @@ from ftclab.cli import main
 from ftclab.store import runstore as rs
 from ftclab.store.mcaplog import read_log
 from ftclab.studies.campaign import report as cr
-from helpers import single_error
+from helpers import run_cli, single_error
 
 pa = pytest.importorskip("pyarrow")
 pq = pytest.importorskip("pyarrow.parquet")
@@ -48,9 +48,7 @@ AXES = ["sim.duration=0.3", "faults.0.start=0.15", "faults.1.start=0.15", "plant
 
 
 def cli(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str, list[str]]:
-    capsys.readouterr()
-    code = main(list(args))
-    out, err = capsys.readouterr()
+    code, out, err = run_cli(capsys, *args)
     return code, out, err.strip().splitlines()
 
 

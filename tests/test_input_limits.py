@@ -15,7 +15,6 @@ from __future__ import annotations
 import os
 import resource
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -23,7 +22,7 @@ import pytest
 from ftclab.cli import main
 from ftclab.errors import ScenarioError
 from ftclab.sim.scenario import MAX_DEPTH, MAX_FILE_BYTES, read_toml, set_override, toml_limit_error
-from helpers import single_error
+from helpers import ftclab_process, single_error
 
 ROOT = Path(__file__).resolve().parents[1]
 FAULT = ROOT / "scenarios" / "fault.toml"
@@ -44,10 +43,7 @@ def _limit_memory() -> None:
 
 def _cli(*args: str, timeout: float = 60) -> subprocess.CompletedProcess[str]:
     """``python -m ftclab ARGS`` in a subprocess, bounded in time and memory (a hang fails the test)."""
-    env = dict(os.environ, PYTHONPATH=str(ROOT / "src"), COLUMNS="100")
-    env.pop("FTCLAB_DEBUG", None)
-    return subprocess.run([sys.executable, "-m", "ftclab", *args], capture_output=True, text=True, env=env,
-                          timeout=timeout, preexec_fn=_limit_memory)
+    return ftclab_process(*args, env={"COLUMNS": "100"}, timeout=timeout, preexec_fn=_limit_memory)
 
 
 def _one_line(p: subprocess.CompletedProcess[str]) -> str:

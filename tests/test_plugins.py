@@ -22,19 +22,12 @@ import pytest
 
 import ftclab
 from ftclab.errors import PluginError
-from helpers import minimal, run_data, single_error
+from helpers import ftclab_process as _cli, minimal, run_data, single_error
 
 ROOT = Path(__file__).resolve().parents[1]
 COPIES = ROOT / "tests" / "data" / "plugins" / "copies.py"
 EXAMPLE = ROOT / "examples" / "ismc.py"
 EXAMPLE_TOML = ROOT / "examples" / "ismc.toml"
-
-
-def _cli(*args: str | os.PathLike[str], cwd: Path, env: dict[str, str] | None = None,
-         timeout: float = 300) -> subprocess.CompletedProcess[str]:
-    e = {**os.environ, "PYTHONPATH": str(ROOT / "src"), **(env or {})}
-    return subprocess.run([sys.executable, "-m", "ftclab", *map(str, args)], capture_output=True, text=True,
-                          cwd=cwd, env=e, timeout=timeout)
 
 
 def _fault_case(mode: str, controllers: dict) -> dict:

@@ -20,24 +20,17 @@ from ftclab.sim import engine
 from ftclab.sim.build import build
 from ftclab.sim.scenario import parse_scenario
 from ftclab.studies.campaign.layout import LOCK_FILE, CampaignLock
-from helpers import ROOT, SCENARIOS, minimal, scenario_data
+from helpers import SCENARIOS, cli_env, ftclab_popen, minimal, scenario_data
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc, flock, forkserver")
 
 
 def _env() -> dict[str, str]:
-    env = dict(os.environ)
-    env.pop("FTCLAB_RUNS_DIR", None)
-    env.pop("FTCLAB_SWEEP_START", None)
-    env["PYTHONUNBUFFERED"] = "1"
-    src = str(ROOT / "src")
-    env["PYTHONPATH"] = src + os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else src
-    return env
+    return cli_env(PYTHONUNBUFFERED="1")
 
 
 def _ftclab(*args: str, cwd: Path, **kw: Any) -> subprocess.Popen[str]:
-    return subprocess.Popen([sys.executable, "-m", "ftclab", *args], cwd=cwd, env=_env(), text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, **kw)
+    return ftclab_popen(*args, cwd=cwd, env={"PYTHONUNBUFFERED": "1"}, **kw)
 
 
 # ----------------------------------------------------------------------------- /proc

@@ -26,7 +26,7 @@ import pytest
 from ftclab.cli.root import main
 from ftclab.store import runstore as rs
 from ftclab.store.index import INDEX_FILE, fast_toml
-from helpers import single_error
+from helpers import cli_env, ftclab_popen, run_cli as cli, single_error
 
 ROOT = Path(__file__).resolve().parents[1]
 FAULT = ROOT / "scenarios" / "fault.toml"
@@ -34,25 +34,14 @@ NORMAL = ROOT / "scenarios" / "normal.toml"
 SHORT = ["--set", "sim.duration=0.05", "--only", "inftsmc", "-q"]
 
 
-def cli(capsys: pytest.CaptureFixture[str], *args: str | os.PathLike[str]) -> tuple[int, str, str]:
-    capsys.readouterr()
-    code = main([str(a) for a in args])
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def _env() -> dict[str, str]:
-    env = dict(os.environ)
-    env.pop("FTCLAB_RUNS_DIR", None)
-    env["COLUMNS"] = "200"
-    src = str(ROOT / "src")
-    env["PYTHONPATH"] = src + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-    return env
+    return cli_env(COLUMNS="200")
 
 
 def proc(*args: str | os.PathLike[str]) -> subprocess.Popen[str]:
-    return subprocess.Popen([sys.executable, "-m", "ftclab", *map(str, args)], env=_env(), text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    return ftclab_popen(*args, env={"COLUMNS": "200"})
 
 
 def tree(d: Path) -> dict[str, bytes | None]:
