@@ -123,6 +123,19 @@ def _views(spec: SimSpec, logs: Logs, stop: int) -> tuple:
     return logs.t[:stop], sig, logs.faults[:stop]
 
 
+def _law_error(spec: SimSpec, inputs, state, ws) -> Exception:  # noqa: ANN001 - the kernel's records
+    """The PluginError of a law whose call raised: the inputs of that call, where the kernel left them
+    (:func:`ftclab.sim.kernel.run_chunk`), given to the Python law by :func:`ftclab.sim.lawgen.failure`."""
+    from ftclab.sim.lawgen import failure
+
+    measured = inputs.sensors.measured
+    z = ws.zs if spec.mode == K.MODE_CONTINUOUS else state.z
+    arrays = {"q": ws.qm, "qd": ws.qdm, "qr": ws.qr, "qdr": ws.qdr, "qddr": ws.qddr, "M": ws.Mm if measured else ws.M,
+              "h": ws.hm if measured else ws.hb, "z": z, "p": inputs.law.p, "u": ws.uc, "dz": np.zeros_like(z),
+              "out": ws.out[: spec.sizes.out], "ub": np.zeros_like(ws.ub), "work": ws.work[: spec.sizes.work]}
+    return failure(spec.law, spec.gains, float(ws.vars[0]), arrays)
+
+
 def simulate(
     spec: SimSpec,
     *,
@@ -133,7 +146,8 @@ def simulate(
     """Simulate one controller. ``on_chunk(spec, result, i0, i1)`` sees log rows [i0, i1) as they land.
 
     ``should_stop()`` is polled between slices (every ~20 ms of real time, and at every chunk's
-    end); when it returns True the run ends "interrupted".
+    end); when it returns True the run ends "interrupted". A law that raises ends the run with a
+    :class:`~ftclab.errors.PluginError` naming its exception and line (:func:`ftclab.sim.lawgen.failure`).
     """
     n = spec.n
     n_log = spec.n_steps // spec.log_every + 1
@@ -169,6 +183,8 @@ def simulate(
         steps = max(1, min(chunk, 8 * steps, int(SLICE_WALL / per_step) if per_step > 0 else chunk))
         landed = min((k_reached - 1) // spec.log_every + 1, n_log)
         k = k_reached
+        if code == K.STATUS_LAW_ERROR:
+            raise _law_error(spec, inputs, state, ws)
         if code == K.STATUS_DIVERGED:
             status = "diverged"
             break

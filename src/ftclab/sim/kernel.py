@@ -49,6 +49,7 @@ MODE_SAMPLED = 1
 STATUS_OK = 0
 STATUS_DIVERGED = 1
 STATUS_LIMIT = 2
+STATUS_LAW_ERROR = 3  # the law raised (lawgen.LAW_RAISED): the engine names the exception (lawgen.failure)
 
 
 @njit(cache=True, inline="always")
@@ -239,14 +240,17 @@ def _make_run_chunk(N: int):
     joints unrolls (sampled mode, the paper's arm: 1.2x). Each N compiles once, cached."""
     # NRT (reference counting) is off: it costs ~10 ns per array per inlined call, which dominated the
     # loop. The kernel therefore allocates nothing; every buffer comes from ``workspace``.
-    @njit(cache=True, error_model="numpy", _nrt=False)
+    # nogil: a law stuck in a call (an endless loop) leaves the other threads running, so that a
+    # second Ctrl-C can still end the process (ftclab.store.stopper).
+    @njit(cache=True, error_model="numpy", _nrt=False, nogil=True)
     def run_chunk(k0, k1, clock, plant, model, law, cfn, task, efn, act, sens, limits, state, ws, logs):
         # pragma: no cover - jitted
         """Advance the loop from step k0 to step k1 (exclusive), logging every ``clock.log_every`` steps.
 
         Returns (status, k): STATUS_OK and k1, or STATUS_DIVERGED and the step after the one whose
         result left ``limits.bound``, or (``limits.enforce``) STATUS_LIMIT and the step after the one
-        whose q left [qlo, qhi]. Step ``clock.n_steps`` is the final time: it is logged, never
+        whose q left [qlo, qhi], or STATUS_LAW_ERROR and the step k whose law call raised: ws.vars[0]
+        holds that call's time and the workspace its inputs (z: ws.zs in continuous mode, state.z sampled). Step ``clock.n_steps`` is the final time: it is logged, never
         integrated past. cfn: the law's native function (:mod:`ftclab.sim.lawgen`), efn: the
         scenario's expressions' (:mod:`ftclab.sim.exprgen`); the records: :mod:`ftclab.sim.records`.
 
@@ -355,9 +359,11 @@ def _make_run_chunk(N: int):
                         mheld[0, i] = qm[i]
                         mheld[1, i] = qdm[i]
                 mass_and_bias(model.kind, model.pp, model.pA, model.pg, qm, qdm, Mc, hc, pw)
-                cfn(t, data_ptr(qm), data_ptr(qdm), data_ptr(qr), data_ptr(qdr), data_ptr(qddr), data_ptr(Mc),
-                    data_ptr(hc), data_ptr(z), data_ptr(cp), data_ptr(uc), data_ptr(dzv), data_ptr(out),
-                    data_ptr(ub), data_ptr(work))
+                if cfn(t, data_ptr(qm), data_ptr(qdm), data_ptr(qr), data_ptr(qdr), data_ptr(qddr), data_ptr(Mc),
+                       data_ptr(hc), data_ptr(z), data_ptr(cp), data_ptr(uc), data_ptr(dzv), data_ptr(out),
+                       data_ptr(ub), data_ptr(work)) != 0:
+                    ws.vars[0] = t
+                    return STATUS_LAW_ERROR, k
                 for i in range(n):
                     hold[0, i] = uc[i]
                     hold[1, i] = ub[i]
@@ -406,9 +412,11 @@ def _make_run_chunk(N: int):
                     if measured:
                         mass_and_bias(model.kind, model.pp, model.pA, model.pg, qm, qdm, Mm, hm, pw)
                     dzs = kz[st]
-                    cfn(ts, data_ptr(qm), data_ptr(qdm), data_ptr(qr), data_ptr(qdr), data_ptr(qddr), data_ptr(Mc),
-                        data_ptr(hc), data_ptr(zs), data_ptr(cp), data_ptr(uc), data_ptr(dzs), data_ptr(out),
-                        data_ptr(ub), data_ptr(work))
+                    if cfn(ts, data_ptr(qm), data_ptr(qdm), data_ptr(qr), data_ptr(qdr), data_ptr(qddr), data_ptr(Mc),
+                           data_ptr(hc), data_ptr(zs), data_ptr(cp), data_ptr(uc), data_ptr(dzs), data_ptr(out),
+                           data_ptr(ub), data_ptr(work)) != 0:
+                        ws.vars[0] = ts
+                        return STATUS_LAW_ERROR, k
                 else:
                     for i in range(n):
                         uc[i] = hold[0, i]

@@ -1,0 +1,110 @@
+"""A plugin that fails, as a user meets it: through the CLI (a real process) or the Python API.
+
+Each failure is one line naming the plugin's file (and its line), exit 2 (130/143 for a signal), and
+nothing stored is changed or left behind: no run kept as complete, no half-written directory.
+The laws here fail on purpose; the scenarios are short (0.3 s) to keep the processes quick.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+import ftclab
+from ftclab.errors import PluginError
+from helpers import cli_subprocess, single_error
+
+ROOT = Path(__file__).resolve().parents[1]
+
+SCENARIO = """
+name = "failing"
+[sim]
+duration = 0.3
+[plant]
+model = "two_link_tool"
+[reference]
+kind = "sinusoid"
+offset = [0.33, 0.41]
+amplitude = [0.1, 0.1]
+omega = [3.0, 3.0]
+phase = [0.54, 2.1108]
+[controllers.{name}]
+"""
+
+
+def _cli(*args: str | os.PathLike[str], cwd: Path, timeout: float = 300) -> subprocess.CompletedProcess[str]:
+    env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
+    env.pop("FTCLAB_RUNS_DIR", None)
+    return subprocess.run([sys.executable, "-m", "ftclab", *map(str, args)], capture_output=True, text=True,
+                          cwd=cwd, env=env, timeout=timeout)
+
+
+def _plugin(tmp_path: Path, name: str, body: str, *, params: str = "") -> tuple[Path, Path]:
+    """A plugin file defining the law ``name`` with ``body`` (indented as the law's body) and a scenario
+    running it alone; the law's lines start at line 5 of the file."""
+    plugin = tmp_path / f"{name}.py"
+    plugin.write_text("from ftclab import Param, controller\n\n"
+                      f"@controller({name!r}{params})\n"
+                      f"def {name}(t, q, qd, qr, qdr, qddr, M, h, z, p, u, dz):\n"
+                      + textwrap.indent(textwrap.dedent(body).strip("\n"), "    ") + "\n", encoding="utf-8")
+    scenario = tmp_path / f"{name}.toml"
+    scenario.write_text(SCENARIO.format(name=name), encoding="utf-8")
+    return plugin, scenario
+
+
+# ----------------------------------------------------------------------------- a law that raises
+
+
+RAISES = """
+for i in range(q.shape[0]):
+    u[i] = -10.0 * (q[i] - qr[i])
+if t > 0.1:
+    raise ValueError("gain schedule ran out")
+"""
+# line 5 is the first line of the body: the raise is line 8
+
+
+def test_a_law_that_raises_fails_the_run_once_with_its_message_and_line(tmp_path: Path) -> None:
+    # Before: numba printed the exception at every one of the ~8,000 calls after t = 0.1 s and the run
+    # was stored "complete", exit 0.
+    plugin, scenario = _plugin(tmp_path, "raiser", RAISES)
+    p = _cli("run", scenario, "--plugin", plugin, "--runs-dir", tmp_path / "runs", "-q", cwd=tmp_path)
+    # the first call after t = 0.1 s: the RK4 stage at t = 0.1 + h/2 (h = 1e-4 s, the default step)
+    single_error(p.returncode, p.stderr, str(plugin), "controller 'raiser' (raiser) raised at t = 0.10005 s",
+                 "(line 8): ValueError: gain schedule ran out")
+    assert "Traceback" not in p.stderr and p.stdout == ""
+    assert not (tmp_path / "runs").exists()
+
+
+def test_a_law_that_raises_in_sampled_mode_fails_through_the_api(tmp_path: Path) -> None:
+    # The sampled controller is called at its own instants (1 ms): the first after 0.1 s is t = 0.101 s.
+    plugin, scenario = _plugin(tmp_path, "raiser_s", RAISES)
+    ftclab.load_plugin(plugin)
+    runs = tmp_path / "runs"
+    with pytest.raises(PluginError) as info:
+        ftclab.run_scenario(scenario, overrides=["sim.mode=sampled"], runs_dir=runs)
+    (line,) = info.value.lines()
+    assert line == (f"{plugin.resolve()}: controller 'raiser_s' (raiser_s) raised at t = 0.101 s (line 8): "
+                    "ValueError: gain schedule ran out")
+    assert not runs.exists() or not any(runs.iterdir())
+
+
+def test_an_index_out_of_bounds_is_caught_before_it_writes_over_the_kernel(tmp_path: Path) -> None:
+    # u has n = 2 entries: u[5] wrote, unchecked, into whatever array followed u in memory.
+    plugin, scenario = _plugin(tmp_path, "oob", """
+        for i in range(q.shape[0]):
+            u[i] = 0.0
+        u[5] = 1.0
+        """)
+    p = _cli("run", scenario, "--plugin", plugin, "--runs-dir", tmp_path / "runs", "-q", cwd=tmp_path)
+    single_error(p.returncode, p.stderr, str(plugin), "controller 'oob' (oob) raised at t = 0 s (line 7): IndexError",
+                 "index 5 is out of bounds for axis 0 with size 2")
+    assert not (tmp_path / "runs").exists()
