@@ -108,3 +108,73 @@ def test_an_index_out_of_bounds_is_caught_before_it_writes_over_the_kernel(tmp_p
     single_error(p.returncode, p.stderr, str(plugin), "controller 'oob' (oob) raised at t = 0 s (line 7): IndexError",
                  "index 5 is out of bounds for axis 0 with size 2")
     assert not (tmp_path / "runs").exists()
+
+
+# ----------------------------------------------------------------------------- a law that never returns
+
+
+STUCK = """
+for i in range(q.shape[0]):
+    u[i] = -10.0 * (q[i] - qr[i])
+if t > 0.15:
+    while True:
+        pass
+"""
+
+
+def _stuck_run(tmp_path: Path, signals: tuple[signal.Signals, ...]) -> tuple[int, str, Path]:
+    """Start ``ftclab run`` of a law that loops for ever after t = 0.15 s, wait until it is stuck (its first
+    0.1 s of signals are streamed to the log), send ``signals`` 1.2 s apart (past the stopper's 1 s grace),
+    and return the exit code, stderr and the runs directory."""
+    plugin, scenario = _plugin(tmp_path, "stuck", STUCK)
+    runs = tmp_path / "runs"
+    env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
+    proc = subprocess.Popen([sys.executable, "-m", "ftclab", "run", str(scenario), "--plugin", str(plugin),
+                             "--runs-dir", str(runs), "-q"], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120  # the law compiles first (a few seconds; more on a loaded machine)
+    while time.monotonic() < deadline:
+        logs = list(runs.glob(".tmp-*/signals.mcap")) if runs.exists() else []
+        if logs and logs[0].stat().st_size > 10_000:  # the first chunk is flushed: the law is looping
+            break
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.05)
+    else:
+        proc.kill()
+        raise AssertionError("the run never started")
+    time.sleep(0.3)
+    for i, s in enumerate(signals):
+        if i:
+            time.sleep(1.2)
+        proc.send_signal(s)
+    try:
+        # The promise is 2 s after the last signal; 15 s leave room for a loaded machine. Before the
+        # fix the process never ended (the kernel never returned to poll the flag).
+        _, err = proc.communicate(timeout=15)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
+        raise AssertionError("a stuck law kept the process alive after the signals") from None
+    return proc.returncode, err, runs
+
+
+@pytest.mark.parametrize("signals, code", [((signal.SIGINT, signal.SIGINT), 130), ((signal.SIGTERM,), 143)],
+                         ids=["two-ctrl-c", "sigterm"])
+def test_a_law_stuck_in_a_call_ends_on_a_second_ctrl_c_and_keeps_the_run_interrupted(
+        tmp_path: Path, signals: tuple[signal.Signals, ...], code: int) -> None:
+    rc, err, runs = _stuck_run(tmp_path, signals)
+    assert rc == code, err
+    name = signals[0].name
+    last = err.strip().splitlines()[-1]
+    assert last.startswith(f"{name}: the law of stuck did not return from a call"), err
+    assert "Traceback" not in err
+    (run_dir,) = list(runs.iterdir())  # one run, finalised (no .tmp- left)
+    manifest = json.loads((run_dir / "manifest.json").read_text())
+    assert manifest["status"] == "interrupted"
+    assert manifest["interrupted_by"] == f"{name} (the law of stuck did not return from a call)"
+    assert manifest["controllers"]["stuck"]["status"] == "interrupted"
+    # what was streamed is kept and reads back whole: the first chunk, 0.1 s at the 1 ms log period
+    run = ftclab.open_run(run_dir)
+    t = run.signals("stuck")["t"]
+    assert t[0] == 0.0 and t[-1] == pytest.approx(0.099) and t[-1] == manifest["controllers"]["stuck"]["t_stop"]
+    assert json.loads((run_dir / "metrics.json").read_text())["stuck"]["status"] == "interrupted"

@@ -50,7 +50,7 @@ def rerun_cmd(
         reporter = run_reporter(quiet, console(stderr=True))
         outcome = execute(plan, root, reporter=reporter, should_stop=lambda: stopper.signum is not None,
                           argv=State.argv, stop_reason=lambda: stopper.name or None,
-                          extra={RERUN_OF_KEY: original.id})
+                          extra={RERUN_OF_KEY: original.id}, stopper=stopper)
     finally:
         if reporter is not None:
             reporter.close()

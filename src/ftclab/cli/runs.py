@@ -104,7 +104,7 @@ def run(
         stopper.notice = reporter.notice
         outcome = execute(
             plan, root, reporter=reporter, should_stop=stopper.should_stop, argv=State.argv,
-            stop_reason=lambda: stopper.name or None, annotations=notes,
+            stop_reason=lambda: stopper.name or None, annotations=notes, stopper=stopper,
         )
     finally:
         gc.enable()

@@ -11,11 +11,14 @@ run is removed, so a failed run leaves nothing behind. No CLI code here: progres
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import hashlib
 import json
 import os
 import shlex
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,6 +26,7 @@ from typing import Any, Callable, Sequence
 
 from ftclab.store import runstore as rs
 from ftclab.store.provenance import PLUGINS_DIR, GitProbe, environment, plugin_files
+from ftclab.store.stopper import GRACE, Stopper
 from ftclab.errors import ScenarioError
 
 # ----------------------------------------------------------------------------- planning
@@ -151,6 +155,7 @@ def execute(
     stop_reason: Callable[[], str | None] | None = None,
     extra: dict[str, Any] | None = None,
     annotations: Any = None,
+    stopper: Stopper | None = None,
 ) -> Outcome:
     """Simulate every controller of the plan into a new run under ``root``; return it finalised.
 
@@ -159,12 +164,16 @@ def execute(
     run is finalised with status "interrupted". ``extra``: entries the caller adds to the manifest
     (``ftclab rerun``: ``rerun_of``). ``annotations``: the run's name, tags and note
     (:class:`ftclab.store.annotations.Annotations`), written beside the manifest from the start.
+    ``stopper``: the signal handler the caller installed; with it, a law stuck in a call (which never
+    polls ``should_stop``) is abandoned on a second signal: the run is kept, as streamed so far, marked
+    interrupted, and the process ends (:meth:`ftclab.store.stopper.Stopper.guard`).
     Raises FtclabError (nothing is left on disk) or any internal error (likewise).
     """
     # Heavy imports first: a failure here must not leave a directory behind.
     from ftclab.sim.build import build
     from ftclab.sim.engine import signal_names
-    from ftclab.sim.session import simulate_all
+    from ftclab.sim.metrics import result_metrics
+    from ftclab.sim.session import not_run_metrics, simulate_all
     from ftclab.store.digest import DIGESTS_KEY, ChannelDigests
     from ftclab.store.mcaplog import SIGNALS, LogWriter
 
@@ -174,6 +183,10 @@ def execute(
     args, command = _command_line(argv)
     sc = plan.scenario
 
+    # The log and the run's files are written under this lock, by this thread or, when a law is stuck in a
+    # call, by the stopper's watchdog (abandon below), which then never gives it back (it ends the process).
+    io_lock = threading.Lock()
+    taken = threading.Event()  # the watchdog is keeping the run: this thread must not discard it
     pending = rs.reserve_run(root, sc.name)
     try:
         t_start = time.perf_counter()
@@ -230,40 +243,19 @@ def execute(
         metrics: dict[str, Any] = {}
         # per-channel digests (ftclab.store.digest): fed the blocks the log is fed, kept in the manifest
         digests = ChannelDigests([spec.label for spec in specs])
-        try:
-            for spec in specs:  # a law's signals beyond ftclab.Step's fields go in extra fields
-                log.add_channel(spec.label, extra=tuple(s for s in signal_names(spec) if s not in SIGNALS))
+        streamed: dict[str, Any] = {}  # label -> its Result as last streamed (rows final up to len(t))
+        honoured = threading.Event()  # should_stop() said so: this thread is stopping by itself
 
-            def on_chunk(spec: Any, result: Any, i0: int, i1: int) -> None:
-                fa = result.faults_active[i0:i1] if result.faults_active.shape[1] else None
-                block = {k: v[i0:i1] for k, v in result.signals.items()}
-                log.write(spec.label, result.t[i0:i1], block, faults_active=fa)
-                digests.update(spec.label, result.t[i0:i1], block, fa)
-                log.flush()
-                rep.controller_progress(spec.label, float(result.t[i1 - 1]), spec.duration)
+        def polled_stop() -> bool:
+            if stop():
+                honoured.set()
+                return True
+            return False
 
-            def on_start(spec: Any, i: int, total: int) -> None:
-                rep.controller_started(spec.label, i, total, spec.duration)
-
-            interrupted = False
-            for out in simulate_all(specs, chunk_time=chunk_time, on_chunk=on_chunk, should_stop=stop,
-                                    on_start=on_start):
-                entry = manifest["controllers"][out.label]
-                metrics[out.label] = out.metrics
-                if out.result is None:
-                    interrupted = True
-                    entry["status"] = "not run"
-                    rep.controller_skipped(out.label)
-                    continue
-                r = out.result
-                entry.update(status=r.status, t_stop=r.t_stop, wall_time=r.wall_time)
-                rep.controller_finished(out.label, r.status, r.t_stop, r.wall_time)
-                if r.status == "interrupted":
-                    interrupted = True
-
+        def finalise(interrupted: bool, by: str | None) -> Path:
             manifest["status"] = "interrupted" if interrupted else "complete"
-            if interrupted and stop_reason is not None:
-                manifest["interrupted_by"] = stop_reason()
+            if interrupted and by is not None:
+                manifest["interrupted_by"] = by
             manifest["ended_at"] = rs.now_iso()
             manifest["wall_time"] = time.perf_counter() - t_start
             git = plan.git.get() if plan.git is not None else {}
@@ -272,20 +264,98 @@ def execute(
                 manifest["ftclab_git"] = git["ftclab"]
             manifest.pop("pid", None)
             manifest[DIGESTS_KEY] = digests.result()
-            log.add_metadata("manifest", {"json": json.dumps(manifest)})
+            try:
+                log.add_metadata("manifest", {"json": json.dumps(manifest)})
+            finally:
+                log.close()
+            manifest["files"] = {
+                name: pending.path(name).stat().st_size
+                for name in (rs.SCENARIO_FILE, rs.SIGNALS_FILE)
+            }
+            # the bytes written are the bytes hashed: show/runs/compare notice a metrics.json edited afterwards
+            written = rs.json_bytes(metrics)
+            rs.write_bytes_atomic(pending.path(rs.METRICS_FILE), written, fsync=False)
+            manifest["checksums"] = {rs.METRICS_FILE: rs.sha256_bytes(written)}
+            rs.write_json_atomic(pending.path(rs.MANIFEST_FILE), manifest, fsync=False)
+            return pending.commit()
+
+        def abandon(signame: str) -> str | None:
+            """A law stuck in a call ignores the stop: keep the run as streamed so far, marked interrupted
+            (called by the stopper's watchdog while this thread is inside the kernel)."""
+            if honoured.is_set() or not io_lock.acquire(timeout=GRACE):
+                return None
+            if honoured.is_set():  # it came back meanwhile: it finishes the run itself
+                io_lock.release()
+                return None
+            taken.set()
+            stuck = next((s.label for s in specs if manifest["controllers"][s.label]["status"] == "running"), None)
+            for spec in specs:
+                entry = manifest["controllers"][spec.label]
+                if entry["status"] not in ("pending", "running"):
+                    continue
+                r = streamed.get(spec.label)
+                if entry["status"] == "running" and r is not None:
+                    t_stop = float(r.t[-1])
+                    r = dataclasses.replace(r, status="interrupted", t_stop=t_stop)
+                    metrics[spec.label] = result_metrics(r, spec)
+                    entry.update(status="interrupted", t_stop=t_stop)
+                elif entry["status"] == "running":
+                    metrics[spec.label] = {**not_run_metrics(spec), "status": "interrupted"}
+                    entry.update(status="interrupted")
+                else:
+                    metrics[spec.label] = not_run_metrics(spec)
+                    entry["status"] = "not run"
+            why = f"{signame} (the law of {stuck} did not return from a call)" if stuck else signame
+            run_dir = finalise(True, why)
+            t = manifest["controllers"][stuck]["t_stop"] if stuck else 0.0
+            return (f"{signame}: the law of {stuck} did not return from a call for {GRACE:g} s: ended; run "
+                    f"{pending.run_id} kept as interrupted (signals to t = {t:g} s) → {run_dir}")
+
+        try:
+            for spec in specs:  # a law's signals beyond ftclab.Step's fields go in extra fields
+                log.add_channel(spec.label, extra=tuple(s for s in signal_names(spec) if s not in SIGNALS))
+
+            def on_chunk(spec: Any, result: Any, i0: int, i1: int) -> None:
+                fa = result.faults_active[i0:i1] if result.faults_active.shape[1] else None
+                block = {k: v[i0:i1] for k, v in result.signals.items()}
+                with io_lock:
+                    log.write(spec.label, result.t[i0:i1], block, faults_active=fa)
+                    digests.update(spec.label, result.t[i0:i1], block, fa)
+                    log.flush()
+                    streamed[spec.label] = dataclasses.replace(
+                        result, t=result.t[:i1], signals={k: v[:i1] for k, v in result.signals.items()},
+                        faults_active=result.faults_active[:i1])
+                rep.controller_progress(spec.label, float(result.t[i1 - 1]), spec.duration)
+
+            def on_start(spec: Any, i: int, total: int) -> None:
+                manifest["controllers"][spec.label]["status"] = "running"
+                rep.controller_started(spec.label, i, total, spec.duration)
+
+            interrupted = False
+            guard = stopper.guard(abandon) if stopper is not None else contextlib.nullcontext()
+            with guard:
+                for out in simulate_all(specs, chunk_time=chunk_time, on_chunk=on_chunk, should_stop=polled_stop,
+                                        on_start=on_start):
+                    entry = manifest["controllers"][out.label]
+                    metrics[out.label] = out.metrics
+                    if out.result is None:
+                        interrupted = True
+                        entry["status"] = "not run"
+                        rep.controller_skipped(out.label)
+                        continue
+                    r = out.result
+                    entry.update(status=r.status, t_stop=r.t_stop, wall_time=r.wall_time)
+                    rep.controller_finished(out.label, r.status, r.t_stop, r.wall_time)
+                    if r.status == "interrupted":
+                        interrupted = True
+                honoured.set()  # the simulation is over: nothing for the watchdog to abandon
+            io_lock.acquire()  # (held for good by a watchdog that abandoned the run: it ends the process)
+            run_dir = finalise(interrupted, stop_reason() if interrupted and stop_reason is not None else None)
         finally:
             log.close()
-        manifest["files"] = {
-            name: pending.path(name).stat().st_size
-            for name in (rs.SCENARIO_FILE, rs.SIGNALS_FILE)
-        }
-        # the bytes written are the bytes hashed: show/runs/compare notice a metrics.json edited afterwards
-        written = rs.json_bytes(metrics)
-        rs.write_bytes_atomic(pending.path(rs.METRICS_FILE), written, fsync=False)
-        manifest["checksums"] = {rs.METRICS_FILE: rs.sha256_bytes(written)}
-        rs.write_json_atomic(pending.path(rs.MANIFEST_FILE), manifest, fsync=False)
-        run_dir = pending.commit()
     except BaseException:
+        if taken.is_set():  # the watchdog is keeping this run and ends the process: wait for it
+            threading.Event().wait()
         pending.discard()
         raise
     return Outcome(pending.run_id, run_dir, manifest["status"], manifest, metrics)
