@@ -184,6 +184,30 @@ BAD = {
         def bad_energy(t, q, qd, qr, qdr, qddr, M, h, z, p, u, dz, out):
             pass
         """, ["signal name 'tau_energy' is used twice or is one ftclab logs itself"]),
+    # Before: SystemExit ended the command with the plugin's exit code (3) and no message at all.
+    "system_exit": ("import sys\nsys.exit(3)\n",
+                    ["fails to import (line 2): SystemExit(3): a plugin may not exit the command"]),
+    "base_exception": ("class Boom(BaseException):\n    pass\nraise Boom('not an Exception')\n",
+                       ["fails to import (line 3): Boom: not an Exception"]),
+    # Before: the second definition silently replaced the first.
+    "registered_twice": ("""
+        from ftclab import controller
+        @controller("twice")
+        def first(t, q, qd, qr, qdr, qddr, M, h, z, p, u, dz):
+            pass
+        @controller("twice")
+        def second(t, q, qd, qr, qdr, qddr, M, h, z, p, u, dz):
+            pass
+        """, ["controller 'twice' (second): the name is registered twice in this file (first by first, line 3; "
+              "again at line 6)"]),
+    "registered_twice_in_a_loop": ("""
+        from ftclab import Param, controller
+        for k in (1.0, 2.0):
+            @controller("looped", params={"k": Param(k)})
+            def looped(t, q, qd, qr, qdr, qddr, M, h, z, p, u, dz):
+                pass
+        """, ["controller 'looped' (looped): the name is registered twice in this file (first by looped, line 4; "
+              "again at line 4)"]),
     "name_taken": ("""
         from ftclab import controller
         @controller("inftsmc")
@@ -201,6 +225,24 @@ def test_a_bad_plugin_is_one_line_naming_the_file_and_writes_nothing(tmp_path: P
     p = _cli("run", EXAMPLE_TOML, "--plugin", plugin, "--runs-dir", tmp_path / "runs", cwd=tmp_path)
     single_error(p.returncode, p.stderr, str(plugin), *parts)
     assert "Traceback" not in p.stderr and not (tmp_path / "runs").exists()
+
+
+def test_what_a_plugin_prints_while_imported_does_not_break_json_output(tmp_path: Path) -> None:
+    plugin = tmp_path / "chatty.py"
+    plugin.write_text(EXAMPLE.read_text() + "\nprint('loaded my laws')\n", encoding="utf-8")
+    p = _cli("controllers", "--plugin", plugin, "--json", cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert "ismc" in json.loads(p.stdout)  # before: "loaded my laws" came first and the JSON did not parse
+    assert "loaded my laws" in p.stderr
+
+
+def test_a_ctrl_c_while_a_plugin_imports_is_an_interrupt_not_a_plugin_error(tmp_path: Path) -> None:
+    # KeyboardInterrupt is the user's (Ctrl-C before the command installed its handlers): exit 130.
+    plugin = tmp_path / "slow.py"
+    plugin.write_text("raise KeyboardInterrupt\n", encoding="utf-8")
+    p = _cli("run", EXAMPLE_TOML, "--plugin", plugin, "--runs-dir", tmp_path / "runs", cwd=tmp_path)
+    assert p.returncode == 130 and "Traceback" not in p.stderr and "error" not in p.stderr, p.stderr
+    assert not (tmp_path / "runs").exists()
 
 
 def test_a_law_numba_cannot_compile_fails_before_the_run_is_created(tmp_path: Path) -> None:

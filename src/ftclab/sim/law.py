@@ -26,13 +26,14 @@ This module is pure data: it neither imports numba nor compiles anything (:mod:`
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import inspect
 import math
 import re
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence, Union
+from typing import Any, Callable, Iterator, Mapping, Sequence, Union
 
 import numpy as np
 
@@ -230,15 +231,43 @@ def controller(
 
 
 _REGISTERED: dict[str, LawSpec] = {}
+_IMPORTING: list[set[str]] = []  # the names registered by each plugin file being imported (innermost last)
+
+
+@contextlib.contextmanager
+def importing() -> Iterator[None]:
+    """While a plugin file is imported (:func:`ftclab.sim.registry.load_file`): a name it registers twice
+    is an error, even from one line (a loop)."""
+    _IMPORTING.append(set())
+    try:
+        yield
+    finally:
+        _IMPORTING.pop()
+
+
+def _line(fn: Callable[..., Any]) -> int:
+    code = getattr(fn, "__code__", None)
+    return int(getattr(code, "co_firstlineno", 0) or 0)
 
 
 def register(spec: LawSpec) -> None:
-    """Add a law to the process's registry; the same code (by file digest) may register a name again."""
+    """Add a law to the process's registry. The same code (by file digest) may register a name again
+    (the file imported again); one file registering a name twice is an error, as is a name taken by
+    other code."""
     old = _REGISTERED.get(spec.name)
+    who = f"controller {spec.name!r} ({spec.function_name})"
     if old is not None and old.digest != spec.digest:
         where = "built in" if old.builtin else f"defined in {old.origin}"
-        raise PluginError(f"controller {spec.name!r} ({spec.function_name}): the name is taken (already {where})",
-                          file=spec.origin or None)
+        raise PluginError(f"{who}: the name is taken (already {where})", file=spec.origin or None)
+    again = _IMPORTING and spec.name in _IMPORTING[-1]
+    if old is not None and old.origin == spec.origin and (
+            _line(old.fn) != _line(spec.fn) or old.function_name != spec.function_name):
+        again = True
+    if again and old is not None:
+        raise PluginError(f"{who}: the name is registered twice in this file (first by {old.function_name}, "
+                          f"line {_line(old.fn)}; again at line {_line(spec.fn)})", file=spec.origin or None)
+    if _IMPORTING:
+        _IMPORTING[-1].add(spec.name)
     _REGISTERED[spec.name] = spec
 
 

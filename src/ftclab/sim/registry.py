@@ -8,6 +8,7 @@ given with ``--plugin FILE.py`` (:func:`load_file`). A scenario file alone never
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import importlib.util
 import os
@@ -19,7 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ftclab.errors import FtclabError, PluginError
-from ftclab.sim.law import LawSpec, registered, unregister
+from ftclab.sim.law import LawSpec, importing, registered, unregister
 
 __all__ = ["ENTRY_POINT_GROUP", "PluginFile", "builtins", "laws", "law_source", "load_file", "load_text", "loaded_files",
            "how_to_load"]
@@ -78,8 +79,10 @@ def _load_entry_points() -> None:
             ep.load()
         except FtclabError as exc:
             raise PluginError(f"{where}: {exc.lines()[0]}") from None
-        except Exception as exc:  # a broken installed plugin: say which, not a traceback
-            raise PluginError(f"{where} fails to import: {type(exc).__name__}: {exc}") from None
+        except KeyboardInterrupt:
+            raise
+        except BaseException as exc:  # noqa: BLE001 - a broken installed plugin (SystemExit too): say which
+            raise PluginError(f"{where} fails to import: {_exception(exc)}") from None
 
 
 def loaded_files() -> tuple[PluginFile, ...]:
@@ -120,20 +123,33 @@ def load_file(path: str | Path) -> PluginFile:
     module = importlib.util.module_from_spec(spec)
     sys.modules[name] = module
     try:
-        spec.loader.exec_module(module)
+        # What the file prints goes to stderr: stdout carries a command's output (--json).
+        with importing(), contextlib.redirect_stdout(sys.stderr):
+            spec.loader.exec_module(module)
     except PluginError as exc:
         _forget(name, before)
         exc.file = shown
         raise
-    except Exception as exc:
+    except KeyboardInterrupt:  # Ctrl-C during the import: the user's, not the file's
+        _forget(name, before)
+        raise
+    except BaseException as exc:  # noqa: BLE001 - SystemExit too: a plugin may not end the command
         _forget(name, before)
         line = _line_in(exc, p)
-        raise PluginError(f"fails to import{line}: {type(exc).__name__}: {exc}", file=shown) from None
+        raise PluginError(f"fails to import{line}: {_exception(exc)}", file=shown) from None
     mine = tuple(n for n, s in registered().items() if n not in before or s.digest == digest)
     if not mine:
         raise PluginError("defines no controller (decorate a law with @ftclab.controller(...))", file=shown)
     pf = _FILES[digest] = PluginFile(str(p.resolve()), digest, text, mine)
     return pf
+
+
+def _exception(exc: BaseException) -> str:
+    """``Type: message`` of an exception raised by a plugin's import, on one line."""
+    if isinstance(exc, SystemExit):
+        return f"SystemExit({exc.code!r}): a plugin may not exit the command"
+    text = " ".join(str(exc).split())
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
 def _forget(module: str, before: set[str]) -> None:
