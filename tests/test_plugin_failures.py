@@ -178,3 +178,30 @@ def test_a_law_stuck_in_a_call_ends_on_a_second_ctrl_c_and_keeps_the_run_interru
     t = run.signals("stuck")["t"]
     assert t[0] == 0.0 and t[-1] == pytest.approx(0.099) and t[-1] == manifest["controllers"]["stuck"]["t_stop"]
     assert json.loads((run_dir / "metrics.json").read_text())["stuck"]["status"] == "interrupted"
+
+
+# ----------------------------------------------------------------------------- a plugin's run, later
+
+
+def _files(run_dir: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(run_dir)): p.read_bytes() for p in sorted(run_dir.rglob("*")) if p.is_file()}
+
+
+def test_a_plugin_run_replays_without_the_plugin(tmp_path: Path) -> None:
+    # Before: replay validated the stored scenario's controllers, and a plugin's type is unknown to a
+    # process that has not loaded it: "unknown controller", exit 2, for every plugin run.
+    plugin = tmp_path / "ismc_copy.py"
+    plugin.write_text((ROOT / "examples" / "ismc.py").read_text().replace('"ismc"', '"ismc_gone"'), encoding="utf-8")
+    scenario = tmp_path / "s.toml"
+    scenario.write_text((ROOT / "examples" / "ismc.toml").read_text().replace("[controllers.ismc]",
+                                                                               "[controllers.ismc_gone]"))
+    ftclab.load_plugin(plugin)
+    runs = tmp_path / "runs"
+    run = ftclab.run_scenario(scenario, overrides=["sim.duration=0.2"], runs_dir=runs)
+    plugin.unlink()  # the replaying process has neither the file nor the law
+    before = _files(run.path)
+    p = _cli("replay", run.id, "--runs-dir", runs, cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    after = _files(run.path)
+    assert after.pop("replay.rrd")[:4] == b"RRF2"  # a Rerun recording (its file magic)
+    assert after == before  # nothing else written or changed

@@ -187,11 +187,29 @@ def _load(run_dir: Path, warn: Callable[[str], None]) -> tuple[Any, Any, Any]:
         raise LogError(f"signal log {what}: nothing to replay", file=str(log.path))
 
     from ftclab.sim.build import build_plant
-    from ftclab.sim.scenario import load_scenario
 
-    sc, _ctrls, _raw = load_scenario(scenario_path)
+    sc = _drawn_scenario(scenario_path)
     plant = build_plant(sc)
     return log, plant, sc
+
+
+def _drawn_scenario(path: Path) -> Any:
+    """The stored scenario, validated as the run's was, for what a replay draws: the plant and the faults.
+
+    Its controllers are not resolved: a plugin's law need not be loaded to draw its run (the log holds
+    every signal it produced), so each table is read as a built-in law with its defaults, whatever its
+    type. The run's laws, gains and their checks do not enter the drawing.
+    """
+    from ftclab.sim.registry import builtins
+    from ftclab.sim.scenario import parse_scenario, read_toml
+
+    data = read_toml(path)
+    tables = data.get("controllers")
+    if isinstance(tables, dict) and tables:
+        stand_in = next(iter(builtins()))
+        data["controllers"] = {label: {"type": stand_in} for label in tables}
+    sc, _ = parse_scenario(data, file=str(path))
+    return sc
 
 
 #: Where a recording never goes: kernel and device file systems.
