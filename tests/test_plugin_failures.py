@@ -205,3 +205,36 @@ def test_a_plugin_run_replays_without_the_plugin(tmp_path: Path) -> None:
     after = _files(run.path)
     assert after.pop("replay.rrd")[:4] == b"RRF2"  # a Rerun recording (its file magic)
     assert after == before  # nothing else written or changed
+
+
+def test_a_user_urdf_is_kept_with_the_run_so_an_edit_does_not_break_rerun_verify(tmp_path: Path) -> None:
+    # Before: the run named the user's URDF by path only; after the file was edited, rerun --verify
+    # simulated the edited arm: "differs", exit 1.
+    pytest.importorskip("pinocchio", reason="a urdf plant needs Pinocchio (ftclab[robots])")
+    urdf = tmp_path / "tilted_arm.urdf"
+    urdf.write_bytes((ROOT / "tests" / "data" / "tilted_arm.urdf").read_bytes())
+    original_text = urdf.read_bytes()
+    scenario = tmp_path / "u.toml"
+    four = "[0.1, 0.1, 0.1, 0.1]"  # the tilted arm has 4 moving joints (its finger is locked)
+    scenario.write_text(f'name = "tilted"\n[sim]\nduration = 0.1\n[plant]\nmodel = "urdf"\nurdf = "tilted_arm.urdf"\n'
+                        f'[reference]\nkind = "sinusoid"\noffset = {four}\namplitude = {four}\nomega = {four}\n'
+                        f'phase = {four}\n[controllers.computed_torque]\n', encoding="utf-8")
+    runs = tmp_path / "runs"
+    run = ftclab.run_scenario(scenario, runs_dir=runs)
+    manifest = json.loads((run.path / "manifest.json").read_text())
+    (entry,) = manifest["urdf"]
+    assert (run.path / entry["file"]).read_bytes() == original_text
+    assert entry["source"] == str(urdf.resolve()) and entry["meshes"] == []  # the test arm has no meshes
+    # a heavier first link: the arm the scenario names is no longer the one simulated
+    urdf.write_bytes(original_text.replace(b'<mass value="2.5"/>', b'<mass value="2.9"/>', 1))
+    assert urdf.read_bytes() != original_text
+    before = _files(run.path)
+    p = _cli("rerun", run.id, "--verify", "--runs-dir", runs, "-q", cwd=tmp_path)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "reproduced exactly" in p.stdout
+    assert _files(run.path) == before  # the original is left as it was
+    # the stored copy is checked: an edited copy is refused, one line naming it, exit 2
+    (run.path / entry["file"]).write_bytes(urdf.read_bytes())
+    p = _cli("rerun", run.id, "--runs-dir", runs, "-q", cwd=tmp_path)
+    single_error(p.returncode, p.stderr, str(run.path / entry["file"]), "does not match the manifest's sha256",
+                 "the URDF copy was edited after the run")

@@ -127,3 +127,51 @@ def plugin_files(laws: Any) -> list[tuple[str, bytes | None, dict[str, Any]]]:
                  "controllers": sorted({x.name for x in group}), "source": law.origin}
         out.append((name, text, entry))
     return out
+
+
+URDF_DIR = "urdf"
+"""The folder of a run that holds a copy of the user's URDF file its plant was read from."""
+
+
+def urdf_files(scenario: Any) -> list[tuple[str, bytes, dict[str, Any]]]:
+    """The user's URDF file behind a scenario's plant (none for a shipped robot or a planar arm).
+
+    Each: (the copy's name under :data:`URDF_DIR`, its text, the manifest entry {file, sha256, source,
+    meshes}); meshes: each ``<mesh filename>`` the URDF names, with the sha256 of the file it resolves
+    to beside the URDF (None when it cannot be found: a ``package://`` path, or missing). The meshes
+    only draw the arm (``ftclab replay``); the simulation reads the URDF alone, so a copy of it is what
+    ``ftclab rerun`` needs.
+    """
+    import hashlib
+
+    plant = getattr(scenario, "plant", None)
+    if getattr(plant, "model", None) != "urdf" or getattr(plant, "urdf", None) is None:
+        return []
+    path = Path(plant.arm.urdf)  # the file the arm was read from
+    text = path.read_bytes()
+    meshes = []
+    for name in _mesh_names(text):
+        where = name[len("file://"):] if name.startswith("file://") else name
+        digest = None
+        if "://" not in where:
+            f = Path(where) if Path(where).is_absolute() else path.parent / where
+            try:
+                digest = hashlib.sha256(f.read_bytes()).hexdigest()
+            except OSError:
+                digest = None
+        meshes.append({"filename": name, "sha256": digest})
+    entry = {"file": f"{URDF_DIR}/{path.name}", "sha256": hashlib.sha256(text).hexdigest(), "source": str(path),
+             "meshes": meshes}
+    return [(path.name, text, entry)]
+
+
+def _mesh_names(text: bytes) -> list[str]:
+    """The distinct ``filename`` of every ``<mesh>`` of a URDF, in order (none if it does not parse)."""
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.fromstring(text)
+    except ET.ParseError:
+        return []
+    names = [m.get("filename") for m in root.iter("mesh")]
+    return list(dict.fromkeys(n for n in names if n))

@@ -86,10 +86,47 @@ def plan_rerun(original: RunData) -> Any:
     load_stored_plugins(original)
     info = original.info
     path = info.path / rs.SCENARIO_FILE
-    plan = plan_run(path)
+    copy = stored_urdf(original)
+    if copy is None:
+        plan = plan_run(path)
+    else:  # the arm read from the run's copy of its URDF; the scenario still names the original file
+        import hashlib
+
+        from ftclab.sim.scenario import resolved_dict, resolved_toml, toml_value
+
+        plan = plan_run(path, overrides=[f"plant.urdf={toml_value(str(copy[0]))}"])
+        plan.scenario.plant.urdf = copy[1]
+        text = resolved_toml(plan.scenario, plan.controllers)
+        plan = dataclasses.replace(plan, resolved=resolved_dict(plan.scenario, plan.controllers), resolved_toml=text,
+                                   scenario_hash=f"sha256:{hashlib.sha256(text.encode('utf-8')).hexdigest()}")
     sc = info.manifest.get("scenario") or {}
     # the original's --set and --only are in its resolved scenario already: recorded, not applied again
     return dataclasses.replace(plan, overrides=list(sc.get("overrides") or []), only=list(sc.get("only") or []))
+
+
+def stored_urdf(original: RunData) -> tuple[Any, str] | None:
+    """(the run's copy of the user's URDF its plant was read from, the path its scenario names), checked
+    against the sha256 its manifest records; None for a run with no URDF of its own (a shipped robot, a
+    planar arm, or a run made before copies were kept). Raises RunError when the copy is missing or edited."""
+    import hashlib
+
+    info = original.info
+    entries = info.manifest.get("urdf") or []
+    if not entries:
+        return None
+    entry = entries[0]
+    path = info.path / str(entry.get("file"))
+    try:
+        text = rs.read_file(path, 64 << 20)
+    except FileNotFoundError:
+        raise RunError("missing: the run's copy of the URDF file its plant was read from", file=str(path)) from None
+    if hashlib.sha256(text).hexdigest() != entry.get("sha256"):
+        raise RunError(f"does not match the manifest's sha256 ({str(entry.get('sha256'))[:12]}…): the URDF copy "
+                       "was edited after the run", file=str(path))
+    from ftclab.sim.scenario import read_toml
+
+    named = (read_toml(info.path / rs.SCENARIO_FILE).get("plant") or {}).get("urdf")
+    return path.resolve(), str(named if named is not None else entry.get("source"))
 
 
 # ----------------------------------------------------------------------------- provenance

@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from ftclab.store import runstore as rs
-from ftclab.store.provenance import PLUGINS_DIR, GitProbe, environment, plugin_files
+from ftclab.store.provenance import PLUGINS_DIR, URDF_DIR, GitProbe, environment, plugin_files, urdf_files
 from ftclab.store.stopper import GRACE, Stopper
 from ftclab.errors import ScenarioError
 
@@ -225,6 +225,12 @@ def execute(
                 if text is not None:
                     (pending.tmp_dir / PLUGINS_DIR).mkdir(exist_ok=True)
                     rs.write_bytes_atomic(pending.path(f"{PLUGINS_DIR}/{name}"), text, fsync=False)
+        urdfs = urdf_files(sc)
+        if urdfs:  # the user's URDF the plant was read from: a copy, so that the run can be re-run exactly
+            manifest["urdf"] = [entry for _, _, entry in urdfs]
+            (pending.tmp_dir / URDF_DIR).mkdir(exist_ok=True)
+            for name, text, _ in urdfs:
+                rs.write_bytes_atomic(pending.path(f"{URDF_DIR}/{name}"), text, fsync=False)
         manifest.update(extra or {})
         rs.write_text_atomic(pending.path(rs.SCENARIO_FILE), plan.resolved_toml, fsync=False)
         rs.write_json_atomic(pending.path(rs.MANIFEST_FILE), manifest, fsync=False)

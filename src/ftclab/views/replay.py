@@ -188,15 +188,38 @@ def _load(run_dir: Path, warn: Callable[[str], None]) -> tuple[Any, Any, Any]:
 
     from ftclab.sim.build import build_plant
 
-    sc = _drawn_scenario(scenario_path)
+    sc = _drawn_scenario(scenario_path, _urdf_copy(run_dir))
     plant = build_plant(sc)
     return log, plant, sc
 
 
-def _drawn_scenario(path: Path) -> Any:
+def _urdf_copy(run_dir: Path) -> Path | None:
+    """The run's copy of its user URDF when the file its scenario names is gone or has changed since
+    (its sha256 no longer the manifest's), else None: the original is drawn, with its meshes beside it."""
+    import hashlib
+    import json
+
+    try:
+        manifest = json.loads((run_dir / rs.MANIFEST_FILE).read_text(encoding="utf-8"))
+        entry = (manifest.get("urdf") or [None])[0]
+    except (OSError, ValueError, AttributeError, IndexError):
+        return None
+    if not isinstance(entry, dict) or not entry.get("file"):
+        return None
+    copy = run_dir / str(entry["file"])
+    try:
+        if hashlib.sha256(Path(str(entry.get("source"))).read_bytes()).hexdigest() == entry.get("sha256"):
+            return None
+    except OSError:
+        pass
+    return copy if copy.is_file() else None
+
+
+def _drawn_scenario(path: Path, urdf: Path | None = None) -> Any:
     """The stored scenario, validated as the run's was, for what a replay draws: the plant and the faults.
 
-    Its controllers are not resolved: a plugin's law need not be loaded to draw its run (the log holds
+    ``urdf``: the run's copy of its URDF, read instead of the file the scenario names. Its controllers
+    are not resolved: a plugin's law need not be loaded to draw its run (the log holds
     every signal it produced), so each table is read as a built-in law with its defaults, whatever its
     type. The run's laws, gains and their checks do not enter the drawing.
     """
@@ -204,6 +227,8 @@ def _drawn_scenario(path: Path) -> Any:
     from ftclab.sim.scenario import parse_scenario, read_toml
 
     data = read_toml(path)
+    if urdf is not None and isinstance(data.get("plant"), dict):
+        data["plant"]["urdf"] = str(urdf.resolve())
     tables = data.get("controllers")
     if isinstance(tables, dict) and tables:
         stand_in = next(iter(builtins()))
