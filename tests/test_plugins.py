@@ -382,6 +382,32 @@ def test_dask_workers_load_the_plugin_they_are_sent(tmp_path: Path, capsys: pyte
     assert metrics(results["local"]) == metrics(results["dask"]) and len(metrics(results["dask"])) == 2
 
 
+def _tree(folder: Path) -> dict[str, bytes]:
+    return {str(f.relative_to(folder)): f.read_bytes() for f in sorted(folder.rglob("*")) if f.is_file()}
+
+
+def test_a_campaign_refuses_to_resume_once_its_plugin_changed(tmp_path: Path) -> None:
+    # Before: --resume ran the points not done with the edited law and kept the others' results from
+    # the old one, in one table, silently.
+    plugin = tmp_path / "ismc.py"
+    plugin.write_text(EXAMPLE.read_text(), encoding="utf-8")
+    sweep = tmp_path / "ismc_k.toml"
+    sweep.write_text(SWEEP.format(base=EXAMPLE_TOML.as_posix()).replace("[0.3]", "[0.1]")
+                     .replace('log = "metrics"', 'log = "metrics"\nonly = ["ismc"]'), encoding="utf-8")
+    runs = tmp_path / "runs"
+    p = _cli("sweep", sweep, "--plugin", plugin, "--runs-dir", runs, "--workers", "1", "--json", "-q", cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    cdir = Path(json.loads(p.stdout)["dir"])
+    manifest = json.loads((cdir / "campaign.json").read_text())
+    assert manifest["plugins"]["ismc"]["sha256"] == hashlib.sha256(plugin.read_bytes()).hexdigest()
+    before = _tree(cdir)
+    plugin.write_text(EXAMPLE.read_text().replace("u[i] = acc", "u[i] = 1.001 * acc"), encoding="utf-8")  # another law
+    p = _cli("sweep", sweep, "--plugin", plugin, "--runs-dir", runs, "--resume", cdir.name, "-q", cwd=tmp_path)
+    single_error(p.returncode, p.stderr, str(plugin.resolve()), "controller 'ismc': the file changed since the "
+                 f"campaign started", f"resuming campaign {cdir.name} would mix its results")
+    assert _tree(cdir) == before  # nothing written, no point run
+
+
 def test_the_testing_example_of_the_docs_runs(tmp_path: Path) -> None:
     text = (ROOT / "docs" / "controllers.md").read_text(encoding="utf-8")
     block = text.split("## Testing a law", 1)[1].split("```python\n", 1)[1].split("```", 1)[0]

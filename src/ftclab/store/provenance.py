@@ -175,3 +175,28 @@ def _mesh_names(text: bytes) -> list[str]:
         return []
     names = [m.get("filename") for m in root.iter("mesh")]
     return list(dict.fromkeys(n for n in names if n))
+
+
+def plugin_code(laws: Any) -> dict[str, dict[str, str]]:
+    """What each plugin law behind ``laws`` (LawSpecs; built-ins skipped) is made of, by controller type:
+    {file, sha256 of the file, code: the digest of the file and of the modules it imports from beside it
+    (:func:`ftclab.sim.lawgen.code_digest`)}. A campaign keeps it, and refuses to resume once it changed."""
+    from ftclab.sim.lawgen import code_digest
+
+    return {law.name: {"file": law.origin, "sha256": law.digest, "code": code_digest(law)}
+            for law in laws if not law.builtin}
+
+
+def changed_plugin(recorded: Any, now: dict[str, dict[str, str]]) -> tuple[str, str] | None:
+    """(the file, one sentence) of the first law whose code differs from what ``recorded`` (a
+    :func:`plugin_code` of earlier) says, or None when every law recorded there is the same code."""
+    if not isinstance(recorded, dict):
+        return None
+    for name, cur in now.items():
+        old = recorded.get(name)
+        if not isinstance(old, dict) or old.get("code") == cur["code"]:
+            continue
+        what = ("the file" if old.get("sha256") != cur["sha256"] else "a module it imports")
+        return cur["file"], (f"controller {name!r}: {what} changed since the campaign started (code "
+                             f"{str(old.get('code'))[:12]}… then, {cur['code'][:12]}… now)")
+    return None

@@ -60,6 +60,9 @@ MANIFEST_SPEC: dict[str, Any] = {
     # the plugin files behind the run's controllers (ftclab.store.provenance.plugin_files); file: the
     # copy in the run (null when the file had changed since it was loaded)
     "plugins": _List({"file": _OPT_STR, "sha256": _STR, "controllers": _List(_STR), "source": _STR}),
+    # the user's URDF file the plant was read from (ftclab.store.provenance.urdf_files): file, its copy in the run
+    "urdf": _List({"file": _STR, "sha256": _STR, "source": _STR,
+                   "meshes": _List({"filename": _STR, "sha256": _OPT_STR})}),
 }
 """manifest.json (format 1), as :mod:`ftclab.store.runner` writes it."""
 

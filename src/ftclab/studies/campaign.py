@@ -28,9 +28,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any, Callable, Sequence
 
-from ftclab.errors import RunError
+from ftclab.errors import PluginError, RunError
 from ftclab.store import runstore as rs
-from ftclab.store.provenance import environment, git_state
+from ftclab.store.provenance import changed_plugin, environment, git_state, plugin_code
 from ftclab.store.stopper import Stopper
 from ftclab.studies import campaign_report as cr
 from ftclab.studies.campaign_backends import DaskBackend, LocalBackend
@@ -482,8 +482,13 @@ def run_campaign(
         reference = sw.reference or (labels[0] if labels else None)
         argv = list(argv) if argv is not None else ["ftclab", "sweep", sw.file]
         old = None
+        plugins = plugin_code({c.type: c.spec for p in points for c in p.controllers}.values())
         if resume is not None:
             old = read_campaign(resume)
+            edited = changed_plugin(old.get("plugins"), plugins)
+            if edited is not None:  # its done points came from other code: resuming would mix two laws
+                raise PluginError(f"{edited[1]}: resuming campaign {resume.name} would mix its results with the "
+                                  "earlier code's; start a new campaign (no --resume)", file=edited[0])
             lock = CampaignLock(resume)
             lock.acquire(rep.notice)
         records = read_records(resume) if resume is not None else {}
@@ -510,6 +515,8 @@ def run_campaign(
         git = git_state(Path.cwd())
         session = _session(argv, skipped, changed)
         manifest = _manifest(old, sw, points, campaign_id, labels, reference, cli_overrides, session, git)
+        if plugins:
+            manifest["plugins"] = {**(manifest.get("plugins") or {}), **plugins}
         try:
             if fresh is not None and lock is not None:
                 lock.acquire()
