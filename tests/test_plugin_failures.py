@@ -238,3 +238,56 @@ def test_a_user_urdf_is_kept_with_the_run_so_an_edit_does_not_break_rerun_verify
     p = _cli("rerun", run.id, "--runs-dir", runs, "-q", cwd=tmp_path)
     single_error(p.returncode, p.stderr, str(run.path / entry["file"]), "does not match the manifest's sha256",
                  "the URDF copy was edited after the run")
+
+
+# ----------------------------------------------------------------------------- the same class of defects
+
+
+CALLBACKS = {
+    # the functions a law declares run in Python when a run is built: before, their exceptions were
+    # "internal error ... (this is a bug in ftclab)", exit 1
+    "initial_state": ("def start(n, params):\n    return [1.0 / 0.0] * n\n",
+                      'state_size="n", initial_state=start', "its initial_state raised (line 4): ZeroDivisionError"),
+    "constants": ("def consts(params):\n    raise RuntimeError('no constants today')\n",
+                  'params={"k": Param(1.0)}, constants=consts',
+                  "its constants raised (line 4): RuntimeError: no constants today"),
+    "state_bounds": ("def bounds(n, params):\n    return params['missing'], [1.0] * n\n",
+                     'state_size="n", state_bounds=bounds', "its state_bounds raised (line 4): KeyError: 'missing'"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(CALLBACKS))
+def test_a_declared_function_that_raises_is_one_line_naming_its_line(tmp_path: Path, case: str) -> None:
+    helper, kwargs, part = CALLBACKS[case]
+    name = f"cb_{case}"
+    plugin = tmp_path / f"{name}.py"
+    plugin.write_text(f"from ftclab import Param, controller\n\n{helper}\n\n@controller({name!r}, {kwargs})\n"
+                      f"def {name}(t, q, qd, qr, qdr, qddr, M, h, z, p, u, dz):\n    u[0] = 0.0\n", encoding="utf-8")
+    scenario = tmp_path / f"{name}.toml"
+    scenario.write_text(SCENARIO.format(name=name), encoding="utf-8")
+    ftclab.load_plugin(plugin)
+    runs = tmp_path / "runs"
+    with pytest.raises(PluginError) as info:
+        ftclab.run_scenario(scenario, runs_dir=runs)
+    (line,) = info.value.lines()
+    assert line.startswith(f"{plugin.resolve()}: controller {name!r} ({name}): ") and part in line, line
+    assert not runs.exists() or not any(runs.iterdir())
+
+
+def test_a_law_that_writes_into_its_inputs_does_not_compile(tmp_path: Path) -> None:
+    # M and h are the plant's own arrays when the controllers' model is exact: halving M[i, i] at every
+    # call halved the simulated arm's inertia, and the run was stored "complete".
+    plugin, scenario = _plugin(tmp_path, "writes_m", """
+        for i in range(q.shape[0]):
+            M[i, i] = 0.5 * M[i, i]
+            u[i] = h[i] - 10.0 * (q[i] - qr[i])
+        """)
+    ftclab.load_plugin(plugin)
+    runs = tmp_path / "runs"
+    with pytest.raises(PluginError) as info:
+        ftclab.run_scenario(scenario, runs_dir=runs)
+    (line,) = info.value.lines()
+    assert line == (f"{plugin.resolve()}: controller 'writes_m' (writes_m) writes into one of its inputs (line 6); "
+                    "they are read-only (q, qd, qr, qdr, qddr, M, h, z: the kernel's own arrays): keep scratch "
+                    "values in work rows (work=rows)")
+    assert not runs.exists() or not any(runs.iterdir())

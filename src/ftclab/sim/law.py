@@ -31,6 +31,7 @@ import hashlib
 import inspect
 import math
 import re
+import traceback
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable, Iterator, Mapping, Sequence, Union
@@ -394,7 +395,17 @@ class Sizes:
 
 
 def sizes(spec: LawSpec, n: int, params: Mapping[str, Any]) -> Sizes:
-    """Evaluate every size of ``spec`` (raises ValueError when one does not fit)."""
+    """Evaluate every size of ``spec`` (raises ValueError when one does not fit, PluginError when a size
+    function raises something else)."""
+    try:
+        return _sizes(spec, n, params)
+    except (ValueError, TypeError, KeyError, PluginError):
+        raise
+    except Exception:  # noqa: BLE001 - a size function of the plugin: named by plugin_call
+        return plugin_call(spec, "size function", _sizes, spec, n, params)
+
+
+def _sizes(spec: LawSpec, n: int, params: Mapping[str, Any]) -> Sizes:
     nz = size_of(spec.state_size, n, params)
     sig = []
     off = 0
@@ -411,10 +422,28 @@ def sizes(spec: LawSpec, n: int, params: Mapping[str, Any]) -> Sizes:
     return Sizes(nz, off, size_of(spec.work, n, params), tuple(sig), tuple(zsig))
 
 
+def plugin_call(spec: LawSpec, what: str, fn: Callable[..., Any], *args: Any) -> Any:
+    """``fn(*args)``, a function the law declared (``what``: "initial_state", ...), whose exception is a
+    :class:`PluginError` naming the law, the function's line in its file and the exception."""
+    try:
+        return fn(*args)
+    except PluginError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - the plugin's own error is the message
+        line = ""
+        for fr in reversed(traceback.extract_tb(exc.__traceback__)):
+            if spec.origin and str(Path(fr.filename).resolve()) == spec.origin:
+                line = f" (line {fr.lineno})"
+                break
+        text = " ".join(str(exc).split())
+        raise PluginError(f"controller {spec.name!r} ({spec.function_name}): its {what} raised{line}: "
+                          f"{type(exc).__name__}" + (f": {text}" if text else ""), file=spec.origin or None) from None
+
+
 def _constants(spec: LawSpec, params: Mapping[str, Any]) -> Mapping[str, float] | Sequence[float]:
     if spec.constants is None:
         return ()
-    got = spec.constants(params)
+    got = plugin_call(spec, "constants", spec.constants, params)
     return got if isinstance(got, Mapping) else tuple(got)
 
 
@@ -454,11 +483,12 @@ def gain_fields(spec: LawSpec, params: Mapping[str, Any], n: int) -> tuple[tuple
 def state_arrays(spec: LawSpec, n: int, params: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """z0, lo, hi: (state,) the initial state and the bounds z is kept in (±inf when none)."""
     nz = sizes(spec, n, params).state
-    z0 = np.zeros(nz) if spec.initial_state is None else np.array(spec.initial_state(n, params), dtype=np.float64)
+    z0 = (np.zeros(nz) if spec.initial_state is None else
+          np.array(plugin_call(spec, "initial_state", spec.initial_state, n, params), dtype=np.float64))
     if spec.state_bounds is None:
         lo, hi = np.full(nz, -np.inf), np.full(nz, np.inf)
     else:
-        b = spec.state_bounds(n, params)
+        b = plugin_call(spec, "state_bounds", spec.state_bounds, n, params)
         lo, hi = np.array(b[0], dtype=np.float64), np.array(b[1], dtype=np.float64)
     for label, arr in (("initial_state", z0), ("state_bounds", lo), ("state_bounds", hi)):
         if arr.shape != (nz,):
