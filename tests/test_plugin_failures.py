@@ -291,3 +291,18 @@ def test_a_law_that_writes_into_its_inputs_does_not_compile(tmp_path: Path) -> N
                     "they are read-only (q, qd, qr, qdr, qddr, M, h, z: the kernel's own arrays): keep scratch "
                     "values in work rows (work=rows)")
     assert not runs.exists() or not any(runs.iterdir())
+
+
+def test_what_a_law_prints_does_not_break_json_output(tmp_path: Path) -> None:
+    # numba's print writes to sys.stdout: before, these lines came ahead of `ftclab run --json`'s JSON.
+    plugin, scenario = _plugin(tmp_path, "chatty_law", """
+        for i in range(q.shape[0]):
+            u[i] = -10.0 * (q[i] - qr[i])
+        if t == 0.0:
+            print("law starts")
+        """)
+    p = _cli("run", scenario, "--plugin", plugin, "--runs-dir", tmp_path / "runs", "--json", "-q", cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert json.loads(p.stdout)["status"] == "complete"
+    # t = 0 is the first RK4 stage of step 0 only (in continuous mode the law runs at every stage)
+    assert p.stderr.count("law starts") == 1

@@ -339,7 +339,8 @@ def execute(
 
             interrupted = False
             guard = stopper.guard(abandon) if stopper is not None else contextlib.nullcontext()
-            with guard:
+            # what a law prints (numba's print) goes to stderr: stdout carries the command's output (--json)
+            with guard, contextlib.redirect_stdout(sys.stderr):
                 for out in simulate_all(specs, chunk_time=chunk_time, on_chunk=on_chunk, should_stop=polled_stop,
                                         on_start=on_start):
                     entry = manifest["controllers"][out.label]
