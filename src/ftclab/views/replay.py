@@ -219,9 +219,9 @@ def _drawn_scenario(path: Path, urdf: Path | None = None) -> Any:
     """The stored scenario, validated as the run's was, for what a replay draws: the plant and the faults.
 
     ``urdf``: the run's copy of its URDF, read instead of the file the scenario names. Its controllers
-    are not resolved: a plugin's law need not be loaded to draw its run (the log holds
-    every signal it produced), so each table is read as a built-in law with its defaults, whatever its
-    type. The run's laws, gains and their checks do not enter the drawing.
+    are not resolved: a plugin's law need not be loaded to draw its run (the log holds every signal it
+    produced), so each table is read as the built-in law ``zero``, whatever its type. The run's laws,
+    gains and their checks do not enter the drawing.
     """
     from ftclab.sim.registry import builtins
     from ftclab.sim.scenario import parse_scenario, read_toml
@@ -231,7 +231,8 @@ def _drawn_scenario(path: Path, urdf: Path | None = None) -> Any:
         data["plant"]["urdf"] = str(urdf.resolve())
     tables = data.get("controllers")
     if isinstance(tables, dict) and tables:
-        stand_in = next(iter(builtins()))
+        known = builtins()
+        stand_in = "zero" if "zero" in known else next(iter(known))  # zero: no gains, nothing to check
         data["controllers"] = {label: {"type": stand_in} for label in tables}
     sc, _ = parse_scenario(data, file=str(path))
     return sc
