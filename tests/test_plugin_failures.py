@@ -122,15 +122,15 @@ if t > 0.15:
 """
 
 
-def _stuck_run(tmp_path: Path, signals: tuple[signal.Signals, ...]) -> tuple[int, str, Path]:
+def _stuck_run(tmp_path: Path, signals: tuple[signal.Signals, ...], *extra: str) -> tuple[int, str, str, Path]:
     """Start ``ftclab run`` of a law that loops for ever after t = 0.15 s, wait until it is stuck (its first
     0.1 s of signals are streamed to the log), send ``signals`` 1.2 s apart (past the stopper's 1 s grace),
-    and return the exit code, stderr and the runs directory."""
+    and return the exit code, stdout, stderr and the runs directory."""
     plugin, scenario = _plugin(tmp_path, "stuck", STUCK)
     runs = tmp_path / "runs"
     env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
     proc = subprocess.Popen([sys.executable, "-m", "ftclab", "run", str(scenario), "--plugin", str(plugin),
-                             "--runs-dir", str(runs), "-q"], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
+                             "--runs-dir", str(runs), "-q", *extra], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120  # the law compiles first (a few seconds; more on a loaded machine)
     while time.monotonic() < deadline:
@@ -150,23 +150,23 @@ def _stuck_run(tmp_path: Path, signals: tuple[signal.Signals, ...]) -> tuple[int
     try:
         # The promise is 2 s after the last signal; 15 s leave room for a loaded machine. Before the
         # fix the process never ended (the kernel never returned to poll the flag).
-        _, err = proc.communicate(timeout=15)
+        out, err = proc.communicate(timeout=15)
     except subprocess.TimeoutExpired:
         proc.kill()
         proc.communicate()
         raise AssertionError("a stuck law kept the process alive after the signals") from None
-    return proc.returncode, err, runs
+    return proc.returncode, out, err, runs
 
 
-@pytest.mark.parametrize("signals, code", [((signal.SIGINT, signal.SIGINT), 130), ((signal.SIGTERM,), 143)],
-                         ids=["two-ctrl-c", "sigterm"])
+@pytest.mark.parametrize("signals, code, json_out", [((signal.SIGINT, signal.SIGINT), 130, False),
+                                                     ((signal.SIGTERM,), 143, True)], ids=["two-ctrl-c", "sigterm-json"])
 def test_a_law_stuck_in_a_call_ends_on_a_second_ctrl_c_and_keeps_the_run_interrupted(
-        tmp_path: Path, signals: tuple[signal.Signals, ...], code: int) -> None:
-    rc, err, runs = _stuck_run(tmp_path, signals)
+        tmp_path: Path, signals: tuple[signal.Signals, ...], code: int, json_out: bool) -> None:
+    rc, out, err, runs = _stuck_run(tmp_path, signals, *(["--json"] if json_out else []))
     assert rc == code, err
     name = signals[0].name
     last = err.strip().splitlines()[-1]
-    assert last.startswith(f"{name}: the law of stuck did not return from a call"), err
+    assert last.startswith(f"{name}: the law of stuck did not return from a call"), repr(err)
     assert "Traceback" not in err
     (run_dir,) = list(runs.iterdir())  # one run, finalised (no .tmp- left)
     manifest = json.loads((run_dir / "manifest.json").read_text())
@@ -178,6 +178,11 @@ def test_a_law_stuck_in_a_call_ends_on_a_second_ctrl_c_and_keeps_the_run_interru
     t = run.signals("stuck")["t"]
     assert t[0] == 0.0 and t[-1] == pytest.approx(0.099) and t[-1] == manifest["controllers"]["stuck"]["t_stop"]
     assert json.loads((run_dir / "metrics.json").read_text())["stuck"]["status"] == "interrupted"
+    if json_out:  # --json still reports the run it kept
+        got = json.loads(out)
+        assert (got["run_id"], got["status"]) == (run_dir.name, "interrupted")
+    else:
+        assert out == ""
 
 
 # ----------------------------------------------------------------------------- a plugin's run, later

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import time
 from pathlib import Path
@@ -102,6 +103,14 @@ def run(
                               "(a few seconds each, cached afterwards)[/]")
         reporter = run_reporter(quiet, err_console)
         stopper.notice = reporter.notice
+        if json_out:  # a law stuck in a call, abandoned: the run kept is reported all the same
+            stdout = sys.stdout  # (the runner sends what laws print to stderr meanwhile)
+
+            def report(kept: Any) -> None:
+                with contextlib.redirect_stdout(stdout):
+                    print_json(_outcome_json(kept))
+
+            stopper.on_abandoned = report
         outcome = execute(
             plan, root, reporter=reporter, should_stop=stopper.should_stop, argv=State.argv,
             stop_reason=lambda: stopper.name or None, annotations=notes, stopper=stopper,
@@ -114,14 +123,7 @@ def run(
     State.fast_exit = True
     code = stopper.exit_code if stopper.signum is not None else 0
     if json_out:
-        print_json({
-            "run_id": outcome.run_id,
-            "run_dir": str(outcome.run_dir),
-            "status": outcome.status,
-            "interrupted_by": outcome.manifest.get("interrupted_by"),
-            "controllers": outcome.manifest["controllers"],
-            "metrics": outcome.metrics,
-        })
+        print_json(_outcome_json(outcome))
         raise typer.Exit(code)
     con = console()
     sc = plan.scenario
@@ -144,6 +146,17 @@ def run(
         _replay(outcome.run_dir, None, con)
     con.print(f"[dim]next:[/] ftclab show {short}\n      ftclab compare {short} --plot {sc.name}.png")
     raise typer.Exit(code)
+
+
+def _outcome_json(outcome: Any) -> dict[str, Any]:
+    return {
+        "run_id": outcome.run_id,
+        "run_dir": str(outcome.run_dir),
+        "status": outcome.status,
+        "interrupted_by": outcome.manifest.get("interrupted_by"),
+        "controllers": outcome.manifest["controllers"],
+        "metrics": outcome.metrics,
+    }
 
 
 # ----------------------------------------------------------------------------- replay

@@ -313,6 +313,8 @@ def execute(
                     entry["status"] = "not run"
             why = f"{signame} (the law of {stuck} did not return from a call)" if stuck else signame
             run_dir = finalise(True, why)
+            if stopper is not None:
+                stopper.abandoned = Outcome(pending.run_id, run_dir, manifest["status"], manifest, metrics)
             t = manifest["controllers"][stuck]["t_stop"] if stuck else 0.0
             return (f"{signame}: the law of {stuck} did not return from a call for {GRACE:g} s: ended; run "
                     f"{pending.run_id} kept as interrupted (signals to t = {t:g} s) → {run_dir}")

@@ -35,6 +35,10 @@ class Stopper:
         self.count = 0
         self._old: dict[int, Any] = {}
         self._first_at: float | None = None
+        self.abandoned: Any = None
+        """What the abandoned work kept (the runner: its :class:`~ftclab.store.runner.Outcome`), for ``on_abandoned``."""
+        self.on_abandoned: Callable[[Any], None] | None = None
+        """Called with :attr:`abandoned` just before the process ends (the command line's --json output)."""
 
     def _handler(self, signum: int, frame: Any) -> None:
         if self.signum is None:
@@ -142,6 +146,12 @@ class Stopper:
             if line is None:  # the work is stopping by itself after all
                 continue
             _say(line)
+            if self.on_abandoned is not None:
+                try:
+                    self.on_abandoned(self.abandoned)
+                    sys.stdout.flush()
+                except Exception:  # noqa: BLE001 - ending now matters more than the report
+                    pass
             os._exit(128 + int(first))
 
 
