@@ -250,9 +250,10 @@ def _make_run_chunk(N: int):
         Returns (status, k): STATUS_OK and k1, or STATUS_DIVERGED and the step after the one whose
         result left ``limits.bound``, or (``limits.enforce``) STATUS_LIMIT and the step after the one
         whose q left [qlo, qhi], or STATUS_LAW_ERROR and the step k whose law call raised: ws.vars[0]
-        holds that call's time and the workspace its inputs (z: ws.zs in continuous mode, state.z sampled). Step ``clock.n_steps`` is the final time: it is logged, never
-        integrated past. cfn: the law's native function (:mod:`ftclab.sim.lawgen`), efn: the
-        scenario's expressions' (:mod:`ftclab.sim.exprgen`); the records: :mod:`ftclab.sim.records`.
+        holds that call's time and the workspace its inputs (z: ws.zs in continuous mode, state.z
+        sampled). Step ``clock.n_steps`` is the final time: it is logged, never integrated past.
+        cfn: the law's native function (:mod:`ftclab.sim.lawgen`), efn: the scenario's expressions'
+        (:mod:`ftclab.sim.exprgen`); the records: :mod:`ftclab.sim.records`.
 
         The controllers' model is evaluated at the measured state when ``sens.measured`` (noise,
         sensors or a nominal model differ from the truth); otherwise the plant's M and h at the true
