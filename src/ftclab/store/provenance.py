@@ -127,3 +127,76 @@ def plugin_files(laws: Any) -> list[tuple[str, bytes | None, dict[str, Any]]]:
                  "controllers": sorted({x.name for x in group}), "source": law.origin}
         out.append((name, text, entry))
     return out
+
+
+URDF_DIR = "urdf"
+"""The folder of a run that holds a copy of the user's URDF file its plant was read from."""
+
+
+def urdf_files(scenario: Any) -> list[tuple[str, bytes, dict[str, Any]]]:
+    """The user's URDF file behind a scenario's plant (none for a shipped robot or a planar arm).
+
+    Each: (the copy's name under :data:`URDF_DIR`, its text, the manifest entry {file, sha256, source,
+    meshes}); meshes: each ``<mesh filename>`` the URDF names, with the sha256 of the file it resolves
+    to beside the URDF (None when it cannot be found: a ``package://`` path, or missing). The meshes
+    only draw the arm (``ftclab replay``); the simulation reads the URDF alone, so a copy of it is what
+    ``ftclab rerun`` needs.
+    """
+    import hashlib
+
+    plant = getattr(scenario, "plant", None)
+    if getattr(plant, "model", None) != "urdf" or getattr(plant, "urdf", None) is None:
+        return []
+    path = Path(plant.arm.urdf)  # the file the arm was read from
+    text = path.read_bytes()
+    meshes = []
+    for name in _mesh_names(text):
+        where = name[len("file://"):] if name.startswith("file://") else name
+        digest = None
+        if "://" not in where:
+            f = Path(where) if Path(where).is_absolute() else path.parent / where
+            try:
+                digest = hashlib.sha256(f.read_bytes()).hexdigest()
+            except OSError:
+                digest = None
+        meshes.append({"filename": name, "sha256": digest})
+    entry = {"file": f"{URDF_DIR}/{path.name}", "sha256": hashlib.sha256(text).hexdigest(), "source": str(path),
+             "meshes": meshes}
+    return [(path.name, text, entry)]
+
+
+def _mesh_names(text: bytes) -> list[str]:
+    """The distinct ``filename`` of every ``<mesh>`` of a URDF, in order (none if it does not parse)."""
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.fromstring(text)
+    except ET.ParseError:
+        return []
+    names = [m.get("filename") for m in root.iter("mesh")]
+    return list(dict.fromkeys(n for n in names if n))
+
+
+def plugin_code(laws: Any) -> dict[str, dict[str, str]]:
+    """What each plugin law behind ``laws`` (LawSpecs; built-ins skipped) is made of, by controller type:
+    {file, sha256 of the file, code: the digest of the file and of the modules it imports from beside it
+    (:func:`ftclab.sim.lawgen.code_digest`)}. A campaign keeps it, and refuses to resume once it changed."""
+    from ftclab.sim.lawgen import code_digest
+
+    return {law.name: {"file": law.origin, "sha256": law.digest, "code": code_digest(law)}
+            for law in laws if not law.builtin}
+
+
+def changed_plugin(recorded: Any, now: dict[str, dict[str, str]]) -> tuple[str, str] | None:
+    """(the file, one sentence) of the first law whose code differs from what ``recorded`` (a
+    :func:`plugin_code` of earlier) says, or None when every law recorded there is the same code."""
+    if not isinstance(recorded, dict):
+        return None
+    for name, cur in now.items():
+        old = recorded.get(name)
+        if not isinstance(old, dict) or old.get("code") == cur["code"]:
+            continue
+        what = ("the file" if old.get("sha256") != cur["sha256"] else "a module it imports")
+        return cur["file"], (f"controller {name!r}: {what} changed since the campaign started (code "
+                             f"{str(old.get('code'))[:12]}… then, {cur['code'][:12]}… now)")
+    return None
