@@ -25,16 +25,14 @@ import pytest
 
 from ftclab.cli.root import main
 from ftclab.errors import RunError
-from helpers import single_error
+from helpers import run_cli, single_error
 
 ROOT = Path(__file__).resolve().parents[1]
 FAULT = ROOT / "scenarios" / "fault.toml"
 
 
 def cli(capsys: pytest.CaptureFixture[str], *args: Any) -> tuple[int, str, list[str]]:
-    capsys.readouterr()
-    code = main([str(a) for a in args])
-    out, err = capsys.readouterr()
+    code, out, err = run_cli(capsys, *args)
     return code, out, err.strip().splitlines()
 
 

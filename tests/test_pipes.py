@@ -5,17 +5,10 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _env() -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items() if k != "FTCLAB_RUNS_DIR"}
-    env["PYTHONPATH"] = str(ROOT / "src")
-    return env
+from helpers import cli_env
 
 
 @pytest.mark.parametrize("args", [["--help"], ["controllers", "--json"]])
@@ -27,7 +20,7 @@ def test_a_pipe_closed_early_ends_quietly(args: list[str]) -> None:
     every law's parameters). 141 = 128 + SIGPIPE, what the shell reports for cat or yes there."""
     r, w = os.pipe()
     os.close(r)
-    p = subprocess.Popen([sys.executable, "-m", "ftclab", *args], stdout=w, stderr=subprocess.PIPE, env=_env())
+    p = subprocess.Popen([sys.executable, "-m", "ftclab", *args], stdout=w, stderr=subprocess.PIPE, env=cli_env())
     os.close(w)
     _, err = p.communicate(timeout=60)
     assert p.returncode == 141 and err == b"", (p.returncode, err)

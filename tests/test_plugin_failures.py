@@ -8,10 +8,8 @@ The laws here fail on purpose; the scenarios are short (0.3 s) to keep the proce
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
-import sys
 import textwrap
 import time
 from pathlib import Path
@@ -20,7 +18,7 @@ import pytest
 
 import ftclab
 from ftclab.errors import PluginError
-from helpers import cli_subprocess, single_error
+from helpers import ftclab_popen, ftclab_process as _cli, single_error
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -38,13 +36,6 @@ omega = [3.0, 3.0]
 phase = [0.54, 2.1108]
 [controllers.{name}]
 """
-
-
-def _cli(*args: str | os.PathLike[str], cwd: Path, timeout: float = 300) -> subprocess.CompletedProcess[str]:
-    env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
-    env.pop("FTCLAB_RUNS_DIR", None)
-    return subprocess.run([sys.executable, "-m", "ftclab", *map(str, args)], capture_output=True, text=True,
-                          cwd=cwd, env=env, timeout=timeout)
 
 
 def _plugin(tmp_path: Path, name: str, body: str, *, params: str = "") -> tuple[Path, Path]:
@@ -128,10 +119,7 @@ def _stuck_run(tmp_path: Path, signals: tuple[signal.Signals, ...], *extra: str)
     and return the exit code, stdout, stderr and the runs directory."""
     plugin, scenario = _plugin(tmp_path, "stuck", STUCK)
     runs = tmp_path / "runs"
-    env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
-    proc = subprocess.Popen([sys.executable, "-m", "ftclab", "run", str(scenario), "--plugin", str(plugin),
-                             "--runs-dir", str(runs), "-q", *extra], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    proc = ftclab_popen("run", scenario, "--plugin", plugin, "--runs-dir", runs, "-q", *extra, cwd=tmp_path)
     deadline = time.monotonic() + 120  # the law compiles first (a few seconds; more on a loaded machine)
     while time.monotonic() < deadline:
         logs = list(runs.glob(".tmp-*/signals.mcap")) if runs.exists() else []

@@ -397,7 +397,7 @@ def test_a_campaign_refuses_to_resume_once_its_plugin_changed(tmp_path: Path) ->
     plugin.write_text(EXAMPLE.read_text().replace("u[i] = acc", "u[i] = 1.001 * acc"), encoding="utf-8")  # another law
     p = _cli("sweep", sweep, "--plugin", plugin, "--runs-dir", runs, "--resume", cdir.name, "-q", cwd=tmp_path)
     single_error(p.returncode, p.stderr, str(plugin.resolve()), "controller 'ismc': the file changed since the "
-                 f"campaign started", f"resuming campaign {cdir.name} would mix its results")
+                 "campaign started", f"resuming campaign {cdir.name} would mix its results")
     assert _tree(cdir) == before  # nothing written, no point run
 
 

@@ -17,7 +17,7 @@ import pytest
 
 from ftclab.cli.root import main
 from ftclab.store import query as q
-from helpers import single_error
+from helpers import run_cli, single_error
 
 ROOT = Path(__file__).resolve().parents[1]
 # two controller labels a bare key cannot spell in the old language: a non-ASCII letter and a '-'
@@ -41,9 +41,7 @@ type = "ntsmc"
 
 
 def cli(capsys: pytest.CaptureFixture[str], *args: Any) -> tuple[int, str, list[str]]:
-    capsys.readouterr()
-    code = main([str(a) for a in args])
-    out, err = capsys.readouterr()
+    code, out, err = run_cli(capsys, *args)
     return code, out, err.strip().splitlines()
 
 

@@ -22,7 +22,7 @@ import ftclab
 from ftclab.cli.root import main
 from ftclab.errors import RunError
 from ftclab.store import runstore as rs
-from helpers import single_error
+from helpers import run_cli as cli, single_error
 
 ROOT = Path(__file__).resolve().parents[1]
 FAULT = ROOT / "scenarios" / "fault.toml"
@@ -30,13 +30,6 @@ SHORT = ["--set", "sim.duration=0.05", "--only", "inftsmc", "-q"]  # 51 samples:
 # sorts before every real run (made now) by its id's date, and has no started_at to sort by
 BROKEN = "20000101-000000-fault-beef"
 KILLED = "20000101-000001-fault-dead"
-
-
-def cli(capsys: pytest.CaptureFixture[str], *args: str | os.PathLike[str]) -> tuple[int, str, str]:
-    capsys.readouterr()
-    code = main([str(a) for a in args])
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def _dead_pid() -> int:

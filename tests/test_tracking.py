@@ -130,7 +130,7 @@ QUERIES: list[tuple[str, Callable[[dict[str, Any]], bool]]] = [
 ]
 
 
-@pytest.mark.parametrize("expr,want", [q for q in QUERIES if q[1] is not None], ids=lambda x: str(x)[:40])
+@pytest.mark.parametrize("expr,want", [q for q in QUERIES if q[1] is not None], ids=lambda x: x[:40] if isinstance(x, str) else "")
 def test_where_selects_what_the_files_say(synthetic: Path, capsys: pytest.CaptureFixture[str], expr: str,
                                           want: Callable[[dict[str, Any]], bool]) -> None:
     code, out, err = cli(capsys, "runs", "--where", expr, "--json", "--runs-dir", synthetic)
