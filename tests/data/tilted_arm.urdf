@@ -1,5 +1,5 @@
 <?xml version="1.0"?>
-<!-- A 4-link test arm for tests/test_urdf.py: offsets on every axis, tilted joint axes (unaligned with
+<!-- A 4-link test arm for tests/sim/test_urdf.py: offsets on every axis, tilted joint axes (unaligned with
      any frame axis), a rotated joint origin, a continuous joint, a fixed tool link and a prismatic finger
      (locked by default), so that every path of ftclab.sim.urdf's extraction is exercised. Made up
      for the tests; not a real robot. -->

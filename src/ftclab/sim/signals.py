@@ -1,7 +1,7 @@
 """The signals a run logs, each declared once: its name, shape, unit, meaning and where it comes from.
 
 Every other module takes a signal's name from here (``sig[E.name]``), not from a string of its own
-(tests/test_signals.py counts the files that spell one): the kernel's log rows, the engine's log
+(tests/sim/test_signals.py counts the files that spell one): the kernel's log rows, the engine's log
 order, the names a law may not take, the MCAP fields, the reader, replay, compare, the exports, the
 metrics, the paper's studies and docs/signals.md.
 

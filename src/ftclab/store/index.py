@@ -296,7 +296,7 @@ def fast_toml(text: str) -> dict[str, Any] | None:
     """The TOML that ftclab itself writes (a run's scenario.toml: ``key = value`` lines, ``[table]`` and
     ``[[array]]`` headers, arrays of scalars one item a line) parsed ~5x faster than tomllib, or None
     for anything outside that subset (the caller then uses tomllib). Used only on files whose bytes
-    have the manifest's hash, i.e. that ftclab wrote; tests/test_tracking.py checks it equals tomllib."""
+    have the manifest's hash, i.e. that ftclab wrote; tests/store/test_tracking.py checks it equals tomllib."""
     root: dict[str, Any] = {}
     cur = root
     lines = text.split("\n")

@@ -1,4 +1,4 @@
-"""Open-loop torques of known integral: the logged-torque tests (tests/test_logged_torque.py)."""
+"""Open-loop torques of known integral: the logged-torque tests (tests/sim/test_logged_torque.py)."""
 
 import math
 
