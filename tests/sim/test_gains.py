@@ -178,3 +178,21 @@ def test_reading_a_gain_the_law_does_not_declare_is_a_compile_error_naming_it(tm
     with pytest.raises(PluginError) as info:
         run_data(minimal(sim={"duration": 0.01}, controllers={"g_typo": {}}))
     assert "does not compile" in str(info.value) and "kpp" in str(info.value)
+
+
+def test_a_law_cannot_write_its_gains(tmp_path: Path) -> None:
+    # p.lam[i] = ... would change the gain every later call sees: refused when the law compiles
+    path = tmp_path / "writes_gains.py"
+    path.write_text(textwrap.dedent('''
+        from ftclab import Param, controller
+
+        @controller("g_writes", params={"lam": Param(1.0, per_joint=True)})
+        def g_writes(t, q, qd, qr, qdr, qddr, M, h, z, p, u, dz):
+            for i in range(q.shape[0]):
+                p.lam[i] = 2.0
+                u[i] = 0.0
+    '''))
+    ftclab.load_plugin(path)
+    # the assignment is line 7 of the file
+    with pytest.raises(PluginError, match=r"writes into one of its inputs \(line 7\).*the gains p"):
+        run_data(minimal(sim={"duration": 0.01}, controllers={"g_writes": {}}))

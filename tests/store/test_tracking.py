@@ -157,7 +157,9 @@ def test_sort_and_limit_against_the_metrics_files(synthetic: Path, capsys: pytes
     assert ids(out) == [r["id"] for r in recent]
 
 
-def test_default_columns_tell_variants_apart_and_show_names(real: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_default_columns_tell_variants_apart_and_show_names(real: Path, capsys: pytest.CaptureFixture[str],
+                                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("COLUMNS", "200")  # a terminal wide enough for one row per run, whatever ran before
     code, out, err = cli(capsys, "runs", "--runs-dir", real)
     assert code == 0, err
     lines = [ln for ln in out.splitlines() if "fault" in ln]

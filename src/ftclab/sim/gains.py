@@ -5,8 +5,8 @@ parameter n wide, switches 0/1, then the law's constants: :func:`ftclab.sim.law.
 This module gives that vector a numba type, :class:`GainsType`, whose layout (which name sits at
 which offset, how wide, whether a switch) is part of the type, so that in nopython code
 
-- ``p.kp`` is the float at its offset, ``p.lam`` the (n,) view of a per-joint gain, ``p.projection``
-  a bool, ``p.floor_s`` a named constant (a law whose ``constants`` returns a mapping);
+- ``p.kp`` is the float at its offset, ``p.lam`` the (n,) read-only view of a per-joint gain,
+  ``p.projection`` a bool, ``p.floor_s`` a named constant (a law whose ``constants`` returns a mapping);
 - ``p[i]``, ``p.shape`` and ``len(p)`` read the flat vector as before, so a law written against the
   flat form keeps working unchanged, with the same numbers.
 
@@ -49,6 +49,8 @@ class Field(NamedTuple):
 
 
 _ARRAY = types.Array(types.float64, 1, "C")
+# What a per-joint gain reads as: the law may not write its gains (the next call would see the change).
+_READONLY = types.Array(types.float64, 1, "C", readonly=True)
 
 
 class GainsType(types.Type):
@@ -87,7 +89,7 @@ class _GainsAttributes(AttributeTemplate):
             return types.boolean
         if f.kind == SCALAR:
             return types.float64
-        return _ARRAY
+        return _READONLY
 
 
 @lower_getattr_generic(GainsType)
@@ -101,6 +103,7 @@ def _lower_field(context, builder, typ, value, attr):  # noqa: ANN001, ANN201
         return context.compile_internal(builder, lambda a: a[lo], types.float64(_ARRAY), [vector])
     if f.kind == SWITCH:
         return context.compile_internal(builder, lambda a: a[lo] != 0.0, types.boolean(_ARRAY), [vector])
+    # a read-only array has the same data model: the slice's value serves as one
     return context.compile_internal(builder, lambda a: a[lo:hi], _ARRAY(_ARRAY), [vector])
 
 

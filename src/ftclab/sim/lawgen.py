@@ -185,7 +185,7 @@ def native(spec: LawSpec, n: int, sz: Sizes, fields: tuple[tuple[str, str, int],
             who = f"controller {spec.name!r} ({spec.function_name})"
             if "Cannot modify readonly array" in str(exc):
                 raise PluginError(f"{who} writes into one of its inputs{_setitem_line(exc, spec)}; they are read-only "
-                                  f"({', '.join(READ_ONLY)}: the kernel's own arrays): keep scratch values in "
+                                  f"({', '.join(READ_ONLY)}: the kernel's own arrays, and the gains p): keep scratch values in "
                                   "work rows (work=rows)", file=spec.origin or None) from None
             raise PluginError(f"{who} does not compile in numba's nopython mode: {_first_line(exc)}",
                               file=spec.origin or None) from None
