@@ -281,8 +281,8 @@ def test_a_law_that_writes_into_its_inputs_does_not_compile(tmp_path: Path) -> N
         ftclab.run_scenario(scenario, runs_dir=runs)
     (line,) = info.value.lines()
     assert line == (f"{plugin.resolve()}: controller 'writes_m' (writes_m) writes into one of its inputs (line 6); "
-                    "they are read-only (q, qd, qr, qdr, qddr, M, h, z: the kernel's own arrays): keep scratch "
-                    "values in work rows (work=rows)")
+                    "they are read-only (q, qd, qr, qdr, qddr, M, h, z: the kernel's own arrays, and the gains p): "
+                    "keep scratch values in work rows (work=rows)")
     assert not runs.exists() or not any(runs.iterdir())
 
 
