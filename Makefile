@@ -29,9 +29,10 @@ $(DEV): pyproject.toml | $(BIN)/python
 run: $(CORE)
 	$(BIN)/ftclab run scenarios/fault.toml
 
-# the suite on every core (pytest-xdist); `$(BIN)/python -m pytest tests/sim` runs a part in one process
+# the suite on every core (pytest-xdist; worksteal: a worker that is done takes over queued tests), with the
+# slowest tests named; `$(BIN)/python -m pytest tests/sim` runs a part in one process
 test: $(DEV)
-	$(BIN)/python -m pytest -n auto
+	$(BIN)/python -m pytest -n auto --dist worksteal --durations=15
 
 bench: $(DEV)
 	$(BIN)/python -m ftclab.dev.bench
