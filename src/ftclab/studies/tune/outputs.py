@@ -166,13 +166,23 @@ def history_figure(spec: TuneSpec, trials: Sequence[Any], path: Path) -> None:
                     xs.append(t.number)
                     ys.append(o.loss(best))
             ax.step(xs, ys, where="post", color="C3", label="best so far")
-        ax.set_ylabel(o.text)
+        ax.set_ylabel(_axis_label(o), fontsize=8)
         if any(t.values[i] > 0 for t in fin) and all(t.values[i] > 0 for t in fin):
             ax.set_yscale("log")
         ax.legend(fontsize=7)
     ax.set_xlabel("trial")
     fig.tight_layout()
     fig.savefig(path)
+
+
+def _axis_label(o: Any) -> str:
+    """An objective as an axis says it: the metric's name and unit, and which way is better."""
+    from ftclab.sim.metrics import METRICS
+
+    info = METRICS.get(o.metric)
+    name = info.label if info else o.metric
+    unit = f", {info.unit}" if info and info.unit else ""
+    return f"{name}{unit} ({'lower' if o.direction == 'minimize' else 'higher'} is better)"
 
 
 def pareto_figure(spec: TuneSpec, trials: Sequence[Any], points: Sequence[Any], path: Path) -> None:
@@ -191,8 +201,8 @@ def pareto_figure(spec: TuneSpec, trials: Sequence[Any], points: Sequence[Any], 
         vals = [t.values[i] for t in fin]
         if vals and min(vals) > 0 and max(vals) > 100 * min(vals):
             setter("log")
-    ax.set_xlabel(spec.objectives[0].text)
-    ax.set_ylabel(spec.objectives[1].text)
+    ax.set_xlabel(_axis_label(spec.objectives[0]))
+    ax.set_ylabel(_axis_label(spec.objectives[1]))
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path)
