@@ -251,3 +251,13 @@ def test_every_refusal_is_checked_before_the_work() -> None:
         check_output(os.devnull, streams=False)
     with pytest.raises(RunError, match="special file system"):
         check_output("/proc/x.csv")
+
+
+def test_a_runs_directory_inside_a_run_is_refused(store: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> None:
+    # the same class as an output inside a run: new runs there would be files the run's checks see as damage
+    run_dir = store["run"]
+    before = sorted(p.relative_to(run_dir) for p in run_dir.rglob("*"))
+    for inside in (run_dir, run_dir / "sub", run_dir / ".." / run_dir.name / "deeper"):
+        code, _, err = cli(capsys, "run", FAULT, "--set", "sim.duration=0.01", "--runs-dir", inside, "-q")
+        single_error(code, err, "inside the run", run_dir.name)
+    assert sorted(p.relative_to(run_dir) for p in run_dir.rglob("*")) == before

@@ -76,6 +76,14 @@ def runs_dir(option: str | os.PathLike[str] | None = None) -> Path:
         pass
     except OSError as err:
         raise RunError(f"cannot use the runs directory: {os_cause(err)}", file=str(root)) from None
+    try:
+        where = root.resolve()
+    except (OSError, RuntimeError):
+        return root
+    for d in (where, *where.parents):  # new runs would land among a run's own files, which its checks own
+        if is_run_dir(d):
+            raise RunError(f"cannot use the runs directory: it is inside the run {d.name} ({d}); a run's "
+                           "directory holds only that run's files", file=str(root))
     return root
 
 
