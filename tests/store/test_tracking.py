@@ -621,7 +621,9 @@ def test_shell_completion_completes_ids_names_and_tags(real: Path) -> None:
 
 
 def test_install_completion_writes_the_script(tmp_path: Path) -> None:
-    env = {**_env(), "HOME": str(tmp_path), "SHELL": "/bin/bash"}
+    # The shell named, not detected: typer finds it from the parent processes (shellingham), and a test
+    # run from a background job or a worker has none ("Shell None is not supported", now and then).
+    env = {**_env(), "HOME": str(tmp_path), "SHELL": "/bin/bash", "_TYPER_COMPLETE_TEST_DISABLE_SHELL_DETECTION": "1"}
     p = subprocess.run([sys.executable, "-m", "ftclab", "--install-completion", "bash"], env=env,
                        capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr
