@@ -97,6 +97,13 @@ def ftclab_popen(*args: str | os.PathLike[str], cwd: str | os.PathLike[str] | No
                             text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, **kw)
 
 
+def minimal_toml(**extra: Any) -> str:
+    """:func:`minimal` as the text of a scenario file (tables given in ``extra`` replace its own)."""
+    import tomli_w
+
+    return tomli_w.dumps(minimal(**extra))
+
+
 def single_error(code: int, err: str | list[str], *parts: str) -> str:
     """A user error as the CLI reports it: exit 2 and exactly one ``error: ...`` line on stderr, holding
     every part, with no traceback and no "internal error"; the line is returned."""

@@ -18,24 +18,12 @@ import pytest
 
 import ftclab
 from ftclab.errors import PluginError
-from helpers import ftclab_popen, ftclab_process as _cli, single_error
+from helpers import ftclab_popen, ftclab_process as _cli, minimal_toml, single_error
 
 ROOT = Path(__file__).resolve().parents[2]
 
-SCENARIO = """
-name = "failing"
-[sim]
-duration = 0.3
-[plant]
-model = "two_link_tool"
-[reference]
-kind = "sinusoid"
-offset = [0.33, 0.41]
-amplitude = [0.1, 0.1]
-omega = [3.0, 3.0]
-phase = [0.54, 2.1108]
-[controllers.{name}]
-"""
+def _scenario(name: str) -> str:
+    return minimal_toml(name="failing", sim={"duration": 0.3}, controllers={name: {}})
 
 
 def _plugin(tmp_path: Path, name: str, body: str, *, params: str = "") -> tuple[Path, Path]:
@@ -47,7 +35,7 @@ def _plugin(tmp_path: Path, name: str, body: str, *, params: str = "") -> tuple[
                       f"def {name}(t, q, qd, qr, qdr, qddr, M, h, z, p, u, dz):\n"
                       + textwrap.indent(textwrap.dedent(body).strip("\n"), "    ") + "\n", encoding="utf-8")
     scenario = tmp_path / f"{name}.toml"
-    scenario.write_text(SCENARIO.format(name=name), encoding="utf-8")
+    scenario.write_text(_scenario(name), encoding="utf-8")
     return plugin, scenario
 
 
@@ -257,7 +245,7 @@ def test_a_declared_function_that_raises_is_one_line_naming_its_line(tmp_path: P
     plugin.write_text(f"from ftclab import Param, controller\n\n{helper}\n\n@controller({name!r}, {kwargs})\n"
                       f"def {name}(t, q, qd, qr, qdr, qddr, M, h, z, p, u, dz):\n    u[0] = 0.0\n", encoding="utf-8")
     scenario = tmp_path / f"{name}.toml"
-    scenario.write_text(SCENARIO.format(name=name), encoding="utf-8")
+    scenario.write_text(_scenario(name), encoding="utf-8")
     ftclab.load_plugin(plugin)
     runs = tmp_path / "runs"
     with pytest.raises(PluginError) as info:

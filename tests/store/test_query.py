@@ -17,27 +17,13 @@ import pytest
 
 from ftclab.cli.root import main
 from ftclab.store import query as q
-from helpers import run_cli, single_error
+from helpers import minimal_toml, run_cli, single_error
 
 ROOT = Path(__file__).resolve().parents[2]
 # two controller labels a bare key cannot spell in the old language: a non-ASCII letter and a '-'
 LABELS = ("métrique", "fast-1")
-SCENARIO = f"""name = "labels"
-[sim]
-duration = 0.2
-[plant]
-model = "two_link_tool"
-[reference]
-kind = "sinusoid"
-offset = [0.33, 0.41]
-amplitude = [0.1, 0.1]
-omega = [3.0, 3.0]
-phase = [0.54, 2.1108]
-[controllers."{LABELS[0]}"]
-type = "inftsmc"
-[controllers."{LABELS[1]}"]
-type = "ntsmc"
-"""
+SCENARIO = minimal_toml(name="labels", sim={"duration": 0.2},
+                        controllers={LABELS[0]: {"type": "inftsmc"}, LABELS[1]: {"type": "ntsmc"}})
 
 
 def cli(capsys: pytest.CaptureFixture[str], *args: Any) -> tuple[int, str, list[str]]:

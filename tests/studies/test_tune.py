@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 
 from ftclab.cli import main
-from helpers import cli_subprocess, single_error
+from helpers import cli_subprocess, minimal_toml, single_error
 
 PLUGIN = '''
 from ftclab import Param, controller
@@ -65,26 +65,9 @@ type = "computed_torque"
 '''
 
 # The paper's sinusoid from rest away from it: every metric is non-trivial (for exact comparisons).
-TRACK = '''
-name = "track"
-[sim]
-duration = 0.3
-[plant]
-model = "two_link_tool"
-[reference]
-kind = "sinusoid"
-offset = [0.33, 0.41]
-amplitude = [0.1, 0.1]
-omega = [3.0, 3.0]
-phase = [0.54, 2.1108]
-[[faults]]
-joint = 1
-kind = "bias"
-torque = 1.5
-start = 0.1
-[controllers.oc]
-type = "offset_ct"
-'''
+TRACK = minimal_toml(name="track", sim={"duration": 0.3},
+                     faults=[{"joint": 1, "kind": "bias", "torque": 1.5, "start": 0.1}],
+                     controllers={"oc": {"type": "offset_ct"}})
 
 
 @pytest.fixture(scope="module")
