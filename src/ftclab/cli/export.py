@@ -1,4 +1,5 @@
-"""``ftclab export [RUN…] --format csv|parquet|json -o FILE`` and ``--format mlflow --tracking-uri URI``."""
+"""``ftclab export [RUN…] --format csv|parquet|json -o FILE``, ``--format mlflow --tracking-uri URI`` and
+``ftclab export RUN --format foxglove -o FILE.mcap``."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from ftclab.errors import FtclabError, RunError
 from ftclab.store import runstore as rs
 from ftclab.store.output import check_output
 
-FORMATS = ("csv", "parquet", "json", "mlflow")
+FORMATS = ("csv", "parquet", "json", "mlflow", "foxglove")
 
 
 def _runs(refs: list[str], where: Optional[str], root: Path) -> list[Any]:
@@ -63,9 +64,10 @@ def export_cmd(
         show_default=False)] = None,
     fmt: Annotated[str, typer.Option(
         "--format", "-f", metavar="FORMAT", help="csv, parquet, json (a table: one row per run × controller, "
-        "the columns of a campaign table) or mlflow (an MLflow tracking store).")] = "csv",
+        "the columns of a campaign table), mlflow (an MLflow tracking store) or foxglove (one run as an MCAP "
+        "file for Foxglove and Lichtblick: the arm in the 3D panel, every signal plottable).")] = "csv",
     out: Annotated[Optional[str], typer.Option(
-        "--output", "-o", metavar="FILE", help="The table file to write (csv, parquet, json).",
+        "--output", "-o", metavar="FILE", help="The file to write (the table of csv, parquet, json; the .mcap of foxglove).",
         show_default=False)] = None,
     tracking_uri: Annotated[Optional[str], typer.Option(
         "--tracking-uri", metavar="URI", help="The MLflow tracking store (--format mlflow), e.g. "
@@ -80,9 +82,9 @@ def export_cmd(
     runs_dir: RunsDir = None,
     quiet: QuietOpt = False,
 ) -> None:
-    """Export runs as a table (CSV, Parquet, JSON) or to an MLflow tracking store.
+    """Export runs as a table (CSV, Parquet, JSON), to an MLflow tracking store, or one run for Foxglove.
 
-    A table has one row per run × controller with the columns of a campaign table (the --set keys, status, metrics, name and tags), so ad-hoc runs and campaign tables concatenate. The file is written whole or not at all. MLflow: one run per ftclab run with one nested run per controller; runs already exported are skipped.
+    A table has one row per run × controller with the columns of a campaign table (the --set keys, status, metrics, name and tags), so ad-hoc runs and campaign tables concatenate. The file is written whole or not at all. MLflow: one run per ftclab run with one nested run per controller; runs already exported are skipped. Foxglove: an MCAP file of one run for Foxglove and Lichtblick (docs/foxglove.md): the arm moving in the 3D panel (/tf, /arm) and every signal on /<controller>/step.
     """
     if fmt not in FORMATS:
         raise FtclabError(f"unknown format {fmt!r}; one of {', '.join(FORMATS)}", field="--format")
@@ -108,6 +110,13 @@ def export_cmd(
 
         assert tracking_uri is not None
         check_tracking_uri(tracking_uri, runs_root=root)
+    if fmt == "foxglove":
+        from ftclab.views.foxglove import FOXGLOVE_HINT, foxglove_available
+
+        if not foxglove_available():
+            raise FtclabError(f"--format foxglove needs the Foxglove schemas: {FOXGLOVE_HINT}", field="--format")
+        if len(refs or []) != 1:
+            raise FtclabError("--format foxglove exports one run: give its RUN (e.g. latest)", field="RUN")
     if fmt == "parquet":
         from ftclab.views.table import parquet_available
 
@@ -134,9 +143,20 @@ def export_cmd(
                   f"controllers), {len(res.existing)} already there → experiment {experiment!r} "
                   f"({res.experiment_id}) at {tracking_uri}", soft_wrap=True, markup=False)
         return
+    assert target is not None
+    if fmt == "foxglove":
+        from ftclab.views.export import export_foxglove_run
+
+        if target.kind == "link":
+            warn(str(target.notice()))
+        res = export_foxglove_run(runs[0], target, warn=warn)
+        n_tf = res.messages.get("/tf", 0)
+        console(stderr=target.to_stdout).print(
+            f"wrote {sum(res.messages.values())} message(s) ({n_tf} on /tf, {len(res.controllers)} controller(s)) "
+            f"→ {target.path}", soft_wrap=True, markup=False)
+        return
     from ftclab.views.export import export_table
 
-    assert target is not None
     if target.kind == "link":
         warn(str(target.notice()))
     n = export_table(runs, target, fmt, warn=warn)

@@ -8,6 +8,9 @@ for a point, ``campaign`` is the campaign id of a run inside a campaign's direct
 ``sample`` are null (they number a campaign's points). The scenario key columns of all the runs
 exported come in the order first seen; a run without one has null there.
 
+``--format foxglove`` exports one run as an MCAP file for Foxglove and Lichtblick instead
+(:func:`export_foxglove_run`, the file described in :mod:`ftclab.views.foxglove`).
+
 Runs are read with the one run reader (:mod:`ftclab.store.reader`); a damaged run (a file cut or
 missing) is refused, a modified one (a file edited after the run) exported with a warning.
 """
@@ -24,7 +27,7 @@ from ftclab.store.output import Output, check_output
 from ftclab.store.reader import Run
 from ftclab.views.table import scenario_keys, table_row, table_writer
 
-__all__ = ["campaign_of", "run_rows", "table_rows", "export_table", "check_exportable"]
+__all__ = ["campaign_of", "run_rows", "table_rows", "export_table", "check_exportable", "export_foxglove_run"]
 
 
 def campaign_of(run_dir: Path) -> str | None:
@@ -100,3 +103,13 @@ def export_table(runs: Sequence[Run], path: Path | Output, fmt: str, *,
     rows = table_rows(runs)
     out.write(table_writer(rows, fmt, out.path))
     return len(rows)
+
+
+def export_foxglove_run(rd: Run, path: Path | Output, *, warn: Callable[[str], None] | None = None) -> Any:
+    """Write one run as a Foxglove MCAP (:func:`ftclab.views.foxglove.export_foxglove`) to ``path``
+    (an output as for :func:`export_table`); refuses a damaged run first. Returns its FoxgloveExport."""
+    from ftclab.views.foxglove import export_foxglove
+
+    out = path if isinstance(path, Output) else check_output(path)
+    check_exportable(rd)
+    return export_foxglove(rd, out, warn=warn)
