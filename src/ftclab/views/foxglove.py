@@ -50,6 +50,7 @@ import numpy as np
 
 from ftclab.errors import FtclabError, LogError, RunError
 from ftclab.sim import signals as sg
+from ftclab.store.mcaplog import _varint
 from ftclab.store.output import Output
 from ftclab.store.reader import Run
 
@@ -372,7 +373,7 @@ def _file_descriptor_set(message_class: Any) -> bytes:
     return fds.SerializeToString(deterministic=True)
 
 
-def _stamp(msg: Any, ns: int) -> None:
+def _stamp(msg: Any, ns: int) -> None:  # a Timestamp field of a message built with the official classes
     msg.seconds, msg.nanos = divmod(int(ns), 1_000_000_000)
 
 
@@ -467,38 +468,26 @@ def _messages(rd: Run, log: Any, ctrls: dict[str, dict[str, np.ndarray]], plant:
     # a planar arm's plane (x, y) is the world's (x, z): Rx(+90°)
     base_q = (math.sin(math.pi / 4), 0.0, 0.0, math.cos(math.pi / 4)) if plant.arm is None else (0.0, 0.0, 0.0, 1.0)
 
-    # /tf: one FrameTransforms per logged time
-    per_time: dict[int, FrameTransforms] = {}
+    # /tf: one FrameTransforms per logged time, every controller's frames
+    tf_rows: dict[str, tuple[np.ndarray, list[str], list[str], np.ndarray, np.ndarray]] = {}
     for index, (label, data) in enumerate(ctrls.items()):
-        ns = np.rint(data[sg.T.name] * 1e9).astype(np.int64)
-        offset = [0.0, 0.0, 0.0]
+        k = data[sg.T.name].shape[0]
+        offset = np.zeros(3)
         offset[axis] = SPACING * reach * index
-        chains = []
+        parents, children = [WORLD], [f"{label}/base"]
+        trans = [np.broadcast_to(offset, (k, 1, 3))]
+        quats = [np.broadcast_to(np.array(base_q), (k, 1, 4))]
         for who, (R, p) in poses[label].items():
             Rrel, trel = relative(R, p, chain.parents)
             prefix = f"{label}/" if who == "arm" else f"{REFERENCE}/{label}/"
             names = [f"{prefix}{n}" for n in chain.names]
-            parents = [f"{label}/base" if par < 0 else names[par] for par in chain.parents]
-            chains.append((names, parents, quaternions(Rrel), trel))
-        for i, t in enumerate(ns.tolist()):
-            msg = per_time.get(t)
-            if msg is None:
-                msg = per_time[t] = FrameTransforms()
-            tf = msg.transforms.add()
-            _stamp(tf.timestamp, t)
-            tf.parent_frame_id, tf.child_frame_id = WORLD, f"{label}/base"
-            tf.translation.x, tf.translation.y, tf.translation.z = offset
-            tf.rotation.x, tf.rotation.y, tf.rotation.z, tf.rotation.w = base_q
-            for names, parents, quat, trel in chains:
-                qi, ti = quat[i].tolist(), trel[i].tolist()
-                for f in range(len(names)):
-                    tf = msg.transforms.add()
-                    _stamp(tf.timestamp, t)
-                    tf.parent_frame_id, tf.child_frame_id = parents[f], names[f]
-                    tf.translation.x, tf.translation.y, tf.translation.z = ti[f]
-                    tf.rotation.x, tf.rotation.y, tf.rotation.z, tf.rotation.w = qi[f]
-    for t in sorted(per_time):
-        order.append((t, TF_TOPIC, per_time[t].SerializeToString()))
+            parents += [f"{label}/base" if par < 0 else names[par] for par in chain.parents]
+            children += names
+            trans.append(trel)
+            quats.append(quaternions(Rrel))
+        tf_rows[label] = (np.rint(data[sg.T.name] * 1e9).astype(np.int64), parents, children,
+                          np.concatenate(trans, axis=1), np.concatenate(quats, axis=1))
+    order += [(t, TF_TOPIC, m) for t, m in _frame_transforms(tf_rows)]
 
     # /arm: the geometry, once
     order.append((0, SCENE_TOPIC, _scene(ctrls, poses, plant, chain, reach).SerializeToString()))
@@ -508,12 +497,8 @@ def _messages(rd: Run, log: Any, ctrls: dict[str, dict[str, np.ndarray]], plant:
         schema = step_schema(log.extra.get(label, ()))
         topic = topic_for(label)
         channels[topic] = (schema.name, schema.data, "protobuf")
-        t = data[sg.T.name]
-        ns = np.rint(t * 1e9).astype(np.int64).tolist()
-        cols = {k: v.tolist() for k, v in data.items() if k != sg.T.name}
-        for i, tn in enumerate(ns):
-            m = schema.message(t=float(t[i]), **{k: v[i] for k, v in cols.items()})
-            order.append((tn, topic, m.SerializeToString()))
+        ns = np.rint(data[sg.T.name] * 1e9).astype(np.int64).tolist()
+        order += list(zip(ns, [topic] * len(ns), _steps(schema, data)))
 
     # /events: fault onsets and clears
     events = _events(log, ctrls, sc)
@@ -525,6 +510,107 @@ def _messages(rd: Run, log: Any, ctrls: dict[str, dict[str, np.ndarray]], plant:
             order.append((tn, EVENTS_TOPIC, m.SerializeToString()))
     order.sort(key=lambda r: r[0])  # stable: /tf before the signals at one time
     return {"channels": channels, "order": order, "schema_ids": {}}
+
+
+# ------------------------------------------------------------------------------------------
+# protobuf by numpy: messages of one layout at a time (10^5 FrameTransform objects take seconds)
+# ------------------------------------------------------------------------------------------
+
+
+class _Layout:
+    """m messages of one byte layout: constant bytes and per-message columns, laid side by side."""
+
+    def __init__(self, m: int) -> None:
+        self.m = m
+        self.parts: list[bytes | np.ndarray] = []
+
+    def const(self, b: bytes) -> None:
+        self.parts.append(b)
+
+    def column(self, values: np.ndarray) -> None:
+        """(m,) float64 as little-endian doubles, (m, w) uint8 as raw bytes."""
+        v = np.ascontiguousarray(values)
+        self.parts.append(v.astype("<f8").view(np.uint8).reshape(self.m, 8) if v.ndim == 1 else v)
+
+    def messages(self) -> list[bytes]:
+        width = sum(len(p) if isinstance(p, bytes) else p.shape[1] for p in self.parts)
+        buf = np.empty((self.m, width), dtype=np.uint8)
+        o = 0
+        for p in self.parts:
+            w = len(p) if isinstance(p, bytes) else p.shape[1]
+            buf[:, o:o + w] = np.frombuffer(p, dtype=np.uint8) if isinstance(p, bytes) else p
+            o += w
+        raw = buf.tobytes()
+        return [raw[i * width:(i + 1) * width] for i in range(self.m)]
+
+
+def _steps(schema: Any, data: dict[str, np.ndarray]) -> list[bytes]:
+    """The ``ftclab.Step`` (or ``Step_<h>``) message of each logged step: t (field 1), then each
+    non-empty signal packed, in field order (what mcaplog writes: the same decoded values)."""
+    t = data[sg.T.name]
+    lay = _Layout(t.shape[0])
+    lay.const(b"\x09")  # field 1, 64-bit
+    lay.column(t)
+    fields = {name: num for num, name in schema.doubles.items()}
+    fields[sg.FAULTS_ACTIVE.name] = 14
+    for name, num in sorted(fields.items(), key=lambda kv: kv[1]):
+        arr = data.get(name)
+        if arr is None or arr.shape[1] == 0:
+            continue
+        if arr.dtype == np.bool_:
+            lay.const(_varint(num << 3 | 2) + _varint(arr.shape[1]))
+            lay.column(arr.astype(np.uint8))
+        else:
+            lay.const(_varint(num << 3 | 2) + _varint(8 * arr.shape[1]))
+            lay.column(np.ascontiguousarray(arr, dtype="<f8").view(np.uint8).reshape(arr.shape[0], -1))
+    return lay.messages()
+
+
+def _timestamp(ns: int) -> bytes:
+    """A google.protobuf.Timestamp's fields (seconds = 1, nanos = 2; zeros omitted, as protobuf does)."""
+    sec, nanos = divmod(int(ns), 1_000_000_000)
+    return (b"\x08" + _varint(sec) if sec else b"") + (b"\x10" + _varint(nanos) if nanos else b"")
+
+
+def _frame_transforms(rows: dict[str, tuple[np.ndarray, list[str], list[str], np.ndarray, np.ndarray]]
+                      ) -> list[tuple[int, bytes]]:
+    """(ns, foxglove.FrameTransforms) at each time any controller logged: its transforms, each stamped
+    with that time. ``rows``: per controller (times (k,) ns, parent ids (F,), child ids (F,),
+    translations (k, F, 3) m, quaternions (k, F, 4) xyzw)."""
+    at: dict[int, list[tuple[str, int]]] = {}
+    for label, (ns, *_rest) in rows.items():
+        for i, t in enumerate(ns.tolist()):
+            at.setdefault(t, []).append((label, i))
+    groups: dict[tuple[Any, ...], list[int]] = {}
+    for t, who in at.items():
+        groups.setdefault((tuple(lb for lb, _ in who), len(_timestamp(t))), []).append(t)
+    out: list[tuple[int, bytes]] = []
+    for (labels, _), times in groups.items():
+        lay = _Layout(len(times))
+        stamps = [_timestamp(t) for t in times]
+        ts = np.frombuffer(b"".join(stamps), dtype=np.uint8).reshape(len(times), -1)
+        for label in labels:
+            ns, parents, children, trans, quats = rows[label]
+            index = {t: i for i, t in enumerate(ns.tolist())}
+            idx = np.array([index[t] for t in times])
+            for f, (par, child) in enumerate(zip(parents, children)):
+                names = (b"\x12" + _varint(len(par.encode())) + par.encode()
+                         + b"\x1a" + _varint(len(child.encode())) + child.encode())
+                stamp = b"\x0a" + _varint(ts.shape[1])
+                body = len(stamp) + ts.shape[1] + len(names) + 2 + 27 + 2 + 36
+                lay.const(b"\x0a" + _varint(body) + stamp)  # FrameTransforms.transforms (1); .timestamp (1)
+                lay.column(ts)
+                lay.const(names + b"\x22\x1b\x09")  # .parent_frame_id (2), .child_frame_id (3); .translation (4)
+                for c, tag in ((0, b"\x11"), (1, b"\x19"), (2, b"\x2a\x24\x09")):  # Vector3 x, y, z; .rotation (5)
+                    lay.column(trans[idx, f, c])
+                    lay.const(tag)
+                for c, tag in ((0, b"\x11"), (1, b"\x19"), (2, b"\x21"), (3, b"")):  # Quaternion x, y, z, w
+                    lay.column(quats[idx, f, c])
+                    if tag:
+                        lay.const(tag)
+        out += list(zip(times, lay.messages()))
+    out.sort(key=lambda r: r[0])
+    return out
 
 
 def _events(log: Any, ctrls: dict[str, dict[str, np.ndarray]], sc: Any) -> list[tuple[int, int, str, str]]:
