@@ -247,6 +247,45 @@ def test_official_typescript_reader(paper: tuple[Run, Path, dict[str, Any]], nod
     assert res["stream"]["done"] is True
 
 
+def _leaves(node: Any) -> list[str]:
+    return [node] if isinstance(node, str) else _leaves(node["first"]) + _leaves(node["second"])
+
+
+def test_shipped_layout_names_what_the_file_has(paper: tuple[Run, Path, dict[str, Any]]) -> None:
+    """docs/foxglove/ftclab-layout.json (Foxglove's layout format: configById, layout tree): every panel
+    of the tree is configured, and every topic, field, joint and frame it names is in an export of
+    scenarios/fault.toml."""
+    rd, path, msgs = paper
+    layout = json.loads((ROOT / "docs" / "foxglove" / "ftclab-layout.json").read_text())
+    assert set(layout) >= {"configById", "layout", "globalVariables", "userNodes", "playbackConfig"}
+    panels = _leaves(layout["layout"])
+    assert sorted(panels) == sorted(layout["configById"])
+    kinds = {p.split("!")[0] for p in panels}
+    assert kinds == {"3D", "Plot", "Log"}
+    three_d = layout["configById"]["3D!arm"]
+    frames = {x.parent_frame_id for x in _tf(msgs)[0][1].transforms}
+    assert three_d["followTf"] in frames and three_d["followTf"] == "world"
+    assert set(three_d["topics"]) <= set(msgs) and three_d["topics"]["/arm"]["visible"]
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        first = {}
+        for _, channel, _, dec in reader.iter_decoded_messages():
+            first.setdefault(channel.topic, dec)
+    plotted = set()
+    for pid in panels:
+        if not pid.startswith("Plot!"):
+            continue
+        for entry in layout["configById"][pid]["paths"]:
+            topic, rest = entry["value"].split(".", 1)
+            name, index = rest.rstrip("]").split("[")
+            assert topic in first, entry["value"]
+            assert int(index) < len(getattr(first[topic], name)), entry["value"]  # a joint the arm has
+            plotted.add((name, int(index), topic))
+    # e and u of both joints, for each of the three controllers
+    assert plotted == {(s, j, f"/{c}/step") for s in ("e", "u") for j in (0, 1) for c in rd.controllers}
+    assert layout["configById"]["Log!events"]["topicToRender"] in msgs
+
+
 # -------------------------------------------------------------------------------- the Panda
 
 
