@@ -140,6 +140,23 @@ def limit_events(t: np.ndarray, q: np.ndarray, lower: np.ndarray, upper: np.ndar
     return out
 
 
+def late_rows(t: np.ndarray, *, status: str, duration: float, late_window: float = 5.0) -> np.ndarray:
+    """The rows ``rmse_late`` averages over, (k,) bool of t (k,) s: those of the run's last ``late_window``
+    seconds. A run that stopped early (status not "ok", e.g. diverged) has no late window of its own: it
+    is the scenario's last ``late_window`` s, which such a run never reached, so its late metrics are
+    undefined (None), not those of the moments before it blew up."""
+    return t >= (t[-1] - late_window) if status == "ok" else t >= duration - late_window
+
+
+def late_span(t: np.ndarray, *, status: str, duration: float, late_window: float = 5.0) -> tuple[float, float] | None:
+    """(first, last) logged time of :func:`late_rows`, s; None when the window holds no row (what a plot shades)."""
+    rows = late_rows(t, status=status, duration=duration, late_window=late_window) if t.size else t.astype(bool)
+    if not rows.any():
+        return None
+    sel = t[rows]
+    return float(sel[0]), float(sel[-1])
+
+
 def compute_metrics(
     t: np.ndarray,
     signals: dict[str, np.ndarray],
@@ -174,8 +191,7 @@ def compute_metrics(
     out: dict[str, Any] = {"status": status, "t_stop": t_stop, "duration": duration, "samples": int(k)}
     if k == 0:
         return _clean(out)
-    late = t >= (t[-1] - late_window) if status == "ok" else t >= duration - late_window
-    # A diverged run has no late window of its own: late metrics are then undefined (None).
+    late = late_rows(t, status=status, duration=duration, late_window=late_window)
     e_late = e[late]
     pj: dict[str, Any] = {
         "rmse": np.sqrt(np.mean(e**2, axis=0)),

@@ -322,7 +322,9 @@ def _onsets(sig: dict[str, Any], labels: list[str] | None, starts: list[tuple[st
 
 
 def plot(comp: Comparison, path: str | Path | Output, *, log: bool = False) -> Path:
-    """Overlay e and ė per joint (rows e, ė; one column per joint) with fault onsets marked.
+    """Overlay e and ė per joint (rows e, ė; one column per joint) with fault onsets marked and the
+    late window that ``rmse_late`` averages over shaded (:func:`ftclab.sim.metrics.late_span`; one band
+    per distinct window of the runs shown, named in the legend).
 
     ``path``: the file, checked by :func:`ftclab.store.output.check_output` (or already checked):
     a FIFO gets the plot as a stream, a run's directory or a device is refused.
@@ -356,11 +358,15 @@ def plot(comp: Comparison, path: str | Path | Output, *, log: bool = False) -> P
         raise FtclabError("nothing to plot: no signals were logged for these controllers")
     fig, axes = plt.subplots(2, n, figsize=(5.2 * n + 1.0, 6.4), sharex=True, squeeze=False)
     onsets: dict[tuple[str, float], None] = {}
+    windows: dict[tuple[float, float], float] = {}  # (start, end) s -> its length, s
     for name, rd, lab in lines:
         sig = rd.log.controllers.get(lab) if rd.log else None
         if sig is None or sg.E.name not in sig or not sig[sg.T.name].size:
             continue
         t = sig[sg.T.name]
+        span, length = _late_window(rd, lab, t)
+        if span is not None:
+            windows[span] = length
         for j in range(sig[sg.E.name].shape[1]):
             for row, key in enumerate((sg.E.name, sg.E_DOT.name)):
                 y = sig[key][:, j]
@@ -391,6 +397,11 @@ def plot(comp: Comparison, path: str | Path | Output, *, log: bool = False) -> P
                                 textcoords="offset points", va="top", fontsize=7, color="crimson")
         axes[0, j].set_title(f"joint {j + 1}")
         axes[1, j].set_xlabel("t [s]")
+    for k, ((a, b), length) in enumerate(windows.items()):
+        for i, ax in enumerate(axes.flat):
+            ax.axvspan(a, b, color="0.5", alpha=0.12, lw=0, zorder=0,
+                       label=(f"late window of rmse_late: the last {length:g} s ({a:g}–{b:g} s)"
+                              if i == 0 else None))
     handles, labels = axes[0, 0].get_legend_handles_labels()
     fault_note = "; ".join(f"t = {t0:g} s: {', '.join(dict.fromkeys(ns))}" for t0, ns in sorted(by_time.items()))
     names = sorted({str(r.resolved.get("name")) for r in comp.runs})
@@ -405,6 +416,18 @@ def plot(comp: Comparison, path: str | Path | Output, *, log: bool = False) -> P
     finally:
         plt.close(fig)
     return out
+
+
+def _late_window(rd: Run, label: str, t: Any) -> tuple[tuple[float, float] | None, float]:
+    """The span (s) of one controller's rows that its rmse_late averages (None when empty), and the
+    window's length (s), as :func:`ftclab.sim.metrics.compute_metrics` defines them."""
+    from ftclab.sim.metrics import late_span
+
+    sc = rd.resolved
+    length = float((sc.get("metrics") or {}).get("late_window", 5.0))
+    status = str((rd.metrics.get(label) or {}).get("status") or "ok")
+    duration = float((sc.get("sim") or {}).get("duration", t[-1]))
+    return late_span(t, status=status, duration=duration, late_window=length), length
 
 
 def _sub(i: int) -> str:

@@ -62,6 +62,30 @@ def _mark_onsets(ax: Any, onsets: list[float], label: bool) -> None:
                         bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.85))
 
 
+def _late(run: JobRun, labels: list[str]) -> dict[tuple[float, float], None]:
+    """The spans (s) over which the controllers' rmse_late is averaged (:func:`ftclab.sim.metrics.late_span`:
+    the metric's own rows), one per distinct window; a diverged law's is empty (its late metrics are undefined)."""
+    from ftclab.sim.metrics import late_span
+
+    out: dict[tuple[float, float], None] = {}
+    for lab in labels:
+        if lab not in run.labels():
+            continue
+        t = run.sig(lab)[sg.T.name]
+        span = late_span(t, status=str(controller_metrics(run, lab).get("status") or "ok"), duration=run.duration,
+                         late_window=run.late_window) if t.size else None
+        if span is not None:
+            out[span] = None
+    return out
+
+
+def _shade_late(ax: Any, spans: dict[tuple[float, float], None], window: float, label: bool) -> None:
+    """Shade the late window(s) of rmse_late; ``label``: name it in the legend (once per figure)."""
+    for k, (a, b) in enumerate(spans):
+        ax.axvspan(a, b, color="0.5", alpha=0.12, lw=0, zorder=0,
+                   label=f"late window of rmse_late (the last {window:g} s)" if label and k == 0 else None)
+
+
 def _plt() -> Any:
     import matplotlib
 
@@ -97,9 +121,12 @@ def error_figure(run: JobRun, labels: list[str], key: str, path: Path, title: st
     fig, axes = plt.subplots(2, n, figsize=(5.6 * n, 6.6), sharex=True, squeeze=False,
                              gridspec_kw={"height_ratios": [1, 1.15]})
     onsets = _onsets(run, series[0][0])
+    windows = _late(run, labels) if key == sg.E.name else {}  # rmse_late is of e: ė's figures are not shaded
     notes = []
     for j in range(n):
         ax, axl = axes[0, j], axes[1, j]
+        _shade_late(ax, windows, run.late_window, j == 0)
+        _shade_late(axl, windows, run.late_window, False)
         lo_v, hi_v, lo_a, hi_a = math.inf, -math.inf, math.inf, -math.inf
         for lab, ctype, t, y, m in series:
             col = COLORS.get(ctype, None)
@@ -231,6 +258,7 @@ def sampled_figure(cont: JobRun, samp: JobRun, path: Path) -> Path:
             s = run.sig(run.label("inftsmc"))
             ax.semilogy(s[sg.T.name], np.clip(np.abs(s[sg.E.name][:, j]), 1e-12, None), lw=1.0,
                         color="tab:red" if mode == "continuous" else "darkorange", ls=style, label=f"INFTSMC, {mode}")
+        _shade_late(ax, _late(cont, [lab]) | _late(samp, [samp.label("inftsmc") or lab]), cont.late_window, j == 0)
         ax.set_ylim(bottom=1e-11)
         ax.set_xlabel("t [s]")
         ax.set_ylabel(f"|e{_sub(j + 1)}| [rad], log")
@@ -278,6 +306,7 @@ def beyond_figure(cont: JobRun | None, samp: JobRun | None, path: Path) -> Path:
                 s = run.sig(lab)
                 ax.semilogy(s[sg.T.name], np.clip(np.abs(s[sg.E.name][:, j]), 1e-12, None), lw=0.9, color=COLORS.get(ctype),
                             label=NAMES.get(ctype, lab))
+            _shade_late(ax, _late(run, run.labels()), run.late_window, i == 0 and j == 0)
             ax.set_ylim(bottom=1e-11)
             ax.set_xlabel("t [s]")
             ax.set_ylabel(f"|e{_sub(j + 1)}| [rad], log")
