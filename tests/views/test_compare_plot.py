@@ -6,7 +6,6 @@ band is metrics.json's rmse_late, so the band is the metric's window, not a copy
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-fg = pytest.importorskip("foxglove_schemas_protobuf")
+pytest.importorskip("foxglove_schemas_protobuf")
 pytest.importorskip("mcap_protobuf")
 
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms  # noqa: E402

@@ -34,7 +34,9 @@ writes, with the official Foxglove protobuf schemas (PyPI ``foxglove-schemas-pro
 ``/events`` (``foxglove.Log``): each fault's onset (WARN) and clearing (INFO), for the Log panel.
 
 Log time = publish time = the simulated time ``round(t * 1e9)`` ns, as in ``signals.mcap``; messages
-in time order. The metadata records of the run's log (``scenario``, ``ftclab``) are copied.
+in time order. ``/tf`` and the signals are encoded by numpy in the protobuf wire format of their
+schemas (one byte layout per group of messages, as mcaplog encodes ``ftclab.Step``): built from the
+official classes, the 2 × 10⁵ FrameTransform objects of the fault run took 5 of the export's 9 s. The metadata records of the run's log (``scenario``, ``ftclab``) are copied.
 """
 
 from __future__ import annotations
@@ -421,12 +423,11 @@ def export_foxglove(rd: Run, out: Output, *, warn: Callable[[str], None] | None 
 
         with open(tmp, "wb") as f:
             w = McapWriter(f)
-            ids = {}
+            ids, schema_ids = {}, {}
             for topic, (schema_name, schema_data, encoding) in messages["channels"].items():
-                sid = messages["schema_ids"].get(schema_name)
-                if sid is None:
-                    sid = messages["schema_ids"][schema_name] = w.add_schema(schema_name, "protobuf", schema_data)
-                ids[topic] = w.add_channel(topic, sid, encoding)
+                if schema_name not in schema_ids:  # channels of one schema share its record
+                    schema_ids[schema_name] = w.add_schema(schema_name, "protobuf", schema_data)
+                ids[topic] = w.add_channel(topic, schema_ids[schema_name], encoding)
             for name, meta in log.metadata.items():
                 if name in ("scenario", "ftclab"):
                     w.add_metadata(name, meta)
@@ -440,6 +441,8 @@ def export_foxglove(rd: Run, out: Output, *, warn: Callable[[str], None] | None 
 
 def _messages(rd: Run, log: Any, ctrls: dict[str, dict[str, np.ndarray]], plant: Any, sc: Any,
               chain: ArmChain) -> dict[str, Any]:
+    """The file's channels (topic -> (schema name, FileDescriptorSet, encoding)) and its messages
+    ("order": (log time ns, topic, bytes), in time order)."""
     from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
     from foxglove_schemas_protobuf.Log_pb2 import Log
     from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
@@ -509,7 +512,7 @@ def _messages(rd: Run, log: Any, ctrls: dict[str, dict[str, np.ndarray]], plant:
             _stamp(m.timestamp, tn)
             order.append((tn, EVENTS_TOPIC, m.SerializeToString()))
     order.sort(key=lambda r: r[0])  # stable: /tf before the signals at one time
-    return {"channels": channels, "order": order, "schema_ids": {}}
+    return {"channels": channels, "order": order}
 
 
 # ------------------------------------------------------------------------------------------

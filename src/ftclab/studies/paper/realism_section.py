@@ -214,11 +214,23 @@ def section_lines(results: list[dict[str, Any]], skipped: Sequence[str], figures
     return lines
 
 
+#: Panels per row of a realism figure: two keep each panel ~4.8 in wide, readable on a laptop screen and
+#: when the figure is scaled to a PDF page's text width (~6.5 in): a row of five was 2310 × 429 px.
+FIGURE_COLUMNS = 2
+
+
 def realism_figures(out: Path, results: list[dict[str, Any]]) -> list[Path]:
-    """One figure per arm: per study, each law's worst late RMSE against the swept value (log axes).
+    """One figure per arm: per study, each law's worst late RMSE against the swept value (log axes), the
+    panels in a grid of :data:`FIGURE_COLUMNS` columns.
 
     INFTSMC's markers are filled where claim 2 holds against NTSMC and NFTSMC, open where it fails; a law
-    that did not finish is drawn as × at the top of the panel."""
+    that did not finish is drawn as × at the top of the panel. The legend (the laws, the markers) fills
+    the grid's spare cell, or sits below the grid when there is none."""
+    import math
+    import textwrap
+
+    from matplotlib.lines import Line2D
+
     from ftclab.studies.paper.figures import COLORS, _plt, _save
 
     plt = _plt()
@@ -227,52 +239,78 @@ def realism_figures(out: Path, results: list[dict[str, Any]]) -> list[Path]:
         rs_ = [r for r in results if r["arm"] == arm and r["points"]]
         if not rs_:
             continue
-        fig, axes = plt.subplots(1, len(rs_), figsize=(4.2 * len(rs_), 3.9), squeeze=False)
-        for ax, r in zip(axes[0], rs_):
-            key = r["keys"][0]
-            other = r["keys"][1] if len(r["keys"]) > 1 else None
-            levels = sorted({p["x"].get(other) for p in r["points"]}, key=lambda v: (v is None, v)) if other else [None]
-            styles = ["-", "--", ":", "-."]
-            top = max([law["tail_max"] for p in r["points"] for law in p["laws"].values() if law["tail_max"]] or [1.0])
-            for li, lev in enumerate(levels):
-                pts = sorted((p for p in r["points"] if other is None or p["x"].get(other) == lev),
-                             key=lambda p: p["x"].get(key) or 0.0)
-                for lab in pts[0]["laws"] if pts else []:
-                    xs = [p["x"].get(key) for p in pts]
-                    ys = [p["laws"][lab]["tail_max"] for p in pts]
-                    color = COLORS.get(lab)
-                    name = LAWS.get(lab, lab).split(" ")[0] if li == 0 else None
-                    ok = [(x, y) for x, y in zip(xs, ys) if x is not None and y is not None]
-                    if ok:
-                        ax.plot(*zip(*ok), styles[li % 4], color=color, lw=1.0, label=name)
-                    bad = [x for x, y in zip(xs, ys) if x is not None and y is None]
-                    if bad:
-                        ax.plot(bad, [top * 30] * len(bad), "x", color=color, ms=7)
-                    if lab == "inftsmc":
-                        for p, x, y in zip(pts, xs, ys):
-                            if x is None or y is None:
-                                continue
-                            held = p["holds"].get(PAPER) is True
-                            ax.plot([x], [y], "o", ms=5, color=color, mfc=color if held else "white")
-            xs_all = [p["x"].get(key) for p in r["points"] if p["x"].get(key)]
-            if xs_all and min(xs_all) > 0 and max(xs_all) / min(xs_all) > 20:
-                ax.set_xscale("log")
-            ax.set_yscale("log")
-            unit = UNITS.get(key, "")
-            ax.set_xlabel(NAMES.get(key, key) + (" (largest joint's)" if key == "actuators.torque_limit" else "")
-                          + (f" [{unit}]" if unit else ""))
-            ax.set_ylabel("worst joint late RMSE [rad]")
-            th = (r["thresholds"].get(PAPER) or {}).get("sentence", "not judged")
-            ax.set_title(f"{r['effect']}\nclaim 2 {th}", fontsize=8)
-            if other:
-                ax.text(0.02, 0.02, f"{NAMES.get(other, other)}: " + ", ".join(
-                    f"{styles[i % 4]} {g_(lv)}" for i, lv in enumerate(levels)), transform=ax.transAxes, fontsize=7)
-            ax.grid(True, which="both", alpha=0.25)
-        h, lg = axes[0, 0].get_legend_handles_labels()
-        fig.legend(h, lg, loc="lower center", ncol=min(len(lg), 6), frameon=False)
-        fig.suptitle(f"Beyond the paper, {arm}: claim 2 under realistic conditions\nINFTSMC ● holds, ○ fails "
-                     "against NTSMC and NFTSMC; × did not finish", fontsize=10)
-        fig.tight_layout(rect=(0, 0.08, 1, 0.92))
+        cols = min(FIGURE_COLUMNS, len(rs_))
+        rows = math.ceil(len(rs_) / cols)
+        spare = rows * cols > len(rs_)
+        with plt.rc_context({"font.size": 10, "axes.titlesize": 10, "axes.labelsize": 10.5, "legend.fontsize": 9.5,
+                             "xtick.labelsize": 9, "ytick.labelsize": 9}):
+            fig, axes = plt.subplots(rows, cols, figsize=(4.8 * cols, 3.6 * rows + (1.3 if spare else 2.0)),
+                                     squeeze=False)
+            handles: dict[str, Any] = {}
+            for ax, r in zip(axes.flat, rs_):
+                key = r["keys"][0]
+                other = r["keys"][1] if len(r["keys"]) > 1 else None
+                levels = (sorted({p["x"].get(other) for p in r["points"]}, key=lambda v: (v is None, v))
+                          if other else [None])
+                styles = ["-", "--", ":", "-."]
+                top = max([law["tail_max"] for p in r["points"] for law in p["laws"].values() if law["tail_max"]]
+                          or [1.0])
+                for li, lev in enumerate(levels):
+                    pts = sorted((p for p in r["points"] if other is None or p["x"].get(other) == lev),
+                                 key=lambda p: p["x"].get(key) or 0.0)
+                    for lab in pts[0]["laws"] if pts else []:
+                        xs = [p["x"].get(key) for p in pts]
+                        ys = [p["laws"][lab]["tail_max"] for p in pts]
+                        color = COLORS.get(lab)
+                        ok = [(x, y) for x, y in zip(xs, ys) if x is not None and y is not None]
+                        if ok:
+                            ax.plot(*zip(*ok), styles[li % 4], color=color, lw=1.2)
+                            handles.setdefault(LAWS.get(lab, lab).split(" ")[0], Line2D(
+                                [], [], color=color, lw=1.6))
+                        bad = [x for x, y in zip(xs, ys) if x is not None and y is None]
+                        if bad:
+                            ax.plot(bad, [top * 30] * len(bad), "x", color=color, ms=7, mew=1.5)
+                        if lab == "inftsmc":
+                            for p, x, y in zip(pts, xs, ys):
+                                if x is None or y is None:
+                                    continue
+                                held = p["holds"].get(PAPER) is True
+                                ax.plot([x], [y], "o", ms=5.5, color=color, mfc=color if held else "white", zorder=5)
+                xs_all = [p["x"].get(key) for p in r["points"] if p["x"].get(key)]
+                if xs_all and min(xs_all) > 0 and max(xs_all) / min(xs_all) > 20:
+                    ax.set_xscale("log")
+                ax.set_yscale("log")
+                unit = UNITS.get(key, "")
+                ax.set_xlabel(NAMES.get(key, key) + (" (largest joint's)" if key == "actuators.torque_limit" else "")
+                              + f" [{unit or '-'}]")
+                ax.set_ylabel("worst joint's late RMSE [rad]")
+                th = (r["thresholds"].get(PAPER) or {}).get("sentence", "not judged")
+                ax.set_title(f"{r['effect']}\n" + textwrap.fill(f"claim 2 {th}", 58), fontsize=9.5, loc="left")
+                if other:
+                    unit2 = UNITS.get(other, "")
+                    ax.text(0.02, 0.03, f"{NAMES.get(other, other)}" + (f" [{unit2}]" if unit2 else "") + ": "
+                            + ", ".join(f"{styles[i % 4]} {g_(lv)}" for i, lv in enumerate(levels)),
+                            transform=ax.transAxes, fontsize=8.5,
+                            bbox=dict(boxstyle="round,pad=0.2", fc="white", ec="0.8", alpha=0.9))
+                ax.grid(True, which="both", alpha=0.25)
+            marks = {
+                "INFTSMC ● claim 2 holds (against NTSMC and NFTSMC)": Line2D(
+                    [], [], ls="none", marker="o", ms=6, color=COLORS["inftsmc"]),
+                "INFTSMC ○ claim 2 fails": Line2D([], [], ls="none", marker="o", ms=6, color=COLORS["inftsmc"],
+                                                mfc="white"),
+                "× did not finish (drawn at the top)": Line2D([], [], ls="none", marker="x", ms=7, color="0.3",
+                                                            mew=1.5),
+            }
+            entries = {**handles, **marks}
+            if spare:
+                for ax in list(axes.flat)[len(rs_):]:
+                    ax.axis("off")
+                axes.flat[len(rs_)].legend(list(entries.values()), list(entries), loc="center", frameon=False,
+                                           title="law (its worst joint's late RMSE)", alignment="left")
+            else:
+                fig.legend(list(entries.values()), list(entries), loc="lower center", ncol=3, frameon=False)
+            fig.suptitle(f"Beyond the paper, {arm}: claim 2 under realistic conditions", fontsize=12)
+            fig.tight_layout(rect=(0, 0 if spare else 0.9 / (3.6 * rows + 2.0), 1, 1))
         path = out / f"fig_realism_{'panda' if arm == 'Panda' else 'arm'}.png"
         _save(fig, path)
         paths.append(path)
