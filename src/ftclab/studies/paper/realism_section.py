@@ -230,6 +230,7 @@ def realism_figures(out: Path, results: list[dict[str, Any]]) -> list[Path]:
     import textwrap
 
     from matplotlib.lines import Line2D
+    from matplotlib.ticker import MaxNLocator
 
     from ftclab.studies.paper.figures import COLORS, _plt, _save
 
@@ -244,7 +245,7 @@ def realism_figures(out: Path, results: list[dict[str, Any]]) -> list[Path]:
         spare = rows * cols > len(rs_)
         with plt.rc_context({"font.size": 10, "axes.titlesize": 10, "axes.labelsize": 10.5, "legend.fontsize": 9.5,
                              "xtick.labelsize": 9, "ytick.labelsize": 9}):
-            fig, axes = plt.subplots(rows, cols, figsize=(4.8 * cols, 3.6 * rows + (1.3 if spare else 2.0)),
+            fig, axes = plt.subplots(rows, cols, figsize=(4.8 * cols, 3.4 * rows + (1.0 if spare else 1.8)),
                                      squeeze=False)
             handles: dict[str, Any] = {}
             for ax, r in zip(axes.flat, rs_):
@@ -263,10 +264,13 @@ def realism_figures(out: Path, results: list[dict[str, Any]]) -> list[Path]:
                         ys = [p["laws"][lab]["tail_max"] for p in pts]
                         color = COLORS.get(lab)
                         ok = [(x, y) for x, y in zip(xs, ys) if x is not None and y is not None]
+                        # NFTSMC's error is within 1 % of NTSMC's at most points: drawn wide and pale
+                        # beneath, it shows as a band around NTSMC's line instead of vanishing under it
+                        wide = dict(lw=3.4, alpha=0.45, zorder=1) if lab == "nftsmc" else dict(lw=1.2, zorder=2)
                         if ok:
-                            ax.plot(*zip(*ok), styles[li % 4], color=color, lw=1.2)
+                            ax.plot(*zip(*ok), styles[li % 4], color=color, **wide)
                             handles.setdefault(LAWS.get(lab, lab).split(" ")[0], Line2D(
-                                [], [], color=color, lw=1.6))
+                                [], [], color=color, **{**wide, "lw": wide["lw"] + 0.4}))
                         bad = [x for x, y in zip(xs, ys) if x is not None and y is None]
                         if bad:
                             ax.plot(bad, [top * 30] * len(bad), "x", color=color, ms=7, mew=1.5)
@@ -286,19 +290,20 @@ def realism_figures(out: Path, results: list[dict[str, Any]]) -> list[Path]:
                 ax.set_ylabel("worst joint's late RMSE [rad]")
                 th = (r["thresholds"].get(PAPER) or {}).get("sentence", "not judged")
                 ax.set_title(f"{r['effect']}\n" + textwrap.fill(f"claim 2 {th}", 58), fontsize=9.5, loc="left")
-                if other:
+                if other:  # the second swept key's levels, by line style
                     unit2 = UNITS.get(other, "")
-                    ax.text(0.02, 0.03, f"{NAMES.get(other, other)}" + (f" [{unit2}]" if unit2 else "") + ": "
-                            + ", ".join(f"{styles[i % 4]} {g_(lv)}" for i, lv in enumerate(levels)),
-                            transform=ax.transAxes, fontsize=8.5,
-                            bbox=dict(boxstyle="round,pad=0.2", fc="white", ec="0.8", alpha=0.9))
+                    ax.legend([Line2D([], [], ls=styles[i % 4], color="0.25", lw=1.2) for i in range(len(levels))],
+                              [g_(lv) for lv in levels], title=NAMES.get(other, other) + f" [{unit2 or '-'}]",
+                              loc="best", fontsize=8, title_fontsize=8, framealpha=0.9)
+                if ax.get_xscale() == "linear":  # seconds from 0 to 0.02: a few ticks, not eleven run together
+                    ax.xaxis.set_major_locator(MaxNLocator(5))
                 ax.grid(True, which="both", alpha=0.25)
             marks = {
-                "INFTSMC ● claim 2 holds (against NTSMC and NFTSMC)": Line2D(
+                "INFTSMC: claim 2 holds (against NTSMC and NFTSMC)": Line2D(
                     [], [], ls="none", marker="o", ms=6, color=COLORS["inftsmc"]),
-                "INFTSMC ○ claim 2 fails": Line2D([], [], ls="none", marker="o", ms=6, color=COLORS["inftsmc"],
+                "INFTSMC: claim 2 fails": Line2D([], [], ls="none", marker="o", ms=6, color=COLORS["inftsmc"],
                                                 mfc="white"),
-                "× did not finish (drawn at the top)": Line2D([], [], ls="none", marker="x", ms=7, color="0.3",
+                "did not finish (drawn at the top, in the law's colour)": Line2D([], [], ls="none", marker="x", ms=7, color="0.3",
                                                             mew=1.5),
             }
             entries = {**handles, **marks}
@@ -310,7 +315,7 @@ def realism_figures(out: Path, results: list[dict[str, Any]]) -> list[Path]:
             else:
                 fig.legend(list(entries.values()), list(entries), loc="lower center", ncol=3, frameon=False)
             fig.suptitle(f"Beyond the paper, {arm}: claim 2 under realistic conditions", fontsize=12)
-            fig.tight_layout(rect=(0, 0 if spare else 0.9 / (3.6 * rows + 2.0), 1, 1))
+            fig.tight_layout(rect=(0, 0 if spare else 0.9 / (3.4 * rows + 1.8), 1, 1))
         path = out / f"fig_realism_{'panda' if arm == 'Panda' else 'arm'}.png"
         _save(fig, path)
         paths.append(path)
