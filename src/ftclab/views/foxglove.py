@@ -671,6 +671,8 @@ def _scene(ctrls: dict[str, Any], poses: dict[str, Any], plant: Any, chain: ArmC
             for frame in frames:
                 if frame == "base" and who != "arm":
                     continue  # the reference shares its controller's base
+                if plant.arm is not None and not chain.geometry.get(frame):
+                    continue  # a URDF frame with nothing drawn in it (the tip)
                 ent = update.entities.add()
                 ent.frame_id = f"{label}/base" if frame == "base" else f"{prefix}{frame}"
                 ent.id = ent.frame_id
