@@ -294,6 +294,71 @@ def test_two_workers_give_the_same_trials_twice(tmp_path: Path, plugin: Path,
         [(x["number"], x["params"], x["values"]) for x in b["best"]]
 
 
+def test_a_dask_cluster_gives_the_trials_of_as_many_local_workers(tmp_path: Path, plugin: Path,
+                                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    # --scheduler asks a batch of the cluster's threads (2 here) and tells it in trial order: the
+    # trials are those of --workers 2 on local processes, whichever cluster worker ran which
+    distributed = pytest.importorskip("distributed", reason="dask[distributed] is not installed")
+    body = OPTIMUM.replace("trials = 30", "trials = 12").replace(
+        '"controllers.oc.c[1]" = { uniform = [0.0, 4.0], step = 0.25 }',
+        '"controllers.oc.c[1]" = { uniform = [0.0, 4.0] }\n"controllers.oc.kp" = { log_uniform = [20.0, 400.0] }')
+    f = _tune_file(tmp_path, body)
+    _, local = _tune(capsys, f, plugin, tmp_path / "runs_local", "--workers", "2")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                  dashboard_address=None) as cluster:
+        _, dask = _tune(capsys, f, plugin, tmp_path / "runs_dask", "--scheduler", cluster.scheduler_address)
+    tl, td = _without_wall_time(Path(local["dir"]) / "trials.csv"), _without_wall_time(Path(dask["dir"]) / "trials.csv")
+    assert len(td) == 12 and tl == td  # every parameter and metric bit for bit (repr of the floats)
+    assert [(x["number"], x["params"], x["values"]) for x in local["best"]] == \
+        [(x["number"], x["params"], x["values"]) for x in dask["best"]]
+
+
+def test_a_bad_scheduler_is_one_line_and_creates_nothing(tmp_path: Path, plugin: Path,
+                                                         capsys: pytest.CaptureFixture[str],
+                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    pytest.importorskip("distributed", reason="dask[distributed] is not installed")
+    monkeypatch.setenv("FTCLAB_SCHEDULER_TIMEOUT", "1")  # s: nothing listens on the address below
+    f = _tune_file(tmp_path, OPTIMUM)
+    # port 9 (discard) on loopback: nothing of ours listens there
+    code = main(["tune", str(f), "--plugin", str(plugin), "--runs-dir", str(tmp_path / "runs"),
+                 "--scheduler", "tcp://127.0.0.1:9"])
+    _, err = capsys.readouterr()
+    assert code == 2 and "--scheduler tcp://127.0.0.1:9" in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "runs" / "tunes").exists()
+
+
+CMAES = '''
+[tune]
+name = "cmaes"
+base = "base.toml"
+controller = "oc"
+objectives = ["rmse:min"]
+trials = 40
+seed = 2
+sampler = "cmaes"
+[space]
+"controllers.oc.c[1]" = { uniform = [0.0, 4.0] }
+'''
+
+
+def test_cmaes_converges_on_the_offset_that_cancels_the_bias(tmp_path: Path, plugin: Path,
+                                                             capsys: pytest.CaptureFixture[str]) -> None:
+    # A continuous range: no trial hits 1.5 N m exactly, but the error grows with |c1 - b| (the
+    # uncancelled torque), so a converging CMA-ES ends near it, far closer than a random draw of
+    # [0, 4] is on average (1 N m)
+    pytest.importorskip("cmaes", reason="the cmaes package is not installed (pip install 'ftclab[tune]')")
+    f = _tune_file(tmp_path, CMAES)
+    _, res = _tune(capsys, f, plugin, tmp_path / "runs")
+    (best,) = res["best"]
+    assert abs(best["params"]["controllers.oc.c[1]"] - BIAS) < 0.05  # N m: 1/80 of the range
+    rows = _csv(Path(res["dir"]) / "trials.csv")
+    assert len(rows) == 40 and all(r["state"] == "COMPLETE" for r in rows)
+    # CMA-ES narrows its search: the last ten trials lie closer to the bias than the first ten
+    spread = [sum(abs(float(r["params.controllers.oc.c[1]"]) - BIAS) for r in part) / 10
+              for part in (rows[:10], rows[-10:])]
+    assert spread[1] < spread[0] / 2
+
+
 def test_resume_after_kill_9_finishes_the_trials_once_each(tmp_path: Path, plugin: Path,
                                                            capsys: pytest.CaptureFixture[str]) -> None:
     import optuna

@@ -30,10 +30,18 @@ def tune_cmd(
                      help="Trials to finish (overrides the file's trials; with --resume, the total)."),
     ] = None,
     workers: Annotated[
-        int,
-        typer.Option("--workers", "-w", metavar="N", parser=whole_number,
-                     help="Trials evaluated at once, on local worker processes (1: in this process)."),
-    ] = 1,
+        Optional[int],
+        typer.Option("--workers", "-w", metavar="N", show_default=False, parser=whole_number,
+                     help="Trials asked and evaluated at once, on local worker processes (1: in this process) "
+                     "or on the cluster; the same N gives the same trials \\[default: 1; with --scheduler the "
+                     "cluster's threads]."),
+    ] = None,
+    scheduler: Annotated[
+        Optional[str],
+        typer.Option("--scheduler", metavar="ADDRESS", show_default=False,
+                     help="Run the trials on a Dask distributed cluster, e.g. tcp://host:8786, as ftclab sweep "
+                     "does (pip install 'ftclab\\[dask]')."),
+    ] = None,
     resume: Annotated[
         Optional[str],
         typer.Option("--resume", "-r", metavar="ID", show_default=False,
@@ -47,8 +55,8 @@ def tune_cmd(
 
     The study, trials.csv, best.toml (one objective) or pareto/<trial>.toml (several) and report.md land in runs/tunes/<id>/; the best points are re-run and stored as tracked runs. Ctrl-C (or SIGTERM) stops after the running trials (exit 130, 143); --resume ID continues.
     """
-    code = run_command(tune_file, trials=trials, workers=workers, resume=resume, runs_dir=runs_dir, quiet=quiet,
-                       json_out=json_out)
+    code = run_command(tune_file, trials=trials, workers=workers, scheduler=scheduler, resume=resume,
+                       runs_dir=runs_dir, quiet=quiet, json_out=json_out)
     if code:
         raise typer.Exit(code)
 
@@ -131,8 +139,9 @@ def _reporter(quiet: bool) -> Any:
     return TuneBars(Console(file=sys.stderr, highlight=False))
 
 
-def run_command(tune_file: str, *, trials: int | None = None, workers: int = 1, resume: str | None = None,
-                runs_dir: str | None = None, quiet: bool = False, json_out: bool = False) -> int:
+def run_command(tune_file: str, *, trials: int | None = None, workers: int | None = None,
+                scheduler: str | None = None, resume: str | None = None, runs_dir: str | None = None,
+                quiet: bool = False, json_out: bool = False) -> int:
     """The body of ``ftclab tune``: returns the exit code (FtclabError for user errors)."""
     from ftclab.store import runstore as rs
     from ftclab.store.stopper import Stopper
@@ -140,7 +149,7 @@ def run_command(tune_file: str, *, trials: int | None = None, workers: int = 1, 
     from ftclab.studies.tune import study as st
     from ftclab.studies.tune.spec import TuneError, load_tune
 
-    if workers < 1:
+    if workers is not None and workers < 1:
         raise FtclabError(f"--workers {workers}: must be ≥ 1")
     if trials is not None and trials < 1:
         raise FtclabError(f"--trials {trials}: must be ≥ 1")
@@ -168,6 +177,9 @@ def run_command(tune_file: str, *, trials: int | None = None, workers: int = 1, 
         import optuna  # noqa: F401
     except ImportError:
         raise FtclabError("ftclab tune needs Optuna: pip install 'ftclab[tune]'") from None
+    # the cluster before the tune's directory: a bad --scheduler leaves nothing behind
+    pool = st.start_pool(spec, 0, scheduler) if scheduler else None
+    batch = workers if workers is not None else (pool.workers if pool is not None else 1)
     stopper = Stopper()
     stopper.install()
     reporter = _reporter(quiet)
@@ -183,8 +195,8 @@ def run_command(tune_file: str, *, trials: int | None = None, workers: int = 1, 
     try:
         if tdir is None:
             tdir = st.create_tune_dir(spec, root)
-        outcome = st.run_tune(spec, tdir, workers=workers, target=trials, reporter=reporter,
-                              should_stop=should_stop, hard_stop=lambda: stopper.count > 1)
+        outcome = st.run_tune(spec, tdir, workers=batch, target=trials, reporter=reporter,
+                              should_stop=should_stop, hard_stop=lambda: stopper.count > 1, pool=pool)
         study = st.open_study(tdir, spec)
         trials_all = study.get_trials(deepcopy=False)
         points = out.best_points(spec, trials_all)
@@ -196,6 +208,8 @@ def run_command(tune_file: str, *, trials: int | None = None, workers: int = 1, 
             study.set_user_attr("runs", {str(k): v for k, v in runs.items()})  # a resume keeps them
         files = out.write_outputs(spec, tdir, trials_all, runs)
     finally:
+        if pool is not None:
+            pool.close()
         reporter.close()
         stopper.restore()
     code = stopper.exit_code if stopper.signum is not None else 0

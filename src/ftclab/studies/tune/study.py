@@ -6,7 +6,10 @@ parallel trials). Only this process writes it: the workers just simulate.
 
 Determinism: each round asks ``workers`` trials from the seeded sampler, evaluates them at once
 (on the campaign's persistent local worker processes, or in this process for one worker) and
-tells the results in trial order, so the same file, seed and ``--workers`` give the same trials.
+tells the results in trial order, so the same file, seed and ``--workers`` give the same trials. With
+``--scheduler`` the batch runs on a Dask cluster (the campaign's DaskBackend) under the same rule: the
+batch size (``--workers``, by default the cluster's thread count) fixes the trials, whichever worker
+runs which.
 
 Counting: a trial counts toward ``trials`` when it is COMPLETE, or FAIL with an ``error`` (its
 evaluation raised: the message is kept). A trial cut short (this process killed while it ran, so
@@ -160,14 +163,25 @@ class _InProcess:
 
 
 class _Pool:
-    """``workers`` persistent local processes (the campaign's LocalBackend: the kernel loaded once)."""
+    """Trials on a campaign :class:`~ftclab.studies.campaign.backends.Backend`: ``workers`` persistent
+    local processes (LocalBackend: the kernel loaded once), or a Dask cluster (DaskBackend)."""
 
-    def __init__(self, workers: int, warm: Any) -> None:
+    def __init__(self, backend: Any) -> None:
+        self.backend = backend
+        self.workers = backend.workers
+        self.label = backend.label
+
+    @classmethod
+    def local(cls, workers: int, warm: Any) -> "_Pool":
         from ftclab.studies.campaign.backends import LocalBackend
 
-        self.backend = LocalBackend(workers, warm, False)
-        self.workers = workers
-        self.label = self.backend.label
+        return cls(LocalBackend(workers, warm, False))
+
+    @classmethod
+    def dask(cls, address: str, warm: Any) -> "_Pool":
+        from ftclab.studies.campaign.backends import DaskBackend
+
+        return cls(DaskBackend(address, warm, False))
 
     def run(self, ctx: Any, batches: list[list[Any]], hard: Callable[[], bool]) -> list[list[dict[str, Any]]]:
         from concurrent.futures.process import BrokenProcessPool
@@ -188,6 +202,31 @@ class _Pool:
 
     def close(self, abandon: bool = False) -> None:
         self.backend.close(abandon)
+
+
+class _Kept:
+    """A pool the caller owns (several tunes in a row on one pool): used, never closed here."""
+
+    def __init__(self, pool: _Pool) -> None:
+        self.pool = pool
+        self.workers = pool.workers
+        self.label = pool.label
+
+    def run(self, ctx: Any, batches: list[list[Any]], hard: Callable[[], bool]) -> list[list[dict[str, Any]]]:
+        return self.pool.run(ctx, batches, hard)
+
+    def close(self, abandon: bool = False) -> None:
+        pass
+
+
+def start_pool(spec: TuneSpec, workers: int, scheduler: str | None = None) -> _Pool:
+    """Worker processes (or a Dask cluster's workers) warmed on ``spec``'s base scenario, for
+    :func:`run_tune`'s ``pool``: several tunes on the same arm share one (the caller closes it)."""
+    from ftclab.studies.campaign.workers import shipped_plugins
+
+    base = case_scenario(spec, {d.key: d.extremes()[0] for d in spec.dims}, 0)
+    warm = (base.scenario, base.controllers, shipped_plugins(base.controllers))
+    return _Pool.dask(scheduler, warm) if scheduler else _Pool.local(workers, warm)
 
 
 def _best_text(spec: TuneSpec, study: Any) -> str | None:
@@ -242,10 +281,16 @@ def repair_journal(path: Path) -> None:
 
 def run_tune(spec: TuneSpec, tdir: Path, *, workers: int = 1, target: int | None = None,
              reporter: Reporter | None = None, should_stop: Callable[[], bool] | None = None,
-             hard_stop: Callable[[], bool] | None = None) -> TuneOutcome:
+             hard_stop: Callable[[], bool] | None = None, scheduler: str | None = None,
+             pool: _Pool | None = None) -> TuneOutcome:
     """Run the study of ``tdir`` (made by :func:`create_tune_dir`, or resumed) until ``target`` trials
     count (default: the file's ``trials``). ``should_stop()``: stop after the running trials;
-    ``hard_stop()``: also cut them short (they are redone on resume)."""
+    ``hard_stop()``: also cut them short (they are redone on resume).
+
+    ``workers``: the trials asked and evaluated at once (the batch: the same number gives the same
+    trials); they run in this process for 1, else on ``workers`` local processes, or on the Dask
+    cluster at ``scheduler`` (its workers take the batch's trials as they are free), or on ``pool``
+    (:func:`start_pool`, which the caller closes)."""
     import optuna
     from optuna.trial import TrialState
 
@@ -285,8 +330,9 @@ def run_tune(spec: TuneSpec, tdir: Path, *, workers: int = 1, target: int | None
                     status = "interrupted"
                     break
                 if backend is None:
-                    backend = (_InProcess() if workers == 1 else
-                               _Pool(workers, (base.scenario, base.controllers, plugins)))
+                    warm = (base.scenario, base.controllers, plugins)
+                    backend = (_Kept(pool) if pool is not None else _Pool.dask(scheduler, warm) if scheduler
+                               else _InProcess() if workers == 1 else _Pool.local(workers, warm))
                     rep.started(tdir.name, tdir, target, done, backend.label)
                 k = min(workers, target - done)
                 trials = [study.ask(dists) for _ in range(k)]
