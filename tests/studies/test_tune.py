@@ -129,6 +129,26 @@ def test_the_offset_that_cancels_the_bias_is_found(tmp_path: Path, plugin: Path,
     assert "c = [\n    1.5,\n    0.0,\n]" in text
 
 
+def test_start_from_base_makes_the_base_gains_the_first_trial(tmp_path: Path, plugin: Path,
+                                                             capsys: pytest.CaptureFixture[str]) -> None:
+    # trial 0 is the base's own gains (c = 0 on joint 1, kp = 100: the plugin's defaults), so its value is
+    # that of the base scenario run as it is, and the tune's best is never worse than it
+    body = OPTIMUM.replace("trials = 30", "trials = 4\nstart_from_base = true").replace(
+        '"controllers.oc.c[1]" = { uniform = [0.0, 4.0], step = 0.25 }',
+        '"controllers.oc.c[1]" = { uniform = [0.0, 4.0] }\n"controllers.oc.kp" = { log_uniform = [20.0, 400.0] }')
+    f = _tune_file(tmp_path, body)
+    _, res = _tune(capsys, f, plugin, tmp_path / "runs")
+    rows = _csv(Path(res["dir"]) / "trials.csv")
+    assert rows[0]["params.controllers.oc.c[1]"] == "0.0" and rows[0]["params.controllers.oc.kp"] == "100.0"
+    code = main(["run", str(tmp_path / "base.toml"), "--plugin", str(plugin), "--runs-dir", str(tmp_path / "runs"),
+                 "--only", "oc", "--json", "-q"])
+    out, err = capsys.readouterr()
+    assert code == 0, err
+    base_rmse = json.loads(out)["metrics"]["oc"]["overall"]["rmse"]
+    assert float(rows[0]["values.rmse"]) == base_rmse  # the same simulation, the same float
+    assert res["best"][0]["values"]["rmse"] <= base_rmse
+
+
 def test_best_toml_reproduces_the_objective_exactly(tmp_path: Path, plugin: Path,
                                                      capsys: pytest.CaptureFixture[str]) -> None:
     # random sampling of two gains on a tracking task: the best value is an ordinary float
@@ -253,6 +273,9 @@ GOOD_SPACE = '''[space]
     (GOOD_HEAD.replace('"rmse:min"', '"rmse:min", "rmse:max"') + GOOD_SPACE, "tune.objectives.1", "already"),
     (GOOD_HEAD + GOOD_SPACE + '[cases]\nvariants = [{ "plant.m1" = -2.0 }]\n', 'cases.variants.0', "m1"),
     (GOOD_HEAD + GOOD_SPACE + '[cases]\naggregate = "median"\nvariants = [{}]\n', "cases.aggregate", "median"),
+    # kp's default, 100 1/s^2, lies outside [10, 50]
+    (GOOD_HEAD + 'start_from_base = true\n[space]\n"controllers.oc.kp" = { uniform = [10.0, 50.0] }\n',
+     'space."controllers.oc.kp"', "start_from_base: the base's value 100.0 is outside [10, 50]"),
 ])
 def test_a_bad_tuning_file_is_one_line_exit_2_and_creates_nothing(tmp_path: Path, plugin: Path, body: str, field: str,
                                                                   words: str,

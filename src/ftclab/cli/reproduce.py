@@ -33,13 +33,20 @@ def reproduce_command(
     ] = None,
     job: Annotated[Optional[list[str]], typer.Option("--job", metavar="NAME", hidden=True,
                                                      help="Run only these jobs (repeatable).")] = None,
-    part: Annotated[str, typer.Option("--part", metavar="all|paper|beyond",
+    part: Annotated[str, typer.Option("--part", metavar="all|paper|beyond|tuned",
                                       help="paper: the paper's runs, claims and figures; beyond: the realism studies "
-                                      "and the modern baselines; all: both.")] = "all",
+                                      "and the modern baselines; all: both; tuned: every law tuned on the realistic "
+                                      "profiles and judged on held-out cases (report_tuned.md; not part of all).")] = "all",
+    budget: Annotated[
+        Optional[int],
+        typer.Option("--budget", metavar="N", show_default=False, parser=whole_number,
+                     help="--part tuned: trials per law and profile \\[default: 20, about 4 min on 2 cores]."),
+    ] = None,
     workers: Annotated[
         Optional[int],
         typer.Option("--workers", "-w", metavar="N", show_default=False, parser=whole_number,
-                     help="Worker processes of the realism studies' campaigns \\[default: the number of cores]."),
+                     help="Worker processes of the realism studies' campaigns (--part tuned: trials at once) "
+                     "\\[default: the number of cores]."),
     ] = None,
     quiet: QuietOpt = False,
 ) -> None:
@@ -59,12 +66,19 @@ def reproduce_command(
 
     if workers is not None and workers < 1:
         raise FtclabError(f"--workers {workers}: must be ≥ 1")
+    if budget is not None and part != "tuned":
+        raise FtclabError("--budget is the tuned comparison's trials per law: use it with --part tuned")
+    if budget is not None and budget < 1:
+        raise FtclabError(f"--budget {budget}: must be ≥ 1")
     res = reproduce(out, runs_dir, scenarios=scenarios, overrides=set_ or (), jobs=job or None, part=part,
-                    workers=workers, progress=None if quiet else say,
+                    workers=workers, budget=budget, progress=None if quiet else say,
                     reporter=None if quiet else (lambda i, n, j: JobLines(i, n, j, say)),
                     study_reporter=lambda i, n, st: campaign_reporter(quiet))
     w = max((len(verdict(c.holds)) for c in res.claims), default=0)
-    for c in res.claims if part != "beyond" else ():
+    for prof in (res.tuned or {}).get("profiles", []):
+        for c in prof["claim2"]:
+            typer.echo(f"tuned, {prof['arm']}: claim 2 ({c.numbers['proposed']}) {verdict(c.holds)}: {c.measured}")
+    for c in res.claims if part not in ("beyond", "tuned") else ():
         typer.echo(f"claim {c.number}: {verdict(c.holds):<{w}}  {c.statement}")
         for v in c.variants:
             typer.echo(f"         {verdict(v.holds):<{w}}  variant: {v.label}")

@@ -263,11 +263,13 @@ def _figure_lines(figures: Sequence[Path]) -> list[str]:
 def write_report(out: Path, runs: dict[str, JobRun], claims: list[Claim], theory_cases: list[TheoryCase],
                  audits: list[dict[str, Any]], figures: list[Path], extra: Sequence[str], meta: dict[str, Any],
                  beyond: dict[str, Any] | None = None, realism: list[dict[str, Any]] | None = None,
-                 skipped: Sequence[str] = (), realism_figures: Sequence[Path] = ()) -> Path:
+                 skipped: Sequence[str] = (), realism_figures: Sequence[Path] = (),
+                 tuned: dict[str, Any] | None = None) -> Path:
     """Write ``out/report.md``; ``extra``: the overrides applied to every run; ``meta``: when, version, git,
     part; ``beyond``: :func:`ftclab.studies.paper.beyond.beyond` (its section says "not evaluated" when
     None); ``realism``: the studies' results (:func:`ftclab.studies.paper.realism_section.study_result`),
-    ``skipped``: why a study did not run, ``realism_figures``: their figures."""
+    ``skipped``: why a study did not run, ``realism_figures``: their figures; ``tuned``: the tuned
+    comparison (:func:`ftclab.studies.paper.tuned.run_tuned`; part "tuned" writes only its section)."""
     lines: list[str] = []
     add = lines.append
     add("# Reproduction of Li, Yang, Chen, Lai (2022), *Adaptive Sliding Mode Control of Robot Manipulators "
@@ -283,18 +285,23 @@ def write_report(out: Path, runs: dict[str, JobRun], claims: list[Claim], theory
             + ", ".join(f"`{x}`" for x in extra) + "."
             + (" A realism study whose sweep sets one of these keys itself keeps its own value (its section says "
                "which)." if any(r.get("shadowed") for r in realism or []) else ""))
-    add("")
-    add("## Runs")
-    add("")
-    add("| job | purpose | scenario | mode | overrides | run id |")
-    add("| --- | --- | --- | --- | --- | --- |")
+    if meta.get("part") != "tuned":  # the tuned comparison lists its own runs
+        add("")
+        add("## Runs")
+        add("")
+        add("| job | purpose | scenario | mode | overrides | run id |")
+        add("| --- | --- | --- | --- | --- | --- |")
     for key, r in runs.items():
         ov = r.data.info.manifest.get("scenario", {}).get("overrides") or []
         only = r.data.info.manifest.get("scenario", {}).get("only") or []
         ovs = ", ".join(f"`{x}`" for x in ov) + (f" (only {', '.join(only)})" if only else "")
         add(_md_row([key, r.job.purpose, f"{r.job.scenario}.toml", r.mode, ovs or "—", f"`{r.id}`"]))
     part = meta.get("part", "all")
-    if part != "beyond":  # the paper's own sections
+    if part == "tuned":  # the tuned comparison alone (studies/paper/tuned.py)
+        from ftclab.studies.paper.tuned import section_lines as tuned_lines
+
+        lines += tuned_lines(tuned, [f for f in realism_figures if f.name == "fig_tuned.png"])
+    elif part != "beyond":  # the paper's own sections
         add("")
         add("## The claims")
         add("")
@@ -316,8 +323,9 @@ def write_report(out: Path, runs: dict[str, JobRun], claims: list[Claim], theory
                 add(f"- Variant — {v.label}: **{verdict(v.holds)}**. {v.measured} (runs {', '.join(v.runs)})")
             if c.number == 1:
                 lines += _claim1_sensitivity(c)
-    lines += _beyond_lines(beyond, realism, skipped, realism_figures, part)
-    if part != "beyond":
+    if part != "tuned":
+        lines += _beyond_lines(beyond, realism, skipped, realism_figures, part)
+    if part not in ("beyond", "tuned"):
         add("")
         add("## Theory beside the measurement")
         add("")
@@ -448,7 +456,7 @@ def write_report(out: Path, runs: dict[str, JobRun], claims: list[Claim], theory
         add("")
         lines += _errata_lines(runs) if runs else ["Not evaluated: no run of the paper's scenarios."]
         add("")
-    else:
+    elif part == "beyond":
         add("")
         lines += _figure_lines(figures)
     path = out / report_name(meta.get("part", "all"))

@@ -14,6 +14,8 @@ and writes into the output directory (default ``reports/paper/``):
 * ``summary.json``: the same numbers, machine-readable.
 
 With ``part`` "paper" or "beyond" the two are ``report_<part>.md`` and ``summary_<part>.json``.
+``part`` "tuned" (not part of "all": it tunes 16 laws) writes ``report_tuned.md``: every law tuned on the
+realistic profiles and judged on held-out cases (:mod:`.tuned`), with ``fig_tuned.png``.
 
 Progress goes to the caller's callbacks; this module writes nothing else and never imports the
 command line. Only the standard library at import time; numpy, matplotlib and the simulation stack
@@ -67,6 +69,8 @@ class Reproduction:
     beyond: dict[str, Any] | None = None
     #: per realism study run: :func:`ftclab.studies.paper.realism_section.study_result`
     realism: list[dict[str, Any]] | None = None
+    #: the tuned comparison (:func:`ftclab.studies.paper.tuned.run_tuned`), for part "tuned"
+    tuned: dict[str, Any] | None = None
 
 
 def _jsonable(x: Any) -> Any:
@@ -111,7 +115,7 @@ def reproduce(out: str | os.PathLike[str] = DEFAULT_OUT, runs_dir: str | os.Path
               jobs: Sequence[str] | None = None, part: str = "all", figures: bool = True,
               workers: int | None = None, progress: Callable[[str], None] | None = None,
               reporter: ReporterFactory | None = None,
-              study_reporter: StudyReporterFactory | None = None) -> Reproduction:
+              study_reporter: StudyReporterFactory | None = None, budget: int | None = None) -> Reproduction:
     """Run the reproduction and write the report. Raises FtclabError for user errors.
 
     ``overrides`` apply to every scenario (``controllers.X.*`` only where X exists; ``stem:key=value``
@@ -121,7 +125,9 @@ def reproduce(out: str | os.PathLike[str] = DEFAULT_OUT, runs_dir: str | os.Path
     "beyond"); claims whose runs are missing are reported as not evaluated. ``workers``: processes
     of the studies' campaigns (default: the number of cores). ``progress`` receives the reproduction's
     own progress lines; ``reporter(i, n, job)`` gives the runner's Reporter of the i-th of n runs and
-    ``study_reporter(i, n, study)`` the campaign Reporter of a study (default: silent).
+    ``study_reporter(i, n, study)`` the campaign Reporter of a study (default: silent). ``part`` "tuned":
+    the tuned comparison alone, ``budget`` trials per law (default :data:`ftclab.studies.paper.tuned.DEFAULT_BUDGET`),
+    ``workers`` trials at once.
     """
     from ftclab.version import __version__
     from ftclab.store import runstore as rs
@@ -139,9 +145,14 @@ def reproduce(out: str | os.PathLike[str] = DEFAULT_OUT, runs_dir: str | os.Path
     if root.exists() and not root.is_dir():
         raise FtclabError("is not a directory", file=str(root))
     check_output_dir(out_dir, runs_root=root, field="--out")  # before the runs: not into a run's directory
-    planned = plan_jobs(Path(scenarios), overrides, jobs, part)
     skipped: list[str] = []
-    studies = plan_studies(Path(scenarios), overrides, jobs, part, skipped)
+    if part == "tuned":  # its own runs: the tunes and the held-out cases (studies/paper/tuned.py)
+        if jobs or overrides:
+            raise FtclabError("--part tuned runs the tuned comparison only: --job and --set are for the other parts")
+        planned, studies = [], []
+    else:
+        planned = plan_jobs(Path(scenarios), overrides, jobs, part)
+        studies = plan_studies(Path(scenarios), overrides, jobs, part, skipped)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as err:
@@ -171,15 +182,24 @@ def reproduce(out: str | os.PathLike[str] = DEFAULT_OUT, runs_dir: str | os.Path
                         "shadowed": ps.shadowed})
         say(f"study {i}/{len(studies)} {ps.study.key}: {said.points} points, {said.status}, {said.wall:.1f} s "
             f"(campaign {said.campaign_id})")
+    tuned = None
+    if part == "tuned":
+        from ftclab.studies.paper.tuned import DEFAULT_BUDGET, run_tuned
+
+        tuned = run_tuned(scenarios, out_dir, root, budget=budget or DEFAULT_BUDGET, workers=workers, progress=say)
     say(f"analysing {len(runs)} runs (read back from their MCAP logs) and {len(realism)} studies")
-    claims, cases, audits = analyse(runs)
+    claims, cases, audits = analyse(runs) if part != "tuned" else ([], [], [])
     modern = beyond(runs.get("fault_baselines"), runs.get("fault_baselines_sampled"), runs.get("fault"),
                     runs.get("fault_sampled"))
     figs = make_figures(out_dir, runs, claims, cases) if figures else []
     rfigs = realism_figures(out_dir, realism) if figures else []
+    if tuned is not None and figures:
+        from ftclab.studies.paper.tuned import tuned_figure
+
+        rfigs += tuned_figure(out_dir, tuned)
     meta = {"when": time.strftime("%Y-%m-%d %H:%M:%S"), "version": __version__, "git": _git_short(), "part": part}
     report = write_report(out_dir, runs, claims, cases, audits, figs, list(overrides), meta, modern,
-                          realism, skipped, rfigs)
+                          realism, skipped, rfigs, tuned=tuned)
     figs += rfigs
     summary = out_dir / report_name(part).replace("report", "summary").replace(".md", ".json")
     data = {"meta": meta, "overrides": list(overrides), "runs_dir": str(root),
@@ -191,6 +211,7 @@ def reproduce(out: str | os.PathLike[str] = DEFAULT_OUT, runs_dir: str | os.Path
                         "numbers": c.numbers} for c in claims],
             "theory": [{"case": t.case, "runs": t.runs, "numbers": t.numbers, "notes": t.notes} for t in cases],
             "audit": audits, "beyond": modern, "realism": realism, "realism_skipped": skipped,
+            **({"tuned": _tuned_json(tuned)} if tuned is not None else {}),
             "figures": [f.name for f in figs],
             "criteria": {"claim2_factor": CLAIM2_FACTOR, "settle_rel": SETTLE_REL, "unstable_rad": UNSTABLE_RAD,
                          "rho_tol": RHO_TOL, "reach_fraction": REACH_FRACTION, "converged_rad": CONVERGED_RAD,
@@ -198,4 +219,15 @@ def reproduce(out: str | os.PathLike[str] = DEFAULT_OUT, runs_dir: str | os.Path
     text = json.dumps(_jsonable(data), indent=2, ensure_ascii=False) + "\n"
     write_output(summary, lambda tmp: tmp.write_bytes(text.encode("utf-8")), streams=False, runs_root=root)
     say(f"done in {time.perf_counter() - t_start:.1f} s")
-    return Reproduction(out_dir, report, summary, figs, runs, claims, cases, audits, modern, realism)
+    return Reproduction(out_dir, report, summary, figs, runs, claims, cases, audits, modern, realism, tuned)
+
+
+def _tuned_json(tuned: dict[str, Any]) -> dict[str, Any]:
+    """The tuned comparison for summary.json: its claims as the paper's are written."""
+    def claim(c: Claim) -> dict[str, Any]:
+        return {"statement": c.statement, "criterion": c.criterion, "verdict": verdict(c.holds), "holds": c.holds,
+                "measured": c.measured, "runs": c.runs, "proposed": c.numbers.get("proposed"),
+                "variants": [{"label": v.label, "verdict": verdict(v.holds), "holds": v.holds,
+                              "measured": v.measured} for v in c.variants]}
+
+    return {**tuned, "profiles": [{**p, "claim2": [claim(c) for c in p["claim2"]]} for p in tuned["profiles"]]}

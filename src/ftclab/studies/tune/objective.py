@@ -43,9 +43,11 @@ def trial_overrides(spec: TuneSpec, params: Mapping[str, Any]) -> list[str]:
 
 
 def case_scenario(spec: TuneSpec, params: Mapping[str, Any], case_index: int,
-                  extra: Sequence[str] = ()) -> CaseScenario:
+                  extra: Sequence[str] = (), resolve: bool = True) -> CaseScenario:
     """The validated scenario of ``params`` in case ``case_index`` (ScenarioError when the values do not
-    validate together, e.g. a gain check between two tuned gains). ``extra``: overrides applied first."""
+    validate together, e.g. a gain check between two tuned gains). ``extra``: overrides applied first.
+    ``resolve`` False: no resolved TOML and hash (a trial's simulation needs neither; writing them
+    out was a fifth of a 2 s trial's time)."""
     from ftclab.sim.scenario import parse_scenario, resolved_toml, set_override
 
     data = copy.deepcopy(spec.base_data)
@@ -54,6 +56,8 @@ def case_scenario(spec: TuneSpec, params: Mapping[str, Any], case_index: int,
         set_override(data, ov, file=bfile)
     sc, ctrls = parse_scenario(data, file=bfile)
     ctrls = [c for c in ctrls if c.label == spec.controller]
+    if not resolve:
+        return CaseScenario(case_index, sc, ctrls, "", "")
     text = resolved_toml(sc, ctrls)
     return CaseScenario(case_index, sc, ctrls, text, "sha256:" + hashlib.sha256(text.encode()).hexdigest())
 

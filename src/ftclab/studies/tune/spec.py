@@ -12,6 +12,7 @@
     seed = 1
     sampler = "auto"                     # auto (tpe: one objective, nsga2: several), tpe, nsga2, cmaes, random, grid
     population = 20                      # nsga2's population size (default 50)
+    start_from_base = true               # trial 0: the base scenario's own values (the gains as they are)
 
     [space]
     "controllers.inftsmc.k1" = { log_uniform = [0.1, 100.0] }
@@ -107,6 +108,8 @@ class TuneSpec:
     alpha: float
     joint_base: dict[str, list[float]] = field(default_factory=dict)
     base_data: dict[str, Any] = field(default_factory=dict)  # the base scenario's TOML mapping
+    #: start_from_base: the base scenario's value of every [space] key (the first trial of a new study)
+    start: dict[str, Any] | None = None
 
     @property
     def directions(self) -> list[str]:
@@ -136,6 +139,7 @@ def _models() -> dict[str, Any]:
         seed: int = Field(0, ge=0, description="The sampler's seed.")
         sampler: Literal["auto", "tpe", "nsga2", "cmaes", "random", "grid"] = Field("auto")
         population: int | None = Field(None, ge=2, le=10_000, description="nsga2's population size.")
+        start_from_base: bool = Field(False, description="The first trial is the base scenario's own values.")
 
         @field_validator("name")
         @classmethod
@@ -417,6 +421,7 @@ def parse_tune(data: dict[str, Any], file: str, raw: bytes = b"", *, base: Any =
                             field="tune.sampler") from None
     if head.population is not None and sampler != "nsga2":
         raise TuneError("population is nsga2's population size", file=file, field="tune.population")
+    start = _start_values(dims, resolved, joint_base, file) if head.start_from_base else None
 
     cases = [Case(0, ())]
     aggregate, alpha = "max", 0.25
@@ -449,7 +454,31 @@ def parse_tune(data: dict[str, Any], file: str, raw: bytes = b"", *, base: Any =
     return TuneSpec(file=file, raw=raw, name=head.name, description=head.description, base=base_path,
                     base_raw=base_raw, controller=head.controller, objectives=objectives, constraints=constraints,
                     trials=head.trials, seed=head.seed, sampler=sampler, population=head.population, dims=dims,
-                    cases=cases, aggregate=aggregate, alpha=alpha, joint_base=joint_base, base_data=base_data)
+                    cases=cases, aggregate=aggregate, alpha=alpha, joint_base=joint_base, base_data=base_data,
+                    start=start)
+
+
+def _start_values(dims: list[Dimension], resolved: dict[str, Any], joint_base: dict[str, list[float]],
+                  file: str) -> dict[str, Any]:
+    """start_from_base: each key's value in the resolved base scenario, which must lie in its range."""
+    out: dict[str, Any] = {}
+    for d in dims:
+        node: Any = resolved
+        for part in d.target.split("."):
+            node = node[int(part)] if isinstance(node, list) else node[part]
+        v = joint_base[d.target][d.joint] if d.joint is not None else node
+        fld = f"space.{_q(d.key)}"
+        if d.kind == "choice":
+            if v not in d.choices:
+                raise TuneError(f"start_from_base: the base's value {v!r} is not one of the choices", file=file,
+                                field=fld)
+        elif isinstance(v, bool) or not isinstance(v, (int, float)) or not d.low <= v <= d.high:  # type: ignore[operator]
+            raise TuneError(f"start_from_base: the base's value {v!r} is outside [{d.low:g}, {d.high:g}]", file=file,
+                            field=fld)
+        elif d.kind == "int" and v != int(v):
+            raise TuneError(f"start_from_base: the base's value {v!r} is not a whole number", file=file, field=fld)
+        out[d.key] = int(v) if d.kind == "int" else v
+    return out
 
 
 def _check_dimension(dim: Dimension, label: str, ctrl: Any, resolved: dict[str, Any], n: int, file: str,

@@ -103,13 +103,42 @@ def grid_size(spec: TuneSpec) -> int | None:
     return n
 
 
-def open_study(tdir: Path, spec: TuneSpec) -> Any:
+def _owned_backend(path: str) -> Any:
+    """Optuna's journal file, appended without its lock file and without an fsync per record.
+
+    Optuna's JournalFileBackend takes a lock (a symlink made and removed) and fsyncs for every
+    record: with ~8 records a trial that was a third of a 2 s trial's time. :func:`run_tune` holds
+    the tune directory's flock, so no other writer exists; a record is one ``write`` to an
+    O_APPEND file, in the OS's cache once it returns, so a ``kill -9`` loses nothing (only a
+    power cut can lose the last records: :func:`repair_journal` and ``--resume`` cover that as a
+    crash). The file's format is Optuna's own, so ``optuna.load_study`` reads it as before."""
+    import json
+
+    from optuna.storages.journal import JournalFileBackend
+
+    class Owned(JournalFileBackend):
+        def append_logs(self, logs: list[dict[str, Any]]) -> None:
+            data = ("\n".join(json.dumps(log, separators=(",", ":")) for log in logs) + "\n").encode("utf-8")
+            fd = os.open(self._file_path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+            try:
+                view = memoryview(data)
+                while view:  # a short write (a signal, a full disk) goes on where it stopped
+                    view = view[os.write(fd, view):]
+            finally:
+                os.close(fd)
+
+    return Owned(path)
+
+
+def open_study(tdir: Path, spec: TuneSpec, *, owned: bool = False) -> Any:
+    """The tune's study; ``owned``: this process holds the tune's lock (the fast journal writer)."""
     import optuna
     from optuna.storages import JournalStorage
     from optuna.storages.journal import JournalFileBackend
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    storage = JournalStorage(JournalFileBackend(str(tdir / JOURNAL)))
+    path = str(tdir / JOURNAL)
+    storage = JournalStorage(_owned_backend(path) if owned else JournalFileBackend(path))
     earlier = 0
     if any(s.study_name == STUDY_NAME for s in storage.get_all_studies()):
         earlier = len(optuna.load_study(study_name=STUDY_NAME, storage=storage).get_trials(deepcopy=False))
@@ -305,12 +334,14 @@ def run_tune(spec: TuneSpec, tdir: Path, *, workers: int = 1, target: int | None
         raise RunError("the tune is running in another process (its directory is locked)", file=str(tdir))
     try:
         repair_journal(tdir / JOURNAL)
-        study = open_study(tdir, spec)
+        study = open_study(tdir, spec, owned=True)
         # a trial RUNNING in the journal belongs to a process gone (we hold the lock): fail and redo it
         for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
             optuna.trial.Trial(study, t._trial_id).set_user_attr("interrupted", True)
             study.tell(t.number, state=TrialState.FAIL)
             study.enqueue_trial(dict(t.params), skip_if_exists=False)
+        if spec.start is not None and not study.get_trials(deepcopy=False):  # a new study: the base first
+            study.enqueue_trial(dict(spec.start), skip_if_exists=False)
         target = target if target is not None else spec.trials
         gsize = grid_size(spec)
         if gsize is not None and target > gsize:
@@ -342,7 +373,7 @@ def run_tune(spec: TuneSpec, tdir: Path, *, workers: int = 1, target: int | None
                     tasks = []
                     try:
                         for c in range(len(spec.cases)):
-                            cs = case_scenario(spec, trial.params, c)
+                            cs = case_scenario(spec, trial.params, c, resolve=False)
                             tasks.append(PointTask(c, cs.hash, cs.scenario, cs.controllers))
                     except FtclabError as err:  # the values do not make a valid scenario together
                         errors[i] = scenario_error_text(err)
