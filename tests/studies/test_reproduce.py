@@ -495,3 +495,77 @@ def test_ctrl_c_during_a_study_stops_the_reproduction_and_names_the_campaign_to_
     assert not (tmp_path / "out" / "report.md").exists()  # no report of a study half done
     done = len(cl.read_records(cdir))
     assert 2 <= done < 15
+
+
+# ----------------------------------------------------------------------------- the tuned comparison
+
+
+@pytest.fixture
+def tiny_tuned(monkeypatch):
+    """The tuned comparison made small: the paper arm's profile only, five laws (the two proposed, the
+    paper's baselines, super-twisting), 1.5 s cases (the late window the last 0.3 s), one held-out case."""
+    from ftclab.studies.paper import tuned
+
+    monkeypatch.setattr(tuned, "PROFILES", tuned.PROFILES[:1])
+    monkeypatch.setattr(tuned, "LAWS", ("inftsmc", "inftsmc_redundant", "ntsmc", "nftsmc", "sta"))
+    monkeypatch.setattr(tuned, "COMMON", {"sim.duration": 1.5, "metrics.late_window": 0.3})
+    monkeypatch.setattr(tuned, "HELD_OUT", ({"sim.seed": 2, "faults.0.start": 0.8, "faults.1.start": 0.8},))
+    return tuned
+
+
+def test_the_tuned_part_tunes_each_law_and_judges_it_on_held_out_cases(tmp_path, tiny_tuned):
+    import csv
+
+    from ftclab.sim.registry import laws
+    from ftclab.sim.scenario import read_toml
+
+    res = reproduce(tmp_path / "out", tmp_path / "runs", scenarios=SCENARIOS, part="tuned", budget=2, workers=1)
+    assert res.report.name == "report_tuned.md" and res.claims == []
+    report = res.report.read_text(encoding="utf-8")
+    assert "## Tuned comparison" in report and "## The claims" not in report and "fig_tuned.png" in report
+    (prof,) = res.tuned["profiles"]
+    (held,) = prof["cases"]
+    heldout_dir = tmp_path / "runs" / held["tuned_run"]
+    scen = read_toml(heldout_dir / "scenario.toml")  # the run's resolved scenario
+    # held out: the case's seed and onsets, none of the tuning cases' (seeds 0, 1; onsets 1.0, 0.6)
+    assert scen["sim"]["seed"] == 2 and [f["start"] for f in scen["faults"][:2]] == [0.8, 0.8]
+    metrics = json.loads((heldout_dir / "metrics.json").read_text())
+    for law in tiny_tuned.LAWS:
+        row = prof["rows"][law]
+        assert f"| `{law}` |" in report
+        with open(Path(row["tuned"]["tune_dir"]) / "trials.csv") as fh:
+            trials = list(csv.DictReader(fh))
+        assert len(trials) == 2  # the budget
+        # start_from_base: trial 0 is the law's default gains (ftclab controllers), so the best is no worse
+        spec = laws()[law]
+        for gain in tiny_tuned.SPACES[law]:
+            assert float(trials[0][f"params.controllers.{law}.{gain}"]) == spec.param(gain).default
+        best = row["tuned"]["best"]
+        if best is not None:
+            assert best["value"] <= float(trials[0]["values.rmse_late"])
+            # the held-out run runs the tuned gains
+            for gain, v in best["params"].items():
+                assert scen["controllers"][law][gain] == v
+    # claim 2 recomputed here from the held-out run's stored metrics: every baseline's late RMSE at
+    # least 10x the proposed law's at every joint, every law ok (the criterion's words)
+    def holds(prop: str) -> bool:
+        p = metrics[prop]
+        if any(metrics[x]["status"] != "ok" for x in (prop, "ntsmc", "nftsmc")):
+            return False
+        return all(b >= 10 * a for base in ("ntsmc", "nftsmc")
+                   for a, b in zip(p["per_joint"]["rmse_late"], metrics[base]["per_joint"]["rmse_late"]))
+
+    verdicts = {c.numbers["proposed"]: c.holds for c in prof["claim2"]}
+    assert verdicts == {"inftsmc": holds("inftsmc"), "inftsmc_redundant": holds("inftsmc_redundant")}
+    summary = json.loads(res.summary.read_text())
+    assert [c["holds"] for c in summary["tuned"]["profiles"][0]["claim2"]] == list(verdicts.values())
+
+
+def test_budget_is_for_the_tuned_part(tmp_path, capsys):
+    from ftclab.cli import main
+
+    code = main(["reproduce", "--part", "paper", "--budget", "3", "--out", str(tmp_path / "o"),
+                 "--runs-dir", str(tmp_path / "r")])
+    err = capsys.readouterr().err
+    assert code == 2 and "--budget" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "r").exists()

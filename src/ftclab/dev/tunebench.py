@@ -3,10 +3,11 @@
 A tune of the paper's INFTSMC on its fault case, trials of 2 simulated seconds (k1, ζ, β by TPE,
 in this process: ``--workers 1``), against the same trials' scenarios run as bare simulations
 (:func:`ftclab.sim.session.simulate_all` on the built scenario, metrics only: what one trial must
-compute at the least). The overhead is ``(study wall − Σ bare simulations) / study wall``: the
-sampler's ask, the journal's writes, validating each trial's scenario, the case bookkeeping. The
-two are timed alternately in one process (the machine is shared: medians of the rounds), the kernel
-loaded before.
+compute at the least). The overhead is ``(study − Σ bare simulations) / study``: the sampler's ask,
+the journal's writes, validating each trial's scenario, the case bookkeeping. Both are timed in CPU
+seconds of this process (``time.process_time``: everything runs in it, single-threaded, so a shared
+machine's other load barely moves it) and in wall seconds, alternately in one process (medians of
+the rounds), the kernel loaded before.
 
     python -m ftclab.dev.tunebench [--trials N] [--rounds R]
 """
@@ -35,23 +36,23 @@ def tune_text(trials: int) -> str:
             f'[cases]\nvariants = [{{ "sim.duration" = {DURATION!r}, "metrics.late_window" = 1.0 }}]\n')
 
 
-def _study(tmp: Path, trials: int, k: int) -> tuple[float, list[dict[str, object]]]:
-    """One tune's wall time (create to last trial told) and its trials' parameters."""
+def _study(tmp: Path, trials: int, k: int) -> tuple[float, float, list[dict[str, object]]]:
+    """One tune's CPU and wall time (create to last trial told) and its trials' parameters."""
     from ftclab.studies.tune import study as st
     from ftclab.studies.tune.spec import load_tune
 
     f = tmp / f"bench{k}.toml"
     f.write_text(tune_text(trials))
     spec = load_tune(f)
-    t = time.perf_counter()
+    c, t = time.process_time(), time.perf_counter()
     tdir = st.create_tune_dir(spec, tmp / f"runs{k}")
     st.run_tune(spec, tdir, workers=1)
-    wall = time.perf_counter() - t
+    cpu, wall = time.process_time() - c, time.perf_counter() - t
     trials_ = st.open_study(tdir, spec).get_trials(deepcopy=False)
-    return wall, [dict(tr.params) for tr in sorted(trials_, key=lambda tr: tr.number)]
+    return cpu, wall, [dict(tr.params) for tr in sorted(trials_, key=lambda tr: tr.number)]
 
 
-def _bare(tmp: Path, params: list[dict[str, object]]) -> float:
+def _bare(tmp: Path, params: list[dict[str, object]]) -> tuple[float, float]:
     """The same trials as bare simulations: build and simulate each scenario, metrics only."""
     from ftclab.sim.build import build
     from ftclab.sim.session import simulate_all
@@ -61,35 +62,43 @@ def _bare(tmp: Path, params: list[dict[str, object]]) -> float:
 
     spec = load_tune(next(tmp.glob("bench*.toml")))
     scen = [case_scenario(spec, p, 0) for p in params]  # validated before the clock: run's own work
-    t = time.perf_counter()
+    c, t = time.process_time(), time.perf_counter()
     for cs in scen:
         for _ in simulate_all(build(cs.scenario, cs.controllers), chunk_time=METRICS_CHUNK):
             pass
-    return time.perf_counter() - t
+    return time.process_time() - c, time.perf_counter() - t
 
 
-def tune_bench(trials: int = 30, rounds: int = 3) -> list[tuple[str, float, str]]:
-    """Rows (name, value, unit): ``tune.study_wall``, ``tune.bare_sims``, ``tune.per_trial_overhead``
-    (ms) and ``tune.overhead`` (%), medians over ``rounds`` alternating rounds."""
+def tune_bench(trials: int = 30, rounds: int = 5) -> list[tuple[str, float, str]]:
+    """Rows (name, value, unit), medians over ``rounds`` alternating rounds: ``tune.study_cpu`` and
+    ``tune.bare_cpu`` (s), ``tune.per_trial_overhead`` (ms CPU), ``tune.overhead`` (% of the study's
+    CPU time), and the same in wall time (``tune.*_wall``, ``tune.overhead_wall``)."""
     import optuna  # noqa: F401  (its import, ~1 s, is the command's start-up, not the tuning)
 
-    walls, bares = [], []
+    sc, sw, bc, bw = [], [], [], []
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         _study(tmp, 2, -1)  # warm: the kernel loaded, Optuna's and the sampler's imports made
         for k in range(rounds):
-            wall, params = _study(tmp, trials, k)
-            walls.append(wall)
-            bares.append(_bare(tmp, params))
-    w, b = statistics.median(walls), statistics.median(bares)
-    return [("tune.study_wall", w, "s"), ("tune.bare_sims", b, "s"),
-            ("tune.per_trial_overhead", (w - b) / trials * 1e3, "ms"), ("tune.overhead", (w - b) / w * 100, "%")]
+            cpu, wall, params = _study(tmp, trials, k)
+            b_cpu, b_wall = _bare(tmp, params)
+            sc.append(cpu)
+            sw.append(wall)
+            bc.append(b_cpu)
+            bw.append(b_wall)
+    m = statistics.median
+    over = [(a - b) / a for a, b in zip(sc, bc)]  # per round, then the median: the rounds are pairs
+    over_w = [(a - b) / a for a, b in zip(sw, bw)]
+    return [("tune.study_cpu", m(sc), "s"), ("tune.bare_cpu", m(bc), "s"),
+            ("tune.per_trial_overhead", m([(a - b) / trials * 1e3 for a, b in zip(sc, bc)]), "ms"),
+            ("tune.study_wall", m(sw), "s"), ("tune.bare_wall", m(bw), "s"),
+            ("tune.overhead_wall", m(over_w) * 100, "%"), ("tune.overhead", m(over) * 100, "%")]
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=30)
-    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--rounds", type=int, default=5)
     a = ap.parse_args(argv)
     print(f"  {a.trials} TPE trials of INFTSMC on fault.toml, {DURATION:g} s simulated each, in this process; "
           f"medians of {a.rounds} alternating rounds:")
@@ -97,8 +106,9 @@ def main(argv: list[str] | None = None) -> int:
     for name, value, unit in rows:
         print(f"  {name:<26} {value:10.3f} {unit}")
     over = rows[-1][1]
-    print(f"  overhead beside the simulations {over:.1f} % (target ≤ {TARGET:.0%}): "
-          + ("met" if over <= TARGET * 100 else "NOT met"))
+    print(f"  overhead beside the simulations {over:.1f} % of the CPU time, {rows[-2][1]:.1f} % of the wall time "
+          f"(target ≤ {TARGET:.0%}): " + ("met" if over <= TARGET * 100 else "NOT met")
+          + " (the wall time also holds waiting: for the disk, or for a core of a shared machine)")
     return 0
 
 
