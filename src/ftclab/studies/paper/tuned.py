@@ -194,9 +194,7 @@ def run_tuned(scenarios: str | os.PathLike[str], out_dir: Path, root: Path, *, b
     skipped: list[str] = []
     planned = plan_tuned(Path(scenarios), out_dir, budget, skipped)
     t0 = time.perf_counter()
-    results: dict[str, dict[str, Any]] = {}
-    for i, pt in enumerate(planned):
-        results.setdefault(pt.profile.key, {})
+    results: dict[str, dict[str, Any]] = {pt.profile.key: {} for pt in planned}
     pools: dict[str, Any] = {}
     try:
         for i, pt in enumerate(planned, 1):
@@ -433,17 +431,24 @@ def tuned_figure(out_dir: Path, tuned: dict[str, Any] | None) -> list[Path]:
         ax = fig.add_subplot(len(profs), 1, i + 1)
         vals = [v for law in prof["laws"] for w in ("tuned_heldout", "defaults_heldout")
                 for v in prof["rows"][law][w]["values"] if v]
-        top = max(vals) * 10 if vals else 1.0
+        top = max(vals) * 10 if vals else 1.0  # where a case a law did not finish is drawn
+        labelled: set[str] = set()
+
+        def once(name: str) -> str | None:
+            if name in labelled:
+                return None
+            labelled.add(name)
+            return name
+
         for x, law in enumerate(prof["laws"]):
             for w, dx, face in (("tuned_heldout", -0.12, "C0"), ("defaults_heldout", 0.12, "none")):
                 v = prof["rows"][law][w]["values"]
                 ok = [y for y in v if y]
-                ax.scatter([x + dx] * len(ok), ok, s=18, facecolors=face, edgecolors="C0",
-                           label=("tuned" if w.startswith("tuned") else "defaults") if x == 0 else None)
-                n_bad = sum(1 for y in v if not y)
-                if n_bad:
-                    ax.scatter([x + dx], [top], marker="x", color="C3",
-                               label="not finished" if not i and not x and w.startswith("tuned") else None)
+                if ok:
+                    ax.scatter([x + dx] * len(ok), ok, s=18, facecolors=face, edgecolors="C0",
+                               label=once("tuned" if w.startswith("tuned") else "defaults"))
+                if any(not y for y in v):
+                    ax.scatter([x + dx], [top], marker="x", color="C3", label=once("not finished"))
         ax.set_yscale("log")
         ax.set_xticks(range(len(prof["laws"])))
         ax.set_xticklabels(prof["laws"], fontsize=7, rotation=20)
