@@ -26,23 +26,23 @@ TARGET = 0.05
 DURATION = 2.0  # s simulated per trial
 
 
-def tune_text(trials: int) -> str:
+def tune_text(trials: int, sampler: str = "tpe") -> str:
     fault = (ROOT / "scenarios" / "fault.toml").as_posix()
     return (f'[tune]\nname = "bench"\nbase = "{fault}"\ncontroller = "inftsmc"\nobjectives = ["rmse_late:min"]\n'
-            f'trials = {trials}\nseed = 0\nsampler = "tpe"\n'
+            f'trials = {trials}\nseed = 0\nsampler = "{sampler}"\n'
             '[space]\n"controllers.inftsmc.k1" = { log_uniform = [0.3, 10.0] }\n'
             '"controllers.inftsmc.zeta" = { uniform = [60.0, 300.0] }\n'
             '"controllers.inftsmc.beta" = { log_uniform = [10.0, 200.0] }\n'
             f'[cases]\nvariants = [{{ "sim.duration" = {DURATION!r}, "metrics.late_window" = 1.0 }}]\n')
 
 
-def _study(tmp: Path, trials: int, k: int) -> tuple[float, float, list[dict[str, object]]]:
+def _study(tmp: Path, trials: int, k: int, sampler: str = "tpe") -> tuple[float, float, list[dict[str, object]]]:
     """One tune's CPU and wall time (create to last trial told) and its trials' parameters."""
     from ftclab.studies.tune import study as st
     from ftclab.studies.tune.spec import load_tune
 
     f = tmp / f"bench{k}.toml"
-    f.write_text(tune_text(trials))
+    f.write_text(tune_text(trials, sampler))
     spec = load_tune(f)
     c, t = time.process_time(), time.perf_counter()
     tdir = st.create_tune_dir(spec, tmp / f"runs{k}")
@@ -69,7 +69,7 @@ def _bare(tmp: Path, params: list[dict[str, object]]) -> tuple[float, float]:
     return time.process_time() - c, time.perf_counter() - t
 
 
-def tune_bench(trials: int = 30, rounds: int = 5) -> list[tuple[str, float, str]]:
+def tune_bench(trials: int = 30, rounds: int = 5, sampler: str = "tpe") -> list[tuple[str, float, str]]:
     """Rows (name, value, unit), medians over ``rounds`` alternating rounds: ``tune.study_cpu`` and
     ``tune.bare_cpu`` (s), ``tune.per_trial_overhead`` (ms CPU), ``tune.overhead`` (% of the study's
     CPU time), and the same in wall time (``tune.*_wall``, ``tune.overhead_wall``)."""
@@ -80,7 +80,7 @@ def tune_bench(trials: int = 30, rounds: int = 5) -> list[tuple[str, float, str]
         tmp = Path(d)
         _study(tmp, 2, -1)  # warm: the kernel loaded, Optuna's and the sampler's imports made
         for k in range(rounds):
-            cpu, wall, params = _study(tmp, trials, k)
+            cpu, wall, params = _study(tmp, trials, k, sampler)
             b_cpu, b_wall = _bare(tmp, params)
             sc.append(cpu)
             sw.append(wall)
@@ -99,10 +99,12 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=30)
     ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--sampler", default="tpe", help="tpe (the default of one objective) or random (no model: "
+                    "what is left is ftclab's own part)")
     a = ap.parse_args(argv)
-    print(f"  {a.trials} TPE trials of INFTSMC on fault.toml, {DURATION:g} s simulated each, in this process; "
+    print(f"  {a.trials} {a.sampler} trials of INFTSMC on fault.toml, {DURATION:g} s simulated each, in this process; "
           f"medians of {a.rounds} alternating rounds:")
-    rows = tune_bench(a.trials, a.rounds)
+    rows = tune_bench(a.trials, a.rounds, a.sampler)
     for name, value, unit in rows:
         print(f"  {name:<26} {value:10.3f} {unit}")
     over = rows[-1][1]

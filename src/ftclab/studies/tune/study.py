@@ -111,14 +111,30 @@ def _owned_backend(path: str) -> Any:
     the tune directory's flock, so no other writer exists; a record is one ``write`` to an
     O_APPEND file, in the OS's cache once it returns, so a ``kill -9`` loses nothing (only a
     power cut can lose the last records: :func:`repair_journal` and ``--resume`` cover that as a
-    crash). The file's format is Optuna's own, so ``optuna.load_study`` reads it as before."""
+    crash). The file's format is Optuna's own, so ``optuna.load_study`` reads it as before.
+
+    The records are also kept in memory (read from the file once, then each one written, as read
+    back from its own JSON): Optuna re-reads the journal before every operation, which opened the
+    file a dozen times a trial; with no other writer the file holds nothing else."""
     import json
 
     from optuna.storages.journal import JournalFileBackend
 
     class Owned(JournalFileBackend):
+        _records: list[dict[str, Any]] | None = None
+
+        def _loaded(self) -> list[dict[str, Any]]:
+            if self._records is None:
+                self._records = list(JournalFileBackend.read_logs(self, 0))
+            return self._records
+
+        def read_logs(self, log_number_from: int) -> Any:
+            yield from self._loaded()[log_number_from:]
+
         def append_logs(self, logs: list[dict[str, Any]]) -> None:
-            data = ("\n".join(json.dumps(log, separators=(",", ":")) for log in logs) + "\n").encode("utf-8")
+            records = self._loaded()
+            lines = [json.dumps(log, separators=(",", ":")) for log in logs]
+            data = ("\n".join(lines) + "\n").encode("utf-8")
             fd = os.open(self._file_path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
             try:
                 view = memoryview(data)
@@ -126,6 +142,7 @@ def _owned_backend(path: str) -> Any:
                     view = view[os.write(fd, view):]
             finally:
                 os.close(fd)
+            records.extend(json.loads(line) for line in lines)  # exactly what a reader of the file gets
 
     return Owned(path)
 
