@@ -569,3 +569,35 @@ def test_budget_is_for_the_tuned_part(tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 2 and "--budget" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "r").exists()
+
+
+def test_every_tuning_file_of_the_tuned_part_validates_and_starts_at_the_defaults(tmp_path):
+    # planning validates each generated tuning file as `ftclab tune` would, before anything runs:
+    # every space inside its gain's valid range, and (start_from_base) containing the profile's gains
+    import importlib.util
+
+    from ftclab.studies.paper import tuned
+
+    skipped: list[str] = []
+    planned = tuned.plan_tuned(SCENARIOS, tmp_path, 5, skipped)
+    arms = ["arm"] + (["panda"] if importlib.util.find_spec("pinocchio") else [])
+    assert [(p.profile.key, p.law) for p in planned] == [(a, law) for a in arms for law in tuned.LAWS]
+    from ftclab.store.runner import plan_run
+
+    resolved = {prof.key: plan_run(SCENARIOS / prof.file).resolved["controllers"] for prof in tuned.PROFILES
+                if prof.key in arms}
+    for p in planned:
+        assert p.spec.trials == 5 and p.spec.controller == p.law and p.spec.objectives[0].text == tuned.OBJECTIVE
+        # trial 0: the profile's own gains of the law (its defaults, or the Panda scenarios' ζ, β)
+        assert p.spec.start == {f"controllers.{p.law}.{g}": resolved[p.profile.key][p.law][g]
+                                for g in tuned.SPACES[p.law]}
+    # the held-out cases share no seed and no onset with the tuning cases
+    seeds = {c["sim.seed"] for c in tuned.TUNING}
+    onsets = {c["faults.0.start"] for c in tuned.TUNING}
+    assert all(c["sim.seed"] not in seeds and c["faults.0.start"] not in onsets for c in tuned.HELD_OUT)
+    # a scenarios directory without the profiles: each skipped with its reason, nothing planned
+    empty = tmp_path / "scenarios"
+    empty.mkdir()
+    skipped = []
+    assert tuned.plan_tuned(empty, tmp_path / "o", 5, skipped) == [] and len(skipped) == len(tuned.PROFILES)
+    assert "profiles/arm_realistic.toml" in skipped[0]
