@@ -129,6 +129,26 @@ def test_the_offset_that_cancels_the_bias_is_found(tmp_path: Path, plugin: Path,
     assert "c = [\n    1.5,\n    0.0,\n]" in text
 
 
+def test_start_from_base_makes_the_base_gains_the_first_trial(tmp_path: Path, plugin: Path,
+                                                             capsys: pytest.CaptureFixture[str]) -> None:
+    # trial 0 is the base's own gains (c = 0 on joint 1, kp = 100: the plugin's defaults), so its value is
+    # that of the base scenario run as it is, and the tune's best is never worse than it
+    body = OPTIMUM.replace("trials = 30", "trials = 4\nstart_from_base = true").replace(
+        '"controllers.oc.c[1]" = { uniform = [0.0, 4.0], step = 0.25 }',
+        '"controllers.oc.c[1]" = { uniform = [0.0, 4.0] }\n"controllers.oc.kp" = { log_uniform = [20.0, 400.0] }')
+    f = _tune_file(tmp_path, body)
+    _, res = _tune(capsys, f, plugin, tmp_path / "runs")
+    rows = _csv(Path(res["dir"]) / "trials.csv")
+    assert rows[0]["params.controllers.oc.c[1]"] == "0.0" and rows[0]["params.controllers.oc.kp"] == "100.0"
+    code = main(["run", str(tmp_path / "base.toml"), "--plugin", str(plugin), "--runs-dir", str(tmp_path / "runs"),
+                 "--only", "oc", "--json", "-q"])
+    out, err = capsys.readouterr()
+    assert code == 0, err
+    base_rmse = json.loads(out)["metrics"]["oc"]["overall"]["rmse"]
+    assert float(rows[0]["values.rmse"]) == base_rmse  # the same simulation, the same float
+    assert res["best"][0]["values"]["rmse"] <= base_rmse
+
+
 def test_best_toml_reproduces_the_objective_exactly(tmp_path: Path, plugin: Path,
                                                      capsys: pytest.CaptureFixture[str]) -> None:
     # random sampling of two gains on a tracking task: the best value is an ordinary float
@@ -253,6 +273,9 @@ GOOD_SPACE = '''[space]
     (GOOD_HEAD.replace('"rmse:min"', '"rmse:min", "rmse:max"') + GOOD_SPACE, "tune.objectives.1", "already"),
     (GOOD_HEAD + GOOD_SPACE + '[cases]\nvariants = [{ "plant.m1" = -2.0 }]\n', 'cases.variants.0', "m1"),
     (GOOD_HEAD + GOOD_SPACE + '[cases]\naggregate = "median"\nvariants = [{}]\n', "cases.aggregate", "median"),
+    # kp's default, 100 1/s^2, lies outside [10, 50]
+    (GOOD_HEAD + 'start_from_base = true\n[space]\n"controllers.oc.kp" = { uniform = [10.0, 50.0] }\n',
+     'space."controllers.oc.kp"', "start_from_base: the base's value 100.0 is outside [10, 50]"),
 ])
 def test_a_bad_tuning_file_is_one_line_exit_2_and_creates_nothing(tmp_path: Path, plugin: Path, body: str, field: str,
                                                                   words: str,
@@ -292,6 +315,71 @@ def test_two_workers_give_the_same_trials_twice(tmp_path: Path, plugin: Path,
     assert len(ta) == 12 and ta == tb
     assert [(x["number"], x["params"], x["values"]) for x in a["best"]] == \
         [(x["number"], x["params"], x["values"]) for x in b["best"]]
+
+
+def test_a_dask_cluster_gives_the_trials_of_as_many_local_workers(tmp_path: Path, plugin: Path,
+                                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    # --scheduler asks a batch of the cluster's threads (2 here) and tells it in trial order: the
+    # trials are those of --workers 2 on local processes, whichever cluster worker ran which
+    distributed = pytest.importorskip("distributed", reason="dask[distributed] is not installed")
+    body = OPTIMUM.replace("trials = 30", "trials = 12").replace(
+        '"controllers.oc.c[1]" = { uniform = [0.0, 4.0], step = 0.25 }',
+        '"controllers.oc.c[1]" = { uniform = [0.0, 4.0] }\n"controllers.oc.kp" = { log_uniform = [20.0, 400.0] }')
+    f = _tune_file(tmp_path, body)
+    _, local = _tune(capsys, f, plugin, tmp_path / "runs_local", "--workers", "2")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                  dashboard_address=None) as cluster:
+        _, dask = _tune(capsys, f, plugin, tmp_path / "runs_dask", "--scheduler", cluster.scheduler_address)
+    tl, td = _without_wall_time(Path(local["dir"]) / "trials.csv"), _without_wall_time(Path(dask["dir"]) / "trials.csv")
+    assert len(td) == 12 and tl == td  # every parameter and metric bit for bit (repr of the floats)
+    assert [(x["number"], x["params"], x["values"]) for x in local["best"]] == \
+        [(x["number"], x["params"], x["values"]) for x in dask["best"]]
+
+
+def test_a_bad_scheduler_is_one_line_and_creates_nothing(tmp_path: Path, plugin: Path,
+                                                         capsys: pytest.CaptureFixture[str],
+                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    pytest.importorskip("distributed", reason="dask[distributed] is not installed")
+    monkeypatch.setenv("FTCLAB_SCHEDULER_TIMEOUT", "1")  # s: nothing listens on the address below
+    f = _tune_file(tmp_path, OPTIMUM)
+    # port 9 (discard) on loopback: nothing of ours listens there
+    code = main(["tune", str(f), "--plugin", str(plugin), "--runs-dir", str(tmp_path / "runs"),
+                 "--scheduler", "tcp://127.0.0.1:9"])
+    _, err = capsys.readouterr()
+    assert code == 2 and "--scheduler tcp://127.0.0.1:9" in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "runs" / "tunes").exists()
+
+
+CMAES = '''
+[tune]
+name = "cmaes"
+base = "base.toml"
+controller = "oc"
+objectives = ["rmse:min"]
+trials = 40
+seed = 2
+sampler = "cmaes"
+[space]
+"controllers.oc.c[1]" = { uniform = [0.0, 4.0] }
+'''
+
+
+def test_cmaes_converges_on_the_offset_that_cancels_the_bias(tmp_path: Path, plugin: Path,
+                                                             capsys: pytest.CaptureFixture[str]) -> None:
+    # A continuous range: no trial hits 1.5 N m exactly, but the error grows with |c1 - b| (the
+    # uncancelled torque), so a converging CMA-ES ends near it, far closer than a random draw of
+    # [0, 4] is on average (1 N m)
+    pytest.importorskip("cmaes", reason="the cmaes package is not installed (pip install 'ftclab[tune]')")
+    f = _tune_file(tmp_path, CMAES)
+    _, res = _tune(capsys, f, plugin, tmp_path / "runs")
+    (best,) = res["best"]
+    assert abs(best["params"]["controllers.oc.c[1]"] - BIAS) < 0.05  # N m: 1/80 of the range
+    rows = _csv(Path(res["dir"]) / "trials.csv")
+    assert len(rows) == 40 and all(r["state"] == "COMPLETE" for r in rows)
+    # CMA-ES narrows its search: the last ten trials lie closer to the bias than the first ten
+    spread = [sum(abs(float(r["params.controllers.oc.c[1]"]) - BIAS) for r in part) / 10
+              for part in (rows[:10], rows[-10:])]
+    assert spread[1] < spread[0] / 2
 
 
 def test_resume_after_kill_9_finishes_the_trials_once_each(tmp_path: Path, plugin: Path,

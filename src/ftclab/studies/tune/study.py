@@ -6,7 +6,10 @@ parallel trials). Only this process writes it: the workers just simulate.
 
 Determinism: each round asks ``workers`` trials from the seeded sampler, evaluates them at once
 (on the campaign's persistent local worker processes, or in this process for one worker) and
-tells the results in trial order, so the same file, seed and ``--workers`` give the same trials.
+tells the results in trial order, so the same file, seed and ``--workers`` give the same trials. With
+``--scheduler`` the batch runs on a Dask cluster (the campaign's DaskBackend) under the same rule: the
+batch size (``--workers``, by default the cluster's thread count) fixes the trials, whichever worker
+runs which.
 
 Counting: a trial counts toward ``trials`` when it is COMPLETE, or FAIL with an ``error`` (its
 evaluation raised: the message is kept). A trial cut short (this process killed while it ran, so
@@ -100,13 +103,59 @@ def grid_size(spec: TuneSpec) -> int | None:
     return n
 
 
-def open_study(tdir: Path, spec: TuneSpec) -> Any:
+def _owned_backend(path: str) -> Any:
+    """Optuna's journal file, appended without its lock file and without an fsync per record.
+
+    Optuna's JournalFileBackend takes a lock (a symlink made and removed) and fsyncs for every
+    record: with ~8 records a trial that was a third of a 2 s trial's time. :func:`run_tune` holds
+    the tune directory's flock, so no other writer exists; a record is one ``write`` to an
+    O_APPEND file, in the OS's cache once it returns, so a ``kill -9`` loses nothing (only a
+    power cut can lose the last records: :func:`repair_journal` and ``--resume`` cover that as a
+    crash). The file's format is Optuna's own, so ``optuna.load_study`` reads it as before.
+
+    The records are also kept in memory (read from the file once, then each one written, as read
+    back from its own JSON): Optuna re-reads the journal before every operation, which opened the
+    file a dozen times a trial; with no other writer the file holds nothing else."""
+    import json
+
+    from optuna.storages.journal import JournalFileBackend
+
+    class Owned(JournalFileBackend):
+        _records: list[dict[str, Any]] | None = None
+
+        def _loaded(self) -> list[dict[str, Any]]:
+            if self._records is None:
+                self._records = list(JournalFileBackend.read_logs(self, 0))
+            return self._records
+
+        def read_logs(self, log_number_from: int) -> Any:
+            yield from self._loaded()[log_number_from:]
+
+        def append_logs(self, logs: list[dict[str, Any]]) -> None:
+            records = self._loaded()
+            lines = [json.dumps(log, separators=(",", ":")) for log in logs]
+            data = ("\n".join(lines) + "\n").encode("utf-8")
+            fd = os.open(self._file_path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+            try:
+                view = memoryview(data)
+                while view:  # a short write (a signal, a full disk) goes on where it stopped
+                    view = view[os.write(fd, view):]
+            finally:
+                os.close(fd)
+            records.extend(json.loads(line) for line in lines)  # exactly what a reader of the file gets
+
+    return Owned(path)
+
+
+def open_study(tdir: Path, spec: TuneSpec, *, owned: bool = False) -> Any:
+    """The tune's study; ``owned``: this process holds the tune's lock (the fast journal writer)."""
     import optuna
     from optuna.storages import JournalStorage
     from optuna.storages.journal import JournalFileBackend
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    storage = JournalStorage(JournalFileBackend(str(tdir / JOURNAL)))
+    path = str(tdir / JOURNAL)
+    storage = JournalStorage(_owned_backend(path) if owned else JournalFileBackend(path))
     earlier = 0
     if any(s.study_name == STUDY_NAME for s in storage.get_all_studies()):
         earlier = len(optuna.load_study(study_name=STUDY_NAME, storage=storage).get_trials(deepcopy=False))
@@ -160,14 +209,25 @@ class _InProcess:
 
 
 class _Pool:
-    """``workers`` persistent local processes (the campaign's LocalBackend: the kernel loaded once)."""
+    """Trials on a campaign :class:`~ftclab.studies.campaign.backends.Backend`: ``workers`` persistent
+    local processes (LocalBackend: the kernel loaded once), or a Dask cluster (DaskBackend)."""
 
-    def __init__(self, workers: int, warm: Any) -> None:
+    def __init__(self, backend: Any) -> None:
+        self.backend = backend
+        self.workers = backend.workers
+        self.label = backend.label
+
+    @classmethod
+    def local(cls, workers: int, warm: Any) -> "_Pool":
         from ftclab.studies.campaign.backends import LocalBackend
 
-        self.backend = LocalBackend(workers, warm, False)
-        self.workers = workers
-        self.label = self.backend.label
+        return cls(LocalBackend(workers, warm, False))
+
+    @classmethod
+    def dask(cls, address: str, warm: Any) -> "_Pool":
+        from ftclab.studies.campaign.backends import DaskBackend
+
+        return cls(DaskBackend(address, warm, False))
 
     def run(self, ctx: Any, batches: list[list[Any]], hard: Callable[[], bool]) -> list[list[dict[str, Any]]]:
         from concurrent.futures.process import BrokenProcessPool
@@ -188,6 +248,31 @@ class _Pool:
 
     def close(self, abandon: bool = False) -> None:
         self.backend.close(abandon)
+
+
+class _Kept:
+    """A pool the caller owns (several tunes in a row on one pool): used, never closed here."""
+
+    def __init__(self, pool: _Pool) -> None:
+        self.pool = pool
+        self.workers = pool.workers
+        self.label = pool.label
+
+    def run(self, ctx: Any, batches: list[list[Any]], hard: Callable[[], bool]) -> list[list[dict[str, Any]]]:
+        return self.pool.run(ctx, batches, hard)
+
+    def close(self, abandon: bool = False) -> None:
+        pass
+
+
+def start_pool(spec: TuneSpec, workers: int, scheduler: str | None = None) -> _Pool:
+    """Worker processes (or a Dask cluster's workers) warmed on ``spec``'s base scenario, for
+    :func:`run_tune`'s ``pool``: several tunes on the same arm share one (the caller closes it)."""
+    from ftclab.studies.campaign.workers import shipped_plugins
+
+    base = case_scenario(spec, {d.key: d.extremes()[0] for d in spec.dims}, 0)
+    warm = (base.scenario, base.controllers, shipped_plugins(base.controllers))
+    return _Pool.dask(scheduler, warm) if scheduler else _Pool.local(workers, warm)
 
 
 def _best_text(spec: TuneSpec, study: Any) -> str | None:
@@ -242,10 +327,16 @@ def repair_journal(path: Path) -> None:
 
 def run_tune(spec: TuneSpec, tdir: Path, *, workers: int = 1, target: int | None = None,
              reporter: Reporter | None = None, should_stop: Callable[[], bool] | None = None,
-             hard_stop: Callable[[], bool] | None = None) -> TuneOutcome:
+             hard_stop: Callable[[], bool] | None = None, scheduler: str | None = None,
+             pool: _Pool | None = None) -> TuneOutcome:
     """Run the study of ``tdir`` (made by :func:`create_tune_dir`, or resumed) until ``target`` trials
     count (default: the file's ``trials``). ``should_stop()``: stop after the running trials;
-    ``hard_stop()``: also cut them short (they are redone on resume)."""
+    ``hard_stop()``: also cut them short (they are redone on resume).
+
+    ``workers``: the trials asked and evaluated at once (the batch: the same number gives the same
+    trials); they run in this process for 1, else on ``workers`` local processes, or on the Dask
+    cluster at ``scheduler`` (its workers take the batch's trials as they are free), or on ``pool``
+    (:func:`start_pool`, which the caller closes)."""
     import optuna
     from optuna.trial import TrialState
 
@@ -260,12 +351,14 @@ def run_tune(spec: TuneSpec, tdir: Path, *, workers: int = 1, target: int | None
         raise RunError("the tune is running in another process (its directory is locked)", file=str(tdir))
     try:
         repair_journal(tdir / JOURNAL)
-        study = open_study(tdir, spec)
+        study = open_study(tdir, spec, owned=True)
         # a trial RUNNING in the journal belongs to a process gone (we hold the lock): fail and redo it
         for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
             optuna.trial.Trial(study, t._trial_id).set_user_attr("interrupted", True)
             study.tell(t.number, state=TrialState.FAIL)
             study.enqueue_trial(dict(t.params), skip_if_exists=False)
+        if spec.start is not None and not study.get_trials(deepcopy=False):  # a new study: the base first
+            study.enqueue_trial(dict(spec.start), skip_if_exists=False)
         target = target if target is not None else spec.trials
         gsize = grid_size(spec)
         if gsize is not None and target > gsize:
@@ -285,8 +378,9 @@ def run_tune(spec: TuneSpec, tdir: Path, *, workers: int = 1, target: int | None
                     status = "interrupted"
                     break
                 if backend is None:
-                    backend = (_InProcess() if workers == 1 else
-                               _Pool(workers, (base.scenario, base.controllers, plugins)))
+                    warm = (base.scenario, base.controllers, plugins)
+                    backend = (_Kept(pool) if pool is not None else _Pool.dask(scheduler, warm) if scheduler
+                               else _InProcess() if workers == 1 else _Pool.local(workers, warm))
                     rep.started(tdir.name, tdir, target, done, backend.label)
                 k = min(workers, target - done)
                 trials = [study.ask(dists) for _ in range(k)]
@@ -296,7 +390,7 @@ def run_tune(spec: TuneSpec, tdir: Path, *, workers: int = 1, target: int | None
                     tasks = []
                     try:
                         for c in range(len(spec.cases)):
-                            cs = case_scenario(spec, trial.params, c)
+                            cs = case_scenario(spec, trial.params, c, resolve=False)
                             tasks.append(PointTask(c, cs.hash, cs.scenario, cs.controllers))
                     except FtclabError as err:  # the values do not make a valid scenario together
                         errors[i] = scenario_error_text(err)
