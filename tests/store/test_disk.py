@@ -240,7 +240,7 @@ def test_sweep_fills_the_disk_and_resumes(tmp_path: Path, tmpfs: Callable[[str],
     sweep = tmp_path / "two.toml"
     sweep.write_text(SWEEP, encoding="utf-8")
     disk = tmpfs("64k")
-    code, _, err = cli(capsys, "sweep", sweep, "-w", "1", "-q", "--runs-dir", disk)
+    code, _, err = cli(capsys, "sweep", sweep, "-w", "1", "-q", "--plots", "--runs-dir", disk)
     assert code == 2  # was: internal error from the PNG writer (exit 1), campaign.json left "running"
     line = _one_error(err, NOSPC, "--resume")
     (cdir,) = list(disk.iterdir())
@@ -253,7 +253,7 @@ def test_sweep_fills_the_disk_and_resumes(tmp_path: Path, tmpfs: Callable[[str],
     assert list((cdir / "plots").iterdir()) == []
 
     subprocess.run(["mount", "-o", "remount,size=512k", str(disk)], check=True)
-    code, out, err = cli(capsys, "sweep", sweep, "-w", "1", "--runs-dir", disk, "--resume", cdir.name)
+    code, out, err = cli(capsys, "sweep", sweep, "-w", "1", "--plots", "--runs-dir", disk, "--resume", cdir.name)
     assert code == 0, err
     assert "complete: 2 points (0 run, 2 done before" in " ".join(out.split())
     manifest = json.loads((cdir / "campaign.json").read_text())
@@ -275,7 +275,7 @@ def test_sweep_with_full_logs_stops_at_the_first_run_it_cannot_write(
     assert json.loads((cdir / "campaign.json").read_text())["status"] == "interrupted"
     assert [p.name for p in cdir.rglob(".*")] == []  # no .tmp- run, no temp file, the lock released
     subprocess.run(["mount", "-o", "remount,size=2m", str(disk)], check=True)
-    code, out, err = cli(capsys, "sweep", sweep, "-w", "1", "--runs-dir", disk, "--resume", cdir.name)
+    code, out, err = cli(capsys, "sweep", sweep, "-w", "1", "--plots", "--runs-dir", disk, "--resume", cdir.name)
     assert code == 0, err
     assert json.loads((cdir / "campaign.json").read_text())["status"] == "complete"
 

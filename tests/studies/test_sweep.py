@@ -286,10 +286,10 @@ def _text(path: Path, text: str) -> Path:
 
 @pytest.fixture(scope="module")
 def full_campaign(kernel: None, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, dict]:
-    """The tiny sweep (4 points × 3 controllers) with full logs on 2 local workers, through the CLI."""
+    """The tiny sweep (4 points × 3 controllers) with full logs on 2 local workers, through the CLI, plots drawn."""
     d = tmp_path_factory.mktemp("full")
     f = write_sweep(d, TINY, head='log = "full"\nmetrics = ["rmse_late", "max_abs_e_after_fault"]')
-    code = main(["sweep", str(f), "--runs-dir", str(d / "runs"), "--workers", "2", "--json", "-q"])
+    code = main(["sweep", str(f), "--runs-dir", str(d / "runs"), "--workers", "2", "--json", "-q", "--plots"])
     assert code == 0
     dirs = [p for p in (d / "runs").iterdir()]
     assert len(dirs) == 1
@@ -401,6 +401,69 @@ def test_paired_statistics_and_compare_campaign(full_campaign: tuple[Path, Path,
     assert s["b"]["better"] == 0 and s["b"]["worse"] == 1 and s["b"]["p_wilcoxon"] < 1e-6
     assert s["c"]["mean_diff"] == pytest.approx(1) and s["c"]["mean_diff_ci"] == pytest.approx([1, 1])
     assert s["c"]["median_diff_ci"] == pytest.approx([1, 1])
+
+
+def test_t_quantile_and_wilcoxon_agree_with_scipy() -> None:
+    """The report's own null distributions (no scipy.stats import) against scipy's, on the cases its
+    method="auto" tells apart: exact (n <= 50, no ties or zeros), every sign pattern (ties or zeros,
+    n <= 13), the normal approximation with the tie correction (else)."""
+    from scipy import stats
+
+    from ftclab.studies.campaign.distributions import t_quantile, wilcoxon_p
+
+    for df in (1, 2, 3, 5, 9, 30, 199, 10_000):  # 1: Cauchy's heavy tails; 10,000: nearly normal
+        for p in (0.975, 0.025, 0.9999):  # the interval's quantile, its mirror, a far tail
+            assert t_quantile(p, df) == pytest.approx(stats.t.ppf(p, df), rel=1e-10), (p, df)
+    rng = np.random.default_rng(3)
+    kinds = 0
+    for n in (2, 5, 13, 14, 30, 50, 51, 120):  # each side of 13 and of 50, where the method changes
+        for kind in ("distinct", "ties", "zeros"):
+            for _ in range(3):
+                d = rng.normal(0.4, 1.0, n)
+                if kind == "ties":
+                    d = np.round(d, 0)  # few distinct magnitudes: many ties
+                if kind == "zeros":
+                    d[: max(1, n // 4)] = 0.0
+                if not np.any(d != 0):
+                    continue
+                kinds += 1
+                assert wilcoxon_p(d.tolist()) == pytest.approx(stats.wilcoxon(d).pvalue, rel=1e-9, abs=1e-15), (n, kind)
+    assert kinds > 60  # nearly every case ran (a rounded sample of 2 may be all zeros)
+    # a case by hand: d = 1, 2, 3 all positive; r+ = 6 is the largest of 2^3 equally likely sums
+    assert wilcoxon_p([1.0, 2.0, 3.0]) == pytest.approx(2 / 8)
+
+
+def test_campaign_without_plots_imports_neither_matplotlib_nor_scipy_stats_and_draws_them_on_request(
+        kernel: None, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The report is the table, statistics and summary.md; the plots are drawn with --plots, also later by
+    resuming the finished campaign (which runs nothing again)."""
+    f = write_sweep(tmp_path, '[set]\n"sim.duration" = 0.2\n[grid]\n"faults.0.start" = [0.05, 0.1, 0.15]',
+                    head='log = "metrics"\nonly = ["inftsmc", "ntsmc"]')
+    runs = tmp_path / "runs"
+    probe = ("import json, sys\nfrom ftclab.cli import main\nif __name__ == '__main__':\n"
+             f"    code = main(['sweep', {str(f)!r}, '--runs-dir', {str(runs)!r}, '-w', '1'])\n"
+             "    print(json.dumps([code, 'matplotlib' in sys.modules, 'scipy.stats' in sys.modules]))\n")
+    script = tmp_path / "probe.py"
+    script.write_text(probe)
+    from helpers import cli_env
+
+    p = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, env=cli_env(), timeout=300)
+    last = p.stdout.strip().splitlines()[-1]
+    assert json.loads(last) == [0, False, False], p.stdout + p.stderr
+    (cdir,) = list(runs.iterdir())
+    command = f"ftclab sweep {f} --resume {cdir} --plots"  # the directory: found without --runs-dir
+    assert f"plots: {command}" in " ".join(p.stdout.split())  # printed after the statistics
+    summary = (cdir / cl.SUMMARY_FILE).read_text()
+    assert "## Plots" in summary and f"`{command}`" in summary and "![" not in summary
+    assert not (cdir / cl.PLOTS_DIR).exists()
+    # the command it names: nothing runs again, the plot is drawn and linked
+    code, out, err = sweep_cli(*command.split()[2:], "--json", "-q", capsys=capsys)
+    assert code == 0, err
+    res = json.loads(out)
+    assert (res["executed"], res["skipped"], res["plots_command"]) == (0, 3, None)
+    assert [Path(x).name for x in res["plots"]] == ["faults.0.start.png"]
+    assert "![faults.0.start](plots/faults.0.start.png)" in (cdir / cl.SUMMARY_FILE).read_text()
+    assert (cdir / cl.PLOTS_DIR / "faults.0.start.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_csv_fallback_without_pyarrow(full_campaign: tuple[Path, Path, dict], tmp_path: Path,

@@ -58,15 +58,18 @@ def sweep_cmd(
     ] = None,
     runs_dir: RunsDir = None,
     dry_run: Annotated[bool, typer.Option("--dry-run", help="Validate every point and print the plan; run nothing.")] = False,
+    plots: Annotated[bool, typer.Option("--plots", help="Also draw plots/<axis>.png, each metric against each "
+                                        "axis (about 1 s more); with --resume of a finished campaign, "
+                                        "only that.")] = False,
     quiet: QuietOpt = False,
     json_out: JsonOpt = False,
 ) -> None:
     """Run a sweep or Monte Carlo campaign: every point of SWEEP.toml, in parallel.
 
-    Points run on local worker processes (or a Dask cluster with --scheduler) under runs/<campaign>/; the metrics land in campaign.parquet (CSV without pyarrow) and summary.md, with paired statistics against the reference controller and plots against each axis. Ctrl-C (or SIGTERM) stops the campaign and keeps every point finished (exit 130, 143); --resume CAMPAIGN continues it, skipping the points done.
+    Points run on local worker processes (or a Dask cluster with --scheduler) under runs/<campaign>/; the metrics land in campaign.parquet (CSV without pyarrow) and summary.md, with paired statistics against the reference controller (and, with --plots, plots against each axis). Ctrl-C (or SIGTERM) stops the campaign and keeps every point finished (exit 130, 143); --resume CAMPAIGN continues it, skipping the points done.
     """
     code = run_command(sweep_file, workers=workers, scheduler=scheduler, resume=resume, overrides=set_ or (),
-                       log=log, runs_dir=runs_dir, dry_run=dry_run, quiet=quiet, json_out=json_out)
+                       log=log, runs_dir=runs_dir, dry_run=dry_run, quiet=quiet, json_out=json_out, plots=plots)
     if code:
         raise typer.Exit(code)
 
@@ -74,27 +77,29 @@ def sweep_cmd(
 def run_command(sweep_file: str, *, workers: int | None = None, scheduler: str | None = None,
                 resume: str | None = None, overrides: Sequence[str] = (), log: str | None = None,
                 runs_dir: str | None = None, dry_run: bool = False, quiet: bool = False,
-                json_out: bool = False, argv: Sequence[str] | None = None) -> int:
+                json_out: bool = False, argv: Sequence[str] | None = None, plots: bool = False) -> int:
     """The body of ``ftclab sweep``: returns the exit code (FtclabError for user errors)."""
-    from ftclab.store import runstore as rs
-    from ftclab.studies.campaign import run as cp
-    from ftclab.studies.campaign.backends import prestart_workers
-    from ftclab.studies.campaign.layout import resolve_campaign
-    from ftclab.studies.sweep import controller_labels, load_sweep
-
     if workers is not None and workers < 1:
         raise FtclabError(f"--workers {workers}: must be ≥ 1")
     if log is not None and log not in ("full", "metrics"):
         raise FtclabError(f"--log {log}: expected full or metrics")
     if scheduler is not None and workers is not None:
         raise FtclabError("--workers is for local processes; the cluster's workers are its own (drop --workers)")
+    if not dry_run and scheduler is None:
+        from ftclab.studies.campaign.backends import prestart_workers
+
+        # first: the workers' preload (the kernel, ~1 s) overlaps this process's imports and validation
+        prestart_workers()
+    from ftclab.store import runstore as rs
+    from ftclab.studies.campaign import run as cp
+    from ftclab.studies.campaign.layout import resolve_campaign
+    from ftclab.studies.sweep import controller_labels, load_sweep
+
     root = rs.runs_dir(runs_dir)
     if root.exists() and not root.is_dir():
         raise FtclabError("is not a directory", file=str(root))
     resume_dir = resolve_campaign(resume, root) if resume else None
     t0 = time.perf_counter()
-    if not dry_run and scheduler is None:
-        prestart_workers()  # the workers' preload overlaps the validation of the points
     sw, points = load_sweep(sweep_file, overrides)
     if log is not None:
         sw.log = log
@@ -117,7 +122,7 @@ def run_command(sweep_file: str, *, workers: int | None = None, scheduler: str |
     outcome = cp.run_campaign(sw, points, root, workers=workers, scheduler=scheduler, resume=resume_dir,
                               reporter=campaign_reporter(quiet),
                               argv=argv if argv is not None else ["ftclab", *sys.argv[1:]],
-                              cli_overrides=list(overrides), handle_signals=True)
+                              cli_overrides=list(overrides), handle_signals=True, plots=plots)
     _tag_runs(outcome)
     if json_out:
         sys.stdout.write(json.dumps(cp.outcome_json(outcome), indent=2, ensure_ascii=False, default=str) + "\n")
@@ -160,6 +165,8 @@ def print_outcome(o: "CampaignOutcome") -> None:
     if o.plots:
         outs.append(f"{PLOTS_DIR}/ ({len(o.plots)} plots)")
     con.print(escape(f"  → {o.dir}/  {', '.join(outs)}"), soft_wrap=True)
+    if o.plots_command and o.status == "complete":
+        con.print(f"[dim]plots:[/] {escape(o.plots_command)}", soft_wrap=True)
     if o.status != "complete":
         con.print(f"[dim]continue:[/] ftclab sweep {_sweep_arg(o)} --resume {o.campaign_id}", soft_wrap=True)
 

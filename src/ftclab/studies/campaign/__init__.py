@@ -9,7 +9,8 @@ One module a part, lowest first (each imports only those above it):
 - :mod:`~ftclab.studies.campaign.preload`: what the local workers' forkserver imports before forking them;
 - :mod:`~ftclab.studies.campaign.backends`: the :class:`~ftclab.studies.campaign.backends.Backend`
   interface, local worker processes and a Dask cluster;
-- :mod:`~ftclab.studies.campaign.report`: the table, the paired statistics, summary.md;
+- :mod:`~ftclab.studies.campaign.distributions`: Student's t and Wilcoxon's signed rank (no scipy.stats);
+- :mod:`~ftclab.studies.campaign.report`: the table, the paired statistics, summary.md, the plots (on request);
 - :mod:`~ftclab.studies.campaign.run`: running a campaign (:func:`~ftclab.studies.campaign.run.run_campaign`).
 
 Nothing is imported here: ``ftclab runs`` reads campaign directories through ``layout`` alone and

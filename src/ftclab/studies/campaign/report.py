@@ -1,4 +1,8 @@
-"""A campaign's outputs: the table (parquet or CSV), paired statistics, plots, summary.md; compare.
+"""A campaign's outputs: the table (parquet or CSV), paired statistics, summary.md, plots (on request); compare.
+
+Light on purpose: the table and summary need numpy (loaded with the kernel) and, for parquet,
+pyarrow; the statistics' two null distributions come from :mod:`~ftclab.studies.campaign.distributions`
+(not scipy.stats, whose import alone costs 1-2 s); matplotlib is imported only to draw the plots.
 
 Paired statistics. Every point runs all controllers on the same scenario (common random numbers),
 so a controller is compared with the reference point by point: for a metric ``m`` and point ``i``,
@@ -22,8 +26,9 @@ from typing import Any, Sequence
 from ftclab.errors import RunError
 from ftclab.sim.metrics import METRICS
 from ftclab.store import runstore as rs
-from ftclab.studies.campaign.layout import (CAMPAIGN_FILE, SUMMARY_FILE, TABLE_CSV, TABLE_PARQUET, is_campaign,
-                                            read_campaign)
+from ftclab.studies.campaign.distributions import t_quantile, wilcoxon_p
+from ftclab.studies.campaign.layout import (CAMPAIGN_FILE, PLOTS_DIR, SUMMARY_FILE, TABLE_CSV, TABLE_PARQUET,
+                                            is_campaign, read_campaign)
 from ftclab.views.table import TEXT_COLUMNS, parquet_available, scenario_keys, table_row, write_rows
 
 BOOTSTRAP = 2000
@@ -155,9 +160,7 @@ def paired(c: Any, r: Any, rng: Any) -> dict[str, Any]:
     mean = float(d.mean())
     out["mean_diff"] = mean
     if n >= 2:
-        from scipy import stats
-
-        half = float(stats.t.ppf(0.975, n - 1) * d.std(ddof=1) / math.sqrt(n))
+        half = float(t_quantile(0.975, n - 1) * d.std(ddof=1) / math.sqrt(n))
         out["mean_diff_ci"] = [mean - half, mean + half]
     else:
         out["mean_diff_ci"] = [mean, mean]
@@ -170,12 +173,7 @@ def paired(c: Any, r: Any, rng: Any) -> dict[str, Any]:
     out["worse"] = float(np.mean(c > r))
     out["ties"] = float(np.mean(c == r))
     if np.any(d != 0) and n >= 2:
-        try:
-            from scipy import stats
-
-            out["p_wilcoxon"] = float(stats.wilcoxon(c, r).pvalue)
-        except (ValueError, ImportError):
-            pass
+        out["p_wilcoxon"] = wilcoxon_p(d.tolist())
     return out
 
 
@@ -304,6 +302,12 @@ def plot_columns(sw: Any, rows: list[dict[str, Any]]) -> list[tuple[str, str, st
     return out
 
 
+def has_plots(rows: list[dict[str, Any]], sw: Any) -> bool:
+    """Whether :func:`plot_axes` would draw anything: a numeric axis and a point with metrics."""
+    return bool(plot_columns(sw, rows)) and any(r.get("status") not in ("failed", "not run", "interrupted")
+                                                for r in rows)
+
+
 def _slug(s: str) -> str:
     import re
 
@@ -313,10 +317,10 @@ def _slug(s: str) -> str:
 def plot_axes(rows: list[dict[str, Any]], sw: Any, labels: Sequence[str], outdir: Path) -> list[Path]:
     """plots/<axis>.png: each summary metric against the axis, one colour per controller (levels:
     median line and interquartile band over the other axes; random draws: one dot per point)."""
+    if not has_plots(rows, sw):
+        return []
     targets = plot_columns(sw, rows)
     ok_rows = [r for r in rows if r.get("status") not in ("failed", "not run", "interrupted")]
-    if not targets or not ok_rows:
-        return []
     import matplotlib
 
     matplotlib.use("Agg")
@@ -435,7 +439,9 @@ def _level_tables(rows: list[dict[str, Any]], sw: Any, labels: Sequence[str], re
 
 def write_summary(cdir: Path, manifest: dict[str, Any], rows: list[dict[str, Any]], sw: Any,
                   labels: Sequence[str], reference: str | None, stats: dict[str, Any],
-                  plots: Sequence[Path]) -> Path:
+                  plots: Sequence[Path], plots_command: str | None = None) -> Path:
+    """summary.md: the campaign, its axes, the paired statistics, the medians by axis level, the plots
+    (or, when ``plots_command`` is given, the command that draws them), its files."""
     counts = manifest.get("counts") or {}
     lines = [f"# Campaign {manifest.get('campaign_id')}: {sw.name}", ""]
     if sw.description:
@@ -500,6 +506,11 @@ def write_summary(cdir: Path, manifest: dict[str, Any], rows: list[dict[str, Any
         lines += ["## Plots", ""]
         for p in plots:
             lines += [f"![{p.stem}]({p.parent.name}/{p.name})", ""]
+    elif plots_command:
+        lines += ["## Plots", "",
+                  "Each metric against each axis, one colour per controller: not drawn by this session "
+                  f"(on request: `--plots`). `{plots_command}` draws them into `{PLOTS_DIR}/` and links them here "
+                  "(nothing is run again).", ""]
     lines += ["## Files", "",
               "- `campaign.parquet` (or `campaign.csv`): one row per point × controller — the axes' values, "
               "status, run id, metrics (`.jN`: joint N), the point's `--set` overrides of the base scenario",

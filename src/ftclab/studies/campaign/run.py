@@ -21,6 +21,7 @@ import errno
 import json
 import math
 import os
+import shlex
 import shutil
 import signal
 import time
@@ -68,6 +69,8 @@ class CampaignOutcome:
     stats: dict[str, Any] = field(default_factory=dict)
     errors: list[str] = field(default_factory=list)
     signum: int | None = None
+    #: the command that draws the plots this session did not draw (None: drawn, or nothing to plot)
+    plots_command: str | None = None
     #: per point executed: worker pid, end time (epoch), task and simulation times, worker start-up
     timeline: list[dict[str, Any]] = field(default_factory=list)
     t_epoch0: float = 0.0  # time.time() when the executor was started
@@ -87,7 +90,7 @@ def outcome_json(o: CampaignOutcome) -> dict[str, Any]:
         "not_run": o.not_run, "wall_time": o.wall, "exec_wall_time": o.exec_wall, "sim_time": o.sim_time,
         "executor": o.executor, "table": str(o.table) if o.table else None,
         "summary": str(o.summary) if o.summary else None, "plots": [str(p) for p in o.plots],
-        "errors": o.errors, "interrupted_by": signal.Signals(o.signum).name if o.signum else None,
+        "plots_command": o.plots_command, "report_wall_time": o.report_wall, "errors": o.errors, "interrupted_by": signal.Signals(o.signum).name if o.signum else None,
         "statistics": o.stats,
     }
 
@@ -385,13 +388,20 @@ class _Outputs:
     summary: Path | None = None
     plots: list[Path] = field(default_factory=list)
     stats: dict[str, Any] = field(default_factory=dict)
+    plots_command: str | None = None
     wall: float = 0.0  # writing them, s
 
 
 def _conclude(cdir: Path, sw: Sweep, points: list[Point], labels: list[str], reference: str | None,
               records: dict[str, Any], done: dict[str, Any], ex: _Execution, manifest: dict[str, Any],
-              session: dict[str, Any], stopper: Stopper, report: bool, t_start: float) -> _Outputs:
-    """The table, statistics, plots and summary.md from every point's record; campaign.json closed."""
+              session: dict[str, Any], stopper: Stopper, report: bool, plots: bool, cli_overrides: Sequence[str],
+              t_start: float) -> _Outputs:
+    """The table, statistics, summary.md (and with ``plots`` the plots) from every point's record;
+    campaign.json closed.
+
+    The plots are drawn only on request: matplotlib's import and the drawing take 1-2 s, more than
+    the rest of a campaign's fixed costs; without them summary.md names the command that draws them.
+    """
     t_rep = time.perf_counter()
     all_records = {**{h: r for h, r in records.items() if r.get("status") != "complete"}, **done}
     rows = cr.build_rows(cdir.name, points, all_records)
@@ -401,7 +411,12 @@ def _conclude(cdir: Path, sw: Sweep, points: list[Point], labels: list[str], ref
     if report:
         out.table = cr.write_table(rows, cdir)
         out.stats = cr.paired_statistics(rows, labels, reference, sw.metrics)
-        out.plots = cr.plot_axes(rows, sw, labels, cdir / PLOTS_DIR)
+        if plots:
+            out.plots = cr.plot_axes(rows, sw, labels, cdir / PLOTS_DIR)
+        elif cr.has_plots(rows, sw):
+            # the campaign's directory, not its id: found wherever the runs directory was
+            sets = "".join(f" --set {shlex.quote(o)}" for o in cli_overrides)
+            out.plots_command = f"ftclab sweep {shlex.quote(str(sw.file))}{sets} --resume {shlex.quote(str(cdir))} --plots"
     if ex.stopping and not_run:
         out.status = "interrupted"
     else:
@@ -415,7 +430,8 @@ def _conclude(cdir: Path, sw: Sweep, points: list[Point], labels: list[str], ref
         manifest["interrupted_by"] = signal.Signals(stopper.signum).name
     manifest.pop("pid", None)
     if report:
-        out.summary = cr.write_summary(cdir, manifest, rows, sw, labels, reference, out.stats, out.plots)
+        out.summary = cr.write_summary(cdir, manifest, rows, sw, labels, reference, out.stats, out.plots,
+                                       plots_command=out.plots_command)
     out.wall = time.perf_counter() - t_rep
     rs.write_json_atomic(cdir / CAMPAIGN_FILE, manifest, fsync=False)
     return out
@@ -464,8 +480,13 @@ def run_campaign(
     handle_signals: bool = False,
     should_stop: Callable[[], bool] | None = None,
     report: bool = True,
+    plots: bool = False,
 ) -> CampaignOutcome:
     """Run (or continue) a campaign of the validated ``points`` of sweep ``sw`` under ``root``.
+
+    ``report``: write the table, the statistics and summary.md; ``plots``: also draw plots/<axis>.png
+    (on request: they cost more than the rest of the campaign's fixed costs; resuming a finished
+    campaign with ``plots`` draws them without running anything).
 
     ``should_stop()`` (and, with ``handle_signals``, SIGINT/SIGTERM) stops it: no new point starts,
     the running ones end "interrupted" (not recorded as done), the outputs are written for what is
@@ -550,7 +571,7 @@ def run_campaign(
                 rep.started(campaign_id, cdir, len(points), 0, skipped, ex.executor)
                 rep.close()
             out = _conclude(cdir, sw, points, labels, reference, records, done, ex, manifest, session, stopper,
-                            report, t_start)
+                            report, plots, cli_overrides, t_start)
         except (OSError, RunError) as err:  # a full or read-only disk: the campaign stops, resumable
             rep.close()
             raise _stopped_by(err, cdir, sw, manifest, session, t_start) from None
@@ -566,5 +587,5 @@ def run_campaign(
         wall=time.perf_counter() - t_start, exec_wall=t_exec1 - t_exec0, sim_time=ex.sim_time,
         task_time=ex.task_time, report_wall=out.wall, executor=ex.executor, table=out.table, summary=out.summary,
         plots=out.plots, stats=out.stats, errors=ex.errors, signum=stopper.signum, timeline=ex.timeline,
-        t_epoch0=t_epoch0,
+        t_epoch0=t_epoch0, plots_command=out.plots_command,
     )
