@@ -131,7 +131,8 @@ def main(argv: list[str] | None = None) -> int:
 
     from ftclab.dev.sweepbench import sweep_bench
 
-    print("\nsweep: 200 points of fault.toml, INFTSMC, 10 s, metrics only:")
+    print("\nsweep: a campaign's fixed and marginal costs (ftclab sweep in fresh processes, fitted), then"
+          " 200 points of fault.toml, INFTSMC, 10 s, metrics only:")
     for name, value, unit in sweep_bench():
         print(f"  {name:<44} {value:>10.3f} {unit}")
     # The other layers' benches, each in its own process (they print their own tables).
