@@ -77,6 +77,19 @@ def write_table(rows: list[dict[str, Any]], cdir: Path, *, parquet: bool | None 
     return path
 
 
+def prefetch_table_writer() -> None:
+    """Import the parquet writer (pyarrow: ~0.2 s) on a background thread, while the points run.
+
+    The campaign's process mostly waits for results then (for the workers' preload first of
+    all), so the import is off the path from the last result to the report; the report's own
+    import then finds the module loaded (or waits for the thread; Python's import lock). A
+    missing pyarrow only means the table is CSV, as without the prefetch.
+    """
+    import threading
+
+    threading.Thread(target=parquet_available, name="ftclab-prefetch-pyarrow", daemon=True).start()
+
+
 def load_table(cdir: Path) -> list[dict[str, Any]]:
     """The rows of a campaign's table (parquet or CSV; CSV numbers come back as numbers)."""
     pq_path, csv_path = cdir / TABLE_PARQUET, cdir / TABLE_CSV

@@ -521,6 +521,8 @@ def run_campaign(
         t_exec0 = time.perf_counter()
         t_epoch0 = time.time()
         backend = _start_backend(todo, sw.log == "full", workers, scheduler)
+        if report and backend is not None:
+            cr.prefetch_table_writer()
         fresh: Path | None = None  # a new campaign directory: removed if its start cannot be written
         if resume is None:
             try:
