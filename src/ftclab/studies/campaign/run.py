@@ -90,7 +90,8 @@ def outcome_json(o: CampaignOutcome) -> dict[str, Any]:
         "not_run": o.not_run, "wall_time": o.wall, "exec_wall_time": o.exec_wall, "sim_time": o.sim_time,
         "executor": o.executor, "table": str(o.table) if o.table else None,
         "summary": str(o.summary) if o.summary else None, "plots": [str(p) for p in o.plots],
-        "plots_command": o.plots_command, "report_wall_time": o.report_wall, "errors": o.errors, "interrupted_by": signal.Signals(o.signum).name if o.signum else None,
+        "plots_command": o.plots_command, "report_wall_time": o.report_wall, "errors": o.errors,
+        "interrupted_by": signal.Signals(o.signum).name if o.signum else None,
         "statistics": o.stats,
     }
 
@@ -416,7 +417,8 @@ def _conclude(cdir: Path, sw: Sweep, points: list[Point], labels: list[str], ref
         elif cr.has_plots(rows, sw):
             # the campaign's directory, not its id: found wherever the runs directory was
             sets = "".join(f" --set {shlex.quote(o)}" for o in cli_overrides)
-            out.plots_command = f"ftclab sweep {shlex.quote(str(sw.file))}{sets} --resume {shlex.quote(str(cdir))} --plots"
+            out.plots_command = (f"ftclab sweep {shlex.quote(str(sw.file))}{sets} "
+                                 f"--resume {shlex.quote(str(cdir))} --plots")
     if ex.stopping and not_run:
         out.status = "interrupted"
     else:
