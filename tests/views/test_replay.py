@@ -24,6 +24,7 @@ from ftclab.sim.build import build, build_plant
 from ftclab.sim.engine import signal_names, simulate
 from ftclab.errors import LogError, RunError
 from ftclab.sim.plants import forward_kinematics_batch
+from ftclab.views.live import RunSender
 from ftclab.views.replay import PLOT_SIGNALS, TIMELINE, arm_color, replay_run, series_name
 from ftclab.sim.scenario import load_scenario, resolved_toml
 
@@ -186,7 +187,7 @@ def test_explicit_output_and_failure_leaves_nothing(run: Path, tmp_path: Path,
     def boom(*args: object, **kwargs: object) -> None:
         raise RuntimeError("boom")
 
-    monkeypatch.setattr(replay, "_send_plots", boom)  # fail half-way through the recording
+    monkeypatch.setattr(RunSender, "_plots", boom)  # fail half-way through the recording
     with pytest.raises(RuntimeError, match="boom"):
         replay_run(run, tmp_path / "b.rrd")
     assert (tmp_path / "b.rrd").read_bytes() == b"old"
