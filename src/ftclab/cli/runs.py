@@ -65,6 +65,12 @@ def run(
                                                      help="Tag the run (repeatable; refs accept tag:TAG).")] = None,
     note: Annotated[Optional[str], typer.Option("--note", metavar="TEXT", show_default=False,
                                                 help="A note kept with the run.")] = None,
+    view: Annotated[bool, typer.Option("--view", help="Open the Rerun viewer and watch the run as it simulates "
+                                       "(reuses a viewer already on port 9876).")] = False,
+    connect: Annotated[Optional[str], typer.Option(
+        "--connect", metavar="URL", show_default=False,
+        help="Stream the run as it simulates to a Rerun viewer or receiver already running, "
+        "e.g. rerun+http://127.0.0.1:9876/proxy.")] = None,
 ) -> None:
     """Run every controller of a scenario (or those named) and store the run.
 
@@ -101,8 +107,21 @@ def run(
         if not quiet and new:
             err_console.print(f"[dim]compiling the law{'s' if len(new) > 1 else ''} {', '.join(new)} for {n} joints "
                               "(a few seconds each, cached afterwards)[/]")
+        live = None
+        if view or connect is not None:  # checked before anything is simulated or stored
+            from ftclab.views.live import LiveRun, live_target
+
+            live = LiveRun(live_target(view, connect), plan, warn)
         reporter = run_reporter(quiet, err_console)
         stopper.notice = reporter.notice
+        if live is not None:  # the recording is named after the run once its id exists
+            started = reporter.run_started
+
+            def run_started(run_id: str, run_dir: Path, plan_: Any) -> None:
+                live.named(run_id)
+                started(run_id, run_dir, plan_)
+
+            reporter.run_started = run_started  # type: ignore[method-assign]
         if json_out:  # a law stuck in a call, abandoned: the run kept is reported all the same
             stdout = sys.stdout  # (the runner sends what laws print to stderr meanwhile)
 
@@ -111,10 +130,15 @@ def run(
                     print_json(_outcome_json(kept))
 
             stopper.on_abandoned = report
-        outcome = execute(
-            plan, root, reporter=reporter, should_stop=stopper.should_stop, argv=State.argv,
-            stop_reason=lambda: stopper.name or None, annotations=notes, stopper=stopper,
-        )
+        try:
+            outcome = execute(
+                plan, root, reporter=reporter, should_stop=stopper.should_stop, argv=State.argv,
+                stop_reason=lambda: stopper.name or None, annotations=notes, stopper=stopper,
+                on_logged=live.on_chunk if live is not None else None,
+            )
+        finally:
+            if live is not None:
+                live.close()
     finally:
         gc.enable()
         if reporter is not None:
@@ -180,12 +204,27 @@ def replay_cmd(
                                                help="Where to write the recording (default: RUN/replay.rrd).",
                                                show_default=False)] = None,
     runs_dir: RunsDir = None,
+    view: Annotated[bool, typer.Option("--view", help="Open the Rerun viewer and send the recording to it "
+                                       "instead of writing a file.")] = False,
+    connect: Annotated[Optional[str], typer.Option(
+        "--connect", metavar="URL", show_default=False,
+        help="Send the recording to a Rerun viewer or receiver already running instead of writing a file, "
+        "e.g. rerun+http://127.0.0.1:9876/proxy.")] = None,
 ) -> None:
     """Replay a run's MCAP log into a Rerun recording: the arms moving beside their error traces."""
     from ftclab.store.resolve import resolve_run
 
     root = rs.runs_dir(runs_dir)
     info = resolve_run(run_, root)
+    if view or connect is not None:
+        if out is not None:
+            raise FtclabError(f"--output {out}: a file, or a viewer ({'--view' if view else '--connect'}): not both")
+        from ftclab.views.live import stream_stored
+
+        t0 = time.perf_counter()
+        url = stream_stored(info.path, view, connect, warn=warn)
+        console().print(f"replay sent in {time.perf_counter() - t0:.2f} s → {url}", soft_wrap=True, highlight=False)
+        return
     target = None
     if out is not None:
         if not out.endswith(".rrd"):

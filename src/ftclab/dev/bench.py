@@ -136,7 +136,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {name:<44} {value:>10.3f} {unit}")
     # The other layers' benches, each in its own process (they print their own tables).
     for module, what in (("robotbench", "URDF arms (Panda, UR5)"), ("storebench", "the run store with 10,000 runs"),
-                         ("rerunbench", "digests, rerun --verify, export")):
+                         ("rerunbench", "digests, rerun --verify, export"),
+                         ("livebench", "a run streamed to Rerun as it simulates (ftclab run --connect)")):
         print(f"\n{what} (python -m ftclab.dev.{module}):", flush=True)
         subprocess.run([sys.executable, "-m", f"ftclab.dev.{module}"], check=False)
     return 0

@@ -156,6 +156,7 @@ def execute(
     extra: dict[str, Any] | None = None,
     annotations: Any = None,
     stopper: Stopper | None = None,
+    on_logged: Callable[[Any, Any, int, int], None] | None = None,
 ) -> Outcome:
     """Simulate every controller of the plan into a new run under ``root``; return it finalised.
 
@@ -167,6 +168,8 @@ def execute(
     ``stopper``: the signal handler the caller installed; with it, a law stuck in a call (which never
     polls ``should_stop``) is abandoned on a second signal: the run is kept, as streamed so far, marked
     interrupted, and the process ends (:meth:`ftclab.store.stopper.Stopper.guard`).
+    ``on_logged(spec, result, i0, i1)``: sees each block of log rows once it is in the log (a live view:
+    ``ftclab.views.live.LiveRun``); it must only read them.
     Raises FtclabError (nothing is left on disk) or any internal error (likewise).
     """
     # Heavy imports first: a failure here must not leave a directory behind.
@@ -334,6 +337,8 @@ def execute(
                         result, t=result.t[:i1], signals={k: v[:i1] for k, v in result.signals.items()},
                         faults_active=result.faults_active[:i1])
                 rep.controller_progress(spec.label, float(result.t[i1 - 1]), spec.duration)
+                if on_logged is not None:
+                    on_logged(spec, result, i0, i1)
 
             def on_start(spec: Any, i: int, total: int) -> None:
                 manifest["controllers"][spec.label]["status"] = "running"

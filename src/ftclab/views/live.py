@@ -46,9 +46,11 @@ PLOT_SIGNALS: dict[str, str] = {s.name: s.label for s in (sg.E, sg.E_DOT, sg.U, 
 VIEWER_PORT = 9876
 #: Real time between two checks that the viewer still listens, s (a TCP connect costs ~0.1 ms locally).
 PROBE_WALL = 0.5
-#: Real time between two sends of a live run, s: the rows of the chunks in between go in one block
-#: (a chunk is 0.1 s of simulated time: the paper's arm simulates ~20 of them in that time).
-SEND_WALL = 0.1
+#: Real time between two sends of a live run, s: the rows of the chunks in between go in one block. Each
+#: ``send_columns`` costs ~1.5 ms whatever its rows (rerun-sdk 0.41: 100 rows 2.4 ms, 10,000 rows 3.6 ms),
+#: and a block is ~20 of them per controller: 4 blocks a second keep the stream within the 1.3x overhead
+#: of issue 22 and the view moving (python -m ftclab.dev.livebench).
+SEND_WALL = 0.25
 #: How long the end of a run waits for the viewer to take what was sent, s.
 FLUSH_TIMEOUT = 20.0
 #: A TCP connect to the viewer's port that takes longer is "nothing listens", s.
@@ -68,6 +70,26 @@ _PALETTE = [
 _JOINT_COLOR = (225, 225, 225, 255)
 _FAULT_COLOR = (230, 25, 25, 255)
 _GHOST_COLOR = (170, 170, 170, 110)
+
+
+#: Rerun's own log lines that a lost connection prints (the SDK's Rust side, to the terminal): off, unless
+#: RUST_LOG says otherwise. The stream says it once, in ftclab's words (:class:`Stream`).
+_RUST_LOG = "warn,re_grpc_client=off,re_sdk=off,re_log_encoding=off"
+
+
+def import_rerun() -> Any:
+    """``rerun``, imported with its connection errors silenced (RUST_LOG is read once, at its import)."""
+    if "rerun" in sys.modules:
+        return sys.modules["rerun"]
+    old = os.environ.get("RUST_LOG")
+    if old is None:
+        os.environ["RUST_LOG"] = _RUST_LOG
+    try:
+        import rerun
+    finally:
+        if old is None:  # the viewer ftclab spawns logs as it would
+            os.environ.pop("RUST_LOG", None)
+    return rerun
 
 
 def arm_color(index: int) -> tuple[int, int, int]:
@@ -159,9 +181,7 @@ class RunSender:
 
     def __init__(self, rec: Any, plant: Any, faults: Sequence[Any], fault_labels: Sequence[str] | None,
                  where: str) -> None:
-        import rerun as rr  # here, not at module level: the CLI must start fast
-
-        self.rr = rr
+        self.rr = import_rerun()  # here, not at module level: the CLI must start fast
         self.rec = rec
         self.plant = plant
         self.n = int(plant.n)
@@ -170,6 +190,7 @@ class RunSender:
         self.where = where
         self._ctrl: dict[str, _Controller] = {}
         self._trees: dict[str, Any] = {}
+        self._scalars = list(self.rr.Scalars.columns(scalars=np.zeros(1)))[0].component_descriptor()
 
     # ------------------------------------------------------------------ blocks
 
@@ -372,8 +393,9 @@ class RunSender:
             width = arr.shape[1]
             for j in range(width):
                 leaf, _ = series_name(signal, j, width, self.n)
-                rec.send_columns(f"/{label}/plots/{signal}/{leaf}", indexes=times,
-                                 columns=rr.Scalars.columns(scalars=arr[i0:i1, j]))
+                # the column built from its component batch: Scalars.columns costs ~0.9 ms a call, this ~0.15
+                column = rr.ComponentColumn(self._scalars, rr.components.ScalarBatch(arr[i0:i1, j]))
+                rec.send_columns(f"/{label}/plots/{signal}/{leaf}", indexes=times, columns=[column])
 
     def _events(self, label: str, c: _Controller, ns: np.ndarray, fa: np.ndarray, i0: int, i1: int) -> None:
         """Fault onsets (WARN) and clears (INFO) among rows [i0, i1), each against the row before it."""
@@ -573,10 +595,12 @@ def viewer_executable() -> str | None:
     return shutil.which("rerun")
 
 
-def view_target(port: int = VIEWER_PORT) -> Target:
-    """The viewer ``--view`` spawns (or the one already listening on ``port``, which it reuses).
+def view_target(port: int | None = None) -> Target:
+    """The viewer ``--view`` spawns (or the one already listening on ``port``, default
+    :data:`VIEWER_PORT`, which it reuses).
 
     Raises FtclabError (one line) when none can be spawned: no display, no ``rerun`` executable."""
+    port = port or VIEWER_PORT
     url = f"rerun+http://127.0.0.1:{port}/proxy"
     if listening("127.0.0.1", port, timeout=0.2):  # a viewer runs already: rr.spawn connects to it
         return Target(url, "127.0.0.1", port, spawned=True)
@@ -590,9 +614,16 @@ def view_target(port: int = VIEWER_PORT) -> Target:
     return Target(url, "127.0.0.1", port, spawned=True, executable=exe)
 
 
+def live_target(view: bool, connect: str | None) -> Target:
+    """The target of ``--view`` or ``--connect URL`` (not both), checked: FtclabError (one line) if unusable."""
+    if view and connect is not None:
+        raise FtclabError(f"--view and --connect {connect}: choose one (--view spawns a viewer, --connect uses one)")
+    return view_target() if view else connect_target(str(connect))
+
+
 def open_recording(target: Target, name: str, recording_id: str | None = None) -> Any:
     """A ``rerun.RecordingStream`` (application ``ftclab``) streaming to ``target``, named ``name``."""
-    import rerun as rr
+    rr = import_rerun()
 
     rec = rr.RecordingStream(application_id="ftclab", recording_id=recording_id or str(uuid.uuid4()))
     if target.spawned and target.executable is not None:
@@ -614,32 +645,38 @@ class Stream:
         self._seen = not target.spawned  # a spawned viewer may not listen yet: only a viewer seen can be lost
         self._probed = time.perf_counter()
 
-    def alive(self) -> bool:
-        """False once the viewer stopped listening (checked at most every PROBE_WALL s)."""
+    def alive(self, now: bool = False) -> bool:
+        """False once the viewer stopped listening (checked at most every PROBE_WALL s, or ``now``)."""
         if self.lost:
             return False
-        now = time.perf_counter()
-        if now - self._probed < PROBE_WALL:
+        t = time.perf_counter()
+        if not now and t - self._probed < PROBE_WALL:
             return True
-        self._probed = now
-        up = listening(self.target.host, self.target.port, timeout=0.2)
-        if up:
+        self._probed = t
+        if listening(self.target.host, self.target.port, timeout=0.2):
             self._seen = True
         elif self._seen:
-            self.lost = True
-            self.warn(f"the Rerun viewer at {self.target.url} went away: not streaming any more; the run goes on "
-                      "and is stored (ftclab replay RUN shows it whole)")
-            with _quiet():
-                self.rec.disconnect()
+            self._lose()
         return not self.lost
+
+    def _lose(self) -> None:
+        self.lost = True
+        self.warn(f"the Rerun viewer at {self.target.url} went away: not streaming any more; the run goes on "
+                  "and is stored (ftclab replay RUN shows it whole)")
+        with _quiet():
+            self.rec.disconnect()
 
     def close(self) -> None:
         """Wait (at most FLUSH_TIMEOUT s) until the viewer has what was sent, then disconnect."""
-        if not self.lost:
-            with _quiet():
-                self.rec.flush(timeout_sec=FLUSH_TIMEOUT)
-            with _quiet():
-                self.rec.disconnect()
+        if not self.alive(now=True):
+            return
+        try:
+            self.rec.flush(timeout_sec=FLUSH_TIMEOUT)
+        except Exception:  # noqa: BLE001 - "gRPC connection severed": the viewer went away meanwhile
+            self._lose()
+            return
+        with _quiet():
+            self.rec.disconnect()
 
 
 class _quiet:
@@ -652,67 +689,137 @@ class _quiet:
         return exc[0] is not None and issubclass(exc[0], Exception)  # type: ignore[arg-type]
 
 
+def stream_stored(run_dir: Path, view: bool, connect: str | None, *, warn: Callable[[str], None]) -> str:
+    """Send a stored run to a viewer (``ftclab replay RUN --view / --connect URL``), as
+    :func:`ftclab.views.replay.replay_run` writes it to a file; returns the viewer's URL.
+
+    The run is read and the target checked before anything is sent (errors: one line)."""
+    from rerun.error_utils import catch_and_log_exceptions
+
+    from ftclab.views.replay import load_stored, send_log
+
+    log, plant, sc = load_stored(run_dir, warn)
+    target = live_target(view, connect)
+    rec = open_recording(target, Path(run_dir).name)
+    stream = Stream(target, rec, warn)
+    with catch_and_log_exceptions(strict=True):
+        send_log(rec, log, plant, sc)
+    stream.close()
+    return target.url
+
+
 class LiveRun:
     """A run streamed while it simulates: pass :meth:`on_chunk` as :func:`ftclab.store.runner.execute`'s
-    ``on_chunk``; it sends the new rows of each controller at most every :data:`SEND_WALL` s of real time.
+    ``on_logged``.
+
+    The rows are sent by a thread of their own, so that encoding them for Rerun overlaps the kernel (which
+    runs without the GIL): ``on_chunk`` only queues views of the rows that landed (rows the kernel never
+    writes again), the thread sends what has queued up, one block per controller, then waits at least
+    :data:`SEND_WALL` s before the next.
 
     Args:
         target: from :func:`connect_target` or :func:`view_target` (checked before the run starts).
         plan: the run's :class:`ftclab.store.runner.Plan` (its scenario gives the plant and the faults).
-        warn: one-line warnings (the viewer went away).
+        warn: one-line warnings (the viewer went away, the stream failed).
     """
 
     def __init__(self, target: Target, plan: Any, warn: Callable[[str], None]) -> None:
+        import queue
+        import threading
+
         from ftclab.sim.build import build_plant
 
         self.plan = plan
         self.rec = open_recording(target, plan.scenario.name)
         self.stream = Stream(target, self.rec, warn)
         self.sender = RunSender(self.rec, build_plant(plan.scenario), plan.scenario.faults, None, plan.path)
-        self._pending: dict[str, int] = {}  # label -> the first row not sent
-        self._last: dict[str, tuple[Any, int]] = {}  # label -> (its latest result, rows landed)
-        self._sent = time.perf_counter()
-        self._current: str | None = None
+        self._queue: "queue.SimpleQueue[tuple | None]" = queue.SimpleQueue()
+        self._sent: dict[str, int] = {}  # label -> the rows sent
         self._blueprint = False
+        self._current: str | None = None  # the controller streaming
+        self._thread = threading.Thread(target=self._send_loop, name="ftclab-live", daemon=True)
+        self._thread.start()
 
     def named(self, run_id: str) -> None:
         """Name the recording after the run (its id is known once the run directory is reserved)."""
-        if self.stream.alive():
-            self.rec.send_recording_name(run_id)
+        self._queue.put(("name", run_id))
 
     def on_chunk(self, spec: Any, result: Any, i0: int, i1: int) -> None:
         """The run's chunk callback: rows [i0, i1) of ``spec``'s controller landed (read, never written)."""
-        if not self._blueprint:
-            self._blueprint = True
-            self.sender.fault_labels = list(spec.fault_labels)
-            if self.stream.alive():
-                # every run logs the kernel's rows, then the law's own signals
-                self.sender.send_blueprint({c.label: (*sg.KERNEL_ROWS, *c.spec.signal_names)
-                                            for c in self.plan.controllers})
-        label = spec.label
-        if self._current is not None and self._current != label:
-            self._flush(self._current, final=True)
-        self._current = label
-        self._pending.setdefault(label, i0)
-        self._last[label] = (result, i1)
-        if time.perf_counter() - self._sent >= SEND_WALL:
-            self._flush(label)
-
-    def _flush(self, label: str, final: bool = False) -> None:
-        last = self._last.get(label)
-        if last is None or not self.stream.alive():
-            return
-        result, i1 = last
-        i0 = self._pending.get(label, i1)
-        if i1 > i0:
-            self.sender.send(label, result.t, result.signals, result.faults_active, i0, i1)
-            self._pending[label] = i1
-        if final:
-            self.sender.finish(label)
-        self._sent = time.perf_counter()
+        if not self.stream.lost:
+            # the engine replaces result's arrays at each call: queue the ones of this call
+            self._queue.put(("rows", spec, result.t, result.signals, result.faults_active, i1))
 
     def close(self) -> None:
-        """The run is over: send what is left, wait for the viewer to take it."""
-        for label in self._last:
-            self._flush(label, final=True)
+        """The run is over: send what is left, wait for the viewer to take it (never raises)."""
+        self._queue.put(None)
+        self._thread.join()
         self.stream.close()
+
+    def _send_loop(self) -> None:
+        import queue
+
+        done = False
+        while not done:
+            items = [self._queue.get()]
+            while True:
+                try:
+                    items.append(self._queue.get_nowait())
+                except queue.Empty:
+                    break
+            done = items[-1] is None
+            t = time.perf_counter()
+            if self.stream.lost:
+                continue
+            try:
+                self._send(items)
+            except Exception as err:  # noqa: BLE001 - the run, not the view, is what must survive
+                self._fail(err)
+            if not done:
+                time.sleep(max(0.0, SEND_WALL - (time.perf_counter() - t)))
+
+    def _send(self, items: list[tuple | None]) -> None:
+        latest: dict[str, tuple] = {}  # label -> its last rows queued, in the order they started
+        for item in items:
+            if item is None:
+                continue
+            if item[0] == "name":
+                if self.stream.alive():
+                    self.rec.send_recording_name(item[1])
+                continue
+            spec = item[1]
+            if not self._blueprint:
+                self._blueprint = True
+                self.sender.fault_labels = list(spec.fault_labels)
+                if self.stream.alive():
+                    # every run logs the kernel's rows, then the law's own signals
+                    self.sender.send_blueprint({c.label: (*sg.KERNEL_ROWS, *c.spec.signal_names)
+                                                for c in self.plan.controllers})
+            if self._current is not None and spec.label != self._current:
+                # a new controller started: the one before it is over
+                self._rows(latest.pop(self._current, None) or ("rows", None, None, None, None, 0), final=True,
+                           label=self._current)
+            self._current = spec.label
+            latest[spec.label] = item
+        for item in latest.values():
+            self._rows(item, final=items[-1] is None)
+
+    def _rows(self, item: tuple, final: bool, label: str | None = None) -> None:
+        """Send the rows of ``item`` not sent yet (none: ``item``'s spec is None); ``final``: end its controller."""
+        _, spec, t, signals, fa, i1 = item
+        label = label or spec.label
+        if not self.stream.alive():
+            return
+        i0 = self._sent.get(label, 0)
+        if spec is not None and i1 > i0:
+            self.sender.send(label, t, signals, fa, i0, i1)
+            self._sent[label] = i1
+        if final:
+            self.sender.finish(label)
+
+    def _fail(self, err: Exception) -> None:
+        self.stream.lost = True
+        self.stream.warn(f"streaming to {self.stream.target.url} failed ({type(err).__name__}: {err}): not "
+                         "streaming any more; the run goes on and is stored")
+        with _quiet():
+            self.rec.disconnect()

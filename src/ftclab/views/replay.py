@@ -81,7 +81,7 @@ from ftclab.store import runstore as rs
 from ftclab.store.output import Output
 from ftclab.views.live import ARM_RATE, PLOT_SIGNALS, TIMELINE, TRAIL_SECONDS, arm_color, series_name
 
-__all__ = ["ARM_RATE", "PLOT_SIGNALS", "TIMELINE", "TRAIL_SECONDS", "replay_run", "send_stored", "series_name",
+__all__ = ["ARM_RATE", "PLOT_SIGNALS", "TIMELINE", "TRAIL_SECONDS", "load_stored", "replay_run", "send_log", "series_name",
            "arm_color"]
 
 
@@ -247,11 +247,7 @@ def send_log(rec: Any, log: Any, plant: Any, sc: Any) -> None:
     sender.send_blueprint({label: data.keys() for label, data in log.controllers.items()})
 
 
-def send_stored(run_dir: Path, rec: Any, *, warn: Callable[[str], None] | None = None) -> None:
-    """Send a stored run to ``rec`` (a live stream: ``ftclab replay RUN --view / --connect``), as
-    :func:`replay_run` writes it. Raises what :func:`replay_run` raises for the run."""
-    from rerun.error_utils import catch_and_log_exceptions
-
-    log, plant, sc = _load(Path(run_dir), warn or (lambda text: None))
-    with catch_and_log_exceptions(strict=True):
-        send_log(rec, log, plant, sc)
+def load_stored(run_dir: Path, warn: Callable[[str], None] | None = None) -> tuple[Any, Any, Any]:
+    """(log, plant, scenario) of a stored run, as :func:`replay_run` reads them (and raises for them):
+    what :func:`send_log` sends, to a file or a live stream (``ftclab replay RUN --view / --connect``)."""
+    return _load(Path(run_dir), warn or (lambda text: None))
