@@ -67,14 +67,15 @@ def log(run: Path) -> mcaplog.LogData:
 # ------------------------------------------------------------------------------- helpers
 
 
-def _entities(path: Path) -> dict[str, dict[str, object]]:
+def _entities(path: Path, store: object = None) -> dict[str, dict[str, object]]:
     """entity path -> {"static": {component: value}, "t": (k,) int64 ns, component: [values]}
-    of the recording store, read back with rerun's chunk reader."""
+    of the recording store (default: the file's first; else a ``RrdReader(path).recordings()`` entry),
+    read back with rerun's chunk reader."""
     from rerun.chunk import RrdReader
 
     out: dict[str, dict[str, object]] = {}
     parts: dict[str, list[tuple[np.ndarray, dict[str, list]]]] = {}
-    for chunk in RrdReader(path).stream():
+    for chunk in RrdReader(path).stream(store=store):
         rb = chunk.to_record_batch()
         ent = out.setdefault(chunk.entity_path, {"static": {}})
         cols = {name: rb.column(i).to_pylist() for i, name in enumerate(rb.schema.names)

@@ -60,13 +60,20 @@ def sweep_cmd(
     dry_run: Annotated[bool, typer.Option("--dry-run", help="Validate every point and print the plan; run nothing.")] = False,
     quiet: QuietOpt = False,
     json_out: JsonOpt = False,
+    view: Annotated[bool, typer.Option("--view", help="Open the Rerun viewer and send each point to it as it is "
+                                       "stored, a recording per point (needs log = full).")] = False,
+    connect: Annotated[Optional[str], typer.Option(
+        "--connect", metavar="URL", show_default=False,
+        help="Send each point as it is stored to a Rerun viewer or receiver already running, a recording per "
+        "point, e.g. rerun+http://127.0.0.1:9876/proxy (needs log = full).")] = None,
 ) -> None:
     """Run a sweep or Monte Carlo campaign: every point of SWEEP.toml, in parallel.
 
     Points run on local worker processes (or a Dask cluster with --scheduler) under runs/<campaign>/; the metrics land in campaign.parquet (CSV without pyarrow) and summary.md, with paired statistics against the reference controller and plots against each axis. Ctrl-C (or SIGTERM) stops the campaign and keeps every point finished (exit 130, 143); --resume CAMPAIGN continues it, skipping the points done.
     """
     code = run_command(sweep_file, workers=workers, scheduler=scheduler, resume=resume, overrides=set_ or (),
-                       log=log, runs_dir=runs_dir, dry_run=dry_run, quiet=quiet, json_out=json_out)
+                       log=log, runs_dir=runs_dir, dry_run=dry_run, quiet=quiet, json_out=json_out,
+                       view=view, connect=connect)
     if code:
         raise typer.Exit(code)
 
@@ -74,7 +81,8 @@ def sweep_cmd(
 def run_command(sweep_file: str, *, workers: int | None = None, scheduler: str | None = None,
                 resume: str | None = None, overrides: Sequence[str] = (), log: str | None = None,
                 runs_dir: str | None = None, dry_run: bool = False, quiet: bool = False,
-                json_out: bool = False, argv: Sequence[str] | None = None) -> int:
+                json_out: bool = False, argv: Sequence[str] | None = None, view: bool = False,
+                connect: str | None = None) -> int:
     """The body of ``ftclab sweep``: returns the exit code (FtclabError for user errors)."""
     from ftclab.store import runstore as rs
     from ftclab.studies.campaign import run as cp
@@ -114,10 +122,35 @@ def run_command(sweep_file: str, *, workers: int | None = None, scheduler: str |
                              f"({', '.join(plan['controllers'])}); axes: {axes}; log = {sw.log}; "
                              f"all valid ({t_expand:.2f} s)\n")
         return 0
-    outcome = cp.run_campaign(sw, points, root, workers=workers, scheduler=scheduler, resume=resume_dir,
-                              reporter=campaign_reporter(quiet),
-                              argv=argv if argv is not None else ["ftclab", *sys.argv[1:]],
-                              cli_overrides=list(overrides), handle_signals=True)
+    reporter = campaign_reporter(quiet)
+    points_live = None
+    if view or connect is not None:  # checked before any point runs
+        from ftclab.cli.common import warn
+        from ftclab.views.live import PointStream, live_target
+
+        if sw.log != "full":
+            raise FtclabError(f"{'--view' if view else '--connect'}: the points' signals are not logged (log = "
+                              f"{sw.log!r}): add --log full", file=sweep_file)
+        points_live = PointStream(live_target(view, connect), warn)
+        started, done = reporter.started, reporter.point_done
+
+        def on_started(campaign_id: str, cdir: Path, *args: object) -> None:
+            points_live.started(campaign_id, cdir)
+            started(campaign_id, cdir, *args)  # type: ignore[arg-type]
+
+        def on_point(ok: bool) -> None:
+            points_live.point_done()
+            done(ok)
+
+        reporter.started, reporter.point_done = on_started, on_point  # type: ignore[method-assign]
+    try:
+        outcome = cp.run_campaign(sw, points, root, workers=workers, scheduler=scheduler, resume=resume_dir,
+                                  reporter=reporter,
+                                  argv=argv if argv is not None else ["ftclab", *sys.argv[1:]],
+                                  cli_overrides=list(overrides), handle_signals=True)
+    finally:
+        if points_live is not None:
+            points_live.close()
     _tag_runs(outcome)
     if json_out:
         sys.stdout.write(json.dumps(cp.outcome_json(outcome), indent=2, ensure_ascii=False, default=str) + "\n")
