@@ -151,8 +151,8 @@ def test_live_run_holds_what_its_replay_holds(streamed: dict[str, Any]) -> None:
         _same_recording(rec, streamed["file"])
     # streamed as the kernel advanced: the first 0.1 s chunk at once, the rest SEND_WALL later, so the live
     # recording's plot came in blocks, the replay's in one; each logged step once (1501 rows: 0 .. 1.5 s at 1 kHz)
-    live_chunks, replay_chunks = streamed["chunks"][run_id]
-    assert live_chunks >= 2 and replay_chunks == 1, streamed["chunks"][run_id]
+    replay_chunks, live_chunks = sorted(streamed["chunks"][run_id])  # (the receiver's file orders them as it likes)
+    assert replay_chunks == 1 and live_chunks >= 2, streamed["chunks"][run_id]
     plot = recs[0]["/inftsmc/plots/e/joint1"]
     assert len(plot["t"]) == 1501 and len(set(plot["t"].tolist())) == 1501
     events = recs[0]["/inftsmc/events"]

@@ -219,7 +219,7 @@ def replay_cmd(
     if view or connect is not None:
         if out is not None:
             raise FtclabError(f"--output {out}: a file, or a viewer ({'--view' if view else '--connect'}): not both")
-        from ftclab.views.live import stream_stored
+        from ftclab.views.replay import stream_stored
 
         t0 = time.perf_counter()
         url = stream_stored(info.path, view, connect, warn=warn)

@@ -126,7 +126,8 @@ def run_command(sweep_file: str, *, workers: int | None = None, scheduler: str |
     points_live = None
     if view or connect is not None:  # checked before any point runs
         from ftclab.cli.common import warn
-        from ftclab.views.live import PointStream, live_target
+        from ftclab.views.live import live_target
+        from ftclab.views.replay import PointStream
 
         if sw.log != "full":
             raise FtclabError(f"{'--view' if view else '--connect'}: the points' signals are not logged (log = "

@@ -7,7 +7,7 @@ the run it stored hold the same entities with the same values (the entity tree a
 documented in :mod:`ftclab.views.replay`). Every time-varying entity goes out with ``send_columns``, one
 call per entity and block, never point by point.
 
-Live streaming (:func:`connect` / :func:`spawn_viewer`) only reads the kernel's log rows: the stored
+Live streaming (:func:`connect_target` / :func:`view_target`, :class:`LiveRun`) only reads the kernel's log rows: the stored
 run is the same bit for bit (its digests equal a run's without streaming). Reachability is checked
 before anything is simulated (a TCP connect to the URL's host and port), and while streaming (at most
 every :data:`PROBE_WALL` s): a viewer closed mid-run ends the stream with one warning, the run goes on
@@ -689,25 +689,6 @@ class _quiet:
         return exc[0] is not None and issubclass(exc[0], Exception)  # type: ignore[arg-type]
 
 
-def stream_stored(run_dir: Path, view: bool, connect: str | None, *, warn: Callable[[str], None]) -> str:
-    """Send a stored run to a viewer (``ftclab replay RUN --view / --connect URL``), as
-    :func:`ftclab.views.replay.replay_run` writes it to a file; returns the viewer's URL.
-
-    The run is read and the target checked before anything is sent (errors: one line)."""
-    from rerun.error_utils import catch_and_log_exceptions
-
-    from ftclab.views.replay import load_stored, send_log
-
-    log, plant, sc = load_stored(run_dir, warn)
-    target = live_target(view, connect)
-    rec = open_recording(target, Path(run_dir).name)
-    stream = Stream(target, rec, warn)
-    with catch_and_log_exceptions(strict=True):
-        send_log(rec, log, plant, sc)
-    stream.close()
-    return target.url
-
-
 class LiveRun:
     """A run streamed while it simulates: pass :meth:`on_chunk` as :func:`ftclab.store.runner.execute`'s
     ``on_logged``.
@@ -826,94 +807,3 @@ class LiveRun:
         with _quiet():
             self.rec.disconnect()
 
-
-class PointStream:
-    """A campaign's points sent to a viewer as they are stored (``ftclab sweep --view / --connect``).
-
-    Each point is a recording of its own (application ``ftclab``, recording id its run id, named
-    ``<campaign> point N: key=value ...``) holding what ``ftclab replay`` of its run holds: the points
-    run in worker processes (or on a cluster), and each is sent once its run is stored, by a thread of
-    the command's process. Call :meth:`started` with the campaign's directory, then :meth:`point_done`
-    after each point is recorded in its ``points.jsonl``; :meth:`close` at the end.
-    """
-
-    def __init__(self, target: Target, warn: Callable[[str], None]) -> None:
-        import queue
-        import threading
-
-        rr = import_rerun()
-        if target.spawned and target.executable is not None:  # one viewer for every point
-            rr.spawn(port=target.port, executable_path=target.executable, connect=False, hide_welcome_screen=True)
-            target = Target(target.url, target.host, target.port, spawned=True)
-        self.target = target
-        self.warn = warn
-        self.lost = False
-        self.sent = 0
-        self._cdir: Path | None = None
-        self._campaign = ""
-        self._offset = 0
-        self._queue: "queue.SimpleQueue[tuple[Path, str, str] | None]" = queue.SimpleQueue()
-        self._thread = threading.Thread(target=self._send_loop, name="ftclab-live-points", daemon=True)
-        self._thread.start()
-
-    def started(self, campaign_id: str, cdir: Path) -> None:
-        self._campaign, self._cdir = campaign_id, Path(cdir)
-        try:
-            self._offset = (self._cdir / _POINTS_FILE).stat().st_size  # --resume: the points done before
-        except OSError:
-            self._offset = 0
-
-    def point_done(self) -> None:
-        """Queue the points recorded since the last call (those with a stored run)."""
-        import json
-
-        if self._cdir is None or self.lost:
-            return
-        try:
-            with open(self._cdir / _POINTS_FILE, "rb") as f:
-                f.seek(self._offset)
-                data = f.read()
-        except OSError:
-            return
-        end = data.rfind(b"\n") + 1  # whole lines only
-        self._offset += end
-        for line in data[:end].splitlines():
-            try:
-                rec = json.loads(line)
-            except ValueError:
-                continue  # a torn line (read_records skips it too)
-            if rec.get("status") == "complete" and rec.get("run_id"):
-                overrides = " ".join(str(o) for o in rec.get("overrides") or [])
-                name = f"{self._campaign} point {rec.get('point')}" + (f": {overrides}" if overrides else "")
-                self._queue.put((self._cdir / str(rec["run_id"]), name, str(rec["run_id"])))
-
-    def close(self) -> None:
-        """Send the points queued, then end (never raises)."""
-        self._queue.put(None)
-        self._thread.join()
-
-    def _send_loop(self) -> None:
-        from rerun.error_utils import catch_and_log_exceptions
-
-        from ftclab.views.replay import load_stored, send_log
-
-        while (item := self._queue.get()) is not None:
-            if self.lost:
-                continue
-            run_dir, name, run_id = item
-            try:
-                log, plant, sc = load_stored(run_dir, self.warn)
-                rec = open_recording(self.target, name, recording_id=run_id)
-                stream = Stream(self.target, rec, self.warn)
-                with catch_and_log_exceptions(strict=True):
-                    send_log(rec, log, plant, sc)
-                stream.close()
-                self.lost = stream.lost
-                self.sent += 0 if stream.lost else 1
-            except Exception as err:  # noqa: BLE001 - the campaign, not the view, is what must survive
-                self.lost = True
-                self.warn(f"streaming {name} to {self.target.url} failed ({type(err).__name__}: {err}): not "
-                          "streaming any more; the campaign goes on and is stored")
-
-
-_POINTS_FILE = "points.jsonl"  # ftclab.studies.campaign.layout.POINTS_FILE (views do not import studies)

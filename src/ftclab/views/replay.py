@@ -79,10 +79,11 @@ from ftclab.sim import signals as sg
 from ftclab.store import output
 from ftclab.store import runstore as rs
 from ftclab.store.output import Output
+from ftclab.views import live
 from ftclab.views.live import ARM_RATE, PLOT_SIGNALS, TIMELINE, TRAIL_SECONDS, arm_color, series_name
 
-__all__ = ["ARM_RATE", "PLOT_SIGNALS", "TIMELINE", "TRAIL_SECONDS", "load_stored", "replay_run", "send_log", "series_name",
-           "arm_color"]
+__all__ = ["ARM_RATE", "PLOT_SIGNALS", "TIMELINE", "TRAIL_SECONDS", "PointStream", "load_stored", "replay_run",
+           "send_log", "series_name", "stream_stored", "arm_color"]
 
 
 def _load(run_dir: Path, warn: Callable[[str], None]) -> tuple[Any, Any, Any]:
@@ -251,3 +252,110 @@ def load_stored(run_dir: Path, warn: Callable[[str], None] | None = None) -> tup
     """(log, plant, scenario) of a stored run, as :func:`replay_run` reads them (and raises for them):
     what :func:`send_log` sends, to a file or a live stream (``ftclab replay RUN --view / --connect``)."""
     return _load(Path(run_dir), warn or (lambda text: None))
+
+
+def stream_stored(run_dir: Path, view: bool, connect: str | None, *, warn: Callable[[str], None]) -> str:
+    """Send a stored run to a viewer (``ftclab replay RUN --view / --connect URL``), as
+    :func:`replay_run` writes it to a file; returns the viewer's URL.
+
+    The run is read and the target checked before anything is sent (errors: one line)."""
+    from rerun.error_utils import catch_and_log_exceptions
+
+    log, plant, sc = load_stored(run_dir, warn)
+    target = live.live_target(view, connect)
+    rec = live.open_recording(target, Path(run_dir).name)
+    stream = live.Stream(target, rec, warn)
+    with catch_and_log_exceptions(strict=True):
+        send_log(rec, log, plant, sc)
+    stream.close()
+    return target.url
+
+
+class PointStream:
+    """A campaign's points sent to a viewer as they are stored (``ftclab sweep --view / --connect``).
+
+    Each point is a recording of its own (application ``ftclab``, recording id its run id, named
+    ``<campaign> point N: key=value ...``) holding what ``ftclab replay`` of its run holds: the points
+    run in worker processes (or on a cluster), and each is sent once its run is stored, by a thread of
+    the command's process. Call :meth:`started` with the campaign's directory, then :meth:`point_done`
+    after each point is recorded in its ``points.jsonl``; :meth:`close` at the end.
+    """
+
+    def __init__(self, target: live.Target, warn: Callable[[str], None]) -> None:
+        import queue
+        import threading
+
+        rr = live.import_rerun()
+        if target.spawned and target.executable is not None:  # one viewer for every point
+            rr.spawn(port=target.port, executable_path=target.executable, connect=False, hide_welcome_screen=True)
+            target = live.Target(target.url, target.host, target.port, spawned=True)
+        self.target = target
+        self.warn = warn
+        self.lost = False
+        self.sent = 0
+        self._cdir: Path | None = None
+        self._campaign = ""
+        self._offset = 0
+        self._queue: "queue.SimpleQueue[tuple[Path, str, str] | None]" = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._send_loop, name="ftclab-live-points", daemon=True)
+        self._thread.start()
+
+    def started(self, campaign_id: str, cdir: Path) -> None:
+        self._campaign, self._cdir = campaign_id, Path(cdir)
+        try:
+            self._offset = (self._cdir / _POINTS_FILE).stat().st_size  # --resume: the points done before
+        except OSError:
+            self._offset = 0
+
+    def point_done(self) -> None:
+        """Queue the points recorded since the last call (those with a stored run)."""
+        import json
+
+        if self._cdir is None or self.lost:
+            return
+        try:
+            with open(self._cdir / _POINTS_FILE, "rb") as f:
+                f.seek(self._offset)
+                data = f.read()
+        except OSError:
+            return
+        end = data.rfind(b"\n") + 1  # whole lines only
+        self._offset += end
+        for line in data[:end].splitlines():
+            try:
+                rec = json.loads(line)
+            except ValueError:
+                continue  # a torn line (read_records skips it too)
+            if rec.get("status") == "complete" and rec.get("run_id"):
+                overrides = " ".join(str(o) for o in rec.get("overrides") or [])
+                name = f"{self._campaign} point {rec.get('point')}" + (f": {overrides}" if overrides else "")
+                self._queue.put((self._cdir / str(rec["run_id"]), name, str(rec["run_id"])))
+
+    def close(self) -> None:
+        """Send the points queued, then end (never raises)."""
+        self._queue.put(None)
+        self._thread.join()
+
+    def _send_loop(self) -> None:
+        from rerun.error_utils import catch_and_log_exceptions
+
+        while (item := self._queue.get()) is not None:
+            if self.lost:
+                continue
+            run_dir, name, run_id = item
+            try:
+                log, plant, sc = load_stored(run_dir, self.warn)
+                rec = live.open_recording(self.target, name, recording_id=run_id)
+                stream = live.Stream(self.target, rec, self.warn)
+                with catch_and_log_exceptions(strict=True):
+                    send_log(rec, log, plant, sc)
+                stream.close()
+                self.lost = stream.lost
+                self.sent += 0 if stream.lost else 1
+            except Exception as err:  # noqa: BLE001 - the campaign, not the view, is what must survive
+                self.lost = True
+                self.warn(f"streaming {name} to {self.target.url} failed ({type(err).__name__}: {err}): not "
+                          "streaming any more; the campaign goes on and is stored")
+
+
+_POINTS_FILE = "points.jsonl"  # ftclab.studies.campaign.layout.POINTS_FILE (views do not import studies)
