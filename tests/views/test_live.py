@@ -103,6 +103,9 @@ def streamed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
         res["plain"] = _only_run(tmp / "plain") if _main("run", FAULT, *SHORT, "--runs-dir", tmp / "plain",
                                                            "--quiet")[0] == 0 else None
         res["replay"] = _main("replay", res["run_dir"], "--connect", url)
+        with pytest.MonkeyPatch.context() as mp:  # --view reuses a viewer already on its port: this one
+            mp.setattr(live, "VIEWER_PORT", int(url.rsplit(":", 1)[1].split("/")[0]))
+            res["view"] = _main("replay", res["run_dir"], "--view")
         res["sweep"] = _main("sweep", sweep, "--runs-dir", tmp / "sweeps", "--workers", "1", "--quiet", "--connect",
                              url)
         stop(proc)
@@ -144,15 +147,16 @@ def test_live_run_holds_what_its_replay_holds(streamed: dict[str, Any]) -> None:
     code, out, err = streamed["run"]
     assert code == 0 and err == "", err
     run_id = streamed["run_dir"].name
-    # two recordings named after the run: streamed while simulating, and `replay --connect` of it
+    # three recordings named after the run: streamed while simulating, `replay --connect` and `--view` of it
+    assert streamed["view"][0] == 0, streamed["view"]
     recs = streamed["recordings"][run_id]
-    assert len(recs) == 2
+    assert len(recs) == 3
     for rec in recs:
         _same_recording(rec, streamed["file"])
     # streamed as the kernel advanced: the first 0.1 s chunk at once, the rest SEND_WALL later, so the live
     # recording's plot came in blocks, the replay's in one; each logged step once (1501 rows: 0 .. 1.5 s at 1 kHz)
-    replay_chunks, live_chunks = sorted(streamed["chunks"][run_id])  # (the receiver's file orders them as it likes)
-    assert replay_chunks == 1 and live_chunks >= 2, streamed["chunks"][run_id]
+    *replay_chunks, live_chunks = sorted(streamed["chunks"][run_id])  # (the receiver's file orders them as it likes)
+    assert replay_chunks == [1, 1] and live_chunks >= 2, streamed["chunks"][run_id]
     plot = recs[0]["/inftsmc/plots/e/joint1"]
     assert len(plot["t"]) == 1501 and len(set(plot["t"].tolist())) == 1501
     events = recs[0]["/inftsmc/events"]
