@@ -2,17 +2,16 @@
 
 One sender (:class:`RunSender`) makes every entity and the blueprint, whether the rows come from a
 stored log (:mod:`ftclab.views.replay`: one block per controller) or from the kernel as it advances
-(:class:`LiveRun`, the run's chunk callback: one block per chunk). So a live recording and the replay of
-the run it stored hold the same entities with the same values (the entity tree and the timeline are
-documented in :mod:`ftclab.views.replay`). Every time-varying entity goes out with ``send_columns``, one
-call per entity and block, never point by point.
+(:class:`LiveRun`, the run's chunk callback: a block of the rows landed every :data:`SEND_WALL` s). So a
+live recording and the replay of the run it stored hold the same entities with the same values (the
+entity tree and the timeline are documented in :mod:`ftclab.views.replay`). Every time-varying entity
+goes out with ``send_columns``, one call per entity and block, never point by point.
 
-Live streaming (:func:`connect_target` / :func:`view_target`, :class:`LiveRun`) only reads the kernel's log rows: the stored
-run is the same bit for bit (its digests equal a run's without streaming). Reachability is checked
-before anything is simulated (a TCP connect to the URL's host and port), and while streaming (at most
-every :data:`PROBE_WALL` s): a viewer closed mid-run ends the stream with one warning, the run goes on
-and is stored.
-"""
+Live streaming (:func:`connect_target` / :func:`view_target`, then :class:`LiveRun`) only reads the
+kernel's log rows: the stored run is the same bit for bit (its digests equal a run's without
+streaming). Reachability is checked before anything is simulated (a TCP connect to the URL's host and
+port), and while streaming (at most every :data:`PROBE_WALL` s, and at the end): a viewer closed
+mid-run ends the stream with one warning, the run goes on and is stored."""
 
 from __future__ import annotations
 
