@@ -153,14 +153,37 @@ def test_live_run_holds_what_its_replay_holds(streamed: dict[str, Any]) -> None:
     assert len(recs) == 3
     for rec in recs:
         _same_recording(rec, streamed["file"])
-    # streamed as the kernel advanced: the first 0.1 s chunk at once, the rest SEND_WALL later, so the live
-    # recording's plot came in blocks, the replay's in one; each logged step once (1501 rows: 0 .. 1.5 s at 1 kHz)
-    *replay_chunks, live_chunks = sorted(streamed["chunks"][run_id])  # (the receiver's file orders them as it likes)
-    assert replay_chunks == [1, 1] and live_chunks >= 2, streamed["chunks"][run_id]
+    # each logged step once (1501 rows: t = 0 .. 1.5 s at 1 kHz), in as many chunks as blocks were sent (how
+    # many the live one took depends on the machine's speed: test_blocks_... checks blocks of any size)
+    assert all(n >= 1 for n in streamed["chunks"][run_id])
     plot = recs[0]["/inftsmc/plots/e/joint1"]
     assert len(plot["t"]) == 1501 and len(set(plot["t"].tolist())) == 1501
     events = recs[0]["/inftsmc/events"]
     assert any("active" in str(v) for v in events["TextLog:text"])  # the faults switch on at 1 s
+
+
+def test_blocks_of_any_size_make_the_same_recording(streamed: dict[str, Any], tmp_path: Path) -> None:
+    """The sender fed a stored log in blocks, as a live run feeds it, writes what one block writes."""
+    import rerun as rr
+
+    from ftclab.views.replay import load_stored
+
+    log, plant, sc = load_stored(streamed["run_dir"])
+    rec = rr.RecordingStream(application_id="ftclab", recording_id="blocks")
+    stream = rec.binary_stream()
+    sender = live.RunSender(rec, plant, sc.faults, log.fault_labels, str(log.path))
+    for label, data in log.controllers.items():
+        k = data["t"].shape[0]
+        # 125 rows: the fault onset (row 1000, t = 1 s) starts a block, and blocks start both on and
+        # between the 10-row arm-frame slots (125 = 12 x 10 + 5)
+        edges = [*range(0, k, 125), k]
+        for i0, i1 in zip(edges[:-1], edges[1:]):
+            sender.send(label, data["t"], data, data.get("faults_active"), i0, i1)
+        sender.finish(label)
+    path = tmp_path / "blocks.rrd"
+    path.write_bytes(stream.read(flush=True))
+    rec.disconnect()
+    _same_recording(_entities(path), streamed["file"])
 
 
 def test_streaming_leaves_the_stored_run_unchanged(streamed: dict[str, Any]) -> None:
