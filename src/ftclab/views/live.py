@@ -717,6 +717,7 @@ class LiveRun:
         self._sent: dict[str, int] = {}  # label -> the rows sent
         self._blueprint = False
         self._current: str | None = None  # the controller streaming
+        self.send_cpu = 0.0  # CPU time the sending thread spent, s (python -m ftclab.dev.livebench)
         self._thread = threading.Thread(target=self._send_loop, name="ftclab-live", daemon=True)
         self._thread.start()
 
@@ -751,10 +752,12 @@ class LiveRun:
             t = time.perf_counter()
             if self.stream.lost:
                 continue
+            cpu = time.thread_time()
             try:
                 self._send(items)
             except Exception as err:  # noqa: BLE001 - the run, not the view, is what must survive
                 self._fail(err)
+            self.send_cpu += time.thread_time() - cpu
             if not done:
                 time.sleep(max(0.0, SEND_WALL - (time.perf_counter() - t)))
 
