@@ -24,6 +24,7 @@ from ftclab.sim.build import build, build_plant
 from ftclab.sim.engine import signal_names, simulate
 from ftclab.errors import LogError, RunError
 from ftclab.sim.plants import forward_kinematics_batch
+from ftclab.views.live import RunSender
 from ftclab.views.replay import PLOT_SIGNALS, TIMELINE, arm_color, replay_run, series_name
 from ftclab.sim.scenario import load_scenario, resolved_toml
 
@@ -66,14 +67,15 @@ def log(run: Path) -> mcaplog.LogData:
 # ------------------------------------------------------------------------------- helpers
 
 
-def _entities(path: Path) -> dict[str, dict[str, object]]:
+def _entities(path: Path, store: object = None) -> dict[str, dict[str, object]]:
     """entity path -> {"static": {component: value}, "t": (k,) int64 ns, component: [values]}
-    of the recording store, read back with rerun's chunk reader."""
+    of the recording store (default: the file's first; else a ``RrdReader(path).recordings()`` entry),
+    read back with rerun's chunk reader."""
     from rerun.chunk import RrdReader
 
     out: dict[str, dict[str, object]] = {}
     parts: dict[str, list[tuple[np.ndarray, dict[str, list]]]] = {}
-    for chunk in RrdReader(path).stream():
+    for chunk in RrdReader(path).stream(store=store):
         rb = chunk.to_record_batch()
         ent = out.setdefault(chunk.entity_path, {"static": {}})
         cols = {name: rb.column(i).to_pylist() for i, name in enumerate(rb.schema.names)
@@ -186,7 +188,7 @@ def test_explicit_output_and_failure_leaves_nothing(run: Path, tmp_path: Path,
     def boom(*args: object, **kwargs: object) -> None:
         raise RuntimeError("boom")
 
-    monkeypatch.setattr(replay, "_send_plots", boom)  # fail half-way through the recording
+    monkeypatch.setattr(RunSender, "_plots", boom)  # fail half-way through the recording
     with pytest.raises(RuntimeError, match="boom"):
         replay_run(run, tmp_path / "b.rrd")
     assert (tmp_path / "b.rrd").read_bytes() == b"old"
