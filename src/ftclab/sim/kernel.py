@@ -22,7 +22,7 @@ from numba import njit
 import ftclab.sim.jit  # noqa: F401  (cache location; before any @njit)
 
 from ftclab.sim.exprgen import data_ptr
-from ftclab.sim.linalg import chol_solve
+from ftclab.sim.linalg import chol_solve_n
 from ftclab.sim.plants import mass_and_bias
 from ftclab.sim.signals import KERNEL_ROWS
 
@@ -217,7 +217,7 @@ def accel(n, t, x, uc, ub, M, h, task, efn, act, ws, tau):  # pragma: no cover -
     elif task.dkind == DIST_EXPRESSION:
         for i in range(n):
             bias[i] -= ev[d_idx[i]]
-    chol_solve(M, bias, ws.L, qdd)
+    chol_solve_n(n, M, bias, ws.L, qdd)  # n: the kernel's constant, so the solve's loops unroll
     for f in range(m):
         if f_int[f, 0] != FAULT_ADDITIVE:
             continue
@@ -332,6 +332,7 @@ def _make_run_chunk(N: int):
         log_meas = meas_log.shape[0] > 0
         Mc = Mm if measured else M
         hc = hm if measured else hb
+        shared_tick = mode == MODE_SAMPLED and not measured
         b_rk = (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0)
         # Countdown counters instead of k % period (an integer division per step).
         log_left = (-k0) % log_every
@@ -404,7 +405,9 @@ def _make_run_chunk(N: int):
                 for i in range(n):
                     qm[i] = xs[i]
                     qdm[i] = xs[n + i]
-                mass_and_bias(plant.kind, plant.pp, plant.pA, plant.pg, qm, qdm, M, hb, pw)
+                # At a control instant of an exact model, the controller's M and h (just computed at x) are the plant's.
+                if not (st == 0 and shared_tick and do_ctrl and k < n_steps):
+                    mass_and_bias(plant.kind, plant.pp, plant.pA, plant.pg, qm, qdm, M, hb, pw)
                 if mode == MODE_CONTINUOUS:
                     if st != 2:  # stages 1 and 2 share t + h/2
                         reference(n, ref, ts, qr, qdr, qddr)
