@@ -78,11 +78,11 @@ def test_the_engine_drops_an_arm_like_pinocchio_aba(robot, q0):
 
 
 def test_the_engine_matches_the_hand_written_loop():
-    # ftclab.dev.robothand writes panda_fault under INFTSMC out by hand (the same RNEA/CRBA, another
-    # controller and fault code). Continuous: they agree to rounding, 5e-10 rad over 2 s through the
-    # fault (measured), so 1e-8 fails any difference of formula (a gain, a term, a fault's sign).
-    # Sampled at 1 kHz the law chatters and amplifies rounding (1e-12 at 0.24 s, 3e-4 at 2 s): there
-    # the first 0.2 s, where they agree to 1e-12, check the sample-and-hold timing (a step off: 1e-5).
+    # ftclab.dev.robothand writes panda_fault under INFTSMC out by hand (the same RNEA/CRBA and solve,
+    # another controller and fault code). Continuous: they agree to rounding, 1.8e-9 rad over 2 s through
+    # the fault (measured), so 1e-8 fails any difference of formula (a gain, a term, a fault's sign).
+    # Sampled at 1 kHz the law chatters and amplifies rounding (4e-13 at 0.24 s, 3e-4 at 2 s): there
+    # the first 0.2 s, where they agree to 2e-13, check the sample-and-hold timing (a step off: 1e-5).
     from ftclab.dev import robothand
 
     data = scenario("panda_fault", duration=2.0)

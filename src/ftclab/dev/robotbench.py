@@ -1,11 +1,14 @@
-"""``python -m ftclab.dev.robotbench``: speed of the URDF arms (issue 12), printed as a table.
+"""``python -m ftclab.dev.robotbench``: speed of the URDF arms (issues 12 and 23), printed as a table.
 
 - M(q) + h(q, q̇) on the Panda and the UR5: the numba RNEA + CRBA (ftclab.sim.rigidbody) per call in
-  a compiled loop, beside Pinocchio's Python bindings (crba + rnea) per call.
+  a compiled loop and the plant's solve M q̈ = b (ftclab.sim.linalg, n a constant as in the kernel),
+  beside Pinocchio's Python bindings (crba + rnea, and aba, the O(n) forward dynamics) per call: the
+  bindings' figures hold their call overhead, so Pinocchio's C++ is faster than they say.
 - scenarios/panda_fault.toml, 10 s at RK4 h = 1e-4 s (10^5 steps), every controller, both modes:
-  warm wall time (best of 3) and real-time factor; INFTSMC against the hand-written compiled loop of
-  the same plant and controller (ftclab.dev.robothand). Targets: INFTSMC continuous ≥ 25x real
-  time, sampled ≥ 40x, engine / hand-written ≤ 1.3.
+  warm wall time (best of 3) and real-time factor. INFTSMC then against the hand-written compiled
+  loop of the same plant and controller (ftclab.dev.robothand), the two run in turn several times:
+  medians of the wall and CPU times and of the paired engine / hand-written ratios. Targets (issue
+  23): INFTSMC continuous ≥ 25x real time, sampled ≥ 40x, engine / hand-written ≤ 1.6.
 - The first compile for a new joint count: a fresh process whose numba cache holds the kernel of
   another joint count only (the UR5's 6), running the Panda (7): target ≤ 30 s; and with an empty cache.
 
@@ -17,6 +20,7 @@ from __future__ import annotations
 
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -27,6 +31,10 @@ ROOT = Path(__file__).resolve().parents[3]
 PANDA = ROOT / "scenarios" / "panda_fault.toml"
 UR5 = ROOT / "scenarios" / "ur5_fault.toml"
 DURATION = 10.0
+TARGET_RTF = {"continuous": 25.0, "sampled": 40.0}
+TARGET_RATIO = 1.6
+PAIRS = 5
+"""Engine and hand-written runs of INFTSMC taken in turn, per mode, for the medians."""
 
 
 def _specs(path: Path, mode: str, duration: float = DURATION):
@@ -51,11 +59,12 @@ def _cpu(fn, *args) -> float:
     return time.thread_time() - t
 
 
-def model_cost() -> list[tuple[str, float, float]]:
-    """(robot, numba µs per M + h, Pinocchio bindings µs per crba + rnea)."""
+def model_cost() -> list[tuple[str, float, float, float, float]]:
+    """(robot, numba µs per M + h, numba µs per solve, Pinocchio bindings µs per crba + rnea, per aba)."""
     import numpy as np
     from numba import njit
 
+    from ftclab.sim.linalg import chol_solve_n
     from ftclab.sim.rigidbody import PW_ROWS, rnea_crba
     from ftclab.sim.urdf import load_arm, pinocchio_q, reduced_model
 
@@ -67,6 +76,17 @@ def model_cost() -> list[tuple[str, float, float]]:
             rnea_crba(pp, q, qd, M, h, pw)
             acc += M[0, 0] + h[0]
         return acc
+
+    def solve_loop(n: int):
+        @njit(cache=False)
+        def solve(M, b, L, x, k):  # pragma: no cover - jitted
+            acc = 0.0
+            for _ in range(k):
+                b[0] += 1e-12
+                chol_solve_n(n, M, b, L, x)  # n: a constant here, as the kernel's joint count is
+                acc += x[0]
+            return acc
+        return solve
 
     import pinocchio as pin
 
@@ -82,6 +102,12 @@ def model_cost() -> list[tuple[str, float, float]]:
         loop(arm.pp, q, qd, M, h, pw, 10)
         k = 500_000
         ours = min(_timed(loop, arm.pp, q, qd, M, h, pw, k) for _ in range(5)) / k * 1e6
+        solve = solve_loop(n)
+        b = np.ones(n)
+        x = np.empty(n)
+        L = np.empty((n, n))
+        solve(M, b, L, x, 10)
+        solved = min(_timed(solve, M, b, L, x, k) for _ in range(5)) / k * 1e6
         model = reduced_model(arm, pin)
         data = model.createData()
         pq = pinocchio_q(arm, model, q)
@@ -92,8 +118,13 @@ def model_cost() -> list[tuple[str, float, float]]:
                 pin.crba(model, data, pq)
                 pin.rnea(model, data, pq, qd, z)
 
+        def aba() -> None:
+            for _ in range(20_000):
+                pin.aba(model, data, pq, qd, z)
+
         theirs = min(_timed(both) for _ in range(3)) / 20_000 * 1e6
-        out.append((robot, ours, theirs))
+        theirs_aba = min(_timed(aba) for _ in range(3)) / 20_000 * 1e6
+        out.append((robot, ours, solved, theirs, theirs_aba))
     return out
 
 
@@ -127,33 +158,45 @@ def main(argv: list[str] | None = None) -> int:
     print("ftclab robot bench — URDF arms, RK4 h = 1e-4 s")
     print(f"machine: {os.cpu_count()} cores, load average {load:.1f}, Python {sys.version.split()[0]}")
 
-    print("\nM(q) + h(q, q̇), per call:")
-    print(f"  {'robot':<7} {'numba RNEA+CRBA':>16} {'Pinocchio (Python)':>19}")
-    for robot, ours, theirs in model_cost():
-        print(f"  {robot:<7} {ours:>13.3f} µs {theirs:>16.3f} µs")
+    print("\nM(q) + h(q, q̇) and the solve, per call:")
+    print(f"  {'robot':<7} {'numba RNEA+CRBA':>16} {'numba solve':>12} {'Pinocchio crba+rnea':>20} {'Pinocchio aba':>14}")
+    for robot, ours, solved, theirs, theirs_aba in model_cost():
+        print(f"  {robot:<7} {ours:>13.3f} µs {solved:>9.3f} µs {theirs:>17.3f} µs {theirs_aba:>11.3f} µs")
+    print("  (Pinocchio from Python: each figure holds the bindings' call overhead)")
 
     print(f"\nscenarios/panda_fault.toml, {DURATION:g} s simulated, warm (best of 3):")
     print(f"  {'mode':<11} {'controller':<12} {'wall s':>8} {'RTF':>7} {'cpu s':>8} {'RTF cpu':>8}")
-    engine = {}
+    specs = {}
     for mode in ("continuous", "sampled"):
         for spec in _specs(PANDA, mode):
             simulate(spec)  # compile or load
             w = min(_timed(simulate, spec) for _ in range(3))
             c = min(_cpu(simulate, spec) for _ in range(3))
-            engine[(mode, spec.label)] = (w, c)
+            specs[(mode, spec.label)] = spec
             print(f"  {mode:<11} {spec.label:<12} {w:>8.3f} {DURATION / w:>7.1f} {c:>8.3f} {DURATION / c:>8.1f}")
-    print("  targets: INFTSMC continuous RTF >= 25, sampled >= 40")
 
-    pp = _specs(PANDA, "continuous", 0.01)[0].plant.pp
-    print("\nhand-written compiled loop of the same plant and controller (INFTSMC), warm:")
+    pp = specs[("continuous", "inftsmc")].plant.pp
+    print(f"\nINFTSMC, the engine and the hand-written compiled loop of the same plant and law "
+          f"(ftclab.dev.robothand) in turn, {PAIRS} pairs, medians:")
+    print(f"  {'mode':<11} {'engine s':>9} {'RTF':>6} {'target':>7} {'cpu s':>7} {'RTF cpu':>8} "
+          f"{'hand s':>7} {'cpu s':>7} {'engine/hand':>12} {'cpu':>6} {'target':>7}")
     for mode in ("continuous", "sampled"):
         sampled = mode == "sampled"
+        spec = specs[(mode, "inftsmc")]
         robothand.run(pp, 0.01, sampled=sampled)
-        t = min(_timed(robothand.run, pp, DURATION, 1e-4, sampled) for _ in range(3))
-        c = min(_cpu(robothand.run, pp, DURATION, 1e-4, sampled) for _ in range(3))
-        w_e, c_e = engine[(mode, "inftsmc")]
-        print(f"  {mode:<11} {t:.3f} s  RTF {DURATION / t:6.1f} (cpu {c:.3f} s, RTF {DURATION / c:.1f})   "
-              f"engine/hand-written: {w_e / t:.2f}x wall, {c_e / c:.2f}x cpu (target <= 1.3)")
+        ew, ec, hw, hc = [], [], [], []
+        for _ in range(PAIRS):
+            ew.append(_timed(simulate, spec))
+            hw.append(_timed(robothand.run, pp, DURATION, 1e-4, sampled))
+            ec.append(_cpu(simulate, spec))
+            hc.append(_cpu(robothand.run, pp, DURATION, 1e-4, sampled))
+        med = statistics.median
+        w_e, c_e, w_h, c_h = med(ew), med(ec), med(hw), med(hc)
+        ratio_w = med(e / h for e, h in zip(ew, hw))
+        ratio_c = med(e / h for e, h in zip(ec, hc))
+        print(f"  {mode:<11} {w_e:>9.3f} {DURATION / w_e:>6.1f} {TARGET_RTF[mode]:>6.0f}x {c_e:>7.3f} "
+              f"{DURATION / c_e:>8.1f} {w_h:>7.3f} {c_h:>7.3f} {ratio_w:>11.2f}x {ratio_c:>5.2f}x "
+              f"{TARGET_RATIO:>6.1f}x")
 
     print("\nfirst compile for a new joint count (a fresh process, the numba cache holding the UR5's 6 joints):")
     with tempfile.TemporaryDirectory() as cache:

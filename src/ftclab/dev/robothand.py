@@ -16,6 +16,7 @@ from numba import njit
 
 import ftclab.sim.jit  # noqa: F401  (cache location)
 
+from ftclab.sim.linalg import chol_solve_n
 from ftclab.sim.rigidbody import PW_ROWS, rnea_crba
 
 # scenarios/panda_fault.toml, written out (the test checks they agree); INFTSMC with ζ = 60, β = 20 as there.
@@ -27,31 +28,44 @@ DIST_SCALE = 0.3
 K1, K2, P, ZETA, BETA, GAM, VS, DELTA, OMEGA, EPS_S, EPS_A = 1.0, 0.8, 9 / 7, 60.0, 20.0, 0.6, 0.15, 0.5, 0.15, 1e-3, 1e-2
 
 
+FLOOR_A = EPS_A ** (GAM - 1.0)  # |ϑ1|^(γ-1) below ε_α
+FLOOR_S = EPS_S ** (P - 1.0)  # |s|^(p-1) below ε_s
+
+
 @njit(cache=True, error_model="numpy", inline="always")
-def _sp(x, a):  # pragma: no cover - jitted
-    return math.copysign(abs(x) ** a, x) if x != 0.0 else 0.0
+def _pow(ax, a):  # pragma: no cover - jitted
+    """|x|^a from ax = |x| ≥ 0 (0 at 0)."""
+    return ax**a if ax > 0.0 else 0.0
 
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _inftsmc(n, t, x, z, M, h, u, dz):  # pragma: no cover - jitted
-    """u = M a + h of INFTSMC (24) at state x (2n,), controller state z = [σ1 (n), Λ̂]; fills dz."""
+    """u = M a + h of INFTSMC (24) at state x (2n,), controller state z = [σ1 (n), Λ̂]; fills dz.
+
+    Three powers per joint, as a fast hand-written law would: |x|^(a-1) is |x|^a / |x| above the floor.
+    """
     lam = z[n]
     norm1 = 0.0
     for i in range(n):
         arg = OMEGA_REF[i] * t
-        qr = HOME[i] + AMP[i] * math.sin(arg)
+        sn = math.sin(arg)
+        qr = HOME[i] + AMP[i] * sn
         qdr = AMP[i] * OMEGA_REF[i] * math.cos(arg)
-        qddr = -AMP[i] * OMEGA_REF[i] * OMEGA_REF[i] * math.sin(arg)
+        qddr = -AMP[i] * OMEGA_REF[i] * OMEGA_REF[i] * sn
         e = x[i] - qr
         ed = x[n + i] - qdr
         s = ed + K1 * e
-        sig2 = _sp(s, P) + K2 * e
+        abs_s = abs(s)
+        sp = _pow(abs_s, P)
+        sig2 = math.copysign(sp, s) + K2 * e
         sig1 = z[i]
-        t2 = sig2 + ZETA * sig1 + BETA * _sp(sig1, GAM)
-        da = -ZETA * sig2 - GAM * BETA * max(abs(sig1), EPS_A) ** (GAM - 1.0) * sig2
-        xi = P * max(abs(s), EPS_S) ** (P - 1.0)
+        abs1 = abs(sig1)
+        g1 = _pow(abs1, GAM)
+        t2 = sig2 + ZETA * sig1 + BETA * math.copysign(g1, sig1)
+        da = -ZETA * sig2 - GAM * BETA * (g1 / abs1 if abs1 >= EPS_A else FLOOR_A) * sig2
+        xi = P * (sp / abs_s if abs_s >= EPS_S else FLOOR_S)
         sat = min(max(t2 / OMEGA, -1.0), 1.0)
-        v = -K2 * ed + da - sig1 - ZETA * t2 - sat * (lam + VS) - BETA * _sp(t2, GAM)
+        v = -K2 * ed + da - sig1 - ZETA * t2 - sat * (lam + VS) - BETA * math.copysign(_pow(abs(t2), GAM), t2)
         dz[i] = sig2
         norm1 += abs(t2)
         u[n + i] = qddr - K1 * ed + v / xi  # the acceleration a, kept beside u
@@ -72,25 +86,7 @@ def _accel(n, t, x, u, M, h, L, b, qdd):  # pragma: no cover - jitted
     w4 = x[n + 3]
     b[1] -= DIST_SCALE * (0.5 * w2 + math.sin(3.0 * x[1]) + 0.3 * math.sin(w2))
     b[3] -= DIST_SCALE * (1.3 * w4 + 1.1 * math.sin(2.0 * x[3]) + 0.8 * math.sin(w4))
-    for i in range(n):  # Cholesky of M, then the two triangular solves
-        for j in range(i + 1):
-            acc = M[i, j]
-            for k in range(j):
-                acc -= L[i, k] * L[j, k]
-            if i == j:
-                L[i, i] = math.sqrt(acc)
-            else:
-                L[i, j] = acc / L[j, j]
-    for i in range(n):
-        acc = b[i]
-        for k in range(i):
-            acc -= L[i, k] * qdd[k]
-        qdd[i] = acc / L[i, i]
-    for i in range(n - 1, -1, -1):
-        acc = qdd[i]
-        for k in range(i + 1, n):
-            acc -= L[k, i] * qdd[k]
-        qdd[i] = acc / L[i, i]
+    chol_solve_n(7, M, b, L, qdd)  # the engine's solve, its size a constant as in the kernel
     if t >= 1.0:
         qdd[1] += 15.0 * math.sin(x[1] * x[3]) + 3.0 * math.cos(x[n + 1] * x[3]) + 0.3 * math.cos(x[n + 3])
         qdd[3] += -0.2 * u[3]  # u: the commanded torque, as the scenario's expressions read it

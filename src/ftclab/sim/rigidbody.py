@@ -48,7 +48,9 @@ _CH = 28
 _CI = 31
 
 
-@njit(cache=True, error_model="numpy")
+# NRT off: the function allocates nothing, and with it on each call increfs and decrefs its six arrays
+# (atomic operations, 0.07 µs of the Panda's 0.7 µs a call).
+@njit(cache=True, error_model="numpy", _nrt=False)
 def rnea_crba(pp, q, qd, M, h, pw):  # pragma: no cover - jitted
     """Fill M: (n, n) kg m² (CRBA) and h = C q̇ + G + D q̇: (n,) N m (RNEA at q̈ = 0); q, qd: (n,).
 
