@@ -12,6 +12,7 @@ slice of the kernel, which is sized from the measured time per step to take abou
 
 from __future__ import annotations
 
+import glob
 import math
 import os
 import time
@@ -69,18 +70,18 @@ class Result:
 ChunkCallback = Callable[[SimSpec, Result, int, int], None]
 
 
-def _marker(n: int) -> str:
+def _marker(n: int, plant: int | str, model: int | str) -> str:
     import numba
 
-    return os.path.join(numba.config.CACHE_DIR, f"kernel-n{n}.compiled")
+    return os.path.join(numba.config.CACHE_DIR, f"kernel-n{n}-k{plant}-{model}.compiled")
 
 
-_RAN: set[int] = set()
+_RAN: set[tuple[int, int, int]] = set()
 
 
-def _mark(n: int) -> None:
+def _mark(key: tuple[int, int, int]) -> None:
     try:
-        path = _marker(n)
+        path = _marker(*key)
         if not os.path.exists(path):
             with open(path, "w"):
                 pass
@@ -88,14 +89,18 @@ def _mark(n: int) -> None:
         pass  # only a hint for the next run's message
 
 
-def kernel_cached(n: int) -> bool:
-    """Whether the kernel for n joints is on disk (else the first run compiles it, 10-20 s).
+def kernel_cached(n: int, plant: int | None = None, model: int | None = None) -> bool:
+    """Whether the kernel for n joints, a plant of kind ``plant`` and a controllers' model of kind
+    ``model`` (default: the plant's) is on disk (else the first run compiles it, 5-15 s); with no
+    ``plant``, whether one for n joints and any plant is.
 
     Told by a marker that :func:`simulate` leaves beside numba's cache once that kernel has run;
     the cache directory is keyed by the numeric sources, so the marker goes stale with it.
     """
     try:
-        return os.path.exists(_marker(n))
+        if plant is None:
+            return bool(glob.glob(_marker(n, "*", "*")))
+        return os.path.exists(_marker(n, plant, plant if model is None else model))
     except (AttributeError, TypeError):
         return True  # unknown: say nothing
 
@@ -160,8 +165,9 @@ def simulate(
     chunk = max(period, int(round(chunk_time / spec.h)) // period * period)
     efn = native(spec.program)
     cfn = spec.native()
-    run_chunk = K.run_chunk_for(n)
-    first = n not in _RAN
+    kinds = (n, inputs.plant.kind, inputs.model.kind)
+    run_chunk = K.run_chunk_for(*kinds)
+    first = kinds not in _RAN
     status = "ok"
     k = 0
     landed = 0  # log rows the kernel has written
@@ -211,8 +217,8 @@ def simulate(
         on_chunk(spec, result, logged, landed)
     logged = landed
     if first:
-        _RAN.add(n)
-        _mark(n)
+        _RAN.add(kinds)
+        _mark(kinds)
     result.t, result.signals, result.faults_active = _views(spec, logs, logged)
     result.status = status
     result.t_stop = min(k, spec.n_steps) * spec.h

@@ -23,7 +23,8 @@ import ftclab.sim.jit  # noqa: F401  (cache location; before any @njit)
 
 from ftclab.sim.exprgen import data_ptr
 from ftclab.sim.linalg import chol_solve
-from ftclab.sim.plants import mass_and_bias
+from ftclab.sim.plants import PLANAR, TWO_LINK_TOOL, planar_mass_and_bias, two_link_mass_and_bias
+from ftclab.sim.rigidbody import rnea_crba
 from ftclab.sim.signals import KERNEL_ROWS
 
 # Signal rows of the log array, named in ftclab.sim.signals (the law's own signals go to out_log and z_log);
@@ -237,9 +238,13 @@ def clip_state(z, lo, hi):  # pragma: no cover - jitted
             z[i] = hi[i]
 
 
-def _make_run_chunk(N: int):
-    """The kernel for robots of N joints: N is a compile-time constant, so that every loop over
-    joints unrolls (sampled mode, the paper's arm: 1.2x). Each N compiles once, cached."""
+def _make_run_chunk(N: int, PLANT: int, MODEL: int):
+    """The kernel for robots of N joints whose plant and controllers' model are of kinds PLANT and MODEL
+    (ftclab.sim.plants.TWO_LINK_TOOL ...): N is a compile-time constant, so that every loop over joints
+    unrolls (sampled mode, the paper's arm: 1.2x); the kinds are too, so that numba prunes the other
+    plants' code before it types and lowers the kernel (the compile time is mostly numba's, roughly in
+    proportion to the code it sees: one plant inlined at three sites instead of three). Each (N, PLANT,
+    MODEL) compiles once, cached."""
     # NRT (reference counting) is off: it costs ~10 ns per array per inlined call, which dominated the
     # loop. The kernel therefore allocates nothing; every buffer comes from ``workspace``.
     # nogil: a law stuck in a call (an endless loop) leaves the other threads running, so that a
@@ -361,7 +366,12 @@ def _make_run_chunk(N: int):
                     for i in range(n):
                         mheld[0, i] = qm[i]
                         mheld[1, i] = qdm[i]
-                mass_and_bias(model.kind, model.pp, model.pA, model.pg, qm, qdm, Mc, hc, pw)
+                if MODEL == TWO_LINK_TOOL:  # the plant's M and h (ftclab.sim.plants.mass_and_bias), one kind
+                    two_link_mass_and_bias(model.pp, qm, qdm, Mc, hc)
+                elif MODEL == PLANAR:
+                    planar_mass_and_bias(model.pA, model.pg, qm, qdm, Mc, hc, pw)
+                else:
+                    rnea_crba(model.pp, qm, qdm, Mc, hc, pw)
                 if cfn(t, data_ptr(qm), data_ptr(qdm), data_ptr(qr), data_ptr(qdr), data_ptr(qddr), data_ptr(Mc),
                        data_ptr(hc), data_ptr(z), data_ptr(cp), data_ptr(uc), data_ptr(dzv), data_ptr(out),
                        data_ptr(ub), data_ptr(work)) != 0:
@@ -404,7 +414,12 @@ def _make_run_chunk(N: int):
                 for i in range(n):
                     qm[i] = xs[i]
                     qdm[i] = xs[n + i]
-                mass_and_bias(plant.kind, plant.pp, plant.pA, plant.pg, qm, qdm, M, hb, pw)
+                if PLANT == TWO_LINK_TOOL:  # the plant's M and h (ftclab.sim.plants.mass_and_bias), one kind
+                    two_link_mass_and_bias(plant.pp, qm, qdm, M, hb)
+                elif PLANT == PLANAR:
+                    planar_mass_and_bias(plant.pA, plant.pg, qm, qdm, M, hb, pw)
+                else:
+                    rnea_crba(plant.pp, qm, qdm, M, hb, pw)
                 if mode == MODE_CONTINUOUS:
                     if st != 2:  # stages 1 and 2 share t + h/2
                         reference(n, ref, ts, qr, qdr, qddr)
@@ -413,7 +428,12 @@ def _make_run_chunk(N: int):
                     if has_sensor:
                         sense(n, ts, f_int, f_real, res_q, stuck, qm, qdm)
                     if measured:
-                        mass_and_bias(model.kind, model.pp, model.pA, model.pg, qm, qdm, Mm, hm, pw)
+                        if MODEL == TWO_LINK_TOOL:  # the plant's M and h (ftclab.sim.plants.mass_and_bias), one kind
+                            two_link_mass_and_bias(model.pp, qm, qdm, Mm, hm)
+                        elif MODEL == PLANAR:
+                            planar_mass_and_bias(model.pA, model.pg, qm, qdm, Mm, hm, pw)
+                        else:
+                            rnea_crba(model.pp, qm, qdm, Mm, hm, pw)
                     dzs = kz[st]
                     if cfn(ts, data_ptr(qm), data_ptr(qdm), data_ptr(qr), data_ptr(qdr), data_ptr(qddr), data_ptr(Mc),
                            data_ptr(hc), data_ptr(zs), data_ptr(cp), data_ptr(uc), data_ptr(dzs), data_ptr(out),
@@ -538,9 +558,11 @@ def _make_run_chunk(N: int):
 _KERNELS: dict = {}
 
 
-def run_chunk_for(n: int):
-    """The jitted ``run_chunk`` for robots of n joints (compiled or loaded from disk on first use)."""
-    fn = _KERNELS.get(n)
+def run_chunk_for(n: int, plant: int, model: int | None = None):
+    """The jitted ``run_chunk`` for robots of n joints with a plant of kind ``plant`` and a controllers'
+    model of kind ``model`` (default: the plant's), compiled or loaded from disk on first use."""
+    key = (n, plant, plant if model is None else model)
+    fn = _KERNELS.get(key)
     if fn is None:
-        fn = _KERNELS[n] = _make_run_chunk(n)
+        fn = _KERNELS[key] = _make_run_chunk(*key)
     return fn

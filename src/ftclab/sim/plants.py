@@ -198,36 +198,49 @@ def scaled(plant: PlantModel, x: float) -> PlantModel:
 @njit(cache=True, error_model="numpy", inline="always")
 def mass_and_bias(kind, pp, pA, pg, q, qd, M, h, pw):  # pragma: no cover - jitted
     """Fill M: (n, n) kg m² and h = C(q, q̇)q̇ + G(q): (n,) N m. pw: (PW_ROWS, n) workspace (planar, urdf)."""
-    n = q.shape[0]
     if kind == URDF:
         # Not inlined: the RNEA compiles once for every joint count and keeps the kernel's compile short.
         rigidbody.rnea_crba(pp, q, qd, M, h, pw)
-        return
-    if kind == TWO_LINK_TOOL:
-        a1 = pp[0]
-        a2 = pp[1]
-        a3 = pp[2]
-        a4 = pp[3]
-        e1 = pp[4]
-        e2 = pp[5]
-        c1 = math.cos(q[0])
-        s1 = math.sin(q[0])
-        c2 = math.cos(q[1])
-        s2 = math.sin(q[1])
-        m12 = a2 + a3 * c2 + a4 * s2
-        M[0, 0] = a1 + 2.0 * a3 * c2 + 2.0 * a4 * s2
-        M[0, 1] = m12
-        M[1, 0] = m12
-        M[1, 1] = a2
-        hh = a3 * s2 - a4 * c2
-        # cos/sin(q1 + q2) by the addition formulas: four trig calls instead of five.
-        c12 = c1 * c2 - s1 * s2
-        s12 = s1 * c2 + c1 * s2
-        g2 = a3 * e2 * c12 + a4 * e2 * s12
-        g1 = g2 + (a1 - a2 + e1) * e2 * c1
-        h[0] = -hh * qd[1] * qd[0] - hh * (qd[0] + qd[1]) * qd[1] + g1
-        h[1] = hh * qd[0] * qd[0] + g2
-        return
+    elif kind == TWO_LINK_TOOL:
+        two_link_mass_and_bias(pp, q, qd, M, h)
+    else:
+        planar_mass_and_bias(pA, pg, q, qd, M, h, pw)
+
+
+# One function per kind, so that a kernel compiled for one plant kind inlines that plant alone
+# (ftclab.sim.kernel: a third of the code to type and lower).
+@njit(cache=True, error_model="numpy", inline="always")
+def two_link_mass_and_bias(pp, q, qd, M, h):  # pragma: no cover - jitted
+    """mass_and_bias of the two-link arm (kind TWO_LINK_TOOL)."""
+    a1 = pp[0]
+    a2 = pp[1]
+    a3 = pp[2]
+    a4 = pp[3]
+    e1 = pp[4]
+    e2 = pp[5]
+    c1 = math.cos(q[0])
+    s1 = math.sin(q[0])
+    c2 = math.cos(q[1])
+    s2 = math.sin(q[1])
+    m12 = a2 + a3 * c2 + a4 * s2
+    M[0, 0] = a1 + 2.0 * a3 * c2 + 2.0 * a4 * s2
+    M[0, 1] = m12
+    M[1, 0] = m12
+    M[1, 1] = a2
+    hh = a3 * s2 - a4 * c2
+    # cos/sin(q1 + q2) by the addition formulas: four trig calls instead of five.
+    c12 = c1 * c2 - s1 * s2
+    s12 = s1 * c2 + c1 * s2
+    g2 = a3 * e2 * c12 + a4 * e2 * s12
+    g1 = g2 + (a1 - a2 + e1) * e2 * c1
+    h[0] = -hh * qd[1] * qd[0] - hh * (qd[0] + qd[1]) * qd[1] + g1
+    h[1] = hh * qd[0] * qd[0] + g2
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def planar_mass_and_bias(pA, pg, q, qd, M, h, pw):  # pragma: no cover - jitted
+    """mass_and_bias of the n-link planar arm (kind PLANAR)."""
+    n = q.shape[0]
     # Planar: absolute angles and rates by prefix sums.
     th = 0.0
     om = 0.0
