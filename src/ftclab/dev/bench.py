@@ -59,6 +59,28 @@ def _timed(fn, *args) -> float:
     return time.perf_counter() - t
 
 
+def _marginal(mode: str, short: float = 10.0, long: float = 50.0, repeats: int = 5) -> tuple[float, float]:
+    """Marginal wall time per simulated second, s/s, of ``simulate`` (INFTSMC on the fault scenario, logging
+    on) and of the hand-written loop (ftclab.dev.handloop): (long run - short run) / (long - short), so
+    that start-up and per-run costs drop out; each the median of ``repeats`` pairs, the two interleaved so
+    that both see the same load."""
+    import statistics
+
+    from ftclab.dev import handloop
+    from ftclab.sim.engine import simulate
+
+    specs = [next(s for s in _specs(mode, [f"sim.duration={d}"]) if s.label == "inftsmc") for d in (short, long)]
+    sampled = mode == "sampled"
+    simulate(specs[0])
+    handloop.run(0.01, sampled=sampled)
+    eng, hand = [], []
+    for _ in range(repeats):
+        eng.append((_timed(simulate, specs[1]) - _timed(simulate, specs[0])) / (long - short))
+        hand.append((_timed(handloop.run, long, 1e-4, sampled) - _timed(handloop.run, short, 1e-4, sampled))
+                    / (long - short))
+    return statistics.median(eng), statistics.median(hand)
+
+
 def _fresh(mode: str, env: dict[str, str] | None = None) -> dict[str, float]:
     cmd = [sys.executable, "-m", "ftclab.dev.bench", "--cold", mode]
     res = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, **(env or {})}, check=True)
@@ -76,7 +98,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"machine: {os.cpu_count()} cores, Python {sys.version.split()[0]}")
     with tempfile.TemporaryDirectory() as empty:
         nocache = _fresh("continuous", {"NUMBA_CACHE_DIR": empty})
-    print(f"\ncold, no cache (compiles the kernel): first run {nocache['inftsmc']:.2f} s in a fresh process")
+    print(f"\ncold, no cache (compiles the kernel for 2 joints, continuous mode, the two-link plant; the law and"
+          f" the expressions): first run {nocache['inftsmc']:.2f} s in a fresh process")
 
     rows = []
     for mode in MODES:
@@ -99,6 +122,12 @@ def main(argv: list[str] | None = None) -> int:
         handloop.run(0.01, sampled=sampled)
         t = min(_timed(handloop.run, duration, 1e-4, sampled) for _ in range(5))
         print(f"  {mode:<11} {t:.3f} s  RTF {duration / t:6.1f}   engine/hand-written: {engine[mode] / t:.2f}x")
+    print("  marginal cost per simulated second ((50 s run - 10 s run) / 40 s: fixed costs drop out; median of 5,"
+          " engine and hand loop interleaved):")
+    for mode in MODES:
+        eng, hand = _marginal(mode)
+        print(f"  {mode:<11} engine {1e3 * eng:6.2f} ms/s   hand-written {1e3 * hand:6.2f} ms/s   "
+              f"engine/hand-written: {eng / hand:.2f}x   (target <= 1.15x)")
 
     _bench_plugins(duration)
     _bench_realism(duration)
