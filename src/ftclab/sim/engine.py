@@ -70,16 +70,16 @@ class Result:
 ChunkCallback = Callable[[SimSpec, Result, int, int], None]
 
 
-def _marker(n: int, mode: int | str, plant: int | str, model: int | str) -> str:
+def _marker(n: int, plant: int | str, model: int | str) -> str:
     import numba
 
-    return os.path.join(numba.config.CACHE_DIR, f"kernel-n{n}-m{mode}-k{plant}-{model}.compiled")
+    return os.path.join(numba.config.CACHE_DIR, f"kernel-n{n}-k{plant}-{model}.compiled")
 
 
-_RAN: set[tuple[int, int, int, int]] = set()
+_RAN: set[tuple[int, int, int]] = set()
 
 
-def _mark(key: tuple[int, int, int, int]) -> None:
+def _mark(key: tuple[int, int, int]) -> None:
     try:
         path = _marker(*key)
         if not os.path.exists(path):
@@ -89,18 +89,18 @@ def _mark(key: tuple[int, int, int, int]) -> None:
         pass  # only a hint for the next run's message
 
 
-def kernel_cached(n: int, mode: int | None = None, plant: int | None = None, model: int | None = None) -> bool:
-    """Whether the kernel for n joints in mode ``mode`` (kernel.MODE_*), a plant of kind ``plant`` and a
-    controllers' model of kind ``model`` (default: the plant's) is on disk (else the first run compiles
-    it, 5-15 s); with no ``mode`` and ``plant``, whether one for n joints is.
+def kernel_cached(n: int, plant: int | None = None, model: int | None = None) -> bool:
+    """Whether the kernel for n joints, a plant of kind ``plant`` and a controllers' model of kind
+    ``model`` (default: the plant's) is on disk (else the first run compiles it, 5-15 s); with no
+    ``plant``, whether one for n joints and any plant is.
 
     Told by a marker that :func:`simulate` leaves beside numba's cache once that kernel has run;
     the cache directory is keyed by the numeric sources, so the marker goes stale with it.
     """
     try:
-        if mode is None or plant is None:
-            return bool(glob.glob(_marker(n, "*" if mode is None else mode, "*" if plant is None else plant, "*")))
-        return os.path.exists(_marker(n, mode, plant, plant if model is None else model))
+        if plant is None:
+            return bool(glob.glob(_marker(n, "*", "*")))
+        return os.path.exists(_marker(n, plant, plant if model is None else model))
     except (AttributeError, TypeError):
         return True  # unknown: say nothing
 
@@ -165,7 +165,7 @@ def simulate(
     chunk = max(period, int(round(chunk_time / spec.h)) // period * period)
     efn = native(spec.program)
     cfn = spec.native()
-    kinds = (n, inputs.clock.mode, inputs.plant.kind, inputs.model.kind)
+    kinds = (n, inputs.plant.kind, inputs.model.kind)
     run_chunk = K.run_chunk_for(*kinds)
     first = kinds not in _RAN
     status = "ok"

@@ -238,14 +238,15 @@ def clip_state(z, lo, hi):  # pragma: no cover - jitted
             z[i] = hi[i]
 
 
-def _make_run_chunk(N: int, MODE: int, PLANT: int, MODEL: int):
+def _make_run_chunk(N: int, PLANT: int, MODEL: int):
     """The kernel for robots of N joints whose plant and controllers' model are of kinds PLANT and MODEL
-    (ftclab.sim.plants.TWO_LINK_TOOL ...), in mode MODE (MODE_CONTINUOUS or MODE_SAMPLED): N is a
-    compile-time constant, so that every loop over joints unrolls (sampled mode, the paper's arm: 1.2x);
-    the kinds and the mode are too, so that numba prunes the other plants' and the other mode's code
-    before it types and lowers the kernel (the compile time is mostly numba's, roughly in proportion to
-    the code it sees), and the loop of each mode carries none of the other's. Each (N, MODE, PLANT,
-    MODEL) compiles once, cached."""
+    (ftclab.sim.plants.TWO_LINK_TOOL ...): N is a compile-time constant, so that every loop over joints
+    unrolls (sampled mode, the paper's arm: 1.2x); the kinds are too, so that numba prunes the other
+    plants' code before it types and lowers the kernel (the compile time is mostly numba's, roughly in
+    proportion to the code it sees: one plant inlined at three sites instead of three). Each (N, PLANT,
+    MODEL) compiles once, cached. The mode stays a run-time value: a kernel per mode compiled in 12-15 s
+    of CPU instead of 17 but ran the paper's arm only ~2 % faster sampled, and the tests use both modes
+    of most arms, so it would have cost them more compiling than it saved."""
     # NRT (reference counting) is off: it costs ~10 ns per array per inlined call, which dominated the
     # loop. The kernel therefore allocates nothing; every buffer comes from ``workspace``.
     # nogil: a law stuck in a call (an endless loop) leaves the other threads running, so that a
@@ -280,7 +281,7 @@ def _make_run_chunk(N: int, MODE: int, PLANT: int, MODEL: int):
         n = N
         n_steps = clock.n_steps
         h_step = clock.h
-        mode = MODE  # == clock.mode (run_chunk_for)
+        mode = clock.mode
         ctrl_every = clock.ctrl_every
         log_every = clock.log_every
         f_int = task.f_int
@@ -557,11 +558,10 @@ def _make_run_chunk(N: int, MODE: int, PLANT: int, MODEL: int):
 _KERNELS: dict = {}
 
 
-def run_chunk_for(n: int, mode: int, plant: int, model: int | None = None):
-    """The jitted ``run_chunk`` for robots of n joints in mode ``mode`` (MODE_*) with a plant of kind
-    ``plant`` and a controllers' model of kind ``model`` (default: the plant's), compiled or loaded from
-    disk on first use."""
-    key = (n, mode, plant, plant if model is None else model)
+def run_chunk_for(n: int, plant: int, model: int | None = None):
+    """The jitted ``run_chunk`` for robots of n joints with a plant of kind ``plant`` and a controllers'
+    model of kind ``model`` (default: the plant's), compiled or loaded from disk on first use."""
+    key = (n, plant, plant if model is None else model)
     fn = _KERNELS.get(key)
     if fn is None:
         fn = _KERNELS[key] = _make_run_chunk(*key)
