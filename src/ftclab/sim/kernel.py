@@ -1,8 +1,8 @@
 """The jitted closed loop: plant, faults, disturbance, controller, fixed-step RK4 and logging.
 
-One kernel per number of joints serves every plant by integer dispatch, and every control law
+One kernel per number of joints and plant kind (:func:`run_chunk_for`) serves every control law
 (:mod:`ftclab.sim.lawgen`) and every fault or disturbance formula (:mod:`ftclab.sim.exprgen`) as a
-native function argument, so it compiles once per joint count.
+native function argument, so it compiles once per joint count and plant kind.
 It advances a run by a chunk of steps and keeps all of its state in arrays owned by the caller,
 so the engine can stream logs, show progress and stop cleanly between chunks.
 
