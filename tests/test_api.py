@@ -96,7 +96,7 @@ def test_run_is_stored_like_a_cli_run(runs: tuple[Path, ftclab.Run, Path]) -> No
     root, run, cli_dir = runs
     assert run.path == root / run.id and run.path.is_dir()
     assert sorted(p.name for p in run.path.iterdir()) == sorted(p.name for p in cli_dir.iterdir()) == [
-        "manifest.json", "metrics.json", "scenario.toml", "signals.mcap"]
+        "manifest.json", "metrics.json", "record.json", "scenario.toml", "signals.mcap"]
     assert not list(root.glob(".tmp-*"))
     assert (run.path / "scenario.toml").read_text() == (cli_dir / "scenario.toml").read_text()
 

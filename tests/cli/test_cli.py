@@ -146,7 +146,8 @@ def test_run_files_manifest_and_log_equal_engine(warm: Path, tmp_path: Path) -> 
     rid = run.name
     assert rid in p.stdout and f"ftclab show {rid}" in p.stdout
     assert "inftsmc" in p.stdout and "RMSE" in p.stdout
-    assert sorted(x.name for x in run.iterdir()) == ["manifest.json", "metrics.json", "scenario.toml", "signals.mcap"]
+    assert sorted(x.name for x in run.iterdir()) == ["manifest.json", "metrics.json", "record.json", "scenario.toml",
+                                                       "signals.mcap"]
     assert not list((tmp_path / "runs").glob(".tmp-*"))
 
     # run id: sortable timestamp, scenario name, random suffix

@@ -25,7 +25,7 @@ import pytest
 
 from ftclab.cli.root import main
 from ftclab.store import runstore as rs
-from ftclab.store.index import INDEX_FILE, fast_toml
+from ftclab.store.index import INDEX_FILE
 from helpers import cli_env, ftclab_popen, run_cli as cli, single_error
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -296,21 +296,6 @@ def test_concurrent_runs_and_queries_leave_a_sound_index(real: Path, tmp_path: P
         assert json.loads(out)["annotations"]["tags"] == [f"w{i}"]
 
 
-def test_fast_toml_reads_what_tomllib_reads(synthetic: Path, real: Path) -> None:
-    """The index's reader of ftclab-written scenario.toml agrees with tomllib, and declines the rest."""
-    from ftclab.store.runner import plan_run
-
-    texts = [p.read_text() for p in [*real.glob("*/scenario.toml"), *synthetic.rglob("scenario.toml")]]
-    for name in ("normal", "fault", "tloe"):
-        texts.append(plan_run(ROOT / "scenarios" / f"{name}.toml").resolved_toml)
-    texts.append('a = "x\\"y"\nb = "tab\\there \\u00e9"\nc = "q\\\\"\nd = ""\ne = -1.5e-07\nf = inf\n')
-    for t in texts:
-        assert fast_toml(t) == tomllib.loads(t)
-    for other in ('a = { b = 1 }\n', 'a = [\n    [\n        1,\n    ],\n]\n', "a = 1979-05-27\n", "a = 'x'\n",
-                  '[a]\nb = 1\n[a]\nc = 2\n', 'a = """x"""\n'):
-        assert fast_toml(other) is None
-
-
 # ----------------------------------------------------------------------------- names, tags, notes
 
 
@@ -517,8 +502,8 @@ def test_gc_removes_the_trash_dead_runs_and_replays_and_says_the_bytes(runs: Pat
         assert [k["path"] for k in rep["kept"]] == [str(live)] and live.exists()
     finally:
         os.close(fd)
-    assert run_files(keep).keys() == {"annotations.toml", "manifest.json", "metrics.json", "scenario.toml",
-                                      "signals.mcap"} - ({"annotations.toml"} if not (keep / "annotations.toml").exists()
+    assert run_files(keep).keys() == {"annotations.toml", "manifest.json", "metrics.json", "record.json",
+                                      "scenario.toml", "signals.mcap"} - ({"annotations.toml"} if not (keep / "annotations.toml").exists()
                                                          else set())
     code, out, _ = cli(capsys, "gc", "--runs-dir", runs)
     assert code == 0 and "nothing to remove" in out

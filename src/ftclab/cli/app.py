@@ -1,12 +1,23 @@
-"""The Typer application every command registers on, and the state of one invocation."""
+"""The Typer application every command registers on, and the state of one invocation.
+
+The commands are registered lazily: the group knows each command's name, module and one-line help
+(:data:`LAZY`, filled by :mod:`ftclab.cli.root`) and imports a command's module only when that
+command is run, completed or asked for its help. ``ftclab --help`` and the completion of command
+names import no command module (they list the one-line helps), so they start with typer, rich and
+the standard library alone.
+"""
 
 from __future__ import annotations
 
 import errno
-from typing import Annotated, Any
+import importlib
+import os
+import sys
+import types
+from typing import Annotated, Any, NamedTuple
 
 import typer
-from typer.core import TyperGroup
+from typer.core import TyperCommand, TyperGroup
 
 from ftclab.version import __version__
 
@@ -38,12 +49,154 @@ def closed_pipe(err: BaseException) -> bool:
     return isinstance(err, BrokenPipeError) or (isinstance(err, OSError) and err.errno == errno.EPIPE)
 
 
+class Lazy(NamedTuple):
+    """A command not imported yet: the module that registers it, and its help's first paragraph
+    (what ``ftclab --help`` and the completion of command names show; tests/cli/test_startup.py
+    checks it is the command's own)."""
+
+    module: str
+    help: str
+
+
+LAZY: dict[str, Lazy] = {}
+"""name -> the command's :class:`Lazy`, in the order of the help (filled by :mod:`ftclab.cli.root`)."""
+
+
+class _Deferred:
+    """Stands for a class of a rich module that typer's help module imports at its top but the help
+    never uses (Markdown: rich_markup_mode is "rich"; Traceback: pretty exceptions are off): the real
+    module is imported on first use."""
+
+    def __init__(self, module: str, name: str) -> None:
+        self._where = (module, name)
+
+    def _target(self) -> Any:
+        module, name = self._where
+        return getattr(importlib.import_module(module), name)
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        return self._target()(*args, **kwargs)
+
+    def __getattr__(self, attr: str) -> Any:
+        return getattr(self._target(), attr)
+
+    def __or__(self, other: Any) -> Any:  # an annotation typer evaluates at import (``Markdown | Text``)
+        return Any
+
+    __ror__ = __or__
+
+
+# rich.markdown (markdown-it, pygments) and rich.traceback (pygments, attrs) are half of what typer's
+# help module costs to import (~50 ms of ~80 ms, measured by ftclab.dev.benchcli's floor rows)
+_DEFERRED = (("rich.markdown", "Markdown"), ("rich.traceback", "Traceback"))
+
+
+def import_help_renderer() -> None:
+    """Import typer's rich help module without the two rich modules the help does not use.
+
+    Placeholder modules stand in for them during that one import only; they are then taken out of
+    ``sys.modules``, so that any later ``import rich.markdown`` imports the real one. Should a typer
+    release use them at import, the ordinary import is made instead.
+    """
+    if "typer.rich_utils" in sys.modules:
+        return
+    placed: dict[str, types.ModuleType] = {}
+    for module, name in _DEFERRED:
+        if module not in sys.modules:
+            stub = types.ModuleType(module)
+            setattr(stub, name, _Deferred(module, name))
+            sys.modules[module] = placed[module] = stub
+    try:
+        importlib.import_module("typer.rich_utils")
+    except Exception:  # noqa: BLE001 - a typer that needs them at import: the ordinary import below
+        sys.modules.pop("typer.rich_utils", None)
+    finally:
+        for module, stub in placed.items():
+            if sys.modules.get(module) is stub:
+                del sys.modules[module]
+    importlib.import_module("typer.rich_utils")
+
+
+def _raw_value(ctx: Any, value: Any) -> Any:
+    return value
+
+
+def _as_typed(params: list[Any]) -> None:
+    """Shell completion: the parameters' values as typed, unchecked (typer checks a value through a
+    pydantic TypeAdapter, whose import costs a completion ~85 ms; a completion only reads them)."""
+    for p in params:
+        p.process_value = _raw_value
+
+
+def _light_help(cmd: Any) -> Any:
+    """A command's help printed through :func:`import_help_renderer`."""
+    if "format_help" in vars(cmd):
+        return cmd
+    format_help = cmd.format_help
+
+    def light_format_help(ctx: Any, formatter: Any) -> Any:
+        import_help_renderer()
+        return format_help(ctx, formatter)
+
+    cmd.format_help = light_format_help
+    return cmd
+
+
 class _Group(TyperGroup):
     """The ftclab group: its own flags and every subcommand's flags shown without a value placeholder;
-    a closed pipe, while the help is printed or a command runs, raised as :class:`PipeClosed`."""
+    a closed pipe, while the help is printed or a command runs, raised as :class:`PipeClosed`; the
+    commands of :data:`LAZY` imported when needed (see the module's doc)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        for name, lazy in LAZY.items():
+            if name not in self.commands:  # a stand-in until the command is needed
+                stand_in = TyperCommand(name, help=lazy.help)
+                stand_in._ftclab_lazy = True  # type: ignore[attr-defined]
+                self.commands[name] = _light_help(stand_in)
+
+    def list_commands(self, ctx: Any) -> list[str]:
+        return [*LAZY, *(name for name in self.commands if name not in LAZY)]
+
+    def _load(self, name: str) -> Any:
+        """The real command ``name``: its module imported (it registers on :data:`app`), then built."""
+        cmd = self.commands.get(name)
+        if cmd is None or not getattr(cmd, "_ftclab_lazy", False):
+            return cmd
+        import typer.main
+
+        importlib.import_module(LAZY[name].module)
+        for info in app.registered_commands:
+            if info.callback is not None and (info.name or typer.main.get_command_name(info.callback.__name__)) == name:
+                cmd = typer.main.get_command_from_info(info, pretty_exceptions_short=app.pretty_exceptions_short,
+                                                       rich_markup_mode=app.rich_markup_mode)
+                self.commands[name] = _light_help(cmd)
+                return cmd
+        raise RuntimeError(f"ftclab.cli.root names a command {name!r} that {LAZY[name].module} does not register")
+
+    def resolve_command(self, ctx: Any, args: list[str]) -> Any:
+        if args and args[0] in LAZY:
+            self._load(args[0])
+        name, cmd, rest = super().resolve_command(ctx, args)
+        if cmd is not None and ctx.resilient_parsing:
+            _as_typed(cmd.get_params(ctx))
+        return name, cmd, rest
+
+    def _main_shell_completion(self, ctx_args: Any, prog_name: str, complete_var: str | None = None) -> None:
+        var = complete_var or f"_{prog_name.replace('-', '_').upper()}_COMPLETE"
+        if not os.environ.get(var, "").endswith("bash"):  # zsh, fish, PowerShell: help texts through rich
+            import_help_renderer()
+        return super()._main_shell_completion(ctx_args, prog_name, complete_var)
+
+    def format_help(self, ctx: Any, formatter: Any) -> None:
+        import_help_renderer()
+        return super().format_help(ctx, formatter)
 
     def get_params(self, ctx: Any) -> list[Any]:
-        return _plain_flags(super().get_params(ctx))
+        params = _plain_flags(super().get_params(ctx))
+        if ctx is not None and ctx.resilient_parsing:
+            _as_typed(params)
+        return params
 
     def make_context(self, *args: Any, **kwargs: Any) -> Any:  # ftclab --help is printed here
         try:

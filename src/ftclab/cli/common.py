@@ -9,7 +9,6 @@ from typing import TYPE_CHECKING, Annotated, Any, Optional
 
 import typer
 
-from ftclab.cli.progress import isatty
 from ftclab.store import runstore as rs
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -89,6 +88,15 @@ def console(stderr: bool = False) -> "Console":
     if not isatty(stream):
         width = int(os.environ.get("COLUMNS", 0) or 100)
     return Console(file=stream, highlight=False, width=width, soft_wrap=False)
+
+
+def isatty(stream: Any) -> bool:
+    """Whether ``stream`` is a terminal (False for closed or fake streams); :func:`ftclab.cli.progress.isatty`
+    without importing that module (the run's reporter and its imports) into every command."""
+    try:
+        return bool(stream.isatty())
+    except (AttributeError, ValueError):
+        return False
 
 
 def print_json(data: Any) -> None:

@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable
 
+from ftclab.cli.common import isatty  # noqa: F401  (also imported from here)
 from ftclab.store.runner import Reporter as RunReporter
 from ftclab.studies.campaign.reporter import Reporter as CampaignReporter
 
@@ -25,12 +26,6 @@ if TYPE_CHECKING:  # pragma: no cover
     from ftclab.studies.paper.jobs import Job
 
 
-def isatty(stream: Any) -> bool:
-    """Whether ``stream`` is a terminal (False for closed or fake streams)."""
-    try:
-        return bool(stream.isatty())
-    except (AttributeError, ValueError):
-        return False
 
 
 def progress_style(quiet: bool) -> str:

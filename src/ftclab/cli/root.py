@@ -1,8 +1,9 @@
 """The ftclab command line's entry point: the commands registered in order, and ``main()``.
 
-Startup is kept fast: only typer and the standard library are imported here; the numeric stack
-(numpy, numba, pydantic, mcap, matplotlib) and rich are imported inside the commands that need
-them. User errors (:class:`ftclab.errors.FtclabError`, bad command lines) print one line and exit
+Startup is kept fast: only typer and the standard library are imported here, and a command's
+module only when that command is needed (:data:`ftclab.cli.app.LAZY`); the numeric stack (numpy,
+numba, pydantic, mcap, matplotlib) and rich are imported inside the commands that need them
+(tests/cli/test_startup.py pins what ``ftclab --help`` imports). User errors (:class:`ftclab.errors.FtclabError`, bad command lines) print one line and exit
 2; internal errors exit 1 with a short message (the traceback with ``--debug``).
 """
 
@@ -14,8 +15,7 @@ from pathlib import Path
 
 import typer
 
-from ftclab.cli.app import PipeClosed, State, app, closed_pipe
-from ftclab.cli.common import error_line as _error_line
+from ftclab.cli.app import LAZY, Lazy, PipeClosed, State, app, closed_pipe
 from ftclab.errors import FtclabError
 
 EXIT_USER = 2
@@ -25,16 +25,50 @@ EXIT_INTERNAL = 1
 # ----------------------------------------------------------------------------- entry point
 
 
-# The command modules register on the app as they are imported, in the order of the help.
-from ftclab.cli import runs as _runs  # noqa: E402,F401  (run, replay, validate, runs, show)
-from ftclab.cli import compare as _compare  # noqa: E402,F401
-from ftclab.cli import reproduce as _reproduce  # noqa: E402,F401
-from ftclab.cli import sweep as _sweep  # noqa: E402,F401
-from ftclab.cli import tune as _tune  # noqa: E402,F401
-from ftclab.cli import rerun as _rerun  # noqa: E402,F401
-from ftclab.cli import export as _export  # noqa: E402,F401
-from ftclab.cli import robots as _robots  # noqa: E402,F401
-from ftclab.cli import controllers as _controllers  # noqa: E402,F401
+# Every command, in the order of the help: its module (which registers it on the app when imported,
+# only once the command is needed) and its help's first paragraph (ftclab --help, completion).
+_COMMANDS = (
+    ("run", "runs", "Run every controller of a scenario (or those named) and store the run."),
+    ("replay", "runs", "Replay a run's MCAP log into a Rerun recording: the arms moving beside their error traces."),
+    ("validate", "runs", "Check a scenario file without running it."),
+    ("runs", "runs", "List the runs, campaigns' included (oldest first): id, scenario, overrides, tags, controllers, "
+                     "status."),
+    ("show", "runs", "Print a run's manifest, its name, tags and note, and its metrics."),
+    ("tag", "tracking", "Add or remove a run's tags (kept in its annotations.toml, beside the manifest)."),
+    ("note", "tracking", "Set or print a run's note (and with --name its name), kept in its annotations.toml."),
+    ("rm", "tracking", "Move runs to runs/.trash/ (one rename each: ftclab restore brings them back, ftclab gc "
+                       "deletes them)."),
+    ("restore", "tracking", "Move runs back from runs/.trash/ to where they were."),
+    ("gc", "tracking", "Delete for good: the trash, and with the flags dead runs' leftovers and replays; prints each "
+                       "and the bytes freed."),
+    ("campaigns", "tracking", "List the campaigns (oldest first): points done of all, status, log, sweep file."),
+    ("compare", "compare", "Compare metrics side by side with differences, then the scenario keys that differ."),
+    ("reproduce", "reproduce", "Reproduce the paper: run its scenarios, check its claims with numbers, draw its "
+                               "figures."),
+    ("sweep", "sweep", "Run a sweep or Monte Carlo campaign: every point of SWEEP.toml, in parallel."),
+    ("tune", "tune", "Tune a controller's gains (or any scenario key) with Optuna: see docs/tune.md."),
+    ("rerun", "rerun", "Run a stored run again: its resolved scenario, with the same controllers, as a new run."),
+    ("export", "export", "Export runs as a table (CSV, Parquet, JSON) or to an MLflow tracking store."),
+    ("robots", "robots", "List the shipped arms (example-robot-data): their joints, locked joints and licence."),
+    ("controllers", "controllers", "List the known control laws: their parameters (default, unit, range, source) "
+                                   "and logged signals."),
+)
+LAZY.update((name, Lazy(f"ftclab.cli.{module}", text)) for name, module, text in _COMMANDS)
+
+
+def load_commands() -> None:
+    """Import every command module (each registers its commands on :data:`app`): for code that
+    walks ``app.registered_commands`` (the docs generator, tests); the CLI itself needs none of it."""
+    import importlib
+
+    for lazy in LAZY.values():
+        importlib.import_module(lazy.module)
+
+
+def _error_line(message: str) -> None:
+    from ftclab.cli.common import error_line
+
+    error_line(message)
 
 
 def _exit_now(code: int) -> None:

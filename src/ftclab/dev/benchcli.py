@@ -1,6 +1,6 @@
 """Benchmarks of the CLI, for ftclab.dev.bench: startup, a warm run of scenarios/fault.toml, the log.
 
-:func:`cli_bench` returns ``(name, value, unit)`` rows. Everything runs in a temporary directory
+:func:`startup_bench` and :func:`cli_bench` return ``(name, value, unit)`` rows. Everything runs in a temporary directory
 through real subprocesses of the installed ``ftclab`` console script (``python -m ftclab`` if it
 is not on PATH beside the interpreter); the numba kernel is warmed (compiled and cached on disk
 if needed) by one run before the timed ones.
@@ -54,8 +54,115 @@ def _time(args: list[str], cwd: Path, repeat: int) -> tuple[float, subprocess.Co
     return best, proc
 
 
+# A process that starts ftclab as the console script does, but ends the moment the command's function
+# would be called (its options parsed): it prints when that was (time.time(), comparable with the
+# parent's clock) and the CPU the process had used by then.
+_PROBE = """
+import os, sys, time
+from typer._click import core
+from typer.core import TyperGroup
+
+_invoke = core.Command.invoke
+
+
+def invoke(self, ctx):
+    if isinstance(self, TyperGroup):
+        return _invoke(self, ctx)
+    sys.stderr.write(f"\\nftclab-start {time.time()!r} {time.process_time()!r}\\n")
+    sys.stderr.flush()
+    os._exit(0)
+
+
+core.Command.invoke = invoke
+from ftclab.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+HELP_TARGET = 0.2
+"""s: ``ftclab --help``, median (issue 23, item 3)."""
+START_TARGET = 0.3
+"""s: from the process's start to the command's function, every command (issue 23, item 3)."""
+
+
+def _startup_env() -> dict[str, str]:
+    env = _env()
+    env["PYTHONPATH"] = str(ROOT / "src") + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    return env
+
+
+def _children_cpu() -> float:
+    import resource
+
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
+def _spawn(args: list[str], cwd: Path) -> tuple[float, float]:
+    """(wall, CPU) of one process, s."""
+    c0 = _children_cpu()
+    t0 = time.perf_counter()
+    subprocess.run(args, cwd=cwd, env=_startup_env(), capture_output=True, timeout=300)
+    return time.perf_counter() - t0, _children_cpu() - c0
+
+
+def _started(args: list[str], cwd: Path) -> tuple[float, float]:
+    """(wall, CPU) from the process's start to the command's function, s (:data:`_PROBE`)."""
+    t0 = time.time()
+    p = subprocess.run([sys.executable, "-c", _PROBE, *args], cwd=cwd, env=_startup_env(), capture_output=True,
+                       text=True, timeout=300)
+    line = [ln for ln in p.stderr.splitlines() if ln.startswith("ftclab-start ")]
+    if not line:
+        raise RuntimeError(f"ftclab {' '.join(args)} did not start its command ({p.returncode}): {p.stderr.strip()}")
+    _, when, cpu = line[-1].split()
+    return float(when) - t0, float(cpu)
+
+
+def startup_bench(repeat: int = 7) -> list[tuple[str, float, str]]:
+    """Start-up rows (name, value, unit), medians of ``repeat`` runs taken in turns (a busy machine
+    slows them alike), wall and CPU (user + system; a busy machine inflates it much less):
+
+    - ``startup.floor.python`` / ``.typer`` / ``.typer_rich_help``: ``python -c pass``, ``import
+      typer``, and typer with its rich help module (what any typer CLI's help pays), s;
+    - ``startup.help``: ``ftclab --help``, beside :data:`HELP_TARGET`;
+    - ``startup.start.<command>``: from the process's start to the command's function (its options
+      parsed: typer's checks of them import pydantic), beside :data:`START_TARGET`: ``runs`` on an
+      empty store, ``validate``, ``controllers``, ``run``, ``show``, ``compare``, ``sweep``, ``tune``.
+    """
+    import statistics
+
+    sweep = ROOT / "scenarios" / "sweeps" / "beyond_torque_limit.toml"
+    tune = ROOT / "scenarios" / "tune" / "inftsmc_fault.toml"
+    floors = {"python": "pass", "typer": "import typer", "typer_rich_help": "import typer, typer.rich_utils"}
+    starts = {"runs": ["runs"], "validate": ["validate", str(FAULT)], "controllers": ["controllers"],
+              "run": ["run", str(FAULT)], "show": ["show", "latest"], "compare": ["compare", "latest"],
+              "sweep": ["sweep", str(sweep)], "tune": ["tune", str(tune)]}
+    samples: dict[str, list[tuple[float, float]]] = {}
+    with tempfile.TemporaryDirectory(prefix="ftclab-bench-") as tmp:
+        d = Path(tmp)  # no runs/ here: an empty store
+        for _ in range(repeat):
+            for name, code in floors.items():
+                samples.setdefault(f"startup.floor.{name}", []).append(_spawn([sys.executable, "-c", code], d))
+            samples.setdefault("startup.help", []).append(_spawn([*_command(), "--help"], d))
+            for name, args in starts.items():
+                samples.setdefault(f"startup.start.{name}", []).append(_started(args, d))
+    rows: list[tuple[str, float, str]] = []
+    for name, vals in samples.items():
+        unit = f"s   (target <= {_target(name):g} s)" if _target(name) else "s"
+        rows.append((name, statistics.median(v[0] for v in vals), unit))
+        rows.append((f"{name}.cpu", statistics.median(v[1] for v in vals), unit))
+    return rows
+
+
+def _target(name: str) -> float | None:
+    if name == "startup.help":
+        return HELP_TARGET
+    if name.startswith("startup.start."):
+        return START_TARGET
+    return None
+
+
 def cli_bench(repeat: int = 3, scenario: str | os.PathLike[str] | None = None) -> list[tuple[str, float, str]]:
-    """Rows (name, value, unit):
+    """Rows (name, value, unit): the start-up rows of :func:`startup_bench` first, then
 
     - ``cli.help``: ``ftclab --help`` wall time (best of ``repeat``), s;
     - ``cli.runs``: ``ftclab runs`` over the runs made here, s;
@@ -69,7 +176,7 @@ def cli_bench(repeat: int = 3, scenario: str | os.PathLike[str] | None = None) -
     from ftclab.store.mcaplog import LogWriter, read_log
 
     path = Path(scenario) if scenario is not None else FAULT
-    rows: list[tuple[str, float, str]] = []
+    rows = startup_bench()
     with tempfile.TemporaryDirectory(prefix="ftclab-bench-") as tmp:
         d = Path(tmp)
         t_help, _ = _time(["--help"], d, repeat)
@@ -119,4 +226,4 @@ def cli_bench(repeat: int = 3, scenario: str | os.PathLike[str] | None = None) -
 
 if __name__ == "__main__":  # pragma: no cover
     for name, value, unit in cli_bench():
-        print(f"{name:28s} {value:12.4g} {unit}")
+        print(f"{name:34s} {value:12.4g} {unit}")

@@ -11,6 +11,8 @@ checksum recomputed), the start time one second apart, a name on every 10th run 
 3rd; the run ids are ``<time>-fault-<hex>``. A tenth of the runs are the runs of 4 campaigns
 (``runs/<campaign>/<run_id>/``, each with a campaign.json). signals.mcap is not copied: each run
 gets a 16-byte MCAP (the magic, twice: the footer check passes) and the manifest records that size.
+Each run then gets its record (record.json), as a run writes it when it ends; ``--no-records``
+makes runs of an older ftclab instead, which the index reads from their files.
 
 Prints the wall and CPU time (s; CPU: user + system of this process and its children, which a
 busy machine inflates much less than wall time): the generation; the index rebuild from scratch in-process; ``ftclab runs --where ...
@@ -59,12 +61,15 @@ def _scaled(x: object, f: float) -> object:
     return x
 
 
-def generate(root: Path, seed_run: Path, n: int, *, campaigns: int = 4, rng: random.Random | None = None) -> None:
-    """``n`` synthetic runs under ``root`` made from ``seed_run``'s small files (see the module's doc)."""
+def generate(root: Path, seed_run: Path, n: int, *, campaigns: int = 4, rng: random.Random | None = None,
+             records: bool = True) -> None:
+    """``n`` synthetic runs under ``root`` made from ``seed_run``'s small files (see the module's doc);
+    ``records``: each with its record, as a run writes it when it ends (without: runs of an older ftclab)."""
     import tomli_w
 
     from ftclab.store import runstore as rs
     from ftclab.store.annotations import Annotations, annotations_text
+    from ftclab.store.index import run_values
 
     rng = rng or random.Random(13)
     scenario = tomllib.loads((seed_run / rs.SCENARIO_FILE).read_text())
@@ -106,7 +111,10 @@ def generate(root: Path, seed_run: Path, n: int, *, campaigns: int = 4, rng: ran
         m["started_at"] = f"{stamp}.000000+00:00"
         m["files"] = {rs.SCENARIO_FILE: len(text), rs.SIGNALS_FILE: 2 * len(MAGIC)}
         m["checksums"] = {rs.METRICS_FILE: rs.sha256_bytes(mbytes)}
-        (d / rs.MANIFEST_FILE).write_bytes(rs.json_bytes(m))
+        mb = rs.json_bytes(m)
+        (d / rs.MANIFEST_FILE).write_bytes(mb)
+        if records:  # the values from the bytes written, as the run's end makes them (store.runner)
+            rs.write_record(d, run_values(run_id, json.loads(mb), sc, json.loads(mbytes)), mb)
         if i % 10 == 0 or i % 3 == 0:
             a = Annotations(name=f"run{i}" if i % 10 == 0 else None,
                             tags=["bench"] + (["slow"] if i % 9 == 0 else []) if i % 3 == 0 else [])
@@ -152,6 +160,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m ftclab.dev.storebench", description=__doc__.split("\n")[0])
     ap.add_argument("--runs", type=int, default=10_000)
     ap.add_argument("--keep", metavar="DIR", help="Make the runs in DIR (kept) instead of a temporary directory.")
+    ap.add_argument("--no-records", action="store_true",
+                    help="Runs without their record (as an older ftclab wrote them): the index reads their files.")
     args = ap.parse_args(argv)
     from ftclab.store.index import INDEX_FILE, open_index, select_runs
 
@@ -160,13 +170,15 @@ def main(argv: list[str] | None = None) -> int:
     try:
         seed_root = base / "seed"
         seed_run = make_seed_run(seed_root)
-        rows = [("generate", _timed(lambda: generate(root, seed_run, args.runs)))]
-        rows.append(("index rebuild from scratch (in-process, 2 worker processes on 2 cores)",
+        rows = [("generate" + (" (no records)" if args.no_records else ""),
+                 _timed(lambda: generate(root, seed_run, args.runs, records=not args.no_records)))]
+        rows.append(("index rebuild from scratch, in-process (target <= 5 s)",
                      _timed(lambda: open_index(root, rebuild=True).close())))
         query = ["runs", "--where", QUERY, "--limit", "20"]
         (root / INDEX_FILE).unlink()
         rows.append(("ftclab runs --where ... --limit 20, no index (cold)", (_cli(query, root), CPU[-1])))
-        rows.append(("ftclab runs --where ... --limit 20, warm (median of 5)", _median_cli(query, root)))
+        rows.append(("ftclab runs --where ... --limit 20, warm, median of 5 (target <= 0.5 s)",
+                     _median_cli(query, root)))
         sort = ["runs", "--where", QUERY, "--sort", "metrics.inftsmc.rmse:desc", "--limit", "20"]
         rows.append(("ftclab runs --where ... --sort ... --limit 20, warm (median of 5)", _median_cli(sort, root)))
         target = next(p for p in sorted(root.iterdir()) if p.is_dir() and (p / "manifest.json").exists())

@@ -34,7 +34,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import re
 import secrets
 import sqlite3
 import time
@@ -51,10 +50,11 @@ from ftclab.store.reader import Run
 
 INDEX_FILE = ".index.sqlite"
 LOCK_FILE = ".index.lock"
-INDEX_FORMAT = "4"
+INDEX_FORMAT = "5"
 """Bumped when :func:`record` changes what it stores: an index of another format is rebuilt."""
 
-FINGERPRINT_FILES = (rs.MANIFEST_FILE, rs.SCENARIO_FILE, rs.METRICS_FILE, ANNOTATIONS_FILE, rs.SIGNALS_FILE)
+FINGERPRINT_FILES = (rs.MANIFEST_FILE, rs.SCENARIO_FILE, rs.METRICS_FILE, ANNOTATIONS_FILE, rs.SIGNALS_FILE,
+                     rs.RECORD_FILE)
 
 #: Runs read by worker processes when at least this many must be (re)read (a rebuild).
 PARALLEL_AT = 400
@@ -64,7 +64,29 @@ BUSY_TIMEOUT_S = 30.0
 # ----------------------------------------------------------------------------- scanning
 
 
-_SUFFIXES = tuple(f"/{name}" for name in FINGERPRINT_FILES)
+def _stats(path: str) -> dict[str, tuple[int, int, int, int] | None]:
+    """name -> (inode, size, mtime_ns, ctime_ns) of each of :data:`FINGERPRINT_FILES` (None: missing)."""
+    out: dict[str, tuple[int, int, int, int] | None] = {}
+    stat = os.stat
+    for name in FINGERPRINT_FILES:
+        try:
+            st = stat(f"{path}/{name}")
+        except OSError:
+            out[name] = None
+            continue
+        out[name] = (st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
+    return out
+
+
+def _fingerprint(stats: dict[str, tuple[int, int, int, int] | None]) -> int:
+    parts: list[int] = []
+    for name in FINGERPRINT_FILES:
+        st = stats[name]
+        if st is None:
+            parts.append(-1)
+        else:
+            parts += st
+    return hash(tuple(parts))
 
 
 def fingerprint(path: str) -> tuple[int, bool]:
@@ -73,18 +95,8 @@ def fingerprint(path: str) -> tuple[int, bool]:
     The hash of their inodes, sizes, mtimes and ctimes (-1 for a missing file): Python's hash of a
     tuple of ints is the same in every process (only str and bytes hashes are salted), 64 bits.
     """
-    parts: list[int] = []
-    stat = os.stat
-    found = False
-    for suffix in _SUFFIXES:
-        try:
-            st = stat(path + suffix)
-        except OSError:
-            parts.append(-1)
-            continue
-        found = True
-        parts += (st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
-    return hash(tuple(parts)), found
+    stats = _stats(path)
+    return _fingerprint(stats), any(v is not None for v in stats.values())
 
 
 def quick_fingerprint(path: str) -> int:
@@ -194,163 +206,101 @@ def metric_values(metrics: dict[str, Any], out: dict[str, Any]) -> None:
                     out[f"metrics.{label}.{name}.{j}"] = x
 
 
-def record(entry: Run) -> dict[str, Any]:
-    """What the index keeps of one run: the query keys and the display-only ``_`` keys.
-
-    Never raises for a damaged run: what cannot be read is said in ``_error`` / ``_warnings``
-    (the status then says unreadable, damaged or modified, as ``ftclab runs`` always did).
-    """
-    from ftclab.sim.tomlinput import read_toml_file
-
-    # read through a Run of its own: the index's Run stays a reference (10,000 of them hold no files)
-    run = Run(entry.id, entry.where)
-    path = run.path
-    m = run.manifest
-    ctrls = run.recorded_controllers
-    sc = m.get("scenario") if isinstance(m.get("scenario"), dict) else {}
+def run_values(run_id: str, manifest: dict[str, Any], scenario: dict[str, Any] | None,
+               metrics: dict[str, Any] | None) -> dict[str, Any]:
+    """What the index keeps of a run that its files say (the rest, :func:`record` adds: where it
+    is, its annotations, what the checks found): the top keys from the manifest, ``scenario.…``
+    from the resolved scenario, ``metrics.…`` from metrics.json. One definition for both ways a
+    run is read: from its record (written with these at the run's end) and from its files."""
+    ctrls = manifest.get("controllers") if isinstance(manifest.get("controllers"), dict) else {}
+    sc = manifest.get("scenario") if isinstance(manifest.get("scenario"), dict) else {}
     out: dict[str, Any] = {
-        "id": run.id,
-        "campaign": entry.campaign,
-        "status": run.status,
-        "started": m.get("started_at"),
-        "wall": m.get("wall_time"),
+        "id": run_id,
+        "status": str(manifest.get("status") or "?"),
+        "started": manifest.get("started_at"),
+        "wall": manifest.get("wall_time"),
         "controllers": list(ctrls),
         "overrides": list(sc.get("overrides") or []),
-        "_path": str(path),
-        "_scenario": run.scenario_name,
+        "_scenario": rs.scenario_name(run_id, manifest),
         "_ctrl": {k: v.get("status") for k, v in ctrls.items()},
-        "_error": run.error,
-        "_error_short": run.error_short,
-        "_problems": [p.short for p in run.problems],
-        "_ended": m.get("ended_at"),
+        "_ended": manifest.get("ended_at"),
     }
-    warnings: list[str] = []
+    if scenario is not None:
+        flatten("scenario", scenario, out)
+    if metrics:
+        metric_values(metrics, out)
+    return out
+
+
+def record(entry: Run, stats: dict[str, Any] | None = None) -> dict[str, Any]:
+    """What the index keeps of one run: the query keys and the display-only ``_`` keys.
+
+    Read from the run's record (``record.json``, written when the run ended) when its digest checks
+    and the files it describes are the ones it was written with (``stats``: :func:`_stats` of the
+    run, taken by the caller before), else from the run's files (a run of an older ftclab, a copied
+    run whose checks pass, a record cut or edited, a run whose files were changed: then the checks
+    say damaged or modified, as ``ftclab runs`` always did). Never raises for a damaged run: what
+    cannot be read is said in ``_error`` / ``_warnings``.
+    """
+    out = _from_record(entry, _stats(entry.where) if stats is None else stats)
+    if out is None:
+        out = _from_files(entry)
+    out["campaign"] = entry.campaign
+    out["_path"] = entry.where
     try:
-        a = read_annotations(path)
+        a = read_annotations(entry.path)
         out.update(name=a.name, tags=list(a.tags), note=a.note)
     except RunError as err:
-        warnings.append(str(err))
+        out["_warnings"] = [str(err)]
+    return out
+
+
+def _from_record(entry: Run, stats: dict[str, Any]) -> dict[str, Any] | None:
+    rec = rs.read_record(entry.path)
+    if rec is None or rec.values.get("id") != entry.id:  # none, damaged, or another run's copied here
+        return None
+    if any(rec.files.get(name) != (list(stats[name]) if stats[name] else None) for name in rs.RECORDED_FILES):
+        # not the files the record was written with (a copy: new inodes; or an edit): the checks
+        # decide, and the manifest must be the one it was made with
+        run = Run(entry.id, entry.where)
+        if run.failure is not None or run.problems:
+            return None
+        try:
+            if rs.sha256_bytes(rs.read_file(entry.path / rs.MANIFEST_FILE)) != rec.manifest:
+                return None
+        except (OSError, RunError):
+            return None
+    return {**rec.values, "_error": None, "_error_short": None, "_problems": []}
+
+
+def _from_files(entry: Run) -> dict[str, Any]:
+    # read through a Run of its own: the index's Run stays a reference (10,000 of them hold no files)
+    from ftclab.sim.tomlinput import read_toml_file
+
+    run = Run(entry.id, entry.where)
+    path = run.path
+    scenario: dict[str, Any] | None = None
+    metrics: dict[str, Any] | None = None
     if run.failure is None:
+        m = run.manifest
+        sc = m.get("scenario") if isinstance(m.get("scenario"), dict) else {}
         sc_problem = any(p.file == rs.SCENARIO_FILE for p in run.problems)
         try:
             if not sc_problem and isinstance(sc.get("hash"), str):
                 # the bytes ftclab wrote (the checks matched their hash): no need for the limits' pre-scan
-                text = rs.read_file(path / rs.SCENARIO_FILE).decode("utf-8")
-                resolved = fast_toml(text)
-                if resolved is None:
-                    resolved = tomllib.loads(text)
+                scenario = tomllib.loads(rs.read_file(path / rs.SCENARIO_FILE).decode("utf-8"))
             else:
-                resolved = read_toml_file(path / rs.SCENARIO_FILE, rs.MAX_RUN_FILE_BYTES)
-            flatten("scenario", resolved, out)
+                scenario = read_toml_file(path / rs.SCENARIO_FILE, rs.MAX_RUN_FILE_BYTES)
         except Exception:  # noqa: BLE001 - damaged or missing: the checks said so in the status
             pass
         try:
             metrics = rs.read_json(path / rs.METRICS_FILE)  # types checked where used (metric_values)
         except (OSError, RunError):  # the checks put it in the status (damaged), as ftclab runs showed it
             metrics = None
-        if metrics:
-            metric_values(metrics, out)
-    if warnings:
-        out["_warnings"] = warnings
+    out = run_values(run.id, run.manifest, scenario, metrics)
+    out.update(status=run.status, _error=run.error, _error_short=run.error_short,
+               _problems=[p.short for p in run.problems])
     return out
-
-
-_BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
-_INT = re.compile(r"^[-+]?(0|[1-9][0-9]*)$")
-_FLOAT = re.compile(r"^[-+]?(0|[1-9][0-9]*)(\.[0-9]+)?([eE][-+]?[0-9]+)?$|^[-+]?(inf|nan)$")
-
-
-def _toml_key(text: str) -> str | None:
-    if _BARE_KEY.match(text):
-        return text
-    if len(text) >= 2 and text[0] == text[-1] == '"':
-        try:
-            k = json.loads(text)
-        except ValueError:
-            return None
-        return k if isinstance(k, str) else None
-    return None
-
-
-def _toml_scalar(text: str) -> Any:
-    """A value as ftclab's writer puts it on one line; raises ValueError for anything else."""
-    if text.startswith('"'):
-        if len(text) > 1 and text[-1] == '"' and "\\" not in text and '"' not in text[1:-1]:
-            return text[1:-1]  # no escape: the text itself
-        v = json.loads(text, strict=False)  # the writer's escapes are JSON's; a raw tab is allowed
-        if not isinstance(v, str):
-            raise ValueError(text)
-        return v
-    if text in ("true", "false"):
-        return text == "true"
-    if text == "[]":
-        return []
-    if _INT.match(text):
-        return int(text)
-    if _FLOAT.match(text):
-        return float(text)
-    raise ValueError(text)
-
-
-def fast_toml(text: str) -> dict[str, Any] | None:
-    """The TOML that ftclab itself writes (a run's scenario.toml: ``key = value`` lines, ``[table]`` and
-    ``[[array]]`` headers, arrays of scalars one item a line) parsed ~5x faster than tomllib, or None
-    for anything outside that subset (the caller then uses tomllib). Used only on files whose bytes
-    have the manifest's hash, i.e. that ftclab wrote; tests/store/test_tracking.py checks it equals tomllib."""
-    root: dict[str, Any] = {}
-    cur = root
-    lines = text.split("\n")
-    i, n = 0, len(lines)
-    try:
-        while i < n:
-            line = lines[i]
-            i += 1
-            if not line:
-                continue
-            if line[0] == "[":
-                arr = line.startswith("[[")
-                if not line.endswith("]]" if arr else "]"):
-                    return None
-                parts = [_toml_key(k.strip()) for k in line[2 if arr else 1:-2 if arr else -1].split(".")]
-                if not parts or any(k is None for k in parts):
-                    return None
-                node = root
-                for k in parts[:-1]:
-                    node = node.setdefault(k, {})
-                    if not isinstance(node, dict):
-                        return None
-                last = parts[-1]
-                if arr:
-                    lst = node.setdefault(last, [])
-                    if not isinstance(lst, list):
-                        return None
-                    cur = {}
-                    lst.append(cur)
-                else:
-                    if last in node:
-                        return None
-                    cur = node[last] = {}
-                continue
-            key_text, sep, rest = line.partition(" = ")
-            key = _toml_key(key_text)
-            if not sep or key is None or key in cur:
-                return None
-            if rest == "[":
-                items = []
-                while True:
-                    item = lines[i]
-                    i += 1
-                    if item == "]":
-                        break
-                    if not (item.startswith("    ") and item.endswith(",")):
-                        return None
-                    items.append(_toml_scalar(item[4:-1]))
-                cur[key] = items
-            else:
-                cur[key] = _toml_scalar(rest)
-    except (ValueError, IndexError):
-        return None
-    return root
 
 
 def _sort_stamp(entry: Run, rec: dict[str, Any]) -> str:
@@ -363,8 +313,9 @@ Encoded = tuple[str, int, dict[str, Any]]
 
 
 def encoded(entry: Run) -> Encoded:
-    full = fingerprint(entry.where)[0]  # before the files are read: a change meanwhile shows next time
-    rec = record(entry)
+    stats = _stats(entry.where)  # before the files are read: a change meanwhile shows next time
+    full = _fingerprint(stats)
+    rec = record(entry, stats)
     return _sort_stamp(entry, rec), full, {k: _encode(v) for k, v in rec.items() if v is not None}
 
 
@@ -446,12 +397,20 @@ def _code_stamp() -> str:
     return "/".join(parts)
 
 
-def _create(con: sqlite3.Connection) -> None:
+def metric_names() -> tuple[str, ...]:
+    """The metric names (:data:`ftclab.sim.metrics.METRICS`; that module imports numpy)."""
     from ftclab.sim.metrics import METRICS
 
+    return tuple(METRICS)
+
+
+def _create(con: sqlite3.Connection, *, metrics: bool = True) -> None:
+    """The tables, and the metric names (a query needs no numpy); ``metrics=False``: an index in
+    memory, for one command, which looks the names up only if a query names a metric."""
     con.executescript(_SCHEMA)
     con.executemany("INSERT INTO meta VALUES (?, ?)", [
-        ("format", _code_stamp()), ("metrics", json.dumps(list(METRICS))), ("created", rs.now_iso())])
+        ("format", _code_stamp()), ("metrics", json.dumps(list(metric_names()) if metrics else None)),
+        ("created", rs.now_iso())])
 
 
 @dataclass
@@ -469,7 +428,7 @@ class Index:
     persistent: bool = True
     updated: int = 0  # runs (re)read by open_index
     _kids: dict[str, int] | None = None
-    _metrics: tuple[str, ...] = ()
+    _metrics: tuple[str, ...] | None = None  # None: looked up when a query names a metric
     _full: dict[str, int] = field(default_factory=dict)
 
     def verify(self, entries: Sequence[Run]) -> list[Run]:
@@ -506,7 +465,8 @@ class Index:
             names = {**names, **{k: -1 for k in rec}}
         scenario = frozenset(k for k in names if k.startswith("scenario."))
         ctrls = frozenset(k.split(".")[1] for k in names if k.startswith("metrics.") and k.count(".") >= 2)
-        return KnownKeys(scenario, ctrls, self._metrics, len(self.entries))
+        return KnownKeys(scenario, ctrls, self._metrics if self._metrics is not None else metric_names,
+                         len(self.entries))
 
     def values(self, keys: Iterable[str], entries: Sequence[Run] | None = None) -> dict[str, dict[str, Any]]:
         """rel -> {key: value} for ``keys``, of ``entries`` (default: every run); keys a run lacks are absent."""
@@ -605,7 +565,7 @@ def open_index(root: Path, *, rebuild: bool = False) -> Index:
             except OSError:
                 break
     con = _connect(":memory:")
-    _create(con)
+    _create(con, metrics=False)
     return _update(root, con, persistent=False)
 
 
@@ -614,7 +574,7 @@ def _not_corruption(err: sqlite3.OperationalError) -> bool:
     return any(w in text for w in ("locked", "disk is full", "readonly", "read-only", "unable to open", "disk i/o"))
 
 
-def _check_format(con: sqlite3.Connection) -> tuple[str, ...]:
+def _check_format(con: sqlite3.Connection) -> tuple[str, ...] | None:
     try:
         meta = dict(con.execute("SELECT k, v FROM meta"))
     except sqlite3.OperationalError as err:
@@ -623,7 +583,8 @@ def _check_format(con: sqlite3.Connection) -> tuple[str, ...]:
         raise _Corrupt(str(err)) from None
     if meta.get("format") != _code_stamp():
         raise _Corrupt(f"format {meta.get('format')!r}")
-    return tuple(json.loads(meta["metrics"]))
+    names = json.loads(meta["metrics"])
+    return None if names is None else tuple(names)
 
 
 def _update(root: Path, con: sqlite3.Connection, *, persistent: bool) -> Index:

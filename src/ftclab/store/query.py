@@ -463,20 +463,30 @@ def sort_key(value: Any) -> tuple[int, Any]:
 # ----------------------------------------------------------------------------- keys
 
 
-@dataclass(frozen=True)
 class KnownKeys:
     """What the runs of a store have: to refuse a key no run has, with the near ones.
 
     ``scenario``: every ``scenario.…`` key of the indexed runs; ``controllers``: every controller
     label; ``metrics``: the metric names (:data:`ftclab.sim.metrics.METRICS`, recorded by the index
-    so that a query needs no numpy). An empty store knows no run key: nothing is refused then but
-    names that cannot be keys.
+    so that a query needs no numpy), or a function giving them, called the first time they are
+    needed (an index in memory: ``ftclab runs`` on an empty store imports no numpy). An empty store
+    knows no run key: nothing is refused then but names that cannot be keys.
     """
 
-    scenario: frozenset[str]
-    controllers: frozenset[str]
-    metrics: tuple[str, ...]
-    runs: int
+    __slots__ = ("scenario", "controllers", "_metrics", "runs")
+
+    def __init__(self, scenario: frozenset[str], controllers: frozenset[str],
+                 metrics: tuple[str, ...] | Callable[[], tuple[str, ...]], runs: int) -> None:
+        self.scenario = scenario
+        self.controllers = controllers
+        self._metrics = metrics
+        self.runs = runs
+
+    @property
+    def metrics(self) -> tuple[str, ...]:
+        if callable(self._metrics):
+            self._metrics = tuple(self._metrics())
+        return self._metrics
 
     def tables(self) -> set[str]:
         out = set()

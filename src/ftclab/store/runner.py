@@ -144,6 +144,17 @@ def _command_line(argv: Sequence[str] | None) -> tuple[list[str], str]:
     return args, shlex.join(args)
 
 
+def _write_record(run_dir: Path, run_id: str, manifest: bytes, scenario: str, metrics: bytes) -> None:
+    """The run's record (:func:`ftclab.store.runstore.write_record`), its values made from the
+    bytes of the files just written, read back as the index would read them from the files."""
+    import tomllib
+
+    from ftclab.store.index import run_values
+
+    values = run_values(run_id, json.loads(manifest), tomllib.loads(scenario), json.loads(metrics))
+    rs.write_record(run_dir, values, manifest)
+
+
 def execute(
     plan: Plan,
     root: Path,
@@ -282,7 +293,9 @@ def execute(
             written = rs.json_bytes(metrics)
             rs.write_bytes_atomic(pending.path(rs.METRICS_FILE), written, fsync=False)
             manifest["checksums"] = {rs.METRICS_FILE: rs.sha256_bytes(written)}
-            rs.write_json_atomic(pending.path(rs.MANIFEST_FILE), manifest, fsync=False)
+            manifest_bytes = rs.json_bytes(manifest)
+            rs.write_bytes_atomic(pending.path(rs.MANIFEST_FILE), manifest_bytes, fsync=False)
+            _write_record(pending.tmp_dir, pending.run_id, manifest_bytes, plan.resolved_toml, written)
             return pending.commit()
 
         def abandon(signame: str) -> str | None:

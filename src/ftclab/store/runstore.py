@@ -9,6 +9,7 @@ Layout of a runs directory (``./runs`` by default, ``$FTCLAB_RUNS_DIR``, or ``--
                                       sizes of the log and scenario, checksum of the metrics
         metrics.json                  {controller label: metrics}
         signals.mcap                  every signal of every controller (ftclab.store.mcaplog)
+        record.json                   what the index keeps of the run, written last (write_record)
       .tmp-20261212-153001-fault-a01c/  a run in progress (or one whose process was killed)
 
 A run is written under ``.tmp-<id>`` and renamed to ``<id>`` when it is finalised, so a
@@ -56,6 +57,8 @@ SCENARIO_FILE = "scenario.toml"
 MANIFEST_FILE = "manifest.json"
 METRICS_FILE = "metrics.json"
 SIGNALS_FILE = "signals.mcap"
+RECORD_FILE = "record.json"
+"""The run's compact record (:func:`write_record`): what the index keeps of it, written when the run ends."""
 
 MANIFEST_FORMAT = 1
 
@@ -182,6 +185,76 @@ def json_bytes(data: Any) -> bytes:
 
 def write_json_atomic(path: Path, data: Any, *, fsync: bool = True) -> None:
     write_bytes_atomic(path, json_bytes(data), fsync=fsync)
+
+
+# ----------------------------------------------------------------------------- the run's record
+
+
+RECORD_FORMAT = 1
+RECORDED_FILES = (MANIFEST_FILE, SCENARIO_FILE, METRICS_FILE, SIGNALS_FILE)
+"""The files a record describes: their inode, size, mtime and ctime when it was written."""
+
+
+def file_stats(run_dir: Path, names: tuple[str, ...] = RECORDED_FILES) -> dict[str, list[int] | None]:
+    """name -> [inode, size, mtime_ns, ctime_ns] of each file of the run directory (None: missing)."""
+    out: dict[str, list[int] | None] = {}
+    for name in names:
+        try:
+            st = os.stat(f"{run_dir}/{name}")
+        except OSError:
+            out[name] = None
+            continue
+        out[name] = [st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns]
+    return out
+
+
+def _record_body(values: dict[str, Any], files: dict[str, Any], manifest: str) -> bytes:
+    """The bytes the record's digest is of (its values, the files' stats and the manifest's hash, in order)."""
+    return json.dumps({"files": files, "manifest": manifest, "values": values}, ensure_ascii=False,
+                      allow_nan=True, separators=(",", ":")).encode("utf-8")
+
+
+def write_record(run_dir: Path, values: dict[str, Any], manifest_bytes: bytes) -> None:
+    """Write the run's record, the last of its files (atomically, as every file of the store).
+
+    ``values``: what the index keeps of the run (:func:`ftclab.store.index.run_values`), made from
+    the bytes just written; ``manifest_bytes``: the manifest as written. The record holds them, the
+    stats of :data:`RECORDED_FILES` now, the manifest's sha256, and its own digest (a record cut
+    or edited is told by it: :func:`read_record`).
+    """
+    files = file_stats(run_dir)
+    manifest = sha256_bytes(manifest_bytes)
+    digest = sha256_bytes(_record_body(values, files, manifest))
+    data = {"format": RECORD_FORMAT, "digest": digest, "files": files, "manifest": manifest, "values": values}
+    text = json.dumps(data, ensure_ascii=False, allow_nan=True, separators=(",", ":")) + "\n"
+    write_text_atomic(run_dir / RECORD_FILE, text, fsync=False)
+
+
+@dataclass(frozen=True)
+class Record:
+    """A run's record as read back, its digest checked: the index's values, the stats its files had
+    when it was written (:func:`file_stats`), the sha256 of the manifest it was made with."""
+
+    values: dict[str, Any]
+    files: dict[str, Any]
+    manifest: str
+
+
+def read_record(run_dir: Path) -> Record | None:
+    """The run's record, or None when it has none, or one that is unreadable, of another format, or
+    whose digest is not that of its contents (cut or edited: the run is then read from its files)."""
+    try:
+        data = json.loads(read_file(run_dir / RECORD_FILE).decode("utf-8"))
+        if not isinstance(data, dict) or data.get("format") != RECORD_FORMAT:
+            return None
+        values, files, manifest = data["values"], data["files"], data["manifest"]
+        if not (isinstance(values, dict) and isinstance(files, dict) and isinstance(manifest, str)):
+            return None
+        if sha256_bytes(_record_body(values, files, manifest)) != data.get("digest"):
+            return None
+    except (OSError, RunError, ValueError, KeyError, RecursionError):  # ValueError: JSON, UTF-8
+        return None
+    return Record(values, files, manifest)
 
 
 # ----------------------------------------------------------------------------- directory locks
