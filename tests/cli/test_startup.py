@@ -103,3 +103,16 @@ def test_a_command_is_loaded_when_run_and_its_options_are_the_real_ones(capsys) 
     assert code == 0
     for opt in ("--where", "--sort", "--columns", "--limit", "--campaign", "--json", "--runs-dir"):
         assert opt in out
+
+
+def test_runs_on_an_empty_store_imports_nothing_heavy(tmp_path: Path) -> None:
+    """``ftclab runs --json --limit 5`` with no runs/: its options parsed without typer's pydantic layer
+    (text and a number through its parser), an index in memory without the metric names (numpy)."""
+    probe = ("import json, sys\nfrom ftclab.cli import main\ncode = main(['runs', '--json', '--limit', '5'])\n"
+             "print(json.dumps([code, sorted(sys.modules)]))")
+    p = subprocess.run([sys.executable, "-c", probe], cwd=tmp_path, capture_output=True, text=True, timeout=120,
+                       env=cli_env())
+    assert p.returncode == 0, p.stderr
+    code, modules = json.loads(p.stdout.strip().splitlines()[-1])
+    assert code == 0 and json.loads("".join(p.stdout.strip().splitlines()[:-1])) == []
+    assert _loaded(modules) == []

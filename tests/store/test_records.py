@@ -91,7 +91,7 @@ def test_a_run_ends_with_a_record_the_index_reads_instead_of_its_files(run: Path
 
 def _edit_value(d: Path) -> None:  # a value changed, the digest left as it was
     data = json.loads((d / rs.RECORD_FILE).read_text())
-    data["values"]["metrics.inftsmc.rmse_late"] = 123.0
+    data["record"]["values"]["metrics.inftsmc.rmse_late"] = 123.0
     (d / rs.RECORD_FILE).write_text(json.dumps(data))
 
 
@@ -101,9 +101,8 @@ def _cut(d: Path) -> None:
 
 
 def _other_run(d: Path) -> None:  # another run's record, its digest intact (copied over)
-    data = json.loads((d / rs.RECORD_FILE).read_text())
-    data["values"]["id"] = "20261215-120000-fault-0001"
-    rs.write_record(d, data["values"], (d / rs.MANIFEST_FILE).read_bytes())
+    values = rs.read_record(d).values
+    rs.write_record(d, {**values, "id": "20261215-120000-fault-0001"}, (d / rs.MANIFEST_FILE).read_bytes())
 
 
 def _removed(d: Path) -> None:  # a run of an older ftclab
@@ -192,12 +191,12 @@ def test_a_rebuild_of_recorded_runs_reads_neither_scenario_nor_metrics(run: Path
     for i in range(3):  # three runs of the same files, each with its own id and record
         d = run.parent / f"20261215-12000{i}-fault-000{i}"
         shutil.copytree(run, d)
-        data = json.loads((d / rs.RECORD_FILE).read_text())
+        values = rs.read_record(d).values
         m = json.loads((d / rs.MANIFEST_FILE).read_text())
         m["run_id"] = d.name
         manifest = rs.json_bytes(m)
         (d / rs.MANIFEST_FILE).write_bytes(manifest)
-        rs.write_record(d, {**data["values"], "id": d.name}, manifest)
+        rs.write_record(d, {**values, "id": d.name}, manifest)
 
     def refused(*a: Any, **k: Any) -> None:
         raise AssertionError("a file was parsed")

@@ -128,8 +128,78 @@ def _as_typed(params: list[Any]) -> None:
         p.process_value = _raw_value
 
 
+class _Plain:
+    """A parameter's value converted as typer's pydantic adapter converts it, without pydantic
+    (:func:`_plain_values`); the contract of ``typer._coercion.RuntimeParam.coerce``."""
+
+    def __init__(self, convert: Any) -> None:
+        self.convert = convert
+
+    def coerce(self, value: Any, param: Any, ctx: Any) -> Any:
+        many = param.multiple or param.nargs == -1
+        if value is None:
+            return () if many else None
+        if many and isinstance(value, str):
+            raise typer.BadParameter("Value must be an iterable.", ctx=ctx, param=param)
+        out = self.convert(value)
+        if out is _TYPERS:  # a kind typer checks its own way (a flag given as text, from a variable)
+            from typer._coercion import build_runtime_param
+
+            return build_runtime_param(param.type_descriptor).coerce(value, param=param, ctx=ctx)
+        return out
+
+
+_TYPERS = object()
+
+
+def _flag(value: Any) -> Any:
+    return value if isinstance(value, bool) else _TYPERS
+
+
+def _text(value: Any) -> str:
+    return value if isinstance(value, str) else str(value)
+
+
+def _texts(value: Any) -> list[str]:
+    return [_text(v) for v in (value if isinstance(value, (list, tuple)) else [value])]
+
+
+def _converter(desc: Any) -> Any:
+    """How to convert a value of this kind without pydantic, or None (typer's own check then)."""
+    if desc.file_annotation is not None:
+        return None
+    parser = desc.parameter_info.parser
+    ann = desc.validation_annotation
+    if parser is not None:
+        return (lambda value: parser(value)) if ann in (int, str, float) else None
+    if ann is str:
+        return _text
+    if ann is bool:
+        return _flag
+    if ann == list[str]:
+        return _texts
+    return None
+
+
+def _plain_values(params: list[Any]) -> None:
+    """typer (0.29) checks every value of a parameter that is not a plain flag through a pydantic
+    TypeAdapter: importing pydantic for that costs a command ~85 ms before it starts. The plain kinds
+    (text, lists of text, a number through the option's own parser: nearly all of ftclab's
+    parameters) are converted here as typer's adapters convert them; the others (paths, floats,
+    choices) keep typer's check. A typer without this layer (no ``_runtime_param``) is left alone."""
+    for p in params:
+        desc = getattr(p, "type_descriptor", None)
+        if desc is None or getattr(p, "_runtime_param", False) is not None:  # not typer's, or made already
+            continue
+        convert = _converter(desc)
+        if convert is not None:
+            p._runtime_param = _Plain(convert)
+
+
 def _light_help(cmd: Any) -> Any:
-    """A command's help printed through :func:`import_help_renderer`."""
+    """A command's help printed through :func:`import_help_renderer`; its plain values converted
+    without pydantic (:func:`_plain_values`)."""
+    _plain_values(cmd.params)
     if "format_help" in vars(cmd):
         return cmd
     format_help = cmd.format_help
@@ -184,7 +254,8 @@ class _Group(TyperGroup):
 
     def _main_shell_completion(self, ctx_args: Any, prog_name: str, complete_var: str | None = None) -> None:
         var = complete_var or f"_{prog_name.replace('-', '_').upper()}_COMPLETE"
-        if not os.environ.get(var, "").endswith("bash"):  # zsh, fish, PowerShell: help texts through rich
+        instruction = os.environ.get(var, "")
+        if instruction and not instruction.endswith("bash"):  # zsh, fish, PowerShell: help texts through rich
             import_help_renderer()
         return super()._main_shell_completion(ctx_args, prog_name, complete_var)
 
@@ -194,6 +265,7 @@ class _Group(TyperGroup):
 
     def get_params(self, ctx: Any) -> list[Any]:
         params = _plain_flags(super().get_params(ctx))
+        _plain_values(params)
         if ctx is not None and ctx.resilient_parsing:
             _as_typed(params)
         return params
@@ -217,7 +289,8 @@ class _Group(TyperGroup):
     def get_command(self, ctx: Any, cmd_name: str) -> Any:
         cmd = super().get_command(ctx, cmd_name)
         if cmd is not None:
-            _plain_flags(cmd.get_params(ctx))
+            _light_help(cmd)
+            _plain_values(_plain_flags(cmd.get_params(ctx)))  # with its help option (made once, kept)
         return cmd
 
 

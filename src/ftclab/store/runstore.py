@@ -208,10 +208,10 @@ def file_stats(run_dir: Path, names: tuple[str, ...] = RECORDED_FILES) -> dict[s
     return out
 
 
-def _record_body(values: dict[str, Any], files: dict[str, Any], manifest: str) -> bytes:
-    """The bytes the record's digest is of (its values, the files' stats and the manifest's hash, in order)."""
-    return json.dumps({"files": files, "manifest": manifest, "values": values}, ensure_ascii=False,
-                      allow_nan=True, separators=(",", ":")).encode("utf-8")
+_RECORD_HEAD = b'{"format":%d,"digest":"sha256:' % RECORD_FORMAT
+_RECORD_MID = b'","record":'
+_DIGEST_AT = len(_RECORD_HEAD)
+_BODY_AT = _DIGEST_AT + 64 + len(_RECORD_MID)
 
 
 def write_record(run_dir: Path, values: dict[str, Any], manifest_bytes: bytes) -> None:
@@ -219,15 +219,14 @@ def write_record(run_dir: Path, values: dict[str, Any], manifest_bytes: bytes) -
 
     ``values``: what the index keeps of the run (:func:`ftclab.store.index.run_values`), made from
     the bytes just written; ``manifest_bytes``: the manifest as written. The record holds them, the
-    stats of :data:`RECORDED_FILES` now, the manifest's sha256, and its own digest (a record cut
-    or edited is told by it: :func:`read_record`).
+    stats of :data:`RECORDED_FILES` now and the manifest's sha256, under its own digest: one JSON
+    object, ``{"format":1,"digest":"sha256:<hex>","record":{...}}``, the digest being of the bytes
+    of ``{...}`` (checked without parsing them again: :func:`read_record`).
     """
-    files = file_stats(run_dir)
-    manifest = sha256_bytes(manifest_bytes)
-    digest = sha256_bytes(_record_body(values, files, manifest))
-    data = {"format": RECORD_FORMAT, "digest": digest, "files": files, "manifest": manifest, "values": values}
-    text = json.dumps(data, ensure_ascii=False, allow_nan=True, separators=(",", ":")) + "\n"
-    write_text_atomic(run_dir / RECORD_FILE, text, fsync=False)
+    body = json.dumps({"files": file_stats(run_dir), "manifest": sha256_bytes(manifest_bytes), "values": values},
+                      ensure_ascii=False, allow_nan=True, separators=(",", ":")).encode("utf-8")
+    data = b"".join((_RECORD_HEAD, hashlib.sha256(body).hexdigest().encode(), _RECORD_MID, body, b"}\n"))
+    write_bytes_atomic(run_dir / RECORD_FILE, data, fsync=False)
 
 
 @dataclass(frozen=True)
@@ -244,15 +243,17 @@ def read_record(run_dir: Path) -> Record | None:
     """The run's record, or None when it has none, or one that is unreadable, of another format, or
     whose digest is not that of its contents (cut or edited: the run is then read from its files)."""
     try:
-        data = json.loads(read_file(run_dir / RECORD_FILE).decode("utf-8"))
-        if not isinstance(data, dict) or data.get("format") != RECORD_FORMAT:
+        raw = read_file(run_dir / RECORD_FILE)
+        body = raw[_BODY_AT:-2]
+        if (not raw.startswith(_RECORD_HEAD) or raw[_BODY_AT - len(_RECORD_MID):_BODY_AT] != _RECORD_MID
+                or not raw.endswith(b"}\n")
+                or hashlib.sha256(body).hexdigest().encode() != raw[_DIGEST_AT:_DIGEST_AT + 64]):
             return None
+        data = json.loads(body.decode("utf-8"))
         values, files, manifest = data["values"], data["files"], data["manifest"]
         if not (isinstance(values, dict) and isinstance(files, dict) and isinstance(manifest, str)):
             return None
-        if sha256_bytes(_record_body(values, files, manifest)) != data.get("digest"):
-            return None
-    except (OSError, RunError, ValueError, KeyError, RecursionError):  # ValueError: JSON, UTF-8
+    except (OSError, RunError, ValueError, KeyError, TypeError, RecursionError):  # ValueError: JSON, UTF-8
         return None
     return Record(values, files, manifest)
 
