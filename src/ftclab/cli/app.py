@@ -4,7 +4,12 @@ The commands are registered lazily: the group knows each command's name, module 
 (:data:`LAZY`, filled by :mod:`ftclab.cli.root`) and imports a command's module only when that
 command is run, completed or asked for its help. ``ftclab --help`` and the completion of command
 names import no command module (they list the one-line helps), so they start with typer, rich and
-the standard library alone.
+the standard library alone. Two more costs of typer itself are avoided: its rich help module is
+imported without the two rich modules the help never uses (:func:`import_help_renderer`), and
+plain values (text, lists of text, flags, a number through its parser) are converted without the
+pydantic layer typer checks every value with (:func:`_plain_values`; completion takes the values
+as typed). What ``--help`` and completion import is pinned by tests/cli/test_startup.py; the
+times are in ``make bench`` (:mod:`ftclab.dev.benchcli`).
 """
 
 from __future__ import annotations
@@ -164,6 +169,16 @@ def _texts(value: Any) -> list[str]:
     return [_text(v) for v in (value if isinstance(value, (list, tuple)) else [value])]
 
 
+def _parsed(parser: Any) -> Any:
+    def parse(value: Any) -> Any:
+        try:
+            return parser(value)
+        except ValueError as err:  # as typer's adapter reports it: a bad value, exit 2 (ftclab's raise BadParameter)
+            raise typer.BadParameter(str(err)) from None
+
+    return parse
+
+
 def _converter(desc: Any) -> Any:
     """How to convert a value of this kind without pydantic, or None (typer's own check then)."""
     if desc.file_annotation is not None:
@@ -171,7 +186,7 @@ def _converter(desc: Any) -> Any:
     parser = desc.parameter_info.parser
     ann = desc.validation_annotation
     if parser is not None:
-        return (lambda value: parser(value)) if ann in (int, str, float) else None
+        return _parsed(parser) if ann in (int, str, float) else None
     if ann is str:
         return _text
     if ann is bool:

@@ -14,13 +14,23 @@ from ftclab.cli.app import State, app
 from ftclab.cli.plugins import with_plugins
 from ftclab.cli.common import (JsonOpt, QuietOpt, RunArg, RunsDir, console, duration, fmt, metrics_table,
                                print_json, warn, when, whole_number)
-from ftclab.cli.progress import RunReporter, isatty, run_reporter
+from ftclab.cli.common import isatty
 from ftclab.errors import FtclabError, RunError
 from ftclab.store import runstore as rs
 from ftclab.store.stopper import Stopper
 
 if TYPE_CHECKING:  # pragma: no cover
     from rich.console import Console
+
+    from ftclab.cli.progress import RunReporter
+
+
+def run_reporter(*args: Any, **kwargs: Any) -> "RunReporter":
+    """:func:`ftclab.cli.progress.run_reporter`, imported with the first run: ``runs``, ``show`` and
+    ``validate`` start without the progress display and the runner it draws."""
+    from ftclab.cli.progress import run_reporter as make
+
+    return make(*args, **kwargs)
 
 
 class _Stopper(Stopper):

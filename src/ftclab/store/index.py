@@ -13,6 +13,11 @@ until that run's directory changes or it is shown once. A missing, corrupt or ot
 is rebuilt from the run directories; one that cannot be written (a read-only store) is built in
 memory for the command.
 
+A run is read from its record (``record.json``, written when the run ended:
+:func:`ftclab.store.runstore.write_record`) when the record's digest checks and the files it
+describes are those it was written with (or, copied, pass the run's checks with the manifest it
+was made with); else from its files, as runs of an older ftclab are (:func:`record`).
+
 Layout (SQLite, the standard library's ``sqlite3``): one row per run (its path relative to the
 runs directory, its fingerprint, its sort stamp) and one row per (run, key, value), keys being
 those of :mod:`ftclab.store.query` (``status``, ``scenario.sim.mode``, ``metrics.inftsmc.rmse``, …)
@@ -727,7 +732,7 @@ Entry = Run
 """Deprecated alias of :class:`ftclab.store.reader.Run`, for one release: the index's entries are
 Runs (``Entry(rel, where, fp, campaign)`` is ``Run(id, where, rel=rel, fp=fp, campaign=campaign)``)."""
 
-__all__ = ["INDEX_FILE", "Index", "Entry", "open_index", "scan", "record", "flatten", "fingerprint"]
+__all__ = ["INDEX_FILE", "Index", "Entry", "open_index", "scan", "record", "run_values", "flatten", "fingerprint"]
 
 
 def select_runs(idx: Index, *, where: str | None = None, sort: str | None = None, limit: int | None = None,
