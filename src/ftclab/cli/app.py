@@ -148,9 +148,8 @@ class _Plain:
             raise typer.BadParameter("Value must be an iterable.", ctx=ctx, param=param)
         out = self.convert(value)
         if out is _TYPERS:  # a kind typer checks its own way (a flag given as text, from a variable)
-            from typer._coercion import build_runtime_param
-
-            return build_runtime_param(param.type_descriptor).coerce(value, param=param, ctx=ctx)
+            param._runtime_param = None  # typer's own, from now on
+            return param.get_runtime_param().coerce(value, param=param, ctx=ctx)
         return out
 
 
@@ -267,12 +266,13 @@ class _Group(TyperGroup):
             _as_typed(cmd.get_params(ctx))
         return name, cmd, rest
 
-    def _main_shell_completion(self, ctx_args: Any, prog_name: str, complete_var: str | None = None) -> None:
-        var = complete_var or f"_{prog_name.replace('-', '_').upper()}_COMPLETE"
+    def main(self, args: Any = None, prog_name: str | None = None, complete_var: str | None = None,
+             **kwargs: Any) -> Any:
+        var = complete_var or f"_{(prog_name or 'ftclab').replace('-', '_').upper()}_COMPLETE"
         instruction = os.environ.get(var, "")
         if instruction and not instruction.endswith("bash"):  # zsh, fish, PowerShell: help texts through rich
             import_help_renderer()
-        return super()._main_shell_completion(ctx_args, prog_name, complete_var)
+        return super().main(args, prog_name, complete_var, **kwargs)
 
     def format_help(self, ctx: Any, formatter: Any) -> None:
         import_help_renderer()
