@@ -83,6 +83,8 @@ class _Deferred:
         return self._target()(*args, **kwargs)
 
     def __getattr__(self, attr: str) -> Any:
+        if attr == "_where":  # not set yet (a copy being made): no look-up of the real class
+            raise AttributeError(attr)
         return getattr(self._target(), attr)
 
     def __or__(self, other: Any) -> Any:  # an annotation typer evaluates at import (``Markdown | Text``)
