@@ -52,7 +52,6 @@ import numpy as np
 
 from ftclab.errors import FtclabError, LogError, RunError
 from ftclab.sim import signals as sg
-from ftclab.store.mcaplog import _varint
 from ftclab.store.output import Output
 from ftclab.store.reader import Run
 
@@ -518,6 +517,16 @@ def _messages(rd: Run, log: Any, ctrls: dict[str, dict[str, np.ndarray]], plant:
 # ------------------------------------------------------------------------------------------
 # protobuf by numpy: messages of one layout at a time (10^5 FrameTransform objects take seconds)
 # ------------------------------------------------------------------------------------------
+
+
+def _varint(n: int) -> bytes:
+    """A protobuf varint: 7 bits a byte, low first, the high bit set on all but the last."""
+    out = bytearray()
+    while True:
+        b, n = n & 0x7F, n >> 7
+        out.append(b | 0x80 if n else b)
+        if not n:
+            return bytes(out)
 
 
 class _Layout:
