@@ -48,7 +48,8 @@ _COMMANDS = (
     ("sweep", "sweep", "Run a sweep or Monte Carlo campaign: every point of SWEEP.toml, in parallel."),
     ("tune", "tune", "Tune a controller's gains (or any scenario key) with Optuna: see docs/tune.md."),
     ("rerun", "rerun", "Run a stored run again: its resolved scenario, with the same controllers, as a new run."),
-    ("export", "export", "Export runs as a table (CSV, Parquet, JSON) or to an MLflow tracking store."),
+    ("export", "export", "Export runs as a table (CSV, Parquet, JSON), to an MLflow tracking store, or one run for "
+                         "Foxglove."),
     ("robots", "robots", "List the shipped arms (example-robot-data): their joints, locked joints and licence."),
     ("controllers", "controllers", "List the known control laws: their parameters (default, unit, range, source) "
                                    "and logged signals."),
