@@ -629,7 +629,7 @@ def _events(log: Any, ctrls: dict[str, dict[str, np.ndarray]], sc: Any) -> list[
     """(ns, foxglove.Log level, text, controller) of each fault switching on or off."""
     from foxglove_schemas_protobuf.Log_pb2 import Log
 
-    from ftclab.views.replay import _fault_joints
+    from ftclab.views.live import fault_joints
 
     out = []
     labels = log.fault_labels or [f.display_label() for f in sc.faults]
@@ -637,7 +637,7 @@ def _events(log: Any, ctrls: dict[str, dict[str, np.ndarray]], sc: Any) -> list[
         fa = data.get(sg.FAULTS_ACTIVE.name)
         if fa is None or not fa.shape[1]:
             continue
-        joints = _fault_joints(sc, log.fault_labels, fa.shape[1], str(log.path))
+        joints = fault_joints(list(sc.faults), log.fault_labels, fa.shape[1], str(log.path))
         ns = np.rint(data[sg.T.name] * 1e9).astype(np.int64)
         for col in range(fa.shape[1]):
             on = fa[:, col]
