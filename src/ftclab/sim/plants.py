@@ -37,6 +37,8 @@ if TYPE_CHECKING:
 TWO_LINK_TOOL = 0
 PLANAR = 1
 URDF = 2
+#: The kind of each scenario ``[plant] model``.
+KINDS = {"two_link_tool": TWO_LINK_TOOL, "planar": PLANAR, "urdf": URDF}
 
 PW_ROWS = max(4, rigidbody.PW_ROWS)
 """Rows of the plant workspace ``pw`` (PW_ROWS, n) of :func:`mass_and_bias` (planar: 4; urdf: the RNEA's)."""

@@ -138,7 +138,7 @@ def _wanted(jobs: Sequence[str] | None, part: str) -> list[str]:
     from ftclab.errors import FtclabError
 
     if part not in PARTS:
-        raise FtclabError(f"--part {part}: expected one of {', '.join(PARTS)}")
+        raise FtclabError(f"--part {part}: expected one of {', '.join(PARTS)}, tuned")  # tuned: studies/paper/tuned.py
     if jobs:
         wanted = list(dict.fromkeys(jobs))
         for k in wanted:
