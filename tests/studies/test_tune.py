@@ -402,9 +402,12 @@ def test_resume_after_kill_9_finishes_the_trials_once_each(tmp_path: Path, plugi
         found = list(runs.glob(f"tunes/*/{JOURNAL}")) if runs.exists() else []
         if found:
             journal = found[0]
-            st = optuna.load_study(study_name=STUDY_NAME, storage=optuna.storages.JournalStorage(
-                optuna.storages.journal.JournalFileBackend(str(journal))))
-            finished = sum(1 for t in st.get_trials(deepcopy=False) if t.state.is_finished())
+            try:
+                st = optuna.load_study(study_name=STUDY_NAME, storage=optuna.storages.JournalStorage(
+                    optuna.storages.journal.JournalFileBackend(str(journal))))
+            except KeyError:  # the journal is there but its study's first record not yet
+                st = None
+            finished = sum(1 for t in st.get_trials(deepcopy=False) if t.state.is_finished()) if st else 0
         time.sleep(0.02)
     assert proc.poll() is None and journal is not None and finished >= 3, proc.communicate(timeout=30)
     os.killpg(proc.pid, signal.SIGKILL)
