@@ -15,6 +15,7 @@ import os
 import resource
 import subprocess
 import sys
+import threading
 import tracemalloc
 from pathlib import Path
 
@@ -162,7 +163,14 @@ def test_the_counted_buffers_are_what_a_run_allocates() -> None:
     sc, ctrls, _ = load_scenario(FAULT, ["sim.duration=20", "actuators.delay=1.0", "sensor.noise_q=1e-4",
                                          "sensor.resolution_q=1e-6"])
     specs = build(sc, ctrls)
-    simulate(specs[0], chunk_time=30)  # compiled before measuring
+    simulate(specs[0], chunk_time=30)  # the kernel compiled before measuring
+    for spec in specs:
+        spec.native()  # and each law loaded (from numba's cache or compiled): not the run's memory
+    # tracemalloc counts every thread's allocations: a campaign run earlier in this process may still be
+    # importing pyarrow in the background (ftclab.studies.campaign.report), ~140 kB that are not the run's
+    for thread in threading.enumerate():
+        if thread.name == "ftclab-prefetch-pyarrow":
+            thread.join(60)
     for spec, c in zip(specs, ctrls):
         s = sizes(c.spec, spec.n, c.params)
         bufs = {b.what.split(" (")[0]: b.bytes for b in run_buffers(
