@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -259,6 +259,19 @@ def build(sc: Scenario, ctrls: list[ControllerConfig], file: str | None = None) 
     for spec in specs:  # compile (or load) each law now: a law that does not compile fails before any run
         spec.native()
     return specs
+
+
+def with_controller(spec: SimSpec, c: ControllerConfig) -> SimSpec:
+    """``spec`` with controller ``c`` instead of its own, on the same scenario: what :func:`build`
+    gives for ``c`` (its law's arrays made by the same functions), the shared arrays reused; a
+    tune's trial that changes only gains."""
+    law, n = c.spec, spec.n
+    z0, zlo, zhi = state_arrays(law, n, c.params)
+    out = replace(spec, label=c.label, controller=c.type, law=law, sizes=sizes(law, n, c.params),
+                  cp=parameter_vector(law, c.params, n), gains=gain_fields(law, c.params, n), z0=z0, zlo=zlo,
+                  zhi=zhi)
+    out.native()
+    return out
 
 
 class KernelInputs(NamedTuple):

@@ -43,6 +43,7 @@ class PointTask:
     controllers: list[Any]  # ftclab.sim.scenario.ControllerConfig
     resolved_toml: str | None = None  # log = "full" only: the run's scenario.toml
     overrides: list[str] | None = None  # log = "full" only: the run manifest's overrides
+    specs: list[Any] | None = None  # metrics only, in-process: the scenario already built (a tune's trial)
 
     @classmethod
     def of(cls, point: Any, full: bool) -> "PointTask":
@@ -207,7 +208,8 @@ def _run_metrics(task: PointTask) -> dict[str, Any]:
 
     metrics: dict[str, Any] = {}
     sim = 0.0
-    for out in simulate_all(build(task.scenario, task.controllers), chunk_time=METRICS_CHUNK,
+    specs = task.specs if task.specs is not None else build(task.scenario, task.controllers)
+    for out in simulate_all(specs, chunk_time=METRICS_CHUNK,
                             should_stop=_stop_requested if _STOP is not None else None):
         if out.result is None or out.result.status == "interrupted":
             return {"status": "interrupted"}

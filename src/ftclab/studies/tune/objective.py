@@ -36,6 +36,7 @@ class CaseScenario:
     controllers: list[Any]  # [the tuned ControllerConfig]
     resolved_toml: str
     hash: str
+    specs: list[Any] | None = None  # built (ftclab.sim.build.SimSpec), when the trial reused its case's build
 
 
 def trial_overrides(spec: TuneSpec, params: Mapping[str, Any]) -> list[str]:
@@ -60,6 +61,94 @@ def case_scenario(spec: TuneSpec, params: Mapping[str, Any], case_index: int,
         return CaseScenario(case_index, sc, ctrls, "", "")
     text = resolved_toml(sc, ctrls)
     return CaseScenario(case_index, sc, ctrls, text, "sha256:" + hashlib.sha256(text.encode()).hexdigest())
+
+
+class TrialScenarios:
+    """The trials' scenarios of one tune, each case's base validated once.
+
+    When every key is one of the tuned law's own settings (``controllers.<label>.*``: gains), a
+    trial changes nothing but that law's table: the case's scenario (the base with the case's
+    overrides) is validated once, and each trial validates only its controller table, by the
+    function :func:`~ftclab.sim.scenario.parse_scenario` calls for it (the same gain checks, the
+    same errors), with the case's plant joint count and backup actuators. The scenario's other
+    checks do not read the table, but for the memory check, which reads the law's sizes: a
+    trial whose sizes differ from the case's (a plugin's sizes that depend on a gain) takes the
+    full path. :func:`~ftclab.sim.build.build` reads the controllers only from the
+    :class:`ControllerConfig` it is given, so the simulation is the full path's bit for bit
+    (tests/studies/test_tune.py compares the two). Any other key (a plant, realism or fault
+    value: co-design) changes the scenario itself, and every trial is :func:`case_scenario`:
+    the whole scenario rebuilt and validated. Validating a whole scenario per trial was a third
+    of the tuning's own time."""
+
+    def __init__(self, spec: TuneSpec) -> None:
+        self.spec = spec
+        prefix = f"controllers.{spec.controller}."
+        self.gains_only = bool(spec.dims) and all(d.target.startswith(prefix) for d in spec.dims)
+        self._cases: dict[int, tuple[Any, dict[str, Any], Any, Any] | None] = {}
+        self._built: dict[int, Any] = {}
+
+    def _case(self, c: int) -> tuple[Any, dict[str, Any], Any, Any] | None:
+        """Case ``c``'s validated scenario, its tuned law's table (the mapping the file gives), the
+        law's validated config and sizes; None when the case alone does not validate (say, its base
+        gains break a condition the tuned ones meet): its trials take the full path."""
+        if c not in self._cases:
+            from ftclab.errors import ScenarioError
+            from ftclab.sim.law import sizes
+            from ftclab.sim.scenario import parse_scenario, set_override
+
+            spec = self.spec
+            data = copy.deepcopy(spec.base_data)
+            for ov in spec.cases[c].overrides:
+                set_override(data, ov, file=str(spec.base))
+            try:
+                sc, ctrls = parse_scenario(data, file=str(spec.base))
+                (ctrl,) = [k for k in ctrls if k.label == spec.controller]
+                self._cases[c] = (sc, data["controllers"][spec.controller], ctrl,
+                                  sizes(ctrl.spec, sc.plant.n, ctrl.params))
+            except (ScenarioError, ValueError, KeyError, TypeError):
+                self._cases[c] = None
+        return self._cases[c]
+
+    def case(self, params: Mapping[str, Any], c: int, build: bool = False) -> CaseScenario:
+        """Trial ``params``' scenario of case ``c``, without resolved TOML and hash (a trial's run
+        needs neither); ScenarioError as :func:`case_scenario`. ``build``: on the fast path, also its
+        simulation's spec, the case's one built once with the trial's law arrays
+        (:func:`ftclab.sim.build.with_controller`: the shared arrays are only read by the kernel);
+        for a run in this process (a worker process builds its own)."""
+        base = self._case(c) if self.gains_only else None
+        if base is None:
+            return case_scenario(self.spec, params, c, resolve=False)
+        from ftclab.errors import ScenarioError
+        from ftclab.sim.law import sizes
+        from ftclab.sim.scenario import controller_errors, set_override
+
+        spec = self.spec
+        sc, table, ctrl0, size0 = base
+        bfile = str(spec.base)
+        data = {"controllers": {spec.controller: copy.deepcopy(table)}}
+        for ov in trial_overrides(spec, params):
+            set_override(data, ov, file=bfile)
+        ctrls, errors = controller_errors(data["controllers"], sc.plant.n, sc.actuators.backup, bfile)
+        if errors:
+            raise ScenarioError.of(errors)
+        try:
+            same = sizes(ctrls[0].spec, sc.plant.n, ctrls[0].params) == size0 and ctrls[0].type == ctrl0.type
+        except ValueError:
+            same = False
+        if not same:  # the memory check must see them: the full path
+            return case_scenario(spec, params, c, resolve=False)
+        return CaseScenario(c, sc, ctrls, "", "", self._specs(c, sc, ctrl0, ctrls[0]) if build else None)
+
+    def _specs(self, c: int, sc: Any, ctrl0: Any, ctrl: Any) -> list[Any] | None:
+        """The trial's built specs; None (the worker builds it, and reports what fails) on any error."""
+        from ftclab.sim.build import build, with_controller
+
+        try:
+            if c not in self._built:
+                self._built[c] = build(sc, [ctrl0])[0]
+            return [with_controller(self._built[c], ctrl)]
+        except Exception:  # noqa: BLE001 - the worker's build raises it again, as a failed trial
+            return None
 
 
 @dataclass

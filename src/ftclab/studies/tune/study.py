@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from ftclab.errors import FtclabError, RunError
-from ftclab.studies.tune.objective import Evaluation, case_scenario, evaluate, scenario_error_text
+from ftclab.studies.tune.objective import Evaluation, TrialScenarios, case_scenario, evaluate, scenario_error_text
 from ftclab.studies.tune.space import distributions
 from ftclab.studies.tune.spec import TuneSpec
 
@@ -365,6 +365,7 @@ def run_tune(spec: TuneSpec, tdir: Path, *, workers: int = 1, target: int | None
             rep.notice(f"the grid has {gsize} points: {target} trials requested, {gsize} run")
             target = gsize
         dists = distributions(spec.dims)
+        scenarios = TrialScenarios(spec)
         base = case_scenario(spec, {d.key: d.extremes()[0] for d in spec.dims}, 0)
         plugins = shipped_plugins(base.controllers)
         ctx = WorkerContext(log="metrics", root=str(tdir), base_file=str(spec.base), argv=[], git=None,
@@ -390,8 +391,8 @@ def run_tune(spec: TuneSpec, tdir: Path, *, workers: int = 1, target: int | None
                     tasks = []
                     try:
                         for c in range(len(spec.cases)):
-                            cs = case_scenario(spec, trial.params, c, resolve=False)
-                            tasks.append(PointTask(c, cs.hash, cs.scenario, cs.controllers))
+                            cs = scenarios.case(trial.params, c, build=isinstance(backend, _InProcess))
+                            tasks.append(PointTask(c, cs.hash, cs.scenario, cs.controllers, specs=cs.specs))
                     except FtclabError as err:  # the values do not make a valid scenario together
                         errors[i] = scenario_error_text(err)
                         tasks = []
