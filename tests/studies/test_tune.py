@@ -569,3 +569,61 @@ def test_resume_refuses_a_changed_tuning_file_or_base(tmp_path: Path, plugin: Pa
     (tmp_path / "base.toml").write_text(BASE.replace("torque = 1.5", "torque = 1.75"))
     code = main(["tune", str(f), "--plugin", str(plugin), "--runs-dir", str(runs), "--resume", res["id"]])
     single_error(code, capsys.readouterr().err, str(tmp_path / "base.toml"), "differs from the base scenario")
+
+
+FAST = '''
+[tune]
+name = "fast"
+base = "base.toml"
+controller = "oc"
+objectives = ["rmse_late:min", "peak_u:min"]
+trials = 3
+seed = 4
+[space]
+"controllers.oc.kp" = { log_uniform = [10.0, 400.0] }
+"controllers.oc.c[1]" = { uniform = [0.0, 3.0] }
+[cases]
+variants = [{ "faults.0.start" = 0.05 }, { "faults.0.start" = 0.2, "controllers.oc.kd" = 30.0 }]
+'''
+
+
+def test_a_gains_only_trial_gives_the_values_of_its_scenario_rebuilt(tmp_path: Path, plugin: Path,
+                                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    # the tune's trials (gain keys only: each case's scenario validated and built once, the trial's
+    # law arrays set on it) against the same trials' scenarios rebuilt from the TOML, validated and
+    # built whole, as best.toml is: the same floats. The second case also sets a gain of the tuned
+    # law (kd), which the fast path must take from the case, not from the base.
+    from ftclab.sim.build import build
+    from ftclab.sim.session import simulate_all
+    from ftclab.studies.campaign.workers import METRICS_CHUNK
+    from ftclab.studies.tune.objective import TrialScenarios, case_scenario, evaluate
+    from ftclab.studies.tune.spec import load_tune
+    from ftclab.studies.tune.study import open_study
+
+    f = _tune_file(tmp_path, FAST, base=TRACK)
+    _, res = _tune(capsys, f, plugin, tmp_path / "runs")  # registers the plugin law in this process too
+    spec = load_tune(f)
+    scenarios = TrialScenarios(spec)
+    trials = [t for t in open_study(Path(res["dir"]), spec).get_trials(deepcopy=False) if t.values]
+    assert scenarios.gains_only and len(trials) == 3
+    for t in trials:
+        results = []
+        for c in range(len(spec.cases)):
+            fast = scenarios.case(t.params, c, build=True)
+            assert fast.specs is not None  # the fast path was taken
+            full = case_scenario(spec, t.params, c, resolve=False)
+            assert fast.controllers == full.controllers  # the same validated gains (kd 30 in case 2)
+            runs = [{o.label: o.metrics for o in simulate_all(specs, chunk_time=METRICS_CHUNK)}
+                    for specs in (fast.specs, build(full.scenario, full.controllers))]
+            for r in runs:
+                assert r["oc"].pop("wall_time") > 0  # s of this machine's clock: the one that may differ
+            assert runs[0] == runs[1]  # every metric, overall and per joint
+            results.append({"status": "complete", "metrics": runs[1]})
+        assert evaluate(spec, results).values == t.values  # what the tune told Optuna: exactly
+    # a key outside the law's table (co-design) rebuilds every trial's scenario
+    spec2 = load_tune(_tune_file(tmp_path, FAST.replace('"controllers.oc.kp" = { log_uniform = [10.0, 400.0] }',
+                                                        '"faults.0.torque" = { uniform = [1.0, 2.0] }'),
+                                 base=TRACK, name="t2.toml"))
+    assert not TrialScenarios(spec2).gains_only
+    rebuilt = TrialScenarios(spec2).case({"faults.0.torque": 1.25, "controllers.oc.c[1]": 1.0}, 0, build=True)
+    assert rebuilt.specs is None and rebuilt.scenario.faults[0].torque == 1.25  # N m: the trial's
