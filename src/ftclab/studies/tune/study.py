@@ -115,7 +115,13 @@ def _owned_backend(path: str) -> Any:
 
     The records are also kept in memory (read from the file once, then each one written, as read
     back from its own JSON): Optuna re-reads the journal before every operation, which opened the
-    file a dozen times a trial; with no other writer the file holds nothing else."""
+    file a dozen times a trial; with no other writer the file holds nothing else.
+
+    :meth:`held` writes a step's records (a round's asks, a trial's tell with its attributes) in
+    one ``write`` as the step ends, not one each: a kill within the step leaves the file as it was
+    before the step (a trial never created, or one still RUNNING that ``--resume`` fails and redoes),
+    never a trial told without its attributes."""
+    import contextlib
     import json
 
     from optuna.storages.journal import JournalFileBackend
@@ -131,10 +137,33 @@ def _owned_backend(path: str) -> Any:
         def read_logs(self, log_number_from: int) -> Any:
             yield from self._loaded()[log_number_from:]
 
+        _held: list[bytes] | None = None
+
+        @contextlib.contextmanager
+        def held(self) -> Any:
+            """The records appended within, written at its end (also when it raises)."""
+            if self._held is not None:  # nested: the outer one writes
+                yield
+                return
+            self._held = []
+            try:
+                yield
+            finally:
+                data, self._held = b"".join(self._held), None
+                if data:
+                    self._write(data)
+
         def append_logs(self, logs: list[dict[str, Any]]) -> None:
             records = self._loaded()
             lines = [json.dumps(log, separators=(",", ":")) for log in logs]
             data = ("\n".join(lines) + "\n").encode("utf-8")
+            if self._held is not None:
+                self._held.append(data)
+            else:
+                self._write(data)
+            records.extend(json.loads(line) for line in lines)  # exactly what a reader of the file gets
+
+        def _write(self, data: bytes) -> None:
             fd = os.open(self._file_path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
             try:
                 view = memoryview(data)
@@ -142,7 +171,6 @@ def _owned_backend(path: str) -> Any:
                     view = view[os.write(fd, view):]
             finally:
                 os.close(fd)
-            records.extend(json.loads(line) for line in lines)  # exactly what a reader of the file gets
 
     return Owned(path)
 
@@ -352,6 +380,7 @@ def run_tune(spec: TuneSpec, tdir: Path, *, workers: int = 1, target: int | None
     try:
         repair_journal(tdir / JOURNAL)
         study = open_study(tdir, spec, owned=True)
+        held = study._storage._backend.held  # the owned journal's (see _owned_backend)
         # a trial RUNNING in the journal belongs to a process gone (we hold the lock): fail and redo it
         for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
             optuna.trial.Trial(study, t._trial_id).set_user_attr("interrupted", True)
@@ -384,7 +413,8 @@ def run_tune(spec: TuneSpec, tdir: Path, *, workers: int = 1, target: int | None
                                else _InProcess() if workers == 1 else _Pool.local(workers, warm))
                     rep.started(tdir.name, tdir, target, done, backend.label)
                 k = min(workers, target - done)
-                trials = [study.ask(dists) for _ in range(k)]
+                with held():
+                    trials = [study.ask(dists) for _ in range(k)]
                 batches: list[list[Any]] = []
                 errors: dict[int, str] = {}
                 for i, trial in enumerate(trials):
@@ -403,7 +433,8 @@ def run_tune(spec: TuneSpec, tdir: Path, *, workers: int = 1, target: int | None
                         ev = Evaluation(None, [], False, errors[i], False, [], [], 0.0)
                     else:
                         ev = evaluate(spec, results[i])
-                    state = _tell(study, trial, ev, spec)
+                    with held():
+                        state = _tell(study, trial, ev, spec)
                     if ev.interrupted:
                         status = "interrupted"
                     else:
