@@ -27,7 +27,10 @@ def _warm() -> None:
         "controllers": {"inftsmc": {}},
     }
     sc, ctrls = parse_scenario(data)
-    prepare((sc, ctrls, ()), full=True)
+    # Not full: the forkserver's preload is the campaign's critical path (every worker waits for it)
+    # and most campaigns log metrics only; a log = "full" worker imports the run writer and MCAP
+    # (~0.05 s) in its own initializer, in parallel with the other workers.
+    prepare((sc, ctrls, ()), full=False)
 
 
 try:
