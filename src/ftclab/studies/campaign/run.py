@@ -31,7 +31,7 @@ from typing import IO, Any, Callable, Sequence
 
 from ftclab.errors import PluginError, RunError
 from ftclab.store import runstore as rs
-from ftclab.store.provenance import changed_plugin, environment, git_state, plugin_code
+from ftclab.store.provenance import GitProbe, changed_plugin, environment, plugin_code
 from ftclab.store.reader import list_runs
 from ftclab.store.stopper import Stopper
 from ftclab.studies.campaign import report as cr
@@ -501,6 +501,7 @@ def run_campaign(
         stopper.install()
     backend: Backend | None = None
     lock: CampaignLock | None = None
+    git_probe = GitProbe(Path.cwd())  # two git subprocesses (~0.1 s) while the workers start
     try:
         labels = controller_labels(points)
         reference = sw.reference or (labels[0] if labels else None)
@@ -538,7 +539,7 @@ def run_campaign(
         campaign_id = cdir.name
         skipped = len(points) - len(todo)
         changed = old is not None and (old.get("sweep") or {}).get("hash") != sw.text_hash
-        git = git_state(Path.cwd())
+        git = git_probe.get()
         session = _session(argv, skipped, changed)
         manifest = _manifest(old, sw, points, campaign_id, labels, reference, cli_overrides, session, git)
         if plugins:
