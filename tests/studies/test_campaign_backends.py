@@ -82,12 +82,13 @@ def test_a_misnamed_method_is_not_a_backend() -> None:
 # The scenario both processes simulate: the paper's arm and law (its Cholesky solve included), a
 # fault, 0.2 s (short: one kernel load, a few hundred steps).
 _PRELOAD_PROBE = """
-import hashlib, json, sys
+import gc, hashlib, json, sys
 import ftclab.studies.campaign.preload  # what the forkserver of the local workers imports
 linalg_loaded = "scipy.linalg" in sys.modules
+gc_on = gc.isenabled()  # the preload imports with collection off: the workers forked after it need it on
 import numba.np.arraymath
 from tests_probe_scenario import digest
-print(json.dumps({"linalg": linalg_loaded, "blas": numba.np.arraymath._HAVE_BLAS,
+print(json.dumps({"gc": gc_on, "linalg": linalg_loaded, "blas": numba.np.arraymath._HAVE_BLAS,
                   "blas_file": sys.modules["scipy.linalg.cython_blas"].__file__, "digest": digest()}))
 """
 
@@ -115,7 +116,7 @@ def digest():
 """
 
 
-def test_the_workers_preload_gives_numba_its_blas_without_scipy_linalg(tmp_path) -> None:
+def test_the_workers_preload_gives_numba_its_blas_without_scipy_linalg_and_leaves_gc_on(tmp_path) -> None:
     # The preload loads scipy's cython_blas alone (scipy.linalg's __init__ is 0.2-0.3 s of every
     # campaign's start); numba must still find a BLAS, the module must be scipy's own extension,
     # and a simulation in that process must log exactly the signals of a normal process (this one,
@@ -132,7 +133,7 @@ def test_the_workers_preload_gives_numba_its_blas_without_scipy_linalg(tmp_path)
     env["PYTHONPATH"] = f"{env['PYTHONPATH']}:{tmp_path}"
     p = subprocess.run([sys.executable, "-c", _PRELOAD_PROBE], env=env, capture_output=True, text=True, check=True)
     got = json.loads(p.stdout.strip().splitlines()[-1])
-    assert got["linalg"] is False and got["blas"] is True
+    assert got["gc"] is True and got["linalg"] is False and got["blas"] is True
     import scipy.linalg.cython_blas
 
     assert got["blas_file"] == scipy.linalg.cython_blas.__file__

@@ -75,10 +75,16 @@ def _warm() -> None:
     prepare((sc, ctrls, ()), full=False)
 
 
+# No collection while importing: the imports make many objects and few cycles, and gen-0 collections
+# in the middle of them cost ~0.1 s of this preload (the workers' critical path); one collection at
+# the end, then the survivors are frozen and collection is back on for the workers forked from here.
+gc.disable()
 try:
     _blas_alone()
     _warm()
 except Exception:  # pragma: no cover - the workers will load the kernel themselves
     pass
-gc.collect()
-gc.freeze()
+finally:
+    gc.collect()
+    gc.freeze()
+    gc.enable()
