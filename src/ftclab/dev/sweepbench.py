@@ -66,7 +66,8 @@ def campaign_costs(trees: dict[str, Path] | None = None, sizes: Sequence[int] = 
                    workers: int | None = None) -> dict[str, dict[str, Any]]:
     """Per source tree (label -> its ``src`` directory; default: this one): the fitted fixed cost (s)
     and marginal cost per point (s), the median report time (s; None where ``--json`` lacks it) and
-    the median wall time per size (s) of ``ftclab sweep`` in a fresh process.
+    the median wall time per size (s) of ``ftclab sweep`` in a fresh process, and the median time from
+    launching the smallest sweep to its first point's result (s; None where ``--json`` lacks it).
 
     The sweeps' points simulate ``duration`` s of scenarios/fault.toml with each of ``only`` (two
     controllers: the report computes paired statistics). Runs are interleaved: each repeat runs
@@ -77,6 +78,7 @@ def campaign_costs(trees: dict[str, Path] | None = None, sizes: Sequence[int] = 
     trees = trees or {"this": ROOT / "src"}
     walls: dict[str, dict[int, list[float]]] = {k: {n: [] for n in sizes} for k in trees}
     reports: dict[str, list[float]] = {k: [] for k in trees}
+    firsts: dict[str, list[float]] = {k: [] for k in trees}  # launch -> first point's result, s
     with tempfile.TemporaryDirectory() as tmp:
         tmpd = Path(tmp)
         files = {n: bench_sweep_file(tmpd, n, duration, only, name=f"fit_{n}.toml") for n in sizes}
@@ -89,6 +91,7 @@ def campaign_costs(trees: dict[str, Path] | None = None, sizes: Sequence[int] = 
                     if workers:
                         cmd += ["--workers", str(workers)]
                     t = time.perf_counter()
+                    t_launch = time.time()
                     p = subprocess.run(cmd, env=env, cwd=ROOT, capture_output=True, text=True)
                     wall = time.perf_counter() - t
                     if p.returncode != 0:
@@ -96,15 +99,19 @@ def campaign_costs(trees: dict[str, Path] | None = None, sizes: Sequence[int] = 
                     if r == 0:
                         continue
                     walls[label][n].append(wall)
-                    rep = json.loads(p.stdout).get("report_wall_time")
+                    out_json = json.loads(p.stdout)
+                    rep = out_json.get("report_wall_time")
                     if rep is not None:
                         reports[label].append(float(rep))
+                    if n == min(sizes) and out_json.get("first_result_at") is not None:
+                        firsts[label].append(float(out_json["first_result_at"]) - t_launch)
     out = {}
     for label in trees:
         med = [statistics.median(walls[label][n]) for n in sizes]
         fixed, marginal = _fit(sizes, med)
         out[label] = {"fixed": fixed, "marginal": marginal, "walls": dict(zip(sizes, med)),
-                      "report": statistics.median(reports[label]) if reports[label] else None}
+                      "report": statistics.median(reports[label]) if reports[label] else None,
+                      "first_result": statistics.median(firsts[label]) if firsts[label] else None}
     return out
 
 
@@ -136,6 +143,8 @@ def cost_rows(costs: dict[str, dict[str, Any]], single: float, workers: int) -> 
         rows.append((f"{pre}.marginal_per_point (ref {1e3 * single / workers:.1f} ms)", 1e3 * c["marginal"], "ms"))
         rows.append((f"{pre}.report (target <= {REPORT_TARGET} s)",
                      float("nan") if c["report"] is None else c["report"], "s"))
+        if c.get("first_result") is not None:  # the start-up's critical path: process launch to a point's result
+            rows.append((f"{pre}.first_result_{min(c['walls'])}_points", c["first_result"], "s"))
         for n, w in c["walls"].items():
             rows.append((f"{pre}.wall_{n}_points", w, "s"))
     return rows

@@ -93,6 +93,9 @@ def outcome_json(o: CampaignOutcome) -> dict[str, Any]:
         "plots_command": o.plots_command, "report_wall_time": o.report_wall, "errors": o.errors,
         "interrupted_by": signal.Signals(o.signum).name if o.signum else None,
         "statistics": o.stats,
+        # epoch s of the first point's result (None: none ran): with the launch time, how long a
+        # campaign's start-up kept its first point waiting (ftclab.dev.sweepbench prints it)
+        "first_result_at": min((e["t_end"] for e in o.timeline if e.get("t_end")), default=None),
     }
 
 
