@@ -31,7 +31,7 @@ from typing import IO, Any, Callable, Sequence
 
 from ftclab.errors import PluginError, RunError
 from ftclab.store import runstore as rs
-from ftclab.store.provenance import changed_plugin, environment, git_state, plugin_code
+from ftclab.store.provenance import GitProbe, changed_plugin, environment, plugin_code
 from ftclab.store.reader import list_runs
 from ftclab.store.stopper import Stopper
 from ftclab.studies.campaign import report as cr
@@ -93,6 +93,9 @@ def outcome_json(o: CampaignOutcome) -> dict[str, Any]:
         "plots_command": o.plots_command, "report_wall_time": o.report_wall, "errors": o.errors,
         "interrupted_by": signal.Signals(o.signum).name if o.signum else None,
         "statistics": o.stats,
+        # epoch s of the first point's result (None: none ran): with the launch time, how long a
+        # campaign's start-up kept its first point waiting (ftclab.dev.sweepbench prints it)
+        "first_result_at": min((e["t_end"] for e in o.timeline if e.get("t_end")), default=None),
     }
 
 
@@ -501,6 +504,7 @@ def run_campaign(
         stopper.install()
     backend: Backend | None = None
     lock: CampaignLock | None = None
+    git_probe = GitProbe(Path.cwd())  # two git subprocesses (~0.1 s) while the workers start
     try:
         labels = controller_labels(points)
         reference = sw.reference or (labels[0] if labels else None)
@@ -538,7 +542,7 @@ def run_campaign(
         campaign_id = cdir.name
         skipped = len(points) - len(todo)
         changed = old is not None and (old.get("sweep") or {}).get("hash") != sw.text_hash
-        git = git_state(Path.cwd())
+        git = git_probe.get()
         session = _session(argv, skipped, changed)
         manifest = _manifest(old, sw, points, campaign_id, labels, reference, cli_overrides, session, git)
         if plugins:
