@@ -105,7 +105,7 @@ def plan_rerun(original: Run) -> Any:
     return dataclasses.replace(plan, overrides=list(sc.get("overrides") or []), only=list(sc.get("only") or []))
 
 
-def stored_urdf(original: RunData) -> tuple[Any, str] | None:
+def stored_urdf(original: Run) -> tuple[Any, str] | None:
     """(the run's copy of the user's URDF its plant was read from, the path its scenario names), checked
     against the sha256 its manifest records; None for a run with no URDF of its own (a shipped robot, a
     planar arm, or a run made before copies were kept). Raises RunError when the copy is missing or edited."""
