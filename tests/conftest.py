@@ -34,3 +34,27 @@ def fault_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
                  "--runs-dir", str(root), "--quiet", "--json"]) == 0
     (run_dir,) = [p for p in root.iterdir() if not p.name.startswith(".")]
     return run_dir
+
+
+#: What both xdist workers need first, compiled before they start: one process per core, each filling
+#: numba's on-disk cache (ftclab.sim.jit) with the kernel of one arm and its laws. Without it both workers
+#: compile the paper arm's kernel and laws at once (a compile in progress is not shared), and then the
+#: Panda's: on a fresh clone that is ~30 s of the suite's wall time spent twice.
+PREWARM = (("fault_baselines", "tloe", "minimal"), ("panda_fault", "ur5_fault"))
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    import subprocess
+    import sys
+
+    workers = getattr(config.option, "numprocesses", None)
+    if hasattr(config, "workerinput") or not workers or config.option.collectonly:
+        return
+    code = ("import sys; sys.path.insert(0, sys.argv[1]); from helpers import minimal, run_data, run_file\n"
+            "for name in sys.argv[2:]:\n"
+            "    run_data(minimal(sim={'duration': 0.002})) if name == 'minimal' else run_file(name, 'sim.duration=0.002')")
+    here = str(Path(__file__).resolve().parent)
+    procs = [subprocess.Popen([sys.executable, "-c", code, here, *names], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL) for names in PREWARM]
+    for p in procs:
+        p.wait()  # a failure here shows again, with its traceback, in the tests that run the same arm
