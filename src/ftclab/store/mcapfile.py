@@ -23,23 +23,11 @@ from typing import BinaryIO, Mapping
 
 import zstandard
 
-from ftclab.store.mcaplog import MAGIC, _record, _string, _string_map
+from ftclab.store.mcaplog import (MAGIC, _OP_CHANNEL, _OP_CHUNK, _OP_CHUNK_INDEX, _OP_DATA_END, _OP_FOOTER,
+                                  _OP_HEADER, _OP_MESSAGE, _OP_MESSAGE_INDEX, _OP_METADATA, _OP_METADATA_INDEX,
+                                  _OP_SCHEMA, _OP_STATISTICS, _OP_SUMMARY_OFFSET, _record, _string, _string_map)
 
 __all__ = ["McapWriter"]
-
-_OP_HEADER = 0x01
-_OP_FOOTER = 0x02
-_OP_SCHEMA = 0x03
-_OP_CHANNEL = 0x04
-_OP_MESSAGE = 0x05
-_OP_CHUNK = 0x06
-_OP_MESSAGE_INDEX = 0x07
-_OP_CHUNK_INDEX = 0x08
-_OP_STATISTICS = 0x0B
-_OP_METADATA = 0x0C
-_OP_METADATA_INDEX = 0x0D
-_OP_SUMMARY_OFFSET = 0x0E
-_OP_DATA_END = 0x0F
 
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, length, channel id, sequence, log time, publish time
 

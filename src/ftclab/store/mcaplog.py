@@ -320,7 +320,8 @@ def _string_map(d: Mapping[str, str]) -> bytes:
     return struct.pack("<I", len(body)) + body
 
 
-def _varint(n: int) -> bytes:
+def varint(n: int) -> bytes:
+    """A protobuf varint: 7 bits a byte, low first, the high bit set on all but the last."""
     out = bytearray()
     while True:
         b = n & 0x7F
@@ -386,7 +387,7 @@ def _make_layout(
 
     def packed(name: str, key: str, field: int, fmt: Any, nbytes: int) -> None:
         nonlocal payload
-        payload += _varint((field << 3) | 2) + _varint(nbytes)  # wire type 2 (length-delimited)
+        payload += varint((field << 3) | 2) + varint(nbytes)  # wire type 2 (length-delimited)
         names.append(key)
         formats.append(fmt)
         offsets.append(_MSG_HEAD + len(payload))

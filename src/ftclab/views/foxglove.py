@@ -52,6 +52,7 @@ import numpy as np
 
 from ftclab.errors import FtclabError, LogError, RunError
 from ftclab.sim import signals as sg
+from ftclab.store.mcaplog import varint
 from ftclab.store.output import Output
 from ftclab.store.reader import Run
 
@@ -519,16 +520,6 @@ def _messages(rd: Run, log: Any, ctrls: dict[str, dict[str, np.ndarray]], plant:
 # ------------------------------------------------------------------------------------------
 
 
-def _varint(n: int) -> bytes:
-    """A protobuf varint: 7 bits a byte, low first, the high bit set on all but the last."""
-    out = bytearray()
-    while True:
-        b, n = n & 0x7F, n >> 7
-        out.append(b | 0x80 if n else b)
-        if not n:
-            return bytes(out)
-
-
 class _Layout:
     """m messages of one byte layout: constant bytes and per-message columns, laid side by side."""
 
@@ -570,10 +561,10 @@ def _steps(schema: Any, data: dict[str, np.ndarray]) -> list[bytes]:
         if arr is None or arr.shape[1] == 0:
             continue
         if arr.dtype == np.bool_:
-            lay.const(_varint(num << 3 | 2) + _varint(arr.shape[1]))
+            lay.const(varint(num << 3 | 2) + varint(arr.shape[1]))
             lay.column(arr.astype(np.uint8))
         else:
-            lay.const(_varint(num << 3 | 2) + _varint(8 * arr.shape[1]))
+            lay.const(varint(num << 3 | 2) + varint(8 * arr.shape[1]))
             lay.column(np.ascontiguousarray(arr, dtype="<f8").view(np.uint8).reshape(arr.shape[0], -1))
     return lay.messages()
 
@@ -581,7 +572,7 @@ def _steps(schema: Any, data: dict[str, np.ndarray]) -> list[bytes]:
 def _timestamp(ns: int) -> bytes:
     """A google.protobuf.Timestamp's fields (seconds = 1, nanos = 2; zeros omitted, as protobuf does)."""
     sec, nanos = divmod(int(ns), 1_000_000_000)
-    return (b"\x08" + _varint(sec) if sec else b"") + (b"\x10" + _varint(nanos) if nanos else b"")
+    return (b"\x08" + varint(sec) if sec else b"") + (b"\x10" + varint(nanos) if nanos else b"")
 
 
 def _frame_transforms(rows: dict[str, tuple[np.ndarray, list[str], list[str], np.ndarray, np.ndarray]]
@@ -606,11 +597,11 @@ def _frame_transforms(rows: dict[str, tuple[np.ndarray, list[str], list[str], np
             index = {t: i for i, t in enumerate(ns.tolist())}
             idx = np.array([index[t] for t in times])
             for f, (par, child) in enumerate(zip(parents, children)):
-                names = (b"\x12" + _varint(len(par.encode())) + par.encode()
-                         + b"\x1a" + _varint(len(child.encode())) + child.encode())
-                stamp = b"\x0a" + _varint(ts.shape[1])
+                names = (b"\x12" + varint(len(par.encode())) + par.encode()
+                         + b"\x1a" + varint(len(child.encode())) + child.encode())
+                stamp = b"\x0a" + varint(ts.shape[1])
                 body = len(stamp) + ts.shape[1] + len(names) + 2 + 27 + 2 + 36
-                lay.const(b"\x0a" + _varint(body) + stamp)  # FrameTransforms.transforms (1); .timestamp (1)
+                lay.const(b"\x0a" + varint(body) + stamp)  # FrameTransforms.transforms (1); .timestamp (1)
                 lay.column(ts)
                 lay.const(names + b"\x22\x1b\x09")  # .parent_frame_id (2), .child_frame_id (3); .translation (4)
                 for c, tag in ((0, b"\x11"), (1, b"\x19"), (2, b"\x2a\x24\x09")):  # Vector3 x, y, z; .rotation (5)
