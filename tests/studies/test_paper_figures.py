@@ -66,7 +66,7 @@ def test_realism_figure_is_a_grid_with_units_on_every_axis(tmp_path: Path, monke
 
     monkeypatch.setattr(figures, "_save", keep)
     (path,) = realism_section.realism_figures(tmp_path, results)
-    assert path.name == "fig_realism_arm.png" and path.stat().st_size > 10_000
+    assert path.name == "fig_realism_arm.png" and path.stat().st_size > 10_000  # drawn: a blank canvas of that size saves as 8 kB
     drawn = [a for a in seen["axes"] if a[3]]
     assert len(drawn) == 5 and len(seen["axes"]) == 6  # five panels and the legend's cell
     assert len({round(x0, 2) for x0, *_ in drawn}) == 2  # two columns

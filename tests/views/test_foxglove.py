@@ -147,7 +147,8 @@ def test_tip_frame_is_the_arms_forward_kinematics(paper: tuple[Run, Path, dict[s
             for prefix, qname in ((f"{label}/", "q"), (f"reference/{label}/", "q_ref")):
                 q1, q2 = sig[qname][i]
                 R, p = _compose(msg, f"{prefix}tip", upto=f"{label}/base")
-                # the law of cosines: |base->tip|² = l1² + L² + 2 l1 L cos q2
+                # the law of cosines: |base->tip|² = l1² + L² + 2 l1 L cos q2; 1e-12: a few roundings of m-sized
+                # values composed through a handful of transforms (doubles carry ~1e-16 relative)
                 assert abs(p @ p - (L1**2 + TOOL**2 + 2 * L1 * TOOL * math.cos(q2))) < 1e-12
                 # and the position itself: the arm's plane is the base's x-y, q from +x
                 want = [L1 * math.cos(q1) + TOOL * math.cos(q1 + q2), L1 * math.sin(q1) + TOOL * math.sin(q1 + q2), 0]
