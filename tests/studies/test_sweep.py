@@ -418,7 +418,8 @@ def test_t_quantile_and_wilcoxon_agree_with_scipy() -> None:
     kinds = 0
     for n in (2, 5, 13, 14, 30, 50, 51, 120):  # each side of 13 and of 50, where the method changes
         for kind in ("distinct", "ties", "zeros"):
-            for _ in range(3):
+            # scipy enumerates all 2^13 sign patterns of n = 13 with ties or zeros (~1.6 s a call): once there
+            for _ in range(1 if n == 13 and kind != "distinct" else 3):
                 d = rng.normal(0.4, 1.0, n)
                 if kind == "ties":
                     d = np.round(d, 0)  # few distinct magnitudes: many ties
