@@ -50,6 +50,8 @@ def pytest_configure(config: pytest.Config) -> None:
     workers = getattr(config.option, "numprocesses", None)
     if hasattr(config, "workerinput") or not workers or config.option.collectonly:
         return
+    if [Path(a).resolve() for a in config.args] != [Path(__file__).resolve().parent]:
+        return  # a part of the suite: it may need neither arm
     code = ("import sys; sys.path.insert(0, sys.argv[1]); from helpers import minimal, run_data, run_file\n"
             "for name in sys.argv[2:]:\n"
             "    run_data(minimal(sim={'duration': 0.002})) if name == 'minimal' else run_file(name, 'sim.duration=0.002')")
