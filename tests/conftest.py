@@ -39,7 +39,7 @@ def fault_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
 #: What both xdist workers need first, compiled before they start: one process per core, each filling
 #: numba's on-disk cache (ftclab.sim.jit) with the kernel of one arm and its laws. Without it both workers
 #: compile the paper arm's kernel and laws at once (a compile in progress is not shared), and then the
-#: Panda's: on a fresh clone that is ~30 s of the suite's wall time spent twice.
+#: Panda's (a fresh-clone suite on 2 cores: 360 s without this, 307 s with it).
 PREWARM = (("fault_baselines", "tloe", "minimal"), ("panda_fault", "ur5_fault"))
 
 
