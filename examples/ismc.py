@@ -14,6 +14,11 @@ pole at -λ). The integral term removes the steady error a constant bias torque 
 """
 
 from ftclab import Param, controller
+from ftclab.sim.law import Signal
+
+# Keyed by a Signal record, a signal gets its unit and meaning (ftclab controllers and the docs show them).
+S = Signal("s", "n", "rad/s", "the sliding variable s = ė + 2λe + λ²∫e dt")
+E_INT = Signal("e_int", "n", "rad s", "the integral of the tracking error ∫e dt, the law's state")
 
 
 @controller(
@@ -24,8 +29,8 @@ from ftclab import Param, controller
         "phi": Param(0.05, unit="rad/s", doc="boundary layer of sat(s/φ)", gt=0.0),
     },
     state_size="n",
-    signals={"s": "n"},
-    state_signals={"e_int": (0, "n")},
+    signals={S: "n"},
+    state_signals={E_INT: (0, "n")},
     work=1,
     doc="Integral sliding-mode control with a boundary layer (an example plugin).",
 )

@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import subprocess
 import sys
 import textwrap
@@ -130,8 +131,22 @@ def test_ftclab_controllers_lists_every_law_with_its_parameters(tmp_path: Path) 
     assert listed["ismc"]["source"] == str(EXAMPLE.resolve())
     assert listed["ismc"]["signals"] == ["s", "e_int"]
     assert [q["per_joint"] for q in listed["ismc"]["params"]] == [True, False, False]
+    # each logged signal with its unit: the built-ins' as ftclab.sim.signals declares them, the example
+    # plugin's from its own formulas (s = ė + 2λe + λ²∫e: rad/s; ∫e dt: rad s)
+    from ftclab.sim.signals import LAMBDA_HAT, RHO_HAT, THETA1, THETA2
+
+    def units(law: str) -> list[tuple[str, str]]:
+        return [(r["name"], r["unit"]) for r in listed[law]["signal_records"]]
+
+    assert units("inftsmc_redundant") == [(x.name, x.unit) for x in (THETA1, THETA2, LAMBDA_HAT, RHO_HAT)]
+    assert units("sta") == [("s", "rad/s"), ("w", "rad/s²")]
+    assert units("ismc") == [("s", "rad/s"), ("e_int", "rad s")]
+    assert all(listed[law]["signals"] == [r["name"] for r in listed[law]["signal_records"]] for law in listed)
     text = _cli("controllers", cwd=tmp_path).stdout
     assert "inftsmc  (built-in)" in text and "zeta" in text and "(16), (19)" in text and "ismc" not in text
+    inftsmc = text.split("inftsmc_redundant  (built-in)")[0]
+    assert re.search(r"^    theta1 +n +rad s +ϑ1 = σ1", inftsmc, re.M), inftsmc
+    assert re.search(r"^    lambda_hat +1 or n +1 +Λ̂", inftsmc, re.M), inftsmc
 
 
 # ----------------------------------------------------------------------------- every error path
