@@ -537,3 +537,33 @@ def test_a_bad_whole_number_is_named_in_one_line(args: list[str], tmp_path: Path
     assert p.returncode == 2 and p.stdout == ""
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and f"{args[-2] if args[-1] == '--dry-run' else args[-1]!r} is not a whole number" in lines[0]
+
+
+def test_view_and_connect_are_one_option_whose_help_names_what_each_command_streams() -> None:
+    """``--view`` / ``--connect URL`` of run, replay and sweep: one definition (cli.common.live_options),
+    the part that differs (what is streamed, how) given by each command."""
+    import typer.main
+
+    from ftclab.cli.app import app
+    from ftclab.cli.root import load_commands
+    from ftclab.views.live import VIEWER_PORT
+
+    load_commands()
+    group = typer.main.get_command(app)
+    streams = {"run": "the run as it simulates", "replay": "the recording",
+               "sweep": "each point as it is stored"}
+    for name, what in streams.items():
+        opts = {p.name: p for p in group.commands[name].params}  # type: ignore[attr-defined]
+        view, connect = opts["view"], opts["connect"]
+        assert view.is_flag and view.opts == ["--view"] and connect.opts == ["--connect"], name
+        assert connect.metavar == "URL" and connect.default is None, name
+        # the port a spawned viewer is looked for on: the one live_target uses
+        assert view.help.startswith(f"Stream {what} to the Rerun viewer, opened for it (or the one already on "
+                                    f"port {VIEWER_PORT})"), view.help
+        assert connect.help.startswith(f"Stream {what} to a Rerun viewer or receiver already running at URL, e.g. "
+                                       f"rerun+http://127.0.0.1:{VIEWER_PORT}/proxy"), connect.help
+    # the command's own part: replay writes no file when it streams; a sweep streams only full logs
+    replay = {p.name: p.help for p in group.commands["replay"].params}  # type: ignore[attr-defined]
+    sweep = {p.name: p.help for p in group.commands["sweep"].params}  # type: ignore[attr-defined]
+    assert all(h.endswith("instead of writing a file.") for k, h in replay.items() if k in ("view", "connect"))
+    assert all(h.endswith("(needs log = full).") for k, h in sweep.items() if k in ("view", "connect"))

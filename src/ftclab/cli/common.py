@@ -77,6 +77,20 @@ def whole_number(value: str) -> int:
 
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print machine-readable JSON on stdout.")]
+
+
+def live_options(what: str, note: str = "") -> tuple[Any, Any]:
+    """The ``--view`` and ``--connect URL`` options of a command that streams to Rerun
+    (``ftclab.views.live.live_target``), as ``(view, connect)`` for ``Annotated[bool, view]`` and
+    ``Annotated[Optional[str], connect]``: what the command streams (``what``) and how (``note``) are
+    its own, the rest of the help is shared (both options take the same targets in every command)."""
+    tail = f", {note}" if note else ""
+    view = typer.Option("--view", help=f"Stream {what} to the Rerun viewer, opened for it "
+                        f"(or the one already on port 9876){tail}.")
+    connect = typer.Option("--connect", metavar="URL", show_default=False,
+                           help=f"Stream {what} to a Rerun viewer or receiver already running at URL, "
+                           f"e.g. rerun+http://127.0.0.1:9876/proxy{tail}.")
+    return view, connect
 QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No progress output.")]
 
 

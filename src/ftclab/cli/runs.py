@@ -12,8 +12,8 @@ import typer
 
 from ftclab.cli.app import State, app
 from ftclab.cli.plugins import with_plugins
-from ftclab.cli.common import (JsonOpt, QuietOpt, RunArg, RunsDir, console, duration, fmt, metrics_table,
-                               print_json, warn, when, whole_number)
+from ftclab.cli.common import (JsonOpt, QuietOpt, RunArg, RunsDir, console, duration, fmt, live_options,
+                               metrics_table, print_json, warn, when, whole_number)
 from ftclab.cli.common import isatty
 from ftclab.errors import FtclabError, RunError
 from ftclab.store import runstore as rs
@@ -49,6 +49,10 @@ class _Stopper(Stopper):
         return self.signum is not None
 
 
+_RUN_VIEW, _RUN_CONNECT = live_options("the run as it simulates")
+_REPLAY_VIEW, _REPLAY_CONNECT = live_options("the recording", "instead of writing a file")
+
+
 @app.command()
 @with_plugins
 def run(
@@ -75,12 +79,8 @@ def run(
                                                      help="Tag the run (repeatable; refs accept tag:TAG).")] = None,
     note: Annotated[Optional[str], typer.Option("--note", metavar="TEXT", show_default=False,
                                                 help="A note kept with the run.")] = None,
-    view: Annotated[bool, typer.Option("--view", help="Open the Rerun viewer and watch the run as it simulates "
-                                       "(reuses a viewer already on port 9876).")] = False,
-    connect: Annotated[Optional[str], typer.Option(
-        "--connect", metavar="URL", show_default=False,
-        help="Stream the run as it simulates to a Rerun viewer or receiver already running, "
-        "e.g. rerun+http://127.0.0.1:9876/proxy.")] = None,
+    view: Annotated[bool, _RUN_VIEW] = False,
+    connect: Annotated[Optional[str], _RUN_CONNECT] = None,
 ) -> None:
     """Run every controller of a scenario (or those named) and store the run.
 
@@ -214,12 +214,8 @@ def replay_cmd(
                                                help="Where to write the recording (default: RUN/replay.rrd).",
                                                show_default=False)] = None,
     runs_dir: RunsDir = None,
-    view: Annotated[bool, typer.Option("--view", help="Open the Rerun viewer and send the recording to it "
-                                       "instead of writing a file.")] = False,
-    connect: Annotated[Optional[str], typer.Option(
-        "--connect", metavar="URL", show_default=False,
-        help="Send the recording to a Rerun viewer or receiver already running instead of writing a file, "
-        "e.g. rerun+http://127.0.0.1:9876/proxy.")] = None,
+    view: Annotated[bool, _REPLAY_VIEW] = False,
+    connect: Annotated[Optional[str], _REPLAY_CONNECT] = None,
 ) -> None:
     """Replay a run's MCAP log into a Rerun recording: the arms moving beside their error traces."""
     from ftclab.store.resolve import resolve_run

@@ -17,12 +17,14 @@ import typer
 
 from ftclab.cli.app import app
 from ftclab.cli.plugins import with_plugins
-from ftclab.cli.common import JsonOpt, QuietOpt, RunsDir, whole_number
+from ftclab.cli.common import JsonOpt, QuietOpt, RunsDir, live_options, whole_number
 from ftclab.cli.progress import campaign_reporter, isatty
 from ftclab.errors import FtclabError, RunError
 
 if TYPE_CHECKING:  # pragma: no cover
     from ftclab.studies.campaign.run import CampaignOutcome
+
+_VIEW, _CONNECT = live_options("each point as it is stored", "a recording per point (needs log = full)")
 
 
 @app.command("sweep")
@@ -63,12 +65,8 @@ def sweep_cmd(
                                         "only that.")] = False,
     quiet: QuietOpt = False,
     json_out: JsonOpt = False,
-    view: Annotated[bool, typer.Option("--view", help="Open the Rerun viewer and send each point to it as it is "
-                                       "stored, a recording per point (needs log = full).")] = False,
-    connect: Annotated[Optional[str], typer.Option(
-        "--connect", metavar="URL", show_default=False,
-        help="Send each point as it is stored to a Rerun viewer or receiver already running, a recording per "
-        "point, e.g. rerun+http://127.0.0.1:9876/proxy (needs log = full).")] = None,
+    view: Annotated[bool, _VIEW] = False,
+    connect: Annotated[Optional[str], _CONNECT] = None,
 ) -> None:
     """Run a sweep or Monte Carlo campaign: every point of SWEEP.toml, in parallel.
 
