@@ -51,6 +51,34 @@ def minimal(**extra: Any) -> dict[str, Any]:
     return data
 
 
+#: A small sweep of scenarios/fault.toml (the body under [sweep]): 4 points, two zipped fault onsets × two
+#: seeded draws of q0, 0.3 s each (past both onsets). tests/studies/test_sweep.py and tests/views/test_export.py.
+TINY_SWEEP = """
+[set]
+"sim.duration" = 0.3
+[zip.onset]
+"faults.0.start" = [0.1, 0.2]
+"faults.1.start" = [0.1, 0.2]
+[random]
+samples = 2
+seed = 7
+"plant.q0" = {uniform = [[-0.1, 0.1], [-0.1, 0.1]]}
+"""
+
+
+def sweep_text(body: str = TINY_SWEEP, head: str = "", name: str = "t") -> str:
+    """A sweep file's text on scenarios/fault.toml: ``head`` (keys of [sweep], e.g. ``log = "full"``), then
+    ``body`` (its axes; by default :data:`TINY_SWEEP`)."""
+    return f'[sweep]\nname = "{name}"\nbase = "{(SCENARIOS / "fault.toml").as_posix()}"\n{head}\n{body}\n'
+
+
+def write_sweep(d: Path, body: str = TINY_SWEEP, head: str = "", name: str = "s.toml") -> Path:
+    """:func:`sweep_text` written to ``d / name``."""
+    p = d / name
+    p.write_text(sweep_text(body, head))
+    return p
+
+
 class CliResult(NamedTuple):
     """What a command printed: its exit code, stdout and stderr."""
 

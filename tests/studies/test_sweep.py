@@ -30,33 +30,13 @@ from ftclab.studies.campaign import run as cp
 from ftclab.studies.campaign import layout as cl
 from ftclab.studies.campaign import report as cr
 from ftclab.studies.sweep import load_sweep
-from helpers import cli_subprocess, sigint_after_points
+from helpers import TINY_SWEEP, cli_subprocess, sigint_after_points, write_sweep
 
 ROOT = Path(__file__).resolve().parents[2]
 FAULT = ROOT / "scenarios" / "fault.toml"
 
 # metrics compared for identity (wall_time is a measurement, campaign/run ids differ)
 VOLATILE = {"wall_time", "campaign", "run_id"}
-
-
-def write_sweep(d: Path, body: str, head: str = "", name: str = "s.toml") -> Path:
-    text = f'[sweep]\nname = "t"\nbase = "{FAULT.as_posix()}"\n{head}\n{body}\n'
-    p = d / name
-    p.write_text(text)
-    return p
-
-
-TINY = """
-[set]
-"sim.duration" = 0.3
-[zip.onset]
-"faults.0.start" = [0.1, 0.2]
-"faults.1.start" = [0.1, 0.2]
-[random]
-samples = 2
-seed = 7
-"plant.q0" = {uniform = [[-0.1, 0.1], [-0.1, 0.1]]}
-"""
 
 
 @pytest.fixture(scope="module")
@@ -261,7 +241,7 @@ def test_other_user_errors_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[
 def test_bad_scheduler_exits_2_and_writes_nothing(tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                                  monkeypatch: pytest.MonkeyPatch) -> None:
     runs = tmp_path / "runs"
-    f = write_sweep(tmp_path, TINY)
+    f = write_sweep(tmp_path, TINY_SWEEP)
     with monkeypatch.context() as m:  # dask not installed
         m.setitem(sys.modules, "distributed", None)
         code, out, err = sweep_cli(f, "--scheduler", "tcp://127.0.0.1:1", "--runs-dir", runs, capsys=capsys)
@@ -288,7 +268,7 @@ def _text(path: Path, text: str) -> Path:
 def full_campaign(kernel: None, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, dict]:
     """The tiny sweep (4 points × 3 controllers) with full logs on 2 local workers, through the CLI, plots drawn."""
     d = tmp_path_factory.mktemp("full")
-    f = write_sweep(d, TINY, head='log = "full"\nmetrics = ["rmse_late", "max_abs_e_after_fault"]')
+    f = write_sweep(d, TINY_SWEEP, head='log = "full"\nmetrics = ["rmse_late", "max_abs_e_after_fault"]')
     code = main(["sweep", str(f), "--runs-dir", str(d / "runs"), "--workers", "2", "--json", "-q", "--plots"])
     assert code == 0
     dirs = [p for p in (d / "runs").iterdir()]
@@ -581,7 +561,7 @@ def _metrics_sweep(f: Path):
 
 
 def test_dry_run_and_the_shipped_sweeps(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    f = write_sweep(tmp_path, TINY)
+    f = write_sweep(tmp_path, TINY_SWEEP)
     code, out, err = sweep_cli(f, "--dry-run", "--runs-dir", tmp_path / "runs", capsys=capsys)
     assert code == 0 and "4 points × 3 controllers" in out and "all valid" in out
     assert not (tmp_path / "runs").exists()

@@ -21,27 +21,15 @@ from ftclab.cli import main
 from ftclab.store import runstore as rs
 from ftclab.store.mcaplog import read_log
 from ftclab.studies.campaign import report as cr
-from helpers import run_cli, single_error
+from helpers import run_cli, single_error, sweep_text
 
 pa = pytest.importorskip("pyarrow")
 pq = pytest.importorskip("pyarrow.parquet")
 
 ROOT = Path(__file__).resolve().parents[2]
 FAULT = ROOT / "scenarios" / "fault.toml"
-SWEEP = f"""[sweep]
-name = "t"
-base = "{FAULT.as_posix()}"
-log = "full"
-[set]
-"sim.duration" = 0.3
-[zip.onset]
-"faults.0.start" = [0.1, 0.2]
-"faults.1.start" = [0.1, 0.2]
-[random]
-samples = 2
-seed = 7
-"plant.q0" = {{uniform = [[-0.1, 0.1], [-0.1, 0.1]]}}
-"""
+#: the tiny sweep (4 points) with full logs
+SWEEP = sweep_text(head='log = "full"')
 #: the scenario keys the sweep's points set ([set], then the axes): the --set keys an ad-hoc run needs to
 #: get the same columns
 AXES = ["sim.duration=0.3", "faults.0.start=0.15", "faults.1.start=0.15", "plant.q0=[0.01, -0.02]"]
