@@ -17,7 +17,7 @@ import os
 import sys
 import tempfile
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field as _field
 from pathlib import Path
 from typing import Any
 
@@ -57,7 +57,9 @@ class UrdfArm:
     ``joint_damping`` is off); locked: the locked joints and their positions (rad or m);
     axis_turn: (n, 3, 3); continuous: (n,) bool, Pinocchio's (cos, sin) joints;
     ee_frame: the end-effector frame's name, ee_offset: (3,) its origin in the last joint's (turned) frame, m;
-    urdf: the file; package_root: the directory ``package://`` paths resolve against (ROS_PACKAGE_PATH).
+    urdf: the file; package_root: the directory ``package://`` paths resolve against (ROS_PACKAGE_PATH);
+    text: the file's bytes as they were parsed, read once (a run keeps these, not the file as it is later:
+    ``ftclab.store.provenance.urdf_files``).
     """
 
     name: str
@@ -74,6 +76,7 @@ class UrdfArm:
     continuous: np.ndarray
     ee_frame: str
     ee_offset: np.ndarray
+    text: bytes = _field(default=b"", repr=False, compare=False)
 
     @property
     def n(self) -> int:
@@ -197,18 +200,31 @@ def _parser_reason(lines: list[str]) -> str | None:
     return None
 
 
-def read_model(path: Path, file: str | None = None, field: str = "plant.urdf") -> tuple[Any, Any]:
-    """(pinocchio, model) of a URDF file; ScenarioError naming the field when it is not a physical arm
-    (:func:`urdf_problems`, every problem found) or Pinocchio refuses it (with the parser's reason)."""
-    pin = import_pinocchio(file=file)
+def read_urdf(path: Path, file: str | None = None, field: str = "plant.urdf") -> bytes:
+    """The bytes of a URDF file, read once: every parser of :func:`load_arm` reads these, so that what
+    was simulated is what a run keeps even when the file is edited meanwhile."""
     if not path.is_file():
         raise ScenarioError(f"{path}: no such URDF file", file=file, field=field)
-    problems = urdf_problems(path)
+    try:
+        return path.read_bytes()
+    except OSError as err:
+        raise ScenarioError(f"{path}: cannot read it: {err.strerror or err}", file=file, field=field) from None
+
+
+def read_model(path: Path, file: str | None = None, field: str = "plant.urdf",
+               text: bytes | None = None) -> tuple[Any, Any]:
+    """(pinocchio, model) of a URDF file (parsed from ``text``, its bytes, when given); ScenarioError naming
+    the field when it is not a physical arm (:func:`urdf_problems`, every problem found) or Pinocchio
+    refuses it (with the parser's reason)."""
+    pin = import_pinocchio(file=file)
+    if text is None:
+        text = read_urdf(path, file, field)
+    problems = urdf_problems(path, text)
     if problems:
         raise ScenarioError.of([ScenarioError(f"{path}: {p}", file=file, field=field) for p in problems])
     with _stderr_captured() as said:
         try:
-            model = pin.buildModelFromUrdf(str(path))
+            model = pin.buildModelFromXML(text)
         except Exception as err:  # Pinocchio raises ValueError/RuntimeError with the parser's text
             model, why = None, str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
     reason = _parser_reason(said)
@@ -333,18 +349,19 @@ def _joint_problems(joint: Any) -> list[str]:
     return out
 
 
-def urdf_problems(path: Path) -> list[str]:
+def urdf_problems(path: Path, text: bytes | None = None) -> list[str]:
     """What makes a URDF file not a physical arm, one entry per problem, each naming its link or joint:
     a mass that is negative (or 0 with an inertia), an inertia that is not positive (semi-)definite or
     breaks the triangle inequality of principal moments, a moving joint's axis of no direction, a
     lower limit above the upper, a negative effort or velocity limit, damping or friction, and any of
     these numbers not finite. A link without <inertial> is a massless frame (the shipped Panda's and
     UR's tool frames), a point mass (inertia 0) is allowed: whether the arm as a whole moves some inertia
-    about every joint is :func:`_mass_matrix_problems`'. An unreadable file is left to Pinocchio."""
+    about every joint is :func:`_mass_matrix_problems`'. An unreadable file is left to Pinocchio.
+    text: the file's bytes when already read (else the file is read)."""
     import xml.etree.ElementTree as ET
 
     try:
-        root = ET.parse(path).getroot()
+        root = ET.fromstring(text) if text is not None else ET.parse(path).getroot()
     except (ET.ParseError, OSError):
         return []
     out: list[str] = []
@@ -355,13 +372,13 @@ def urdf_problems(path: Path) -> list[str]:
     return out
 
 
-def _mimics(path: Path) -> dict[str, str]:
-    """The URDF's mimic joints: name -> the joint it mimics."""
+def _mimics(text: bytes) -> dict[str, str]:
+    """The URDF's mimic joints (``text``: its bytes): name -> the joint it mimics."""
     import xml.etree.ElementTree as ET
 
     try:
-        root = ET.parse(path).getroot()
-    except (ET.ParseError, OSError):
+        root = ET.fromstring(text)
+    except ET.ParseError:
         return {}
     return {str(j.get("name")): str(m.get("joint")) for j in root.iter("joint") if (m := j.find("mimic")) is not None}
 
@@ -413,7 +430,8 @@ def load_arm(
             path = base_dir / path
         name = path.stem
         package_root = None
-    pin, model = read_model(path, file)
+    text = read_urdf(path, file)
+    pin, model = read_model(path, file, text=text)
     kinds = {model.names[j]: model.joints[j].shortname() for j in range(1, model.njoints)}
     children: dict[int, list[int]] = {}
     for j in range(1, model.njoints):
@@ -468,7 +486,7 @@ def load_arm(
                 "only; lock it with plant.locked_joints", file=file, field="plant.locked_joints")
         turns[j - 1] = _turn_to_z(found[0])
         continuous[j - 1] = found[1]
-    mimics = _mimics(path)
+    mimics = _mimics(text)
     for j in range(1, model.njoints):
         if model.names[j] in mimics:  # Pinocchio reads <mimic> as an independent joint: not what the URDF says
             raise ScenarioError(
@@ -515,7 +533,7 @@ def load_arm(
         name=name, urdf=path.resolve(), package_root=package_root, pp=pp,
         joint_names=tuple(model.names[j] for j in range(1, model.njoints)), lower=lower, upper=upper,
         effort=effort, damping=np.array([pp[HEAD + STRIDE * i + 23] for i in range(n)]), locked=tuple(locked),
-        axis_turn=turns, continuous=continuous, ee_frame=ee_name, ee_offset=ee_offset,
+        axis_turn=turns, continuous=continuous, ee_frame=ee_name, ee_offset=ee_offset, text=text,
     )
 
 

@@ -136,7 +136,7 @@ URDF_DIR = "urdf"
 def urdf_files(scenario: Any) -> list[tuple[str, bytes, dict[str, Any]]]:
     """The user's URDF file behind a scenario's plant (none for a shipped robot or a planar arm).
 
-    Each: (the copy's name under :data:`URDF_DIR`, its text, the manifest entry {file, sha256, source,
+    Each: (the copy's name under :data:`URDF_DIR`, its text as parsed (``UrdfArm.text``), the manifest entry {file, sha256, source,
     meshes}); meshes: each ``<mesh filename>`` the URDF names, with the sha256 of the file it resolves
     to beside the URDF (None when it cannot be found: a ``package://`` path, or missing). The meshes
     only draw the arm (``ftclab replay``); the simulation reads the URDF alone, so a copy of it is what
@@ -147,8 +147,10 @@ def urdf_files(scenario: Any) -> list[tuple[str, bytes, dict[str, Any]]]:
     plant = getattr(scenario, "plant", None)
     if getattr(plant, "model", None) != "urdf" or getattr(plant, "urdf", None) is None:
         return []
-    path = Path(plant.arm.urdf)  # the file the arm was read from
-    text = path.read_bytes()
+    arm = plant.arm
+    path = Path(arm.urdf)  # the file the arm was read from
+    # the bytes that were parsed and simulated, not the file now: it may have been edited since
+    text = arm.text or path.read_bytes()
     meshes = []
     for name in _mesh_names(text):
         where = name[len("file://"):] if name.startswith("file://") else name
