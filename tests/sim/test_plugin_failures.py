@@ -8,6 +8,7 @@ The laws here fail on purpose; the scenarios are short (0.3 s) to keep the proce
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import textwrap
@@ -159,6 +160,115 @@ def test_a_law_stuck_in_a_call_ends_on_a_second_ctrl_c_and_keeps_the_run_interru
         assert (got["run_id"], got["status"]) == (run_dir.name, "interrupted")
     else:
         assert out == ""
+
+
+LOOPING = """
+from ftclab import Param, controller
+
+
+@controller("looping", params={"k": Param(10.0, gt=0.0)})
+def looping(t, q, qd, qr, qdr, qddr, M, h, z, p, u, dz):
+    for i in range(q.shape[0]):
+        u[i] = -p.k * (q[i] - qr[i])
+    if t > 0.15:
+        while True:
+            pass
+"""
+# the same law with its loop mended: what a user resumes with
+MENDED = LOOPING.replace("    if t > 0.15:\n        while True:\n            pass\n", "")
+
+
+def _ready(cmd: str, tmp: Path) -> bool:
+    """Whether the command's work is under way: a tune has asked a trial (its journal holds one), a run of
+    reproduce or a sweep's point has flushed its first 0.1 s of signals (the law is looping)."""
+    if cmd.startswith("tune"):
+        found = list(tmp.glob("runs/tunes/*/study.journal"))
+        return bool(found) and b'"trial_id"' in found[0].read_bytes()
+    return any(p.stat().st_size > 10_000 for p in tmp.glob("runs/**/.tmp-*/signals.mcap"))
+
+
+def test_every_command_that_simulates_ends_a_law_stuck_in_a_call_on_a_second_ctrl_c(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """``sweep``, ``tune`` (in this process and on workers) and ``reproduce``, each a real process started
+    at once, Ctrl-C twice to its process group (1.2 s apart: past the 1 s grace). Before, ``tune`` and
+    ``reproduce`` never ended (the law never returns to poll the flag); ``sweep`` did (its main process only
+    waits for its workers)."""
+    from ftclab.cli import main
+    from helpers import cli_subprocess
+
+    plugin = tmp_path / "looping.py"
+    plugin.write_text(LOOPING, encoding="utf-8")
+    scenario = minimal_toml(name="looping", sim={"duration": 0.3}, controllers={"looping": {}})
+    tune = ('[tune]\nname = "loop"\nbase = "../s.toml"\ncontroller = "looping"\nobjectives = ["rmse:min"]\n'
+            'trials = 2\nseed = 1\nsampler = "random"\n[space]\n"controllers.looping.k" = { uniform = [5.0, 20.0] }\n')
+    sweep = '[sweep]\nname = "loop"\nbase = "../s.toml"\nlog = "full"\n[grid]\n"controllers.looping.k" = [10.0, 20.0]\n'
+    commands = {"tune1": ["tune", "t.toml", "--workers", "1"], "tune2": ["tune", "t.toml", "--workers", "2"],
+                "reproduce": ["reproduce", "--scenarios", "../sc", "--job", "normal", "--part", "paper", "--out", "rep"],
+                "sweep": ["sweep", "w.toml", "--workers", "1"]}
+    (tmp_path / "s.toml").write_text(scenario, encoding="utf-8")
+    (tmp_path / "sc").mkdir()
+    for stem in ("normal", "fault", "tloe"):  # reproduce's scenarios: the paper's three, here the looping one
+        (tmp_path / "sc" / f"{stem}.toml").write_text(scenario, encoding="utf-8")
+    exe, env = cli_subprocess(tmp_path)
+    procs = {}
+    for key, args in commands.items():
+        d = tmp_path / key
+        d.mkdir()
+        (d / "t.toml").write_text(tune, encoding="utf-8")
+        (d / "w.toml").write_text(sweep, encoding="utf-8")
+        procs[key] = subprocess.Popen([*exe, *args, "--plugin", str(plugin), "--runs-dir", "runs"], cwd=d, env=env,
+                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.monotonic() + 180  # the law compiles in every process first (more on a loaded machine)
+    waiting = set(procs)
+    try:
+        while waiting and time.monotonic() < deadline:
+            for key in sorted(waiting):
+                assert procs[key].poll() is None, (key, procs[key].communicate())
+                if _ready(key, tmp_path / key):
+                    waiting.discard(key)
+            time.sleep(0.05)
+        assert not waiting, f"never under way: {waiting}"
+        time.sleep(0.3)  # into the loop
+        for _ in range(2):
+            for proc in procs.values():
+                os.killpg(proc.pid, signal.SIGINT)
+            time.sleep(1.2)
+        got = {}
+        for key, proc in procs.items():
+            try:
+                got[key] = (proc.wait(timeout=15), *proc.communicate())  # the promise: 2 s after the signal
+            except subprocess.TimeoutExpired:
+                raise AssertionError(f"{key}: a stuck law kept the process alive after two Ctrl-C") from None
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.communicate()
+    for key, (rc, out, err) in got.items():
+        assert rc == 130 and "Traceback" not in err, (key, err)
+    # reproduce keeps its run as ftclab run does: interrupted, the streamed signals kept
+    last = got["reproduce"][2].strip().splitlines()[-1]
+    assert last.startswith("SIGINT: the law of looping did not return from a call"), last
+    (run_dir,) = (tmp_path / "reproduce" / "runs").iterdir()
+    assert json.loads((run_dir / "manifest.json").read_text())["status"] == "interrupted"
+    # the sweep ended its worker and kept a campaign to resume, with no point done
+    (cdir,) = (tmp_path / "sweep" / "runs").iterdir()
+    assert json.loads((cdir / "campaign.json").read_text())["status"] == "interrupted"
+    # the tune in this process ends at once, its journal as a kill would leave it; on workers the
+    # trials are told interrupted and the outputs written
+    assert got["tune1"][2].strip().splitlines()[-1].startswith("SIGINT: a trial did not return from a call"), got["tune1"][2]
+    assert "interrupted: 0/2 trials" in got["tune2"][1], got["tune2"][1]
+    # both resume (the law mended) to the 2 trials asked, each counted once: nothing written was corrupted
+    plugin.write_text(MENDED, encoding="utf-8")
+    for key in ("tune1", "tune2"):
+        (tdir,) = (tmp_path / key / "runs" / "tunes").iterdir()
+        capsys.readouterr()
+        code = main(["tune", str(tmp_path / key / "t.toml"), "--plugin", str(plugin), "--runs-dir",
+                     str(tmp_path / key / "runs"), "--resume", tdir.name, "--json", "-q"])
+        res = json.loads(capsys.readouterr().out)
+        assert code == 0 and res["status"] == "complete" and res["trials"] == 2, (key, res)
+        states = [r.split(",")[1] for r in (tdir / "trials.csv").read_text().splitlines()[1:]]
+        assert states.count("COMPLETE") == 2 and set(states) <= {"COMPLETE", "FAIL"}, (key, states)
 
 
 # ----------------------------------------------------------------------------- a plugin's run, later

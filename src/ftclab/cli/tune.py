@@ -195,8 +195,13 @@ def run_command(tune_file: str, *, trials: int | None = None, workers: int | Non
     try:
         if tdir is None:
             tdir = st.create_tune_dir(spec, root)
+        if json_out:  # a trial abandoned (stuck in a call) ends the process: --json still names the tune
+            kept = tdir
+            stopper.on_abandoned = lambda _: sys.stdout.write(json.dumps(
+                {"id": kept.name, "dir": str(kept), "status": "interrupted", "trials": None, "best": []}) + "\n")
         outcome = st.run_tune(spec, tdir, workers=batch, target=trials, reporter=reporter,
-                              should_stop=should_stop, hard_stop=lambda: stopper.count > 1, pool=pool)
+                              should_stop=should_stop, hard_stop=lambda: stopper.count > 1, pool=pool,
+                              guard=stopper.guard)
         study = st.open_study(tdir, spec)
         trials_all = study.get_trials(deepcopy=False)
         points = out.best_points(spec, trials_all)

@@ -104,6 +104,10 @@ class Stopper:
                 signal.set_wakeup_fd(old_fd)
             except (ValueError, OSError):
                 pass
+            try:  # wake the watchdog from its select at once (it reads no signal in a 0 byte)
+                w.send(b"\0")
+            except OSError:
+                pass
             watch.join(timeout=1.0)
             r.close()
             w.close()

@@ -135,6 +135,7 @@ def reproduce(out: str | os.PathLike[str] = DEFAULT_OUT, runs_dir: str | os.Path
     from ftclab.store.annotations import Annotations
     from ftclab.store.output import check_output_dir, write_output
     from ftclab.store.runner import execute
+    from ftclab.store.stopper import Stopper
     from ftclab.studies.campaign.run import run_campaign
 
     say = progress or (lambda s: None)
@@ -165,8 +166,18 @@ def reproduce(out: str | os.PathLike[str] = DEFAULT_OUT, runs_dir: str | os.Path
         argv = ["ftclab", "run", str(p.path), *[a for ov in p.overrides for a in ("--set", ov)],
                 *[a for c in p.plan.only for a in ("--only", c)]]
         tags = Annotations(tags=["reproduce", f"reproduce:{p.job.key}"])  # ftclab runs --where 'tags has "reproduce"'
-        outcome = execute(p.plan, root, reporter=reporter(i, len(planned), p.job) if reporter else None, argv=argv,
-                          annotations=tags)
+        # Ctrl-C keeps the run, interrupted, as ftclab run does; a second one ends a law stuck in a call
+        stopper = Stopper()
+        stopper.install()
+        try:
+            outcome = execute(p.plan, root, reporter=reporter(i, len(planned), p.job) if reporter else None,
+                              argv=argv, annotations=tags, should_stop=lambda: stopper.signum is not None,
+                              stop_reason=lambda: stopper.name or None, stopper=stopper)
+        finally:
+            stopper.restore()
+        if stopper.signum is not None:
+            say(f"run {outcome.run_id} ({p.job.key}) interrupted by {stopper.name}, kept as interrupted")
+            raise KeyboardInterrupt
         runs[p.job.key] = read_run(p.job, outcome.run_dir)
     realism = []
     for i, ps in enumerate(studies, 1):

@@ -19,12 +19,14 @@ it is still RUNNING in the journal; or stopped by a second Ctrl-C) is marked FAI
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, ContextManager
 
 from ftclab.errors import FtclabError, RunError
 from ftclab.studies.tune.objective import Evaluation, TrialScenarios, case_scenario, evaluate, scenario_error_text
@@ -219,21 +221,53 @@ def resolve_tune(ref: str, root: Path) -> Path:
                    file=str(tunes))
 
 
+#: :func:`run_tune`'s ``guard``: :meth:`ftclab.store.stopper.Stopper.guard`, given the abandon callback.
+Guard = Callable[[Callable[[str], "str | None"]], ContextManager[None]]
+
+
 class _InProcess:
-    """One worker: the trials run here, through the campaign workers' own batch function."""
+    """One worker: the trials run here, through the campaign workers' own batch function.
+
+    ``guard`` (the command's :meth:`~ftclab.store.stopper.Stopper.guard`), active while this worker is:
+    a trial stuck in a call (a law's endless loop never returns to see the stop) is abandoned on a second
+    signal, ``line(signal name)`` printed and the process ended. Nothing is half-written then: the
+    trial's ask is in the journal already (a resume fails and redoes it, as after ``kill -9``), and
+    this thread, when it returns, waits on the lock the watchdog keeps."""
 
     workers = 1
     label = "this process"
 
+    def __init__(self, guard: Guard | None = None, line: Callable[[str], str] | None = None) -> None:
+        self._lock = threading.Lock()
+        self._running = False
+        self._line = line or (lambda name: f"{name}: a trial did not return from a call: ended")
+        self._stack = contextlib.ExitStack()
+        if guard is not None:
+            self._stack.enter_context(guard(self._abandon))
+
+    def _abandon(self, name: str) -> str | None:
+        self._lock.acquire()  # kept when the trial is abandoned: the process ends with it held
+        if not self._running:  # between trials: the loop sees the stop by itself
+            self._lock.release()
+            return None
+        return self._line(name)
+
     def run(self, ctx: Any, batches: list[list[Any]], hard: Callable[[], bool]) -> list[list[dict[str, Any]]]:
         """``hard`` is not polled: the campaign's batch function polls only a worker pool's stop event,
-        so a running trial here always finishes (a trial is one short simulation per case)."""
+        so a running trial here always finishes (a trial is one short simulation per case), unless the
+        guard abandons it."""
         from ftclab.studies.campaign.workers import run_batch
 
-        return [run_batch(ctx, b) for b in batches]
+        with self._lock:
+            self._running = True
+        try:
+            return [run_batch(ctx, b) for b in batches]
+        finally:
+            with self._lock:
+                self._running = False
 
     def close(self, abandon: bool = False) -> None:
-        pass
+        self._stack.close()
 
 
 class _Pool:
@@ -260,22 +294,33 @@ class _Pool:
     def run(self, ctx: Any, batches: list[list[Any]], hard: Callable[[], bool]) -> list[list[dict[str, Any]]]:
         from concurrent.futures.process import BrokenProcessPool
 
+        from ftclab.store.stopper import GRACE
+
         try:
             futs = [self.backend.submit(ctx, b) for b in batches]
             pending = set(futs)
-            stopping = False
+            stopping: float | None = None
             while pending:
                 pending -= self.backend.wait(list(pending), 0.05)
-                if not stopping and hard():
-                    stopping = True
+                if stopping is None and hard():
+                    stopping = time.monotonic()
                     self.backend.request_stop()  # the running simulations end "interrupted" at their next poll
+                elif stopping is not None and pending and time.monotonic() - stopping > GRACE:
+                    # a trial that has not seen the stop within GRACE is stuck in a call (a law's endless
+                    # loop): its workers are ended, its trial is interrupted (redone on resume)
+                    self.close(abandon=True)
+                    return [f.result() if f not in pending else [{"status": "interrupted", "index": t.index,
+                                                                  "hash": t.hash} for t in b]
+                            for f, b in zip(futs, batches)]
             return [f.result() for f in futs]
         except BrokenProcessPool:
             raise FtclabError("a worker process died (killed, or out of memory); the trials it ran are "
                               "redone with --resume") from None
 
     def close(self, abandon: bool = False) -> None:
-        self.backend.close(abandon)
+        if self.backend is not None:  # once: a stuck trial's workers may have been ended already
+            self.backend.close(abandon)
+            self.backend = None
 
 
 class _Kept:
@@ -356,7 +401,7 @@ def repair_journal(path: Path) -> None:
 def run_tune(spec: TuneSpec, tdir: Path, *, workers: int = 1, target: int | None = None,
              reporter: Reporter | None = None, should_stop: Callable[[], bool] | None = None,
              hard_stop: Callable[[], bool] | None = None, scheduler: str | None = None,
-             pool: _Pool | None = None) -> TuneOutcome:
+             pool: _Pool | None = None, guard: Guard | None = None) -> TuneOutcome:
     """Run the study of ``tdir`` (made by :func:`create_tune_dir`, or resumed) until ``target`` trials
     count (default: the file's ``trials``). ``should_stop()``: stop after the running trials;
     ``hard_stop()``: also cut them short (they are redone on resume).
@@ -364,7 +409,9 @@ def run_tune(spec: TuneSpec, tdir: Path, *, workers: int = 1, target: int | None
     ``workers``: the trials asked and evaluated at once (the batch: the same number gives the same
     trials); they run in this process for 1, else on ``workers`` local processes, or on the Dask
     cluster at ``scheduler`` (its workers take the batch's trials as they are free), or on ``pool``
-    (:func:`start_pool`, which the caller closes)."""
+    (:func:`start_pool`, which the caller closes). ``guard``: the command's ``Stopper.guard``, so that
+    a trial in this process stuck in a call is abandoned on a second signal (:class:`_InProcess`); on
+    worker processes a trial that ignores ``hard_stop`` for ``GRACE`` s has its workers ended."""
     import optuna
     from optuna.trial import TrialState
 
@@ -410,7 +457,8 @@ def run_tune(spec: TuneSpec, tdir: Path, *, workers: int = 1, target: int | None
                 if backend is None:
                     warm = (base.scenario, base.controllers, plugins)
                     backend = (_Kept(pool) if pool is not None else _Pool.dask(scheduler, warm) if scheduler
-                               else _InProcess() if workers == 1 else _Pool.local(workers, warm))
+                               else _InProcess(guard, lambda name: _abandoned(name, tdir, spec, done))
+                               if workers == 1 else _Pool.local(workers, warm))
                     rep.started(tdir.name, tdir, target, done, backend.label)
                 k = min(workers, target - done)
                 with held():
@@ -448,6 +496,15 @@ def run_tune(spec: TuneSpec, tdir: Path, *, workers: int = 1, target: int | None
         return TuneOutcome(tdir.name, tdir, status, done, target, backend.label if backend else "no trial left to run")
     finally:
         os.close(fd)
+
+
+def _abandoned(name: str, tdir: Path, spec: TuneSpec, done: int) -> str:
+    """The line of a tune whose running trial was abandoned (:class:`_InProcess`)."""
+    from ftclab.store.stopper import GRACE
+
+    return (f"{name}: a trial did not return from a call for {GRACE:g} s (a control law stuck in a call?): "
+            f"ended; tune {tdir.name} kept with {done} trials done, the running one is redone on resume: "
+            f"ftclab tune {spec.file} --resume {tdir.name}")
 
 
 def _tell(study: Any, trial: Any, ev: Evaluation, spec: TuneSpec) -> str:
