@@ -559,6 +559,68 @@ def test_the_tuned_part_tunes_each_law_and_judges_it_on_held_out_cases(tmp_path,
     assert verdicts == {"inftsmc": holds("inftsmc"), "inftsmc_redundant": holds("inftsmc_redundant")}
     summary = json.loads(res.summary.read_text())
     assert [c["holds"] for c in summary["tuned"]["profiles"][0]["claim2"]] == list(verdicts.values())
+    # the torque column: each law's peak |τ| (primary + backup applied), read here with the official MCAP
+    # reader from the held-out run's log, is the table's
+    tau = _mcap_peak_tau(heldout_dir / "signals.mcap")
+    assert "held-out peak \\|τ\\|, primary + backup [N m]" in report
+    for law in tiny_tuned.LAWS:
+        assert prof["rows"][law]["tuned_heldout"]["peak_tau"]["median"] == tau[law]
+        (line,) = [ln for ln in report.splitlines() if ln.startswith(f"| `{law}` |")]
+        assert line.split(" | ")[7] == f"{tau[law]:.0f}", line  # one case: the value alone
+    assert "Torque: tuned, the redundant controller" in report
+
+
+def _mcap_peak_tau(path: Path) -> dict[str, float]:
+    """Per controller, max |τ| over every message of its channel: the official reader and protobuf decoder."""
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    peaks: dict[str, float] = {}
+    with open(path, "rb") as f:
+        for _, channel, _, msg in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            label = channel.topic.split("/")[1]
+            peaks[label] = max(peaks.get(label, 0.0), max((abs(x) for x in msg.tau), default=0.0))
+    return peaks
+
+
+def test_the_peak_torque_counts_the_backup_actuators_and_the_report_says_what_it_means(tmp_path):
+    # Both actuators saturated: INFTSMC's default gains command ~4e4 N m from rest off the reference, and
+    # the redundant law's u_b = (1 - ρ̂) u with ρ̂ from 0.5 is as large, so the applied torque is the
+    # primary limit alone (100 N m) for INFTSMC and computed torque, the primary plus the backup limit
+    # (100 + 50 N m) for the redundant law.
+    import ftclab
+    from ftclab.studies.paper import tuned
+    from helpers import minimal_toml
+
+    f = tmp_path / "sat.toml"
+    f.write_text(minimal_toml(sim={"duration": 0.1}, actuators={"torque_limit": [100.0, 100.0],
+                                                                "backup_limit": [50.0, 50.0]},
+                              controllers={"inftsmc": {}, "inftsmc_redundant": {"rho0": 0.5}, "computed_torque": {}}))
+    run = ftclab.run_scenario(f, runs_dir=tmp_path / "runs")
+    labels = ["inftsmc", "inftsmc_redundant", "computed_torque"]
+    peaks = tuned.peak_torque(run.path, labels)
+    assert peaks == {"inftsmc": 100.0, "inftsmc_redundant": 150.0, "computed_torque": 100.0}
+    assert peaks == _mcap_peak_tau(run.path / "signals.mcap")
+    # the same numbers through the table's summary into the sentence, computed, not written by hand
+    held = [{"run": run.id, "metrics": run.metrics, "peak_tau": peaks}]
+    prof = {"rows": {law: {"tuned_heldout": tuned.heldout_summary(law, held)} for law in labels}}
+    assert prof["rows"]["inftsmc_redundant"]["tuned_heldout"]["peak_tau"]["max"] == 150.0
+    text = tuned._torque_sentence(prof)
+    assert "applied up to 150 N m" in text and "1.5× tuned INFTSMC's 100 N m" in text, text
+    assert "the most any other law applied is 100 N m" in text and "not compared on equal torque" in text, text
+    # a lead over INFTSMC is named only where the numbers show one (here 0.1 s from rest: ρ̂ and INFTSMC's
+    # late RMSE as they come; the sentence must follow them either way)
+    lead = (prof["rows"]["inftsmc_redundant"]["tuned_heldout"]["rmse_late"]["median"]
+            < prof["rows"]["inftsmc"]["tuned_heldout"]["rmse_late"]["median"])
+    assert ("its lead over tuned INFTSMC" in text) == lead, text
+    for law, v in (("inftsmc_redundant", 1e-4), ("inftsmc", 2e-3)):  # a synthetic lead: 1e-4 against 2e-3 rad
+        prof["rows"][law]["tuned_heldout"]["rmse_late"]["median"] = v
+    text = tuned._torque_sentence(prof)
+    assert "its lead over tuned INFTSMC (late RMSE 1.00e-04 against 2.00e-03 rad, median)" in text, text
+    # had it no more than another law (a synthetic 200 N m for computed torque), the sentence says so
+    prof["rows"]["computed_torque"]["tuned_heldout"]["peak_tau"]["max"] = 200.0
+    text = tuned._torque_sentence(prof)
+    assert "no more than computed_torque" in text and "no torque advantage" in text, text
 
 
 def test_budget_is_for_the_tuned_part(tmp_path, capsys):

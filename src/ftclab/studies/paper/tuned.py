@@ -158,7 +158,43 @@ def _heldout_run(path: Path, root: Path, labels: Sequence[str], overrides: list[
     argv = ["ftclab", "run", str(path), *[a for ov in overrides for a in ("--set", ov)],
             *[a for lab in labels for a in ("--only", lab)]]
     outcome = execute(plan, root, argv=argv, annotations=Annotations(tags=["reproduce", f"reproduce:{key}"]))
-    return {"run": outcome.run_id, "metrics": outcome.metrics}
+    return {"run": outcome.run_id, "metrics": outcome.metrics, "peak_tau": peak_torque(outcome.run_dir, labels)}
+
+
+def peak_torque(run_dir: Path, labels: Sequence[str]) -> dict[str, float | None]:
+    """Per controller label: the peak |τ| of a stored run over its joints and log rows, N m (None when it
+    logged no finite τ). τ is the torque applied to the arm, the primary actuators' and the backup
+    actuators' together (the redundant law's u_b (33) included; each logged row the mean over its logging
+    interval): what makes the comparison fair or not, where ``peak_u`` is the primary command alone.
+    Read back from the run's log through :class:`ftclab.store.reader.Run`."""
+    import numpy as np
+
+    from ftclab.sim.signals import TAU
+    from ftclab.store.reader import Run
+
+    run = Run(run_dir.name, run_dir)
+    out: dict[str, float | None] = {}
+    for label in labels:
+        tau = np.abs(np.asarray(run.signals(label)[TAU.name], dtype=float))
+        finite = tau[np.isfinite(tau)]
+        out[label] = float(finite.max()) if finite.size else None
+    return out
+
+
+def heldout_summary(law: str, runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """One law's numbers over the held-out cases' runs (each as :func:`_heldout_run` returns it: run id,
+    metrics, peak_tau): late RMSE, worst joint, peak |u| (the primary command), peak |τ| (primary + backup
+    applied, :func:`peak_torque`), the largest error after the fault, and the cases it finished."""
+    ms = [c["metrics"].get(law) or {} for c in runs]
+    return {"rmse_late": _stats([_overall(m, "rmse_late") for m in ms]),
+            "worst_joint": _stats([max((x for x in (m.get("per_joint") or {}).get("rmse_late") or []
+                                        if x is not None), default=None) for m in ms]),
+            "peak_u": _stats([_overall(m, "peak_u") for m in ms]),
+            "peak_tau": _stats([(c.get("peak_tau") or {}).get(law) for c in runs]),
+            "max_after_fault": _stats([_overall(m, "max_abs_e_after_fault") for m in ms]),
+            "ok": sum(1 for m in ms if m.get("status") == "ok"), "cases": len(ms),
+            "values": [_overall(m, "rmse_late") if m.get("status") == "ok" else None for m in ms],
+            "status": [m.get("status") for m in ms]}
 
 
 def _stats(values: Sequence[float | None]) -> dict[str, Any]:
@@ -254,16 +290,7 @@ def run_tuned(scenarios: str | os.PathLike[str], out_dir: Path, root: Path, *, b
         for law in laws:
             row: dict[str, Any] = {"tuned": res[law]}
             for which in ("tuned", "defaults"):
-                ms = [c[which]["metrics"].get(law) or {} for c in cases]
-                row[which + "_heldout"] = {
-                    "rmse_late": _stats([_overall(m, "rmse_late") for m in ms]),
-                    "worst_joint": _stats([max((x for x in (m.get("per_joint") or {}).get("rmse_late") or []
-                                                if x is not None), default=None) for m in ms]),
-                    "peak_u": _stats([_overall(m, "peak_u") for m in ms]),
-                    "max_after_fault": _stats([_overall(m, "max_abs_e_after_fault") for m in ms]),
-                    "ok": sum(1 for m in ms if m.get("status") == "ok"), "cases": len(ms),
-                    "values": [_overall(m, "rmse_late") if m.get("status") == "ok" else None for m in ms],
-                    "status": [m.get("status") for m in ms]}
+                row[which + "_heldout"] = heldout_summary(law, [c[which] for c in cases])
             rows[law] = row
         profiles.append({"key": prof.key, "arm": prof.arm, "file": prof.file, "laws": laws, "rows": rows,
                          "cases": [{"case": c["case"], "tuned_run": c["tuned"]["run"],
@@ -368,15 +395,17 @@ def section_lines(tuned: dict[str, Any] | None, figures: Sequence[Path] = ()) ->
         add(f"### {prof['arm']} (`{prof['file']}`)")
         add("")
         add("| law | tuned gains | tuning objective (worse case) | tune | held-out late RMSE [rad] | held-out worst joint "
-            "[rad] | held-out peak \\|u\\| [N m] | ok | at defaults: late RMSE [rad] | ok |")
-        add("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+            "[rad] | held-out peak \\|u\\| [N m] | held-out peak \\|τ\\|, primary + backup [N m] | ok | "
+            "at defaults: late RMSE [rad] | ok |")
+        add("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
         for law in prof["laws"]:
             r = prof["rows"][law]
             t, d = r["tuned_heldout"], r["defaults_heldout"]
             best = r["tuned"]["best"]
             add("| " + " | ".join([f"`{law}`", _gains(best), e_(best["value"]) if best else "—",
                                    f"`{r['tuned']['tune']}`", _spread(t["rmse_late"]), _spread(t["worst_joint"]),
-                                   _spread(t["peak_u"], lambda x: f"{x:.0f}"), f"{t['ok']}/{t['cases']}",
+                                   _spread(t["peak_u"], lambda x: f"{x:.0f}"),
+                                   _spread(t.get("peak_tau") or {}, lambda x: f"{x:.0f}"), f"{t['ok']}/{t['cases']}",
                                    _spread(d["rmse_late"]), f"{d['ok']}/{d['cases']}"]) + " |")
         add("")
         add("Held-out runs: " + "; ".join(f"`{c['tuned_run']}` (tuned), `{c['defaults_run']}` (defaults)"
@@ -388,6 +417,10 @@ def section_lines(tuned: dict[str, Any] | None, figures: Sequence[Path] = ()) ->
                 add(f"- {v.label}: **{verdict(v.holds)}** ({v.measured})")
             add("")
         add(_sentence(prof))
+        torque = _torque_sentence(prof)
+        if torque:
+            add("")
+            add(torque)
     add("")
     add(f"Criterion: {CRITERION}. Tuning took {tuned['tune_wall']:.0f} s, the whole section {tuned['wall']:.0f} s "
         f"({tuned['workers']} trial{'s' if tuned['workers'] > 1 else ''} at once). The tuning files are in "
@@ -414,6 +447,32 @@ def _sentence(prof: dict[str, Any]) -> str:
     if lost:
         text += f" Not finishing every held-out case even tuned: {', '.join(lost)}."
     return text
+
+
+def _torque_sentence(prof: dict[str, Any]) -> str:
+    """Whether the redundant controller, which also drives the backup actuators, had more torque than the
+    other laws on one profile, computed from the held-out peak |τ| (primary + backup applied, the largest
+    over the cases); "" when the profile has no such numbers."""
+    peaks = {law: (r["tuned_heldout"].get("peak_tau") or {}).get("max") for law, r in prof["rows"].items()}
+    red = peaks.get(REDUNDANT)
+    others = {law: v for law, v in peaks.items() if law != REDUNDANT and v is not None}
+    if red is None or not others:
+        return ""
+    top = max(others, key=lambda law: others[law])
+    text = (f"Torque: tuned, the redundant controller, which also drives the backup actuators (33), applied up to "
+            f"{red:.0f} N m (peak |τ|, primary + backup, over the held-out cases)")
+    if others.get(PROPOSED):
+        text += f", {g_(red / others[PROPOSED])}× tuned INFTSMC's {others[PROPOSED]:.0f} N m"
+    text += f"; the most any other law applied is {others[top]:.0f} N m ({top})"
+    if red <= others[top]:
+        return text + f": no more than {top}, so its backup actuators gave it no torque advantage here."
+    text += f": {g_(red / others[top])}× what any other law had, so it is not compared on equal torque"
+    rmse = {law: r["tuned_heldout"]["rmse_late"]["median"] for law, r in prof["rows"].items()
+            if r["tuned_heldout"]["ok"] == r["tuned_heldout"]["cases"]}  # laws that finished every case
+    if rmse.get(REDUNDANT) is not None and rmse.get(PROPOSED) is not None and rmse[REDUNDANT] < rmse[PROPOSED]:
+        text += (f", and its lead over tuned INFTSMC (late RMSE {e_(rmse[REDUNDANT])} against {e_(rmse[PROPOSED])} "
+                 "rad, median) may owe to it in part")
+    return text + "."
 
 
 def tuned_figure(out_dir: Path, tuned: dict[str, Any] | None) -> list[Path]:
