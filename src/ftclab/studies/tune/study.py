@@ -103,87 +103,18 @@ def grid_size(spec: TuneSpec) -> int | None:
     return n
 
 
-def _owned_backend(path: str) -> Any:
-    """Optuna's journal file, appended without its lock file and without an fsync per record.
-
-    Optuna's JournalFileBackend takes a lock (a symlink made and removed) and fsyncs for every
-    record: with ~8 records a trial that was a third of a 2 s trial's time. :func:`run_tune` holds
-    the tune directory's flock, so no other writer exists; a record is one ``write`` to an
-    O_APPEND file, in the OS's cache once it returns, so a ``kill -9`` loses nothing (only a
-    power cut can lose the last records: :func:`repair_journal` and ``--resume`` cover that as a
-    crash). The file's format is Optuna's own, so ``optuna.load_study`` reads it as before.
-
-    The records are also kept in memory (read from the file once, then each one written, as read
-    back from its own JSON): Optuna re-reads the journal before every operation, which opened the
-    file a dozen times a trial; with no other writer the file holds nothing else.
-
-    :meth:`held` writes a step's records (a round's asks, a trial's tell with its attributes) in
-    one ``write`` as the step ends, not one each: a kill within the step leaves the file as it was
-    before the step (a trial never created, or one still RUNNING that ``--resume`` fails and redoes),
-    never a trial told without its attributes."""
-    import contextlib
-    import json
-
-    from optuna.storages.journal import JournalFileBackend
-
-    class Owned(JournalFileBackend):
-        _records: list[dict[str, Any]] | None = None
-
-        def _loaded(self) -> list[dict[str, Any]]:
-            if self._records is None:
-                self._records = list(JournalFileBackend.read_logs(self, 0))
-            return self._records
-
-        def read_logs(self, log_number_from: int) -> Any:
-            yield from self._loaded()[log_number_from:]
-
-        _held: list[bytes] | None = None
-
-        @contextlib.contextmanager
-        def held(self) -> Any:
-            """The records appended within, written at its end (also when it raises)."""
-            if self._held is not None:  # nested: the outer one writes
-                yield
-                return
-            self._held = []
-            try:
-                yield
-            finally:
-                data, self._held = b"".join(self._held), None
-                if data:
-                    self._write(data)
-
-        def append_logs(self, logs: list[dict[str, Any]]) -> None:
-            records = self._loaded()
-            lines = [json.dumps(log, separators=(",", ":")) for log in logs]
-            data = ("\n".join(lines) + "\n").encode("utf-8")
-            if self._held is not None:
-                self._held.append(data)
-            else:
-                self._write(data)
-            records.extend(json.loads(line) for line in lines)  # exactly what a reader of the file gets
-
-        def _write(self, data: bytes) -> None:
-            fd = os.open(self._file_path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
-            try:
-                view = memoryview(data)
-                while view:  # a short write (a signal, a full disk) goes on where it stopped
-                    view = view[os.write(fd, view):]
-            finally:
-                os.close(fd)
-
-    return Owned(path)
-
-
 def open_study(tdir: Path, spec: TuneSpec, *, owned: bool = False) -> Any:
-    """The tune's study; ``owned``: this process holds the tune's lock (the fast journal writer)."""
+    """The tune's study; ``owned``: this process holds the tune's lock, and writes the journal
+    (:class:`~ftclab.studies.tune.journal.TuneJournal`: the study in memory, its changes appended)."""
     import optuna
     from optuna.storages import JournalStorage
     from optuna.storages.journal import JournalFileBackend
 
+    from ftclab.studies.tune.journal import TuneJournal
+
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     path = str(tdir / JOURNAL)
-    storage = JournalStorage(_owned_backend(path) if owned else JournalFileBackend(path))
+    storage: Any = TuneJournal(path) if owned else JournalStorage(JournalFileBackend(path))
     earlier = 0
     if any(s.study_name == STUDY_NAME for s in storage.get_all_studies()):
         earlier = len(optuna.load_study(study_name=STUDY_NAME, storage=storage).get_trials(deepcopy=False))
@@ -298,7 +229,7 @@ def start_pool(spec: TuneSpec, workers: int, scheduler: str | None = None) -> _P
     :func:`run_tune`'s ``pool``: several tunes on the same arm share one (the caller closes it)."""
     from ftclab.studies.campaign.workers import shipped_plugins
 
-    base = case_scenario(spec, {d.key: d.extremes()[0] for d in spec.dims}, 0)
+    base = case_scenario(spec, {d.key: d.extremes()[0] for d in spec.dims}, 0, resolve=False)
     warm = (base.scenario, base.controllers, shipped_plugins(base.controllers))
     return _Pool.dask(scheduler, warm) if scheduler else _Pool.local(workers, warm)
 
@@ -380,7 +311,7 @@ def run_tune(spec: TuneSpec, tdir: Path, *, workers: int = 1, target: int | None
     try:
         repair_journal(tdir / JOURNAL)
         study = open_study(tdir, spec, owned=True)
-        held = study._storage._backend.held  # the owned journal's (see _owned_backend)
+        held = study._storage.held  # a step's journal records in one write (see TuneJournal)
         # a trial RUNNING in the journal belongs to a process gone (we hold the lock): fail and redo it
         for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
             optuna.trial.Trial(study, t._trial_id).set_user_attr("interrupted", True)
@@ -395,7 +326,7 @@ def run_tune(spec: TuneSpec, tdir: Path, *, workers: int = 1, target: int | None
             target = gsize
         dists = distributions(spec.dims)
         scenarios = TrialScenarios(spec)
-        base = case_scenario(spec, {d.key: d.extremes()[0] for d in spec.dims}, 0)
+        base = case_scenario(spec, {d.key: d.extremes()[0] for d in spec.dims}, 0, resolve=False)
         plugins = shipped_plugins(base.controllers)
         ctx = WorkerContext(log="metrics", root=str(tdir), base_file=str(spec.base), argv=[], git=None,
                             plugins=plugins)
