@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from typing import Any, Mapping, Sequence
 
 from ftclab.errors import FtclabError
-from ftclab.studies.tune.space import overrides
+from ftclab.studies.tune.space import overrides, plain
 from ftclab.studies.tune.spec import TuneSpec
 
 
@@ -120,14 +120,12 @@ class TrialScenarios:
             return case_scenario(self.spec, params, c, resolve=False)
         from ftclab.errors import ScenarioError
         from ftclab.sim.law import sizes
-        from ftclab.sim.scenario import controller_errors, set_override
+        from ftclab.sim.scenario import controller_errors
 
         spec = self.spec
         sc, table, ctrl0, size0 = base
         bfile = str(spec.base)
-        data = {"controllers": {spec.controller: copy.deepcopy(table)}}
-        for ov in trial_overrides(spec, params):
-            set_override(data, ov, file=bfile)
+        data = {"controllers": {spec.controller: self._table(table, params)}}
         ctrls, errors = controller_errors(data["controllers"], sc.plant.n, sc.actuators.backup, bfile)
         if errors:
             raise ScenarioError.of(errors)
@@ -138,6 +136,30 @@ class TrialScenarios:
         if not same:  # the memory check must see them: the full path
             return case_scenario(spec, params, c, resolve=False)
         return CaseScenario(c, sc, ctrls, "", "", self._specs(c, sc, ctrl0, ctrls[0]) if build else None)
+
+    def _table(self, table: Mapping[str, Any], params: Mapping[str, Any]) -> dict[str, Any]:
+        """The tuned law's table with the trial's values: what :func:`trial_overrides` applied by
+        :func:`~ftclab.sim.scenario.set_override` gives (a value written in TOML reads back equal: floats
+        by ``repr``), set directly for a gain's own key; a deeper key (a list element, a sub-table) goes
+        through the override (writing and parsing each value was a quarter of a trial's validation)."""
+        from ftclab.sim.scenario import set_override, toml_value
+
+        out = copy.deepcopy(dict(table))
+        prefix = f"controllers.{self.spec.controller}."
+        lists: dict[str, list[float]] = {}
+        for d in self.spec.dims:
+            gain = d.target[len(prefix):]
+            v = plain(params[d.key])
+            if d.joint is not None:
+                lst = lists.setdefault(gain, list(self.spec.joint_base[d.target]))
+                lst[d.joint] = float(v)
+            elif "." not in gain and isinstance(v, (bool, int, float, str)):
+                out[gain] = v
+            else:
+                data = {"controllers": {self.spec.controller: out}}
+                set_override(data, f"{d.target}={toml_value(v)}", file=str(self.spec.base))
+        out.update(lists)
+        return out
 
     def _specs(self, c: int, sc: Any, ctrl0: Any, ctrl: Any) -> list[Any] | None:
         """The trial's built specs; None (the worker builds it, and reports what fails) on any error."""
