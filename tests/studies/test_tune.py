@@ -627,3 +627,44 @@ def test_a_gains_only_trial_gives_the_values_of_its_scenario_rebuilt(tmp_path: P
     assert not TrialScenarios(spec2).gains_only
     rebuilt = TrialScenarios(spec2).case({"faults.0.torque": 1.25, "controllers.oc.c[1]": 1.0}, 0, build=True)
     assert rebuilt.specs is None and rebuilt.scenario.faults[0].torque == 1.25  # N m: the trial's
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_the_trials_are_those_of_optuna_on_its_own_storage(tmp_path: Path, plugin: Path, workers: int,
+                                                           capsys: pytest.CaptureFixture[str]) -> None:
+    # The tune keeps its study in memory and writes the journal's records itself (TuneJournal). A
+    # second method: Optuna's TPE on Optuna's default storage, asked in the tune's batches and told
+    # the values and constraints the tune's journal holds, read back by Optuna's own JournalStorage,
+    # proposes the same parameters, float for float: the journal holds what was told, and the
+    # sampler saw what it sees on Optuna's storage. 14 trials: TPE's 10 random start-up ones, then 4
+    # from its model (with the batch of 2, two of them asked beside a running trial). The trials'
+    # peak |u| is 46.7-48.3 N m (gravity at the setpoint, the bias, the offset): 47.5 splits them.
+    import optuna
+
+    from ftclab.studies.tune.space import distributions
+    from ftclab.studies.tune.spec import load_tune
+    from ftclab.studies.tune.study import open_study
+
+    body = OPTIMUM.replace("trials = 30", "trials = 14").replace(
+        'objectives = ["rmse:min"]', 'objectives = ["rmse:min"]\nconstraints = ["peak_u <= 47.5"]').replace(
+        '"controllers.oc.c[1]" = { uniform = [0.0, 4.0], step = 0.25 }',
+        '"controllers.oc.c[1]" = { uniform = [0.0, 4.0] }\n"controllers.oc.kp" = { log_uniform = [20.0, 400.0] }')
+    f = _tune_file(tmp_path, body)
+    _, res = _tune(capsys, f, plugin, tmp_path / "runs", "--workers", str(workers))
+    spec = load_tune(f)
+    told = sorted(open_study(Path(res["dir"]), spec).get_trials(deepcopy=False), key=lambda t: t.number)
+    assert len(told) == 14 and all(t.state.name == "COMPLETE" for t in told)
+    feasible = [all(v <= 0 for v in t.constraints.values()) for t in told]
+    assert any(feasible) and not all(feasible)  # the constraint splits the trials: TPE's split reads it
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    plain = optuna.create_study(sampler=optuna.samplers.TPESampler(seed=spec.seed), directions=spec.directions)
+    dists = distributions(spec.dims)
+    for k in range(0, len(told), workers):
+        batch = told[k:k + workers]
+        asked = [plain.ask(dists) for _ in batch]
+        assert [a.params for a in asked] == [t.params for t in batch]
+        for a, t in zip(asked, batch):
+            for key, c in t.constraints.items():
+                a.set_constraint(key, c)
+            plain.tell(a, t.values)
