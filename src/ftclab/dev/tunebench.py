@@ -1,7 +1,8 @@
 """The tuning benchmark of ``make bench``: what ``ftclab tune`` spends beside the simulations themselves.
 
 A tune of the paper's INFTSMC on its fault case, trials of 2 simulated seconds (k1, ζ, β by TPE,
-in this process: ``--workers 1``), against the same trials' scenarios run as bare simulations
+in this process: ``--workers 1``; then the same with Optuna's random sampler, no model: what is left is
+ftclab's own part and Optuna's ask and tell), against the same trials' scenarios run as bare simulations
 (:func:`ftclab.sim.session.simulate_all` on the built scenario, metrics only: what one trial must
 compute at the least). The overhead is ``(study − Σ bare simulations) / study``: the sampler's ask,
 the journal's writes, validating each trial's scenario, the case bookkeeping. Both are timed in CPU
@@ -9,7 +10,7 @@ seconds of this process (``time.process_time``: everything runs in it, single-th
 machine's other load barely moves it) and in wall seconds, alternately in one process (medians of
 the rounds), the kernel loaded before.
 
-    python -m ftclab.dev.tunebench [--trials N] [--rounds R]
+    python -m ftclab.dev.tunebench [--trials N] [--rounds R] [--sampler tpe|random]
 """
 
 from __future__ import annotations
@@ -99,18 +100,22 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=30)
     ap.add_argument("--rounds", type=int, default=5)
-    ap.add_argument("--sampler", default="tpe", help="tpe (the default of one objective) or random (no model: "
-                    "what is left is ftclab's own part)")
+    ap.add_argument("--sampler", choices=("tpe", "random"), action="append",
+                    help="tpe (the default of one objective) or random (no model: what is left is ftclab's own "
+                    "part and Optuna's ask and tell); default both")
     a = ap.parse_args(argv)
-    print(f"  {a.trials} {a.sampler} trials of INFTSMC on fault.toml, {DURATION:g} s simulated each, in this process; "
-          f"medians of {a.rounds} alternating rounds:")
-    rows = tune_bench(a.trials, a.rounds, a.sampler)
-    for name, value, unit in rows:
-        print(f"  {name:<26} {value:10.3f} {unit}")
-    over = rows[-1][1]
-    print(f"  overhead beside the simulations {over:.1f} % of the CPU time, {rows[-2][1]:.1f} % of the wall time "
-          f"(target ≤ {TARGET:.0%}): " + ("met" if over <= TARGET * 100 else "NOT met")
-          + " (the wall time also holds waiting: for the disk, or for a core of a shared machine)")
+    for sampler in a.sampler or ["tpe", "random"]:
+        print(f"  {a.trials} {sampler} trials of INFTSMC on fault.toml, {DURATION:g} s simulated each, in this "
+              f"process; medians of {a.rounds} alternating rounds:")
+        rows = tune_bench(a.trials, a.rounds, sampler)
+        for name, value, unit in rows:
+            print(f"  {name:<26} {value:10.3f} {unit}")
+        got = {name: value for name, value, _ in rows}
+        over = got["tune.overhead"]
+        print(f"  {sampler}: overhead beside the simulations {over:.1f} % of the CPU time, "
+              f"{got['tune.overhead_wall']:.1f} % of the wall time (target ≤ {TARGET:.0%}): "
+              + ("met" if over <= TARGET * 100 else "NOT met")
+              + " (the wall time also holds waiting: for the disk, or for a core of a shared machine)", flush=True)
     return 0
 
 
