@@ -1,4 +1,4 @@
-"""The study storage of the process running a tune: Optuna's in-memory storage, every change also a record of its journal.
+"""The study storage of the process running a tune: Optuna's in-memory storage, each change a record of its journal.
 
 The journal (``<tune>/study.journal``) is Optuna's own JournalStorage file: one JSON record a change,
 the records Optuna's :class:`~optuna.storages.JournalStorage` writes (the same operation codes and
@@ -6,13 +6,13 @@ fields), so ``optuna.load_study`` on a JournalStorage of the file reads the stud
 outputs, ``--resume``, optuna-dashboard). Only the process holding the tune's lock writes it
 (:func:`ftclab.studies.tune.study.run_tune`), and that process never needs to read it back: Optuna's
 JournalStorage replays every record it writes (parses it, checks it, copies the trial) and looks for
-new records before every operation, which was a third of the sampler's ask and tell; here a change
+new records before every operation, about a fifth of a trial's ask and tell (0.2 ms); here a change
 goes to an :class:`~optuna.storages.InMemoryStorage` (Optuna's default storage) and its record to the
 file. The study is read from the file once, by Optuna's reader, when the storage opens.
 
 The sampler sees what it would see on the journal: a parameter is stored from its internal value as
-on replay, and an attribute as a reader of the file gets it (through JSON); the trials of a tune are
-those of Optuna's JournalStorage (tests/studies/test_tune.py compares them).
+on replay, and an attribute as a reader of the file gets it (through JSON): a tune's trials are those
+Optuna proposes on its own storage when told the values the journal holds (tests/studies/test_tune.py).
 
 Writing: no lock file and no fsync per record (Optuna's JournalFileBackend takes a lock, a symlink
 made and removed, and fsyncs for every record: with ~9 records a trial that was a third of a 2 s
