@@ -1,7 +1,10 @@
 """``python -m ftclab.dev.robotbench``: speed of the URDF arms (issues 12 and 23), printed as a table.
 
-- M(q) + h(q, q̇) on the Panda and the UR5: the numba RNEA + CRBA (ftclab.sim.rigidbody) per call in
-  a compiled loop and the plant's solve M q̈ = b (ftclab.sim.linalg, n a constant as in the kernel),
+- M(q) + h(q, q̇) on the Panda and the UR5 per call in a compiled loop: the general numba RNEA + CRBA
+  (ftclab.sim.rigidbody) and the one generated for the arm's frames (ftclab.sim.rigidgen, what the
+  kernel calls), taken in turn, CPU-time medians; the generated function's cold compile time (an empty
+  numba cache, in a fresh process); the plant's solve M q̈ = b (ftclab.sim.linalg, n a constant as in
+  the kernel),
   beside Pinocchio's Python bindings (crba + rnea, and aba, the O(n) forward dynamics) per call: the
   bindings' figures hold their call overhead, so Pinocchio's C++ is faster than they say.
 - scenarios/panda_fault.toml, 10 s at RK4 h = 1e-4 s (10^5 steps), every controller, both modes:
@@ -59,11 +62,14 @@ def _cpu(fn, *args) -> float:
     return time.thread_time() - t
 
 
-def model_cost() -> list[tuple[str, float, float, float, float]]:
-    """(robot, numba µs per M + h, numba µs per solve, Pinocchio bindings µs per crba + rnea, per aba)."""
+def model_cost() -> list[tuple[str, float, float, float, float, float]]:
+    """(robot, µs per M + h: general numba, generated; numba µs per solve, Pinocchio bindings µs per
+    crba + rnea, per aba)."""
     import numpy as np
     from numba import njit
 
+    from ftclab.sim import rigidgen
+    from ftclab.sim.exprgen import data_ptr
     from ftclab.sim.linalg import chol_solve_n
     from ftclab.sim.rigidbody import PW_ROWS, rnea_crba
     from ftclab.sim.urdf import load_arm, pinocchio_q, reduced_model
@@ -74,6 +80,15 @@ def model_cost() -> list[tuple[str, float, float, float, float]]:
         for _ in range(k):
             q[0] += 1e-12  # a new state each call
             rnea_crba(pp, q, qd, M, h, pw)
+            acc += M[0, 0] + h[0]
+        return acc
+
+    @njit(cache=False)
+    def loop_native(fn, pp, q, qd, M, h, pw, k):  # pragma: no cover - jitted
+        acc = 0.0
+        for _ in range(k):
+            q[0] += 1e-12
+            fn(data_ptr(pp), data_ptr(q), data_ptr(qd), data_ptr(M), data_ptr(h), data_ptr(pw))
             acc += M[0, 0] + h[0]
         return acc
 
@@ -99,9 +114,16 @@ def model_cost() -> list[tuple[str, float, float, float, float]]:
         M = np.empty((n, n))
         h = np.empty(n)
         pw = np.empty((PW_ROWS, n))
+        fn = rigidgen.native(arm.pp)
         loop(arm.pp, q, qd, M, h, pw, 10)
-        k = 500_000
-        ours = min(_timed(loop, arm.pp, q, qd, M, h, pw, k) for _ in range(5)) / k * 1e6
+        loop_native(fn, arm.pp, q, qd, M, h, pw, 10)
+        k = 300_000
+        general, generated = [], []
+        for _ in range(7):  # in turn: the machine's load falls on both alike
+            general.append(_cpu(loop, arm.pp, q, qd, M, h, pw, k))
+            generated.append(_cpu(loop_native, fn, arm.pp, q, qd, M, h, pw, k))
+        ours = statistics.median(general) / k * 1e6
+        ours_gen = statistics.median(generated) / k * 1e6
         solve = solve_loop(n)
         b = np.ones(n)
         x = np.empty(n)
@@ -124,7 +146,7 @@ def model_cost() -> list[tuple[str, float, float, float, float]]:
 
         theirs = min(_timed(both) for _ in range(3)) / 20_000 * 1e6
         theirs_aba = min(_timed(aba) for _ in range(3)) / 20_000 * 1e6
-        out.append((robot, ours, solved, theirs, theirs_aba))
+        out.append((robot, ours, ours_gen, solved, theirs, theirs_aba))
     return out
 
 
@@ -139,6 +161,22 @@ def _cold(path: str) -> tuple[float, float]:
     return time.perf_counter() - t, time.process_time() - c
 
 
+def _compile_dynamics() -> dict[str, tuple[float, float]]:
+    """Wall and CPU time, s, of compiling the generated dynamics of the Panda and the UR5 (in a process
+    whose numba cache is empty: the general cfunc it imports compiles first, outside the timing)."""
+    from ftclab.sim import rigidgen
+    from ftclab.sim.urdf import load_arm
+
+    rigidgen.general()
+    out = {}
+    for robot in ("panda", "ur5"):
+        pp = load_arm(robot=robot).pp
+        t, c = time.perf_counter(), time.process_time()
+        rigidgen.native(pp)
+        out[robot] = (time.perf_counter() - t, time.process_time() - c)
+    return out
+
+
 def _fresh(path: Path, cache: str) -> tuple[float, float]:
     res = subprocess.run([sys.executable, "-m", "ftclab.dev.robotbench", "--cold", str(path)],
                          capture_output=True, text=True, env={**os.environ, "NUMBA_CACHE_DIR": cache}, check=True)
@@ -151,6 +189,9 @@ def main(argv: list[str] | None = None) -> int:
     if argv[:1] == ["--cold"]:
         print(json.dumps(_cold(argv[1])))
         return 0
+    if argv[:1] == ["--compile-dynamics"]:
+        print(json.dumps(_compile_dynamics()))
+        return 0
     from ftclab.dev import robothand
     from ftclab.sim.engine import simulate
 
@@ -158,11 +199,19 @@ def main(argv: list[str] | None = None) -> int:
     print("ftclab robot bench — URDF arms, RK4 h = 1e-4 s")
     print(f"machine: {os.cpu_count()} cores, load average {load:.1f}, Python {sys.version.split()[0]}")
 
-    print("\nM(q) + h(q, q̇) and the solve, per call:")
-    print(f"  {'robot':<7} {'numba RNEA+CRBA':>16} {'numba solve':>12} {'Pinocchio crba+rnea':>20} {'Pinocchio aba':>14}")
-    for robot, ours, solved, theirs, theirs_aba in model_cost():
-        print(f"  {robot:<7} {ours:>13.3f} µs {solved:>9.3f} µs {theirs:>17.3f} µs {theirs_aba:>11.3f} µs")
+    print("\nM(q) + h(q, q̇) and the solve, per call (numba: CPU-time medians of 7, general and generated in turn):")
+    print(f"  {'robot':<7} {'RNEA+CRBA general':>18} {'generated':>10} {'numba solve':>12} "
+          f"{'Pinocchio crba+rnea':>20} {'Pinocchio aba':>14}")
+    for robot, ours, ours_gen, solved, theirs, theirs_aba in model_cost():
+        print(f"  {robot:<7} {ours:>15.3f} µs {ours_gen:>7.3f} µs {solved:>9.3f} µs {theirs:>17.3f} µs "
+              f"{theirs_aba:>11.3f} µs")
     print("  (Pinocchio from Python: each figure holds the bindings' call overhead)")
+    with tempfile.TemporaryDirectory() as empty:
+        res = subprocess.run([sys.executable, "-m", "ftclab.dev.robotbench", "--compile-dynamics"], capture_output=True,
+                             text=True, env={**os.environ, "NUMBA_CACHE_DIR": empty}, check=True)
+    cold = json.loads(res.stdout.strip().splitlines()[-1])
+    print("  the generated dynamics' cold compile (empty numba cache): "
+          + ", ".join(f"{robot} {wall:.1f} s wall, {cpu:.1f} s CPU" for robot, (wall, cpu) in cold.items()))
 
     print(f"\nscenarios/panda_fault.toml, {DURATION:g} s simulated, warm (best of 3):")
     print(f"  {'mode':<11} {'controller':<12} {'wall s':>8} {'RTF':>7} {'cpu s':>8} {'RTF cpu':>8}")

@@ -1,6 +1,8 @@
 """A hand-written compiled loop of scenarios/panda_fault.toml under INFTSMC, the yardstick of the robot bench.
 
-The same plant (the RNEA and CRBA of :mod:`ftclab.sim.rigidbody` over the Panda's arrays) and the same
+The same plant (the RNEA and CRBA of :mod:`ftclab.sim.rigidbody` over the Panda's arrays, as the native
+function the engine calls: by default the one generated for the Panda's frames, :mod:`ftclab.sim.rigidgen`,
+or :func:`ftclab.sim.rigidgen.general`, the general code) and the same
 law (INFTSMC (24) with the scenario's gains, Ξ and |ϑ1| floored as in ftclab.sim.controllers), the
 scenario's reference, disturbance and faults written out as code, RK4 at h, e logged at 1 kHz: no
 dispatch, no expression functions, no generic fault tables. ``python -m ftclab.dev.robotbench``
@@ -16,8 +18,10 @@ from numba import njit
 
 import ftclab.sim.jit  # noqa: F401  (cache location)
 
+from ftclab.sim import rigidgen
+from ftclab.sim.exprgen import data_ptr
 from ftclab.sim.linalg import chol_solve_n
-from ftclab.sim.rigidbody import PW_ROWS, rnea_crba
+from ftclab.sim.rigidbody import PW_ROWS
 
 # scenarios/panda_fault.toml, written out (the test checks they agree); INFTSMC with ζ = 60, β = 20 as there.
 HOME = np.array([0.0, -0.785398, 0.0, -2.356194, 0.0, 1.570796, 0.785398])
@@ -93,8 +97,10 @@ def _accel(n, t, x, u, M, h, L, b, qdd):  # pragma: no cover - jitted
 
 
 @njit(cache=True, error_model="numpy")
-def panda_fault(pp, n_steps, hstep, sampled, ctrl_every, log_every, e_log):  # pragma: no cover - jitted
-    """Run the scenario from the home pose at rest; fills e_log (n_steps // log_every + 1, 7) rad; returns Λ̂."""
+def panda_fault(dyn, pp, n_steps, hstep, sampled, ctrl_every, log_every, e_log):  # pragma: no cover - jitted
+    """Run the scenario from the home pose at rest; fills e_log (n_steps // log_every + 1, 7) rad; returns Λ̂.
+
+    dyn: M and h as a native function of pp (:data:`ftclab.sim.rigidgen.SIGNATURE`)."""
     n = 7
     x = np.zeros(2 * n)
     for i in range(n):
@@ -120,7 +126,7 @@ def panda_fault(pp, n_steps, hstep, sampled, ctrl_every, log_every, e_log):  # p
         if k == n_steps:
             break
         if sampled and k % ctrl_every == 0:
-            rnea_crba(pp, x[:n], x[n:], M, h, pw)
+            dyn(data_ptr(pp), data_ptr(x), data_ptr(x[n:]), data_ptr(M), data_ptr(h), data_ptr(pw))
             _inftsmc(n, t, x, z, M, h, u, dz)
             for i in range(n + 1):
                 z[i] += ctrl_every * hstep * dz[i]
@@ -128,7 +134,7 @@ def panda_fault(pp, n_steps, hstep, sampled, ctrl_every, log_every, e_log):  # p
             c = 0.0 if st == 0 else (hstep if st == 3 else 0.5 * hstep)
             for i in range(2 * n):
                 xs[i] = x[i] + (c * kx[st - 1, i] if st > 0 else 0.0)
-            rnea_crba(pp, xs[:n], xs[n:], M, h, pw)
+            dyn(data_ptr(pp), data_ptr(xs), data_ptr(xs[n:]), data_ptr(M), data_ptr(h), data_ptr(pw))
             if not sampled:
                 for i in range(n + 1):
                     zs[i] = z[i] + (c * kz[st - 1, i] if st > 0 else 0.0)
@@ -147,10 +153,13 @@ def panda_fault(pp, n_steps, hstep, sampled, ctrl_every, log_every, e_log):  # p
     return z[n]
 
 
-def run(pp: np.ndarray, duration: float = 10.0, h: float = 1e-4, sampled: bool = False) -> tuple[np.ndarray, float]:
-    """e: (k, 7) rad at 1 kHz and the final Λ̂; pp: the Panda's rigid-body array (ftclab.sim.urdf)."""
+def run(pp: np.ndarray, duration: float = 10.0, h: float = 1e-4, sampled: bool = False,
+        dynamics: object = None) -> tuple[np.ndarray, float]:
+    """e: (k, 7) rad at 1 kHz and the final Λ̂; pp: the Panda's rigid-body array (ftclab.sim.urdf);
+    dynamics: its M and h as a native function (default: generated for pp, :func:`ftclab.sim.rigidgen.native`)."""
     steps = int(round(duration / h))
     every = int(round(1e-3 / h))
     e = np.zeros((steps // every + 1, 7))
-    lam = panda_fault(pp, steps, h, sampled, every, every, e)
+    dyn = rigidgen.native(pp) if dynamics is None else dynamics
+    lam = panda_fault(dyn, pp, steps, h, sampled, every, every, e)
     return e, float(lam)

@@ -9,10 +9,11 @@ import numpy as np
 
 from ftclab.sim import kernel as K
 from ftclab.sim import records as R
+from ftclab.sim import rigidgen
 from ftclab.sim.expr import Program, compile_expressions
 from ftclab.sim.law import LawSpec, Sizes, gain_fields, parameter_vector, sizes, state_arrays
 from ftclab.sim.lawgen import native
-from ftclab.sim.plants import PW_ROWS, PlantModel, planar, scaled, two_link_tool, urdf
+from ftclab.sim.plants import PW_ROWS, URDF, PlantModel, planar, scaled, two_link_tool, urdf
 from ftclab.sim.scenario import (
     ControllerConfig,
     PlanarPlant,
@@ -288,7 +289,8 @@ class KernelInputs(NamedTuple):
 
 
 def _plant_arrays(p: PlantModel) -> R.PlantArrays:
-    return R.PlantArrays(int(p.kind), p.pp, p.pA, p.pg)
+    dynamics = rigidgen.native(p.pp) if p.kind == URDF else rigidgen.general()
+    return R.PlantArrays(int(p.kind), p.pp, p.pA, p.pg, dynamics)
 
 
 def kernel_inputs(spec: SimSpec) -> KernelInputs:

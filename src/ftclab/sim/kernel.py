@@ -24,7 +24,6 @@ import ftclab.sim.jit  # noqa: F401  (cache location; before any @njit)
 from ftclab.sim.exprgen import data_ptr
 from ftclab.sim.linalg import chol_solve_n
 from ftclab.sim.plants import PLANAR, TWO_LINK_TOOL, planar_mass_and_bias, two_link_mass_and_bias
-from ftclab.sim.rigidbody import rnea_crba
 from ftclab.sim.signals import KERNEL_ROWS
 
 # Signal rows of the log array, named in ftclab.sim.signals (the law's own signals go to out_log and z_log);
@@ -374,7 +373,8 @@ def _make_run_chunk(N: int, PLANT: int, MODEL: int):
                 elif MODEL == PLANAR:
                     planar_mass_and_bias(model.pA, model.pg, qm, qdm, Mc, hc, pw)
                 else:
-                    rnea_crba(model.pp, qm, qdm, Mc, hc, pw)
+                    model.dynamics(data_ptr(model.pp), data_ptr(qm), data_ptr(qdm), data_ptr(Mc), data_ptr(hc),
+                                   data_ptr(pw))
                 if cfn(t, data_ptr(qm), data_ptr(qdm), data_ptr(qr), data_ptr(qdr), data_ptr(qddr), data_ptr(Mc),
                        data_ptr(hc), data_ptr(z), data_ptr(cp), data_ptr(uc), data_ptr(dzv), data_ptr(out),
                        data_ptr(ub), data_ptr(work)) != 0:
@@ -425,7 +425,8 @@ def _make_run_chunk(N: int, PLANT: int, MODEL: int):
                 elif PLANT == PLANAR:
                     planar_mass_and_bias(plant.pA, plant.pg, qm, qdm, M, hb, pw)
                 else:
-                    rnea_crba(plant.pp, qm, qdm, M, hb, pw)
+                    plant.dynamics(data_ptr(plant.pp), data_ptr(qm), data_ptr(qdm), data_ptr(M), data_ptr(hb),
+                                   data_ptr(pw))
                 if mode == MODE_CONTINUOUS:
                     if st != 2:  # stages 1 and 2 share t + h/2
                         reference(n, ref, ts, qr, qdr, qddr)
@@ -439,7 +440,8 @@ def _make_run_chunk(N: int, PLANT: int, MODEL: int):
                         elif MODEL == PLANAR:
                             planar_mass_and_bias(model.pA, model.pg, qm, qdm, Mm, hm, pw)
                         else:
-                            rnea_crba(model.pp, qm, qdm, Mm, hm, pw)
+                            model.dynamics(data_ptr(model.pp), data_ptr(qm), data_ptr(qdm), data_ptr(Mm), data_ptr(hm),
+                                           data_ptr(pw))
                     dzs = kz[st]
                     if cfn(ts, data_ptr(qm), data_ptr(qdm), data_ptr(qr), data_ptr(qdr), data_ptr(qddr), data_ptr(Mc),
                            data_ptr(hc), data_ptr(zs), data_ptr(cp), data_ptr(uc), data_ptr(dzs), data_ptr(out),

@@ -150,6 +150,19 @@ def _turn_to_z(axis: np.ndarray) -> np.ndarray:
     return np.eye(3) + s * K + (1.0 - c) * (K @ K)
 
 
+def _snapped(x: np.ndarray, tol: float) -> np.ndarray:
+    """x with the entries within tol of 0, 1 or -1 made exact. A frame's rotation is mostly a turn by a
+    multiple of 90°, which the URDF's rpy and the turns to +z give to within rounding (the Panda's
+    rpy = -π/2 in double: entries of 2e-16); exact, its zeros and ones fold out of the generated
+    dynamics (ftclab.sim.rigidgen). tol: 1e-14, a few rounding errors and no more, so that what the URDF
+    says stays (the UR5's 1.570796325 rad gives 5e-12 and keeps it: Pinocchio, which reads the URDF
+    as written, differs from the snapped frame by 2e-10 N m in h)."""
+    out = x.copy()
+    for v in (0.0, 1.0, -1.0):
+        out[np.abs(x - v) <= tol] = v
+    return out
+
+
 def _axes(pin: Any, model: Any) -> list[tuple[np.ndarray, bool] | None]:
     """Per joint of the model: (axis in the joint frame, continuous) of a revolute joint, None for any
     other kind. The axis is the angular part of Pinocchio's motion subspace S = [0; axis]."""
@@ -486,8 +499,8 @@ def load_arm(
         Tp = turns[parent] if parent >= 0 else np.eye(3)
         X = model.jointPlacements[j]
         pp[o] = parent
-        pp[o + 1 : o + 10] = (Tp.T @ X.rotation @ T).reshape(9)
-        pp[o + 10 : o + 13] = Tp.T @ X.translation
+        pp[o + 1 : o + 10] = _snapped((Tp.T @ X.rotation @ T).reshape(9), 1e-14)
+        pp[o + 10 : o + 13] = _snapped(Tp.T @ X.translation, 1e-14)
         Y = model.inertias[j]
         m = float(Y.mass)
         c = T.T @ Y.lever
