@@ -71,14 +71,24 @@ def general():
 
 
 class _Sym:
-    """A value of the generated code: an exact constant (``const``) or an expression (``expr``, a
-    name, a load or a parenthesised operation). Arithmetic on it folds or writes the operation."""
+    """A value of the generated code: an exact constant (``const``), or ``expr`` (a name, a load or a
+    parenthesised operation) negated when ``neg``. Arithmetic on it folds or writes the operation.
 
-    __slots__ = ("const", "expr")
+    The sign is carried, not written: (-a)·b = -(a·b), a + (-b) = a - b, (-a) + b = b - a and
+    (-a) + (-b) = -(a + b) hold exactly in IEEE arithmetic (up to the sign of a zero), so a negation
+    costs an operation only where a negated value is stored."""
 
-    def __init__(self, const: float | None = None, expr: str = "") -> None:
+    __slots__ = ("const", "expr", "neg")
+
+    def __init__(self, const: float | None = None, expr: str = "", neg: bool = False) -> None:
         self.const = const
         self.expr = expr if const is None else repr(float(const))
+        self.neg = neg and const is None
+
+    @property
+    def text(self) -> str:
+        """The value as an expression, its sign written."""
+        return f"(-{self.expr})" if self.neg else self.expr
 
     def __add__(self, other: "_Sym | float") -> "_Sym":
         b = _sym(other)
@@ -88,20 +98,20 @@ class _Sym:
             return b
         if b.const == 0.0:
             return self
-        return _Sym(expr=f"({self.expr} + {b.expr})")
+        x, y = self.expr, b.expr  # a constant's sign is in its text, an expression's in neg
+        if self.neg and b.neg:
+            return _Sym(expr=f"({x} + {y})", neg=True)
+        if self.neg:
+            return _Sym(expr=f"({y} - {x})")
+        if b.neg:
+            return _Sym(expr=f"({x} - {y})")
+        return _Sym(expr=f"({x} + {y})")
 
     def __radd__(self, other: float) -> "_Sym":
         return _sym(other) + self
 
     def __sub__(self, other: "_Sym | float") -> "_Sym":
-        b = _sym(other)
-        if self.const is not None and b.const is not None:
-            return _Sym(self.const - b.const)
-        if b.const == 0.0:
-            return self
-        if self.const == 0.0:
-            return -b
-        return _Sym(expr=f"({self.expr} - {b.expr})")
+        return self + (-_sym(other))
 
     def __rsub__(self, other: float) -> "_Sym":
         return _sym(other) - self
@@ -117,7 +127,11 @@ class _Sym:
                 return y
             if x.const == -1.0:
                 return -y
-        return _Sym(expr=f"({self.expr} * {b.expr})")
+        if self.const is not None:  # a constant factor other than 0 and ±1 (2.0 * ...): its sign is its own
+            return _Sym(expr=f"({self.expr} * {b.expr})", neg=b.neg)
+        if b.const is not None:
+            return _Sym(expr=f"({self.expr} * {b.expr})", neg=self.neg)
+        return _Sym(expr=f"({self.expr} * {b.expr})", neg=self.neg != b.neg)
 
     def __rmul__(self, other: float) -> "_Sym":
         return _sym(other) * self
@@ -125,7 +139,7 @@ class _Sym:
     def __neg__(self) -> "_Sym":
         if self.const is not None:
             return _Sym(-self.const)
-        return _Sym(expr=f"(-{self.expr})")
+        return _Sym(expr=self.expr, neg=not self.neg)
 
 
 def _sym(x: "_Sym | float") -> _Sym:
@@ -140,11 +154,11 @@ class _Writer:
         self.lines: list[str] = []
 
     def let(self, name: str, value: _Sym) -> _Sym:
-        """``value`` bound to ``name`` (a constant or a bare name needs no line)."""
+        """``value`` bound to ``name`` (a constant or a bare name needs no line); the sign stays carried."""
         if value.const is not None or value.expr.isidentifier():
             return value
         self.lines.append(f"{name} = {value.expr}")
-        return _Sym(expr=name)
+        return _Sym(expr=name, neg=value.neg)
 
     def geometry(self, k: int) -> _Sym:
         """pp[k] of the frames' structure: folded when exactly 0 or ±1, else read at run time."""
@@ -156,7 +170,7 @@ class _Writer:
         return self.let(f"p{k}", _Sym(expr=f"pp[{k}]"))
 
     def store(self, target: str, value: _Sym) -> None:
-        self.lines.append(f"{target} = {value.expr}")
+        self.lines.append(f"{target} = {value.text}")
 
 
 def _body(pp: np.ndarray) -> list[str]:
