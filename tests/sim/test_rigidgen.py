@@ -71,21 +71,23 @@ def test_a_model_of_other_masses_shares_the_function_and_reads_its_own():
 
 
 def test_a_model_of_other_geometry_gets_its_own_function():
-    # An origin that was exactly 0 made 0.05 m: the plant's function would drop it, so the model needs
-    # another, and that one must give the reference's result for the moved frame.
-    arm = load_arm(robot="panda")
+    # An origin entry that was exactly 0 made 0.05 m: the plant's function would drop it, so the model
+    # needs another, and that one must give the reference's result for the moved frame. (The tilted
+    # arm, 4 joints: the smallest function to compile.)
+    arm = load_arm(**ARMS["tilted"])
+    n = arm.n
     pp = arm.pp.copy()
-    o = HEAD + 4 * STRIDE
-    assert pp[o + 12] == 0.0
-    pp[o + 12] = 0.05
+    o = HEAD + 1 * STRIDE
+    assert pp[o + 11] == 0.0
+    pp[o + 11] = 0.05
     fn = rigidgen.native(pp)
     assert fn is not rigidgen.native(arm.pp)
     _same_as_reference(fn, pp, 50, seed=14)
-    M0, h0, M1, h1 = np.zeros((7, 7)), np.zeros(7), np.zeros((7, 7)), np.zeros(7)
-    q, qd, pw = np.full(7, 0.3), np.full(7, 0.2), np.zeros((PW_ROWS, 7))
+    M0, h0, M1, h1 = np.zeros((n, n)), np.zeros(n), np.zeros((n, n)), np.zeros(n)
+    q, qd, pw = np.full(n, 0.3), np.full(n, 0.2), np.zeros((PW_ROWS, n))
     _call(rigidgen.native(arm.pp), pp, q, qd, M0, h0, pw)  # the plant's function on the moved frame
     _call(fn, pp, q, qd, M1, h1, pw)
-    assert np.abs(M1 - M0).max() > 1e-3  # 5 cm on a 1-kg link: a visible change of M
+    assert np.abs(M1 - M0).max() > 1e-3  # the 5 cm change M by 0.06 kg m² here (measured): far above rounding
 
 
 def test_the_frames_turned_by_right_angles_are_exact():
