@@ -2,7 +2,8 @@
 
 One kernel per number of joints and plant kind (:func:`run_chunk_for`) serves every control law
 (:mod:`ftclab.sim.lawgen`) and every fault or disturbance formula (:mod:`ftclab.sim.exprgen`) as a
-native function argument, so it compiles once per joint count and plant kind.
+native function argument, and every urdf arm's dynamics (:mod:`ftclab.sim.rigidgen`) as a native
+function in its plant record, so it compiles once per joint count and plant kind.
 It advances a run by a chunk of steps and keeps all of its state in arrays owned by the caller,
 so the engine can stream logs, show progress and stop cleanly between chunks.
 
