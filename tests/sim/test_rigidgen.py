@@ -90,6 +90,21 @@ def test_a_model_of_other_geometry_gets_its_own_function():
     assert np.abs(M1 - M0).max() > 1e-3  # the 5 cm change M by 0.06 kg m² here (measured): far above rounding
 
 
+def test_a_branched_tree():
+    # The tilted arm with its last joint moved onto joint 1 (beside joint 2): joints 2 and 3 are then on
+    # different branches, where M is 0 (S₂ᵀ I S₃: neither subtree holds the other's link), and both
+    # codes must fill every entry (the kernel's M starts as np.empty: here nan) and agree bit for bit.
+    pp = load_arm(**ARMS["tilted"]).pp.copy()
+    pp[HEAD + 3 * STRIDE] = 1.0
+    fn = rigidgen.native(pp)
+    q, qd, pw = np.full(4, 0.4), np.full(4, -0.3), np.zeros((PW_ROWS, 4))
+    M, h = np.full((4, 4), np.nan), np.full(4, np.nan)
+    rnea_crba(pp, q, qd, M, h, pw)
+    assert M[2, 3] == M[3, 2] == 0.0
+    assert np.all(np.isfinite(M)) and np.all(np.linalg.eigvalsh(M) > 0.0)
+    _same_as_reference(fn, pp, 50, seed=15)
+
+
 def test_the_frames_turned_by_right_angles_are_exact():
     # The Panda's frames are turns of ±90° about x: URDF's rpy gives cos(π/2) = 6e-17, which load_arm
     # snaps, so that every rotation entry is exactly 0 or ±1 (the generator folds them all).

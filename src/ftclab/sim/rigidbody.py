@@ -57,6 +57,14 @@ def rnea_crba(pp, q, qd, M, h, pw):  # pragma: no cover - jitted
     pw: (PW_ROWS, n) workspace. Allocation-free, so the kernel can run it without numba's NRT.
     """
     n = q.shape[0]
+    # M[i, j] of two joints on different branches is 0 and the CRBA's walks to the root never write it:
+    # a branched tree zeroes M first (a serial chain, parent i - 1 for every i, has no such pair).
+    for i in range(n):
+        if int(pp[HEAD + i * STRIDE]) != i - 1:
+            for r in range(n):
+                for c in range(n):
+                    M[r, c] = 0.0
+            break
     g0x = pp[0]
     g0y = pp[1]
     g0z = pp[2]

@@ -335,6 +335,15 @@ def _body(pp: np.ndarray) -> list[str]:
                  acc(p, "CI3", ci[3] + (jxy - (b0 * ty + tx * b1 + m * tx * ty))),
                  acc(p, "CI4", ci[4] + (jxz - (b0 * tz + tx * b2 + m * tx * tz))),
                  acc(p, "CI5", ci[5] + (jyz - (b1 * tz + ty * b2 + m * ty * tz)))]
+    for i in range(n):  # joints on different branches: M is 0 there (what rnea_crba zeroes first)
+        above = set()
+        j = parent[i]
+        while j >= 0:
+            above.add(j)
+            j = parent[j]
+        for j in range(i):
+            if j not in above:
+                w.lines += [f"M[{i}, {j}] = 0.0", f"M[{j}, {i}] = 0.0"]
     return w.lines
 
 
