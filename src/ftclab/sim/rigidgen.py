@@ -19,14 +19,14 @@ t, gravity, the masses, first moments, inertias and dampings) is read from ``pp`
 the source depends on the pattern of the frames only: a controllers' model with other masses or a
 payload shares the plant's function, and so do arms of the same shape and other lengths. A model of
 other geometry gets its own function (:func:`native` of its own ``pp``). :func:`ftclab.sim.urdf.load_arm`
-snaps the frames' entries that are within rounding of 0 or ±1 (a URDF's ``rpy="-1.5708 ..."`` gives
-cos = 2e-16), which is what makes them exact.
+snaps the frames' entries that are within rounding (1e-14) of 0 or ±1 (the Panda's rpy = -π/2 in
+double gives entries of 2e-16), which is what makes them exact.
 
 Calling convention (:data:`SIGNATURE`)::
 
     dynamics(pp, q, qd, M, h, pw: float64*) -> None
-    # M (n, n) row-major, h (n,): as rnea_crba; pw (PW_ROWS, n): workspace (the generated code
-    # keeps everything in registers and ignores it; :func:`general` uses it)
+    # M (n, n) kg m² row-major (every entry written), h (n,) N m: as rnea_crba; pw (PW_ROWS, n):
+    # workspace (the generated code keeps everything in locals and ignores it; :func:`general` uses it)
 
 :func:`general` is ``rnea_crba`` itself behind the same signature (n read from pp[3]): the
 reference, and what a kernel whose plant is not a URDF arm is handed (it never calls it).
