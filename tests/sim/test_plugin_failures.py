@@ -196,10 +196,11 @@ def test_a_user_urdf_is_kept_with_the_run_so_an_edit_does_not_break_rerun_verify
     urdf.write_bytes((ROOT / "tests" / "data" / "tilted_arm.urdf").read_bytes())
     original_text = urdf.read_bytes()
     scenario = tmp_path / "u.toml"
-    four = "[0.1, 0.1, 0.1, 0.1]"  # the tilted arm has 4 moving joints (its finger is locked)
+    # the tilted arm has 7 moving joints (its finger is locked): the Panda's kernel and computed_torque
+    seven = str([0.1] * 7)
     scenario.write_text(f'name = "tilted"\n[sim]\nduration = 0.1\n[plant]\nmodel = "urdf"\nurdf = "tilted_arm.urdf"\n'
-                        f'[reference]\nkind = "sinusoid"\noffset = {four}\namplitude = {four}\nomega = {four}\n'
-                        f'phase = {four}\n[controllers.computed_torque]\n', encoding="utf-8")
+                        f'[reference]\nkind = "sinusoid"\noffset = {seven}\namplitude = {seven}\nomega = {seven}\n'
+                        f'phase = {seven}\n[controllers.computed_torque]\n', encoding="utf-8")
     runs = tmp_path / "runs"
     run = ftclab.run_scenario(scenario, runs_dir=runs)
     manifest = json.loads((run.path / "manifest.json").read_text())

@@ -199,12 +199,12 @@ def test_a_urdf_of_ones_own_relative_to_the_scenario(tmp_path):
     (tmp_path / "arms" / "tilted.urdf").write_bytes(TILTED.read_bytes())
     file = tmp_path / "s.toml"
     data = {"name": "own", "sim": {"duration": 0.2}, "plant": {"model": "urdf", "urdf": "arms/tilted.urdf"},
-            "reference": {"kind": "setpoint", "position": [0.0] * 4}, "controllers": {"computed_torque": {}}}
+            "reference": {"kind": "setpoint", "position": [0.0] * 7}, "controllers": {"computed_torque": {}}}
     sc, ctrls = parse_scenario(data, file=str(file))
     assert sc.plant.urdf == str(tmp_path / "arms" / "tilted.urdf")
     assert f'urdf = "{tmp_path / "arms" / "tilted.urdf"}"' in resolved_toml(sc, ctrls)
     (spec,) = build(sc, ctrls)  # its run: tests/sim/test_urdf.py's checks of the same arrays
-    assert spec.n == 4 and spec.plant.arm.joint_names == ("j1", "j2", "j3", "j4")
+    assert spec.n == 7 and spec.plant.arm.joint_names == tuple(f"j{i}" for i in range(1, 8))
 
 
 def test_cli_run_of_panda_fault_shows_the_limits(tmp_path):

@@ -188,7 +188,7 @@ def test_damping_dissipates_what_it_should():
     # friction τ_f = -D q̇. The trapezoid on 1e-4 s steps is exact to ~1e-9 of the dissipated energy.
     arm = load_arm(urdf=TILTED)
     plant = urdf(arm)
-    traj, diss = _energy_run(arm.pp, np.array([0.3, 0.5, -0.4, 0.8]), 1e-4, 20000, 20000)
+    traj, diss = _energy_run(arm.pp, np.array([0.3, 0.5, -0.4, 0.8, -0.6, 0.4, 0.7]), 1e-4, 20000, 20000)
     E = _energies(plant, traj)
     assert diss > 0.1  # the damping really acts (J)
     assert abs(E[-1] + diss - E[0]) < 1e-6 * diss

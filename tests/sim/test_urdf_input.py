@@ -139,7 +139,7 @@ def test_a_urdf_effort_of_0_as_the_torque_limit_is_refused(capfd, tmp_path):
 def test_a_locked_joint_named_twice_is_one_line(capfd, tmp_path):
     """Pinocchio's buildReducedModel raised ValueError: exit 1, "internal error"."""
     scenario = tmp_path / "s.toml"
-    scenario.write_text(SCENARIO.replace('"arm.urdf"', f'"{TILTED}"').replace("[0.0]", "[0.0, 0.0, 0.0, 0.0]")
+    scenario.write_text(SCENARIO.replace('"arm.urdf"', f'"{TILTED}"').replace("[0.0]", str([0.0] * 7))
                         .replace("[reference]", 'locked_joints = ["finger_joint", "finger_joint"]\n[reference]'))
     err = _refused(capfd, scenario, tmp_path / "runs")
     assert err == [f"error: {scenario}: plant.locked_joints: joint 'finger_joint' is named twice"], err
