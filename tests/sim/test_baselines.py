@@ -8,7 +8,8 @@
   Lyapunov condition asks for;
 - fixed-time NTSM (``fixed_time_ntsm``): from initial errors 10× apart the times to a small band
   differ by less than the stated bound and stay below the fixed-time bound T_max;
-- all three run stably on a planar 4-link arm, continuous and sampled.
+- all three run stably on a planar 3-link arm, continuous and sampled (three links: the joint count of
+  tests/sim/test_engine.py's planar arm, so no kernel of its own is compiled).
 
 The plant of the first two is one planar link (m = 1 kg, l = 1 m, centre of mass 0.5 m, I = 1/12 kg m²),
 so M = I + m c² = 1/3 kg m² and a disturbance torque A sin(ω t) enters as Δ = −3 A sin(ω t) rad/s²:
@@ -213,16 +214,17 @@ def test_settling_bound_and_surface_time_against_hand_computed_values():
 
 
 @pytest.mark.parametrize("mode", ["continuous", "sampled"])
-def test_baselines_are_stable_on_a_planar_four_link_arm(mode):
-    arm = {"model": "planar", "masses": [2.0, 1.5, 1.0, 0.5], "lengths": [0.8, 0.6, 0.5, 0.3],
-           "com": [0.4, 0.3, 0.25, 0.15], "inertias": [0.1, 0.05, 0.02, 0.01]}
-    ref = {"kind": "sinusoid", "offset": [0.3, 0.2, 0.1, -0.1], "amplitude": [0.1] * 4, "omega": [2.0] * 4,
-           "phase": [0.0] * 4}
-    dist = {"kind": "expression", "torque": ["0.5*sin(3*t)", "0.4*sin(2*t)", "0.3*qd3", "0.2*sin(q4)"]}
+def test_baselines_are_stable_on_a_planar_three_link_arm(mode):
+    arm = {"model": "planar", "masses": [2.0, 1.5, 1.0], "lengths": [0.8, 0.6, 0.5], "com": [0.4, 0.3, 0.25],
+           "inertias": [0.1, 0.05, 0.02]}
+    ref = {"kind": "sinusoid", "offset": [0.3, 0.2, 0.1], "amplitude": [0.1] * 3, "omega": [2.0] * 3,
+           "phase": [0.0] * 3}
+    # a disturbance of time, of a velocity and of a position, each on its own joint
+    dist = {"kind": "expression", "torque": ["0.5*sin(3*t)", "0.3*qd2", "0.2*sin(q3)"]}
     data = minimal(plant=arm, reference=ref, sim={"duration": 4.0, "mode": mode}, metrics={"late_window": 2.0},
                    disturbance=dist, controllers={c: {} for c in ("sta", "asta", "fixed_time_ntsm")})
     for label, (r, m) in run_data(data).items():
         assert r.status == "ok", label
         # stable and tracking: a tenth of the default settle band (1e-2 rad) over the last 2 s
-        # (measured at most 1.6e-4 rad, the adaptive law sampled at 1 kHz)
+        # (measured at most 4.7e-5 rad, the adaptive law sampled at 1 kHz)
         assert max(m["per_joint"]["rmse_late"]) < 1e-3, (label, m["per_joint"]["rmse_late"])
