@@ -1,4 +1,5 @@
-"""End-to-end tests of the ftclab CLI, mostly through real subprocesses (``python -m ftclab``).
+"""End-to-end tests of the ftclab CLI: runs, signals and kills through real subprocesses (``python -m ftclab``),
+help and bad input in this process (``cli``: what main prints and returns is what a process prints and exits with).
 
 Covers: a run's files and manifest; its MCAP log read back with the official ``mcap`` reader and
 the generic protobuf decoder of mcap-protobuf-support equals the engine's arrays; SIGINT/SIGTERM
@@ -21,9 +22,12 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import pytest
+
+from helpers import CliResult
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIOS = ROOT / "scenarios"
@@ -98,37 +102,47 @@ def two_runs(warm: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path
 # ----------------------------------------------------------------------------- basics
 
 
-def test_help_version_and_no_args(tmp_path: Path) -> None:
-    p = ftclab("--help", cwd=tmp_path)
-    assert p.returncode == 0
+@pytest.fixture
+def here(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """tmp_path as the working directory of in-process commands, with none of the caller's FTCLAB_* settings
+    (the commands below print and return what a process prints and exits with; a process costs ~0.6 s of CPU)."""
+    monkeypatch.chdir(tmp_path)
+    for name in ("FTCLAB_RUNS_DIR", "FTCLAB_DEBUG"):
+        monkeypatch.delenv(name, raising=False)
+    return tmp_path
+
+
+def test_help_version_and_no_args(here: Path, cli: Callable[..., CliResult]) -> None:
+    p = cli("--help")
+    assert p.code == 0
     for cmd in ("run", "compare", "runs", "show", "validate"):
-        assert cmd in p.stdout
-    p = ftclab("--version", cwd=tmp_path)
-    assert p.returncode == 0 and p.stdout.startswith("ftclab ")
-    p = ftclab(cwd=tmp_path)
-    assert p.returncode == 2 and "Usage" in p.stdout + p.stderr
-    assert not (tmp_path / "runs").exists()
+        assert cmd in p.out
+    p = cli("--version")
+    assert p.code == 0 and p.out.startswith("ftclab ")
+    p = cli()
+    assert p.code == 2 and "Usage" in p.out + p.err
+    assert not (here / "runs").exists()
 
 
-def test_runs_empty(tmp_path: Path) -> None:
-    p = ftclab("runs", cwd=tmp_path)
-    assert p.returncode == 0 and "no runs" in p.stdout
-    p = ftclab("runs", "--json", cwd=tmp_path)
-    assert p.returncode == 0 and json.loads(p.stdout) == []
-    assert not (tmp_path / "runs").exists()
+def test_runs_empty(here: Path, cli: Callable[..., CliResult]) -> None:
+    p = cli("runs")
+    assert p.code == 0 and "no runs" in p.out
+    p = cli("runs", "--json")
+    assert p.code == 0 and json.loads(p.out) == []
+    assert not (here / "runs").exists()
 
 
-def test_validate(tmp_path: Path) -> None:
-    p = ftclab("validate", FAULT, cwd=tmp_path)
-    assert p.returncode == 0, p.stderr
-    assert "fault" in p.stdout and "3 controller(s)" in p.stdout
-    p = ftclab("validate", FAULT, "--print", "--set", "controllers.inftsmc.zeta=90", cwd=tmp_path)
-    assert p.returncode == 0
-    (tmp_path / "resolved.toml").write_text(p.stdout)
-    p2 = ftclab("validate", tmp_path / "resolved.toml", "--print", cwd=tmp_path)
-    assert p2.returncode == 0 and p2.stdout == p.stdout  # resolving is idempotent
-    assert "zeta = 90.0" in p.stdout
-    assert not (tmp_path / "runs").exists()
+def test_validate(here: Path, cli: Callable[..., CliResult]) -> None:
+    p = cli("validate", FAULT)
+    assert p.code == 0, p.err
+    assert "fault" in p.out and "3 controller(s)" in p.out
+    p = cli("validate", FAULT, "--print", "--set", "controllers.inftsmc.zeta=90")
+    assert p.code == 0
+    (here / "resolved.toml").write_text(p.out)
+    p2 = cli("validate", here / "resolved.toml", "--print")
+    assert p2.code == 0 and p2.out == p.out  # resolving is idempotent
+    assert "zeta = 90.0" in p.out
+    assert not (here / "runs").exists()
 
 
 # ----------------------------------------------------------------------------- a run on disk
@@ -392,7 +406,12 @@ BAD_CASES = [
 
 @pytest.mark.parametrize("args, fragments", [c[1:] for c in BAD_CASES], ids=[c[0] for c in BAD_CASES])
 def test_bad_input_exits_2_with_one_line(bad_dir: Path, two_runs: tuple[Path, dict, dict], args: list[str],
-                                          fragments: list[str]) -> None:
+                                          fragments: list[str], cli: Callable[..., CliResult],
+                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    # in this process, from bad_dir (as the fixture ``here`` does for tmp_path)
+    monkeypatch.chdir(bad_dir)
+    for name in ("FTCLAB_RUNS_DIR", "FTCLAB_DEBUG"):
+        monkeypatch.delenv(name, raising=False)
     _, a, _ = two_runs
     rid = a["run_id"]
 
@@ -402,15 +421,15 @@ def test_bad_input_exits_2_with_one_line(bad_dir: Path, two_runs: tuple[Path, di
     args = [sub(x) for x in args]
     fragments = [sub(x) for x in fragments]
     before = {name: snapshot(bad_dir / name) for name in ("runs", "runs_cut", "runs_junk")}
-    p = ftclab(*args, cwd=bad_dir)
-    assert p.returncode == 2, p.stderr
-    lines = p.stderr.strip().splitlines()
-    assert len(lines) == 1, p.stderr
+    p = cli(*args)
+    assert p.code == 2, p.err
+    lines = p.err.strip().splitlines()
+    assert len(lines) == 1, p.err
     assert lines[0].startswith("error: ")
-    assert "Traceback" not in p.stderr
+    assert "Traceback" not in p.err
     for frag in fragments:
         assert frag in lines[0], lines[0]
-    assert p.stdout == ""
+    assert p.out == ""
     assert {name: snapshot(bad_dir / name) for name in before} == before
     assert not (bad_dir / "e.txt").exists()
 
@@ -520,20 +539,21 @@ def test_two_runs_at_once_both_complete(warm: Path, tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("command", [[], ["run"], ["replay"], ["validate"], ["runs"], ["show"], ["compare"],
                                      ["reproduce"], ["sweep"]])
-def test_help_shows_no_value_placeholder_after_plain_flags(command: list[str]) -> None:
+def test_help_shows_no_value_placeholder_after_plain_flags(command: list[str], cli: Callable[..., CliResult],
+                                                           monkeypatch: pytest.MonkeyPatch) -> None:
     """typer's rich help would print ``--json <bool>`` as if the flag took a value."""
-    p = subprocess.run([sys.executable, "-m", "ftclab", *command, "--help"], capture_output=True, text=True,
-                       env={**os.environ, "COLUMNS": "120"}, timeout=60)
-    assert p.returncode == 0, p.stderr
-    assert "--help" in p.stdout and "<bool>" not in p.stdout
+    monkeypatch.setenv("COLUMNS", "120")  # read by the console typer makes for each help
+    p = cli(*command, "--help")
+    assert p.code == 0, p.err
+    assert "--help" in p.out and "<bool>" not in p.out
     if command in (["run"], ["runs"], ["compare"]):
-        assert "--json" in p.stdout  # a plain flag is listed, only its placeholder is gone
+        assert "--json" in p.out  # a plain flag is listed, only its placeholder is gone
 
 
 @pytest.mark.parametrize("args", [["runs", "-n", "abc"], ["runs", "--limit", "1.5"],
                                   ["sweep", "scenarios/sweeps/fault_time.toml", "--workers", "x", "--dry-run"]])
-def test_a_bad_whole_number_is_named_in_one_line(args: list[str], tmp_path: Path) -> None:
-    p = ftclab(*[str(ROOT / a) if a.endswith(".toml") else a for a in args], "--runs-dir", str(tmp_path), cwd=tmp_path)
-    assert p.returncode == 2 and p.stdout == ""
-    lines = p.stderr.strip().splitlines()
+def test_a_bad_whole_number_is_named_in_one_line(args: list[str], here: Path, cli: Callable[..., CliResult]) -> None:
+    p = cli(*[str(ROOT / a) if a.endswith(".toml") else a for a in args], "--runs-dir", str(here))
+    assert p.code == 2 and p.out == ""
+    lines = p.err.strip().splitlines()
     assert len(lines) == 1 and f"{args[-2] if args[-1] == '--dry-run' else args[-1]!r} is not a whole number" in lines[0]
