@@ -163,9 +163,11 @@ def test_the_counted_buffers_are_what_a_run_allocates() -> None:
     sc, ctrls, _ = load_scenario(FAULT, ["sim.duration=20", "actuators.delay=1.0", "sensor.noise_q=1e-4",
                                          "sensor.resolution_q=1e-6"])
     specs = build(sc, ctrls)
-    simulate(specs[0], chunk_time=30)  # the kernel compiled before measuring
     for spec in specs:
-        spec.native()  # and each law loaded (from numba's cache or compiled): not the run's memory
+        # the kernel and each law compiled or loaded, and each law run once, before measuring: not the run's
+        # memory (with a warm numba cache, the kernel's first call with ntsmc's inputs allocated ~70 kB inside
+        # numba's dispatcher, over the 64 kB allowed below, when only the first law had run before)
+        simulate(spec, chunk_time=30)
     # tracemalloc counts every thread's allocations: a campaign run earlier in this process may still be
     # importing pyarrow in the background (ftclab.studies.campaign.report), ~140 kB that are not the run's
     for thread in threading.enumerate():
