@@ -23,10 +23,10 @@ from helpers import minimal, run_data
 
 ROOT = Path(__file__).resolve().parents[2]
 PLUGINS = ROOT / "tests" / "data" / "plugins"
-# A planar arm without gravity under small open-loop torques: it moves, slowly, and the torque it is
-# given does not depend on where it goes.
-PLANAR = {"model": "planar", "masses": [1.0, 1.0], "lengths": [1.0, 1.0], "com": [0.5, 0.5],
-          "inertias": [0.1, 0.1], "g": 0.0}
+# An arm without gravity under small open-loop torques: it moves, slowly, and the torque it is given does
+# not depend on where it goes. The paper's arm with its gravity terms e1 = e2 = 0: the kernel the suite
+# compiles first, where a planar arm would compile one of its own (~15 s of CPU on a fresh clone).
+ARM = {"model": "two_link_tool", "e1": 0.0, "e2": 0.0}
 SETPOINT = {"kind": "setpoint", "position": [0.3, -0.2]}
 H, LOG = 1e-4, 1e-3  # the defaults: RK4 step and log period, s (10 steps per logged row)
 
@@ -37,8 +37,8 @@ def _plugins() -> None:
     ftclab.load_plugin(PLUGINS / "torque_laws.py")
 
 
-def _planar(**extra) -> dict:
-    return minimal(plant=copy.deepcopy(PLANAR), reference=dict(SETPOINT), **extra)
+def _arm(**extra) -> dict:
+    return minimal(plant=copy.deepcopy(ARM), reference=dict(SETPOINT), **extra)
 
 
 def _one(data: dict, **kw):
@@ -58,7 +58,7 @@ def _sine_mean(a: float, w: float, t0: np.ndarray, t1: np.ndarray) -> np.ndarray
 def test_energy_and_chattering_are_of_the_torque_the_plant_received(mode: str) -> None:
     # The command 0.7 N m held to 0.25 N m by the torque limit: the plant receives 0.25, so ∫τ² dt =
     # 0.0625 t per joint (the command's would be 0.49 t) and nothing varies; peak_u is the command's.
-    d = _planar(sim={"duration": 0.2, "mode": mode}, controllers={"constant_u": {"u0": 0.7}},
+    d = _arm(sim={"duration": 0.2, "mode": mode}, controllers={"constant_u": {"u0": 0.7}},
                 actuators={"torque_limit": [0.25, 0.25]})
     res, m = _one(d)
     assert np.array_equal(res.signals["tau"], np.full((res.t.size, 2), 0.25))
@@ -72,7 +72,7 @@ def test_energy_and_chattering_are_of_the_torque_the_plant_received(mode: str) -
 def test_a_constant_torque_is_logged_exactly(mode: str) -> None:
     # 0.7 is no sum of 1/6 and 1/3 multiples in binary: a plain weighted sum would round it; the kernel
     # sums the deviations from the interval's first value, which are 0 here
-    d = _planar(sim={"duration": 0.2, "mode": mode}, controllers={"constant_u": {"u0": 0.7}})
+    d = _arm(sim={"duration": 0.2, "mode": mode}, controllers={"constant_u": {"u0": 0.7}})
     res, m = _one(d)
     assert np.array_equal(res.signals["u"], np.full((res.t.size, 2), 0.7))
     assert np.array_equal(res.signals["tau"], res.signals["u"])  # ρ = 1, no bias, no limit
@@ -87,7 +87,7 @@ def test_a_constant_torque_is_logged_exactly(mode: str) -> None:
 
 def test_an_analytic_torque_logs_its_interval_means() -> None:
     p = {"a": 0.1, "w": 50.0, "c0": 0.05, "c1": -0.2, "c3": 0.4}
-    d = _planar(sim={"duration": 0.5}, controllers={"sine_cubic_u": p})
+    d = _arm(sim={"duration": 0.5}, controllers={"sine_cubic_u": p})
     res, _ = _one(d)
     t, u = res.t, res.signals["u"]
     assert np.array_equal(u[0], [0.0, p["c0"]])  # no interval before t = 0: the sample
@@ -109,7 +109,7 @@ def test_an_analytic_torque_logs_its_interval_means() -> None:
 def test_energy_is_the_integral_of_the_torque_squared() -> None:
     p = {"a": 0.1, "w": 50.0, "c0": 0.05, "c1": -0.2, "c3": 0.4}
     T = 0.5
-    d = _planar(sim={"duration": T}, controllers={"sine_cubic_u": p})
+    d = _arm(sim={"duration": T}, controllers={"sine_cubic_u": p})
     res, m = _one(d)
     t, E = res.t, res.signals["tau_energy"]
     a, w = p["a"], p["w"]
@@ -134,7 +134,7 @@ def test_chattering_faster_than_the_log_keeps_its_energy() -> None:
     # steps of a whole period: exact up to rounding), yet the plant received a² T / 2 of ∫u² dt
     a, T = 2.0, 0.1
     w = 2 * math.pi / LOG
-    d = _planar(sim={"duration": T}, controllers={"sine_cubic_u": {"a": a, "w": w, "c0": 0.0, "c1": 0.0, "c3": 0.0}})
+    d = _arm(sim={"duration": T}, controllers={"sine_cubic_u": {"a": a, "w": w, "c0": 0.0, "c1": 0.0, "c3": 0.0}})
     res, m = _one(d)
     assert np.max(np.abs(res.signals["u"][:, 0])) < 1e-12 * a  # rounding of terms of size a
     # the sampled sin² of a whole period sums to exactly half its weights (discrete orthogonality), so the
@@ -150,7 +150,7 @@ def test_chattering_faster_than_the_log_keeps_its_energy() -> None:
 @pytest.mark.parametrize("mode", ["continuous", "sampled"])
 def test_a_lagging_actuator_logs_the_mean_of_its_step_response(mode: str) -> None:
     Tc = 0.02
-    d = _planar(sim={"duration": 0.2, "mode": mode}, actuators={"time_constant": Tc},
+    d = _arm(sim={"duration": 0.2, "mode": mode}, actuators={"time_constant": Tc},
                 controllers={"constant_u": {}})
     res, _ = _one(d)
     t, tau = res.t, res.signals["tau"][:, 0]
@@ -169,7 +169,7 @@ def test_a_fault_inside_an_interval_weighs_by_the_time_it_acted(mode: str) -> No
     # (between stage times, so no rounding of t decides a stage): of that interval's 10 steps, 5 are
     # healthy, 4 faulty, and the one it starts in is faulty from its 2nd stage on (weights 1/3 + 1/3 + 1/6)
     faults = [{"joint": 1, "kind": "effectiveness", "effectiveness": 0.25, "start": 0.10053}]
-    d = _planar(sim={"duration": 0.2, "mode": mode}, faults=faults, controllers={"constant_u": {}})
+    d = _arm(sim={"duration": 0.2, "mode": mode}, faults=faults, controllers={"constant_u": {}})
     res, _ = _one(d)
     tau = res.signals["tau"][:, 0]
     k = int(np.argmin(np.abs(res.t - 0.101)))
@@ -204,7 +204,7 @@ def test_metrics_recomputed_from_the_log_equal_the_run(tmp_path: Path) -> None:
     path = tmp_path / "s.toml"
     import tomli_w
 
-    path.write_text(tomli_w.dumps(_planar(sim={"duration": 0.2}, controllers={"sine_cubic_u": p})))
+    path.write_text(tomli_w.dumps(_arm(sim={"duration": 0.2}, controllers={"sine_cubic_u": p})))
     run = ftclab.run_scenario(path, runs_dir=tmp_path / "runs")
     sig = run.signals("sine_cubic_u")
     assert sig["tau_energy"].shape == sig["u"].shape  # logged in the MCAP file

@@ -22,15 +22,24 @@ from ftclab.sim.scenario import parse_scenario
 from helpers import minimal, run_data, scenario_data
 
 ROOT = Path(__file__).resolve().parents[2]
-# A planar arm without gravity: under computed torque its measured error obeys ë + kd ė + kp e = 0
-# exactly whatever the reading, so the steady state of the true error is set by the sensor alone.
+# An arm without gravity: under computed torque its measured error obeys ë + kd ė + kp e = 0 exactly
+# whatever the reading, so the steady state of the true error is set by the sensor alone. The paper's arm
+# with its gravity terms e1 = e2 = 0 (Table 1's inertias): the kernel the suite compiles first, where a
+# planar arm would compile one of its own (~15 s of CPU on a fresh clone) for the same property.
+ARM = {"model": "two_link_tool", "e1": 0.0, "e2": 0.0}
 PLANAR = {"model": "planar", "masses": [1.0, 1.0], "lengths": [1.0, 1.0], "com": [0.5, 0.5],
           "inertias": [0.1, 0.1], "g": 0.0}
 SETPOINT = {"kind": "setpoint", "position": [0.3, -0.2]}
 
 
 def _planar(**extra) -> dict:
+    """A gravity-free planar arm at the setpoint's reference (its [model] keys are a planar plant's)."""
     return minimal(plant=copy.deepcopy(PLANAR), reference=dict(SETPOINT), **extra)
+
+
+def _arm(**extra) -> dict:
+    """The gravity-free arm (:data:`ARM`) tracking the setpoint."""
+    return minimal(plant=copy.deepcopy(ARM), reference=dict(SETPOINT), **extra)
 
 
 # ----------------------------------------------------------------------------- the nominal model
@@ -82,7 +91,7 @@ def test_model_keys_are_validated_like_the_plant(tmp_path: Path) -> None:
 def test_a_lag_answers_a_step_with_one_minus_exp() -> None:
     ftclab.load_plugin(ROOT / "tests" / "data" / "plugins" / "constant.py")
     for mode in ("continuous", "sampled"):
-        d = _planar(sim={"duration": 0.2, "mode": mode}, actuators={"time_constant": 0.02},
+        d = _arm(sim={"duration": 0.2, "mode": mode}, actuators={"time_constant": 0.02},
                     controllers={"constant_u": {}})
         res, _ = run_data(d)["constant_u"]
         # a logged τ is the mean over the log interval before it (row 0: the sample, 0): of 1 - exp(-t/T),
@@ -97,7 +106,7 @@ def test_a_lag_answers_a_step_with_one_minus_exp() -> None:
 def test_a_rate_limit_ramps_at_the_limit() -> None:
     ftclab.load_plugin(ROOT / "tests" / "data" / "plugins" / "constant.py")
     R, h = 20.0, 1e-4
-    d = _planar(sim={"duration": 0.2}, actuators={"rate_limit": R}, controllers={"constant_u": {}})
+    d = _arm(sim={"duration": 0.2}, actuators={"rate_limit": R}, controllers={"constant_u": {}})
     res, _ = run_data(d)["constant_u"]
     tau = res.signals["tau"][:, 0]
     assert np.all(np.diff(tau) <= R * 1e-3 * (1 + 1e-12))  # never faster than R over a 1 ms log interval
@@ -115,7 +124,7 @@ def test_a_rate_limit_ramps_at_the_limit() -> None:
 
 @pytest.mark.parametrize("mode", ["continuous", "sampled"])
 def test_a_delay_delivers_the_command_of_d_seconds_before(mode: str) -> None:
-    d = _planar(sim={"duration": 0.5, "mode": mode}, actuators={"delay": 0.005}, controllers={"computed_torque": {}})
+    d = _arm(sim={"duration": 0.5, "mode": mode}, actuators={"delay": 0.005}, controllers={"computed_torque": {}})
     res, _ = run_data(d)["computed_torque"]
     u, tau = res.signals["u"], res.signals["tau"]
     # 5 ms = 5 log rows; ρ = 1, no bias: τ is the delayed u exactly. A row holds the mean over the interval
@@ -141,7 +150,7 @@ def test_actuator_settings_are_checked() -> None:
 
 def test_a_biased_reading_moves_the_true_error_to_minus_b() -> None:
     b = 0.01
-    d = _planar(sim={"duration": 3.0}, faults=[{"joint": 1, "kind": "sensor_bias", "bias": b, "start": 0.2}],
+    d = _arm(sim={"duration": 3.0}, faults=[{"joint": 1, "kind": "sensor_bias", "bias": b, "start": 0.2}],
                 controllers={"computed_torque": {}})
     res, _ = run_data(d)["computed_torque"]
     assert np.allclose(res.signals["q_meas"][-1] - res.signals["q"][-1], [b, 0.0], atol=1e-15)
@@ -150,7 +159,7 @@ def test_a_biased_reading_moves_the_true_error_to_minus_b() -> None:
 
 
 def test_a_stuck_reading_holds_and_its_rate_reads_zero() -> None:
-    d = _planar(sim={"duration": 1.0}, faults=[{"joint": 2, "kind": "sensor_stuck", "start": 0.3, "end": 0.6}],
+    d = _arm(sim={"duration": 1.0}, faults=[{"joint": 2, "kind": "sensor_stuck", "start": 0.3, "end": 0.6}],
                 controllers={"computed_torque": {}})
     res, _ = run_data(d)["computed_torque"]
     on = (res.t >= 0.3) & (res.t < 0.6)
@@ -162,12 +171,12 @@ def test_a_stuck_reading_holds_and_its_rate_reads_zero() -> None:
 
 def test_encoder_readings_are_multiples_of_its_resolution_and_a_drift_is_linear() -> None:
     res_q = 2 * np.pi / 2**12
-    d = _planar(sim={"duration": 0.5}, sensor={"resolution_q": res_q}, controllers={"computed_torque": {}})
+    d = _arm(sim={"duration": 0.5}, sensor={"resolution_q": res_q}, controllers={"computed_torque": {}})
     res, _ = run_data(d)["computed_torque"]
     counts = res.signals["q_meas"] / res_q
     assert np.max(np.abs(counts - np.round(counts))) < 1e-9
     assert np.max(np.abs(res.signals["q_meas"] - res.signals["q"])) <= res_q / 2 * (1 + 1e-9)
-    d = _planar(sim={"duration": 0.5}, faults=[{"joint": 1, "kind": "sensor_drift", "drift": 0.02, "start": 0.1}],
+    d = _arm(sim={"duration": 0.5}, faults=[{"joint": 1, "kind": "sensor_drift", "drift": 0.02, "start": 0.1}],
                 controllers={"computed_torque": {}})
     res, _ = run_data(d)["computed_torque"]
     off = res.signals["q_meas"][:, 0] - res.signals["q"][:, 0]
@@ -175,7 +184,7 @@ def test_encoder_readings_are_multiples_of_its_resolution_and_a_drift_is_linear(
 
 
 def test_without_sensor_effects_the_reading_is_not_logged() -> None:
-    res, _ = run_data(_planar(sim={"duration": 0.1}))["computed_torque"]
+    res, _ = run_data(_arm(sim={"duration": 0.1}))["computed_torque"]
     assert "q_meas" not in res.signals and "q_dot_meas" not in res.signals
 
 
