@@ -100,20 +100,18 @@ def test_the_shipped_example_runs_from_the_cli_and_keeps_its_code(tmp_path: Path
     assert "plugins" not in json.loads((run_dir / "manifest.json").read_text())["controllers"]
 
 
-def test_plugin_parameters_validate_and_override_like_builtin_gains(tmp_path: Path) -> None:
+def test_plugin_parameters_validate_and_override_like_builtin_gains(tmp_path: Path, cli) -> None:
+    # in this process (the example is loaded in-process by other tests too: the reaching-time one, and
+    # tests/sim/test_robots.py): what main prints and returns is what a process would
     runs = tmp_path / "runs"
-    p = _cli("run", EXAMPLE_TOML, "--plugin", EXAMPLE, "--set", "controllers.ismc.K=-1", "--runs-dir", runs,
-             cwd=tmp_path)
-    single_error(p.returncode, p.stderr, "examples/ismc.toml", "controllers.ismc.K",
-                 "K = -1 is outside its valid range (0, inf)")
-    p = _cli("validate", EXAMPLE_TOML, "--plugin", EXAMPLE, "--set", "controllers.ismc.lam=[1.0, 2.0, 3.0]",
-             cwd=tmp_path)
-    single_error(p.returncode, p.stderr, "controllers.ismc.lam", "needs one value per joint (2), got 3")
-    p = _cli("validate", EXAMPLE_TOML, "--plugin", EXAMPLE, "--set", "controllers.ismc.lam=[1.0, -2.0]",
-             cwd=tmp_path)
-    single_error(p.returncode, p.stderr, "controllers.ismc.lam.1", "outside its valid range")
-    p = _cli("validate", EXAMPLE_TOML, "--plugin", EXAMPLE, "--set", "controllers.ismc.lam=3", cwd=tmp_path)
-    assert p.returncode == 0, p.stderr
+    p = cli("run", EXAMPLE_TOML, "--plugin", EXAMPLE, "--set", "controllers.ismc.K=-1", "--runs-dir", runs)
+    single_error(p.code, p.err, "examples/ismc.toml", "controllers.ismc.K", "K = -1 is outside its valid range (0, inf)")
+    p = cli("validate", EXAMPLE_TOML, "--plugin", EXAMPLE, "--set", "controllers.ismc.lam=[1.0, 2.0, 3.0]")
+    single_error(p.code, p.err, "controllers.ismc.lam", "needs one value per joint (2), got 3")
+    p = cli("validate", EXAMPLE_TOML, "--plugin", EXAMPLE, "--set", "controllers.ismc.lam=[1.0, -2.0]")
+    single_error(p.code, p.err, "controllers.ismc.lam.1", "outside its valid range")
+    p = cli("validate", EXAMPLE_TOML, "--plugin", EXAMPLE, "--set", "controllers.ismc.lam=3")
+    assert p.code == 0, p.err
     assert not runs.exists()
 
 
@@ -260,11 +258,11 @@ def test_a_law_numba_cannot_compile_fails_before_the_run_is_created(tmp_path: Pa
     assert len(line) < 500 and not (tmp_path / "runs").exists()
 
 
-def test_the_plugin_file_itself_must_be_usable(tmp_path: Path) -> None:
+def test_the_plugin_file_itself_must_be_usable(tmp_path: Path, cli) -> None:
     for arg, part in ((tmp_path / "missing.py", "no such file"), (tmp_path, "not a regular file"),
                       (EXAMPLE_TOML, "a plugin is a Python file (.py)")):
-        p = _cli("validate", EXAMPLE_TOML, "--plugin", arg, cwd=tmp_path)
-        single_error(p.returncode, p.stderr, str(arg), part)
+        p = cli("validate", EXAMPLE_TOML, "--plugin", arg)  # refused before anything is imported: in this process
+        single_error(p.code, p.err, str(arg), part)
 
 
 def test_an_unknown_type_says_how_to_load_a_plugin(tmp_path: Path) -> None:
