@@ -15,6 +15,7 @@ A module may import its own layer and the layers below; only the command line it
 from __future__ import annotations
 
 import ast
+import functools
 from pathlib import Path
 
 import pytest
@@ -35,6 +36,12 @@ def _module_name(path: Path) -> str:
 
 
 MODULES = {_module_name(p): p for p in sorted(PKG.rglob("*.py"))}
+
+
+@functools.cache
+def _tree(module: str) -> ast.Module:
+    """The module's syntax tree, parsed once for every test here (the tests only read it)."""
+    return ast.parse(MODULES[module].read_text(encoding="utf-8"))
 
 
 def _layer(module: str) -> str:
@@ -60,7 +67,7 @@ def _imports(module: str) -> list[tuple[str, str | None, int]]:
     A string that names an ftclab module (``importlib.import_module("ftclab.x")``, a forkserver
     preload list, a lazy-attribute table) counts as an import of it: it is one, made later.
     """
-    tree = ast.parse(MODULES[module].read_text(encoding="utf-8"))
+    tree = _tree(module)
     out: list[tuple[str, str | None, int]] = []
     for node in ast.walk(tree):
         if (isinstance(node, ast.Constant) and isinstance(node.value, str) and node.value in MODULES
@@ -190,7 +197,7 @@ def test_private_attribute_access_across_packages_is_absent() -> None:
     """``rs._pid_alive``-style use of another module's private function through a module alias."""
     bad = []
     for module, path in MODULES.items():
-        tree = ast.parse(path.read_text(encoding="utf-8"))
+        tree = _tree(module)
         aliases: dict[str, str] = {}
         for node in ast.walk(tree):
             if isinstance(node, ast.ImportFrom) and _resolve(module, node).split(".")[0] == "ftclab":
@@ -222,8 +229,8 @@ def test_private_attribute_access_across_packages_is_absent() -> None:
 
 def test_typer_is_used_through_its_public_api() -> None:
     bad = []
-    for module, path in MODULES.items():
-        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+    for module in MODULES:
+        for node in ast.walk(_tree(module)):
             names = ([a.name for a in node.names] if isinstance(node, ast.Import)
                      else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
             bad += [f"{module}:{node.lineno}: {n}" for n in names
@@ -235,10 +242,10 @@ def test_no_function_of_the_simulation_core_takes_more_than_16_parameters() -> N
     # Beyond a handful of arguments a reader cannot tell which is which: the kernel takes typed records
     # (ftclab.sim.records). 16 leaves room for a law's 12 base arguments and its optional ones.
     long = []
-    for module, path in MODULES.items():
+    for module in MODULES:
         if not module.startswith("ftclab.sim"):
             continue
-        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        for node in ast.walk(_tree(module)):
             if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
                 a = node.args
                 count = len(a.posonlyargs) + len(a.args) + len(a.kwonlyargs) + bool(a.vararg) + bool(a.kwarg)
