@@ -123,8 +123,9 @@ def test_falling_arm_matches_pinocchio_aba(key):
     # A falling arm is chaotic: rounding differences of 1e-16 grow; two independent implementations
     # agreed to 5e-10 rad over 2 s (the measurement; 1.5e-9 measured later), to 1.3e-12 rad over
     # the 1 s run here (measured: Panda; UR5 4e-15), so 1e-8 rad fails any modelling error (Pinocchio's
-    # link 3 made 1% heavier: 0.66 rad apart after the 1 s on the Panda, 0.013 on the UR5) but not rounding. 1 s, not 2: the
-    # arm falls as far (> 0.5 rad) and Pinocchio's side, a Python loop, costs half (1 s of CPU an arm).
+    # link 3 made 1% heavier: 0.66 rad apart after the 1 s on the Panda, 0.013 on the UR5) but not
+    # rounding. 1 s, not 2: the arm falls as far (> 0.5 rad) and Pinocchio's side, a Python loop, costs
+    # half (1 s of CPU an arm).
     arm, model = arm_and_model(key)
     rng = np.random.default_rng(5)
     q0 = np.clip(rng.uniform(-1.0, 1.0, arm.n), arm.lower + 0.1, arm.upper - 0.1)
