@@ -142,6 +142,18 @@ def _law_error(spec: SimSpec, inputs, state, ws) -> Exception:  # noqa: ANN001 -
     return failure(spec.law, spec.gains, float(ws.vars[0]), arrays)
 
 
+def _compiled(dispatcher, args: tuple):  # noqa: ANN001, ANN202 - numba's dispatcher and its compiled entry
+    """The compiled function the dispatcher picked for these arguments, to call the next slices with the
+    same argument types: the dispatcher resolves the types of all the records' arrays (70-odd) at every
+    call, 70-140 µs on this machine, against 14-28 µs for the entry point's unboxing alone (the paper's
+    arm in 0.1 s chunks: 0.6-1.4 ms per simulated second, 10-20 % of its run). Falls back to the
+    dispatcher if numba keeps its overloads otherwise."""
+    try:
+        return dispatcher.overloads[tuple(dispatcher.typeof_pyval(a) for a in args)].entry_point
+    except (AttributeError, KeyError, TypeError):
+        return dispatcher
+
+
 def simulate(
     spec: SimSpec,
     *,
@@ -177,17 +189,23 @@ def simulate(
     result = Result(spec.label, spec.controller, logs.t[:0], {}, logs.faults[:0], spec.fault_labels,
                     spec.fault_starts, "ok", 0.0, 0.0)
     steps = min(chunk, FIRST_SLICE)
+    # Without on_chunk nothing needs the chunk's cadence: the slices are sized by SLICE_WALL alone.
+    cap = chunk if on_chunk is not None else spec.n_steps + 1
+    records = (inputs.clock, inputs.plant, inputs.model, inputs.law, cfn, inputs.task, efn, inputs.actuators,
+               inputs.sensors, inputs.limits, state, ws, logs)
+    call = run_chunk
     while k <= spec.n_steps:
-        boundary = (k // chunk + 1) * chunk  # the end of this chunk_time: on_chunk's cadence as before
+        boundary = (k // cap + 1) * cap  # the end of this chunk_time: on_chunk's cadence as before
         k1 = min(k + steps, boundary, spec.n_steps + 1)
         ts = time.perf_counter()
-        code, k_reached = run_chunk(k, k1, inputs.clock, inputs.plant, inputs.model, inputs.law, cfn, inputs.task,
-                                    efn, inputs.actuators, inputs.sensors, inputs.limits, state, ws, logs)
+        code, k_reached = call(k, k1, *records)
         te = time.perf_counter()
+        if call is run_chunk:
+            call = _compiled(run_chunk, (k, k1, *records))
         # The next slice from this one's time per step: at most 8x longer (one fast slice is no
         # proof), never beyond the chunk (the normal case runs whole chunks, as it always did).
         per_step = (te - ts) / max(1, k_reached - k)
-        steps = max(1, min(chunk, 8 * steps, int(SLICE_WALL / per_step) if per_step > 0 else chunk))
+        steps = max(1, min(cap, 8 * steps, int(SLICE_WALL / per_step) if per_step > 0 else cap))
         landed = min((k_reached - 1) // spec.log_every + 1, n_log)
         k = k_reached
         if code == K.STATUS_LAW_ERROR:

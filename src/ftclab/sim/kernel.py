@@ -159,54 +159,123 @@ def actuate(n, k, st, mode, c, uc, act, ws):  # pragma: no cover - jitted
             ka[st, i] = 0.0
 
 
-@njit(cache=True, error_model="numpy", inline="always")
-def accel(n, t, x, uc, ub, M, h, task, efn, act, ws, tau):  # pragma: no cover - jitted
-    """Plant acceleration q̈ (1) into ws.qdd under the command uc, ub (n,) N m at state x (2n,), with the
-    plant's M (n, n) and h (n,) there; also fills tau: (n,) N m, the torque applied.
-
-    n: joints (a compile-time constant in the kernel, so the loops over joints unroll); efn: the
-    native function of the scenario's expressions (ftclab.sim.exprgen), which writes all of them
-    into ws.ev at once.
-    """
-    f_int = task.f_int
-    f_real = task.f_real
-    d_idx = task.d_idx
-    tau_lim = act.tau_lim
-    backup_lim = act.backup_lim
-    vars = ws.vars
-    ev = ws.ev
-    rho = ws.rho
-    bias = ws.bias
-    qdd = ws.qdd
-    m = f_int.shape[0]
+@njit(cache=True, inline="always")
+def fault_span(n, t, f_int, f_real, ws):  # pragma: no cover - jitted
+    """The span [lo, hi) around t in which no plant fault (additive, effectiveness, bias) starts or ends,
+    into ws.span [lo s, hi s, constant]; when none of the faults active there is incipient (their
+    levels are then fixed over it: 1 for the active, 0 for the others), also the levels as ``accel``
+    computes them at any time of the span: ws.rho_s, ws.bias_s (n,) and the active additive faults
+    ws.on [count, indices in order]. The stage loop reads these instead of scanning the faults at every
+    stage; the values are the very ones the scan gives (the same operations in the same order)."""
+    span = ws.span
+    rho = ws.rho_s
+    bias = ws.bias_s
+    on = ws.on
+    lo = -math.inf
+    hi = math.inf
+    constant = True
     for i in range(n):
         rho[i] = 1.0
         bias[i] = 0.0
-    for f in range(m):
+    n_on = 0
+    for f in range(f_int.shape[0]):
         kind = f_int[f, 0]
-        if kind == FAULT_ADDITIVE or kind >= FAULT_SENSOR_BIAS:
+        if kind >= FAULT_SENSOR_BIAS:
             continue
+        start = f_real[f, 0]
+        end = f_real[f, 1]
+        if start <= t:
+            lo = max(lo, start)
+        else:
+            hi = min(hi, start)
+        if end <= t:
+            lo = max(lo, end)
+        else:
+            hi = min(hi, end)
         g = fault_level(f_real, f, t)
+        if t >= start and t < end and f_real[f, 2] > 0.0:
+            constant = False  # incipient: its level moves within the span
         if g == 0.0:
             continue
         j = f_int[f, 1]
         if kind == FAULT_EFFECTIVENESS:
             rho[j] *= 1.0 - g * (1.0 - f_real[f, 3])
-        else:
+        elif kind == FAULT_BIAS:
             bias[j] += g * f_real[f, 3]
-    vars[0] = t
-    for i in range(n):
-        vars[1 + i] = x[i]
-        vars[1 + n + i] = x[n + i]
-        vars[1 + 2 * n + i] = uc[i]
-    if task.n_expr > 0:
-        efn(data_ptr(vars), data_ptr(task.consts), data_ptr(ev))
+        else:
+            n_on += 1
+            on[n_on] = f
+    on[0] = n_on
+    span[0] = lo
+    span[1] = hi
+    span[2] = 1.0 if constant else 0.0
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def applied_torque(n, uc, ub, rho, bias, act, tau):  # pragma: no cover - jitted
+    """The torque the joints get, tau (n,) N m: the command uc clipped to the limits, scaled by the
+    effectiveness rho and offset by the bias (n,), plus the backup's ub clipped to its limits."""
+    tau_lim = act.tau_lim
+    backup_lim = act.backup_lim
     for i in range(n):
         ui = min(max(uc[i], -tau_lim[i]), tau_lim[i])
         ti = rho[i] * ui + bias[i]
         if act.backup:
             ti += min(max(ub[i], -backup_lim[i]), backup_lim[i])
         tau[i] = ti
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def accel(n, t, x, uc, ub, M, h, task, efn, act, ws, tau, fast, tau_ready):  # pragma: no cover - jitted
+    """Plant acceleration q̈ (1) into ws.qdd under the command uc, ub (n,) N m at state x (2n,), with the
+    plant's M (n, n) and h (n,) there; also fills tau: (n,) N m, the torque applied.
+
+    n: joints (a compile-time constant in the kernel, so the loops over joints unroll); efn: the
+    native function of the scenario's expressions (ftclab.sim.exprgen), which writes all of them
+    into ws.ev at once. fast: t lies in the span of ``fault_span`` with fixed levels, which are read
+    from there, and the expressions are evaluated only if an active additive fault or the
+    disturbance reads them (no logged value depends on the others); tau_ready: tau already holds the
+    applied torque (a held command under fixed levels).
+    """
+    f_int = task.f_int
+    f_real = task.f_real
+    d_idx = task.d_idx
+    vars = ws.vars
+    ev = ws.ev
+    bias = ws.bias
+    qdd = ws.qdd
+    on = ws.on
+    m = f_int.shape[0]
+    if fast:
+        if not tau_ready:
+            applied_torque(n, uc, ub, ws.rho_s, ws.bias_s, act, tau)
+        need = on[0] > 0 or task.dkind == DIST_EXPRESSION
+    else:
+        rho = ws.rho
+        for i in range(n):
+            rho[i] = 1.0
+            bias[i] = 0.0
+        for f in range(m):
+            kind = f_int[f, 0]
+            if kind == FAULT_ADDITIVE or kind >= FAULT_SENSOR_BIAS:
+                continue
+            g = fault_level(f_real, f, t)
+            if g == 0.0:
+                continue
+            j = f_int[f, 1]
+            if kind == FAULT_EFFECTIVENESS:
+                rho[j] *= 1.0 - g * (1.0 - f_real[f, 3])
+            else:
+                bias[j] += g * f_real[f, 3]
+        applied_torque(n, uc, ub, rho, bias, act, tau)
+        need = True
+    if need and task.n_expr > 0:
+        vars[0] = t
+        for i in range(n):
+            vars[1 + i] = x[i]
+            vars[1 + n + i] = x[n + i]
+            vars[1 + 2 * n + i] = uc[i]
+        efn(data_ptr(vars), data_ptr(task.consts), data_ptr(ev))
     # Right-hand side τ - C q̇ - G - (F + τ_d), in bias, then solved into qdd.
     for i in range(n):
         bias[i] = tau[i] - h[i]
@@ -219,13 +288,18 @@ def accel(n, t, x, uc, ub, M, h, task, efn, act, ws, tau):  # pragma: no cover -
         for i in range(n):
             bias[i] -= ev[d_idx[i]]
     chol_solve_n(n, M, bias, ws.L, qdd)  # n: the kernel's constant, so the solve's loops unroll
-    for f in range(m):
-        if f_int[f, 0] != FAULT_ADDITIVE:
-            continue
-        g = fault_level(f_real, f, t)
-        if g == 0.0:
-            continue
-        qdd[f_int[f, 1]] += g * ev[f_int[f, 3]]
+    if fast:
+        for a in range(on[0]):
+            f = on[1 + a]
+            qdd[f_int[f, 1]] += ev[f_int[f, 3]]  # level 1: the scan's 1.0 * ev, the same value
+    else:
+        for f in range(m):
+            if f_int[f, 0] != FAULT_ADDITIVE:
+                continue
+            g = fault_level(f_real, f, t)
+            if g == 0.0:
+                continue
+            qdd[f_int[f, 1]] += g * ev[f_int[f, 3]]
 
 
 @njit(cache=True, inline="always")
@@ -335,6 +409,7 @@ def _make_run_chunk(N: int, PLANT: int, MODEL: int):
         ka = ws.ka
         tq = ws.tq
         tstage = ws.tstage
+        span = ws.span
         has_noise = noise.shape[0] > 0
         log_meas = meas_log.shape[0] > 0
         Mc = Mm if measured else M
@@ -398,6 +473,13 @@ def _make_run_chunk(N: int, PLANT: int, MODEL: int):
                     if not (abs(z[i]) <= 1e12):
                         z_bad = True
 
+            # Fixed fault levels over the whole step (every stage time in the span): no scan per stage.
+            # t <= t + h/2 <= t + h as rounded, so the ends decide.
+            if not (t >= span[0] and t + h_step < span[1]):
+                fault_span(n, t, f_int, f_real, ws)
+            fast = span[2] != 0.0 and t >= span[0] and t + h_step < span[1]
+            # sampled, no actuator dynamics: the held command meets fixed levels, one torque the step
+            held_tau = fast and mode == MODE_SAMPLED and not has_act
             for st in range(4):
                 c = 0.0 if st == 0 else (h_step if st == 3 else 0.5 * h_step)
                 ts = t + c
@@ -455,7 +537,10 @@ def _make_run_chunk(N: int, PLANT: int, MODEL: int):
                 if mode == MODE_CONTINUOUS:  # (sampled: the command is held over the step)
                     for i in range(n):
                         tstage[0, st, i] = uc[i]
-                accel(n, ts, xs, ua if has_act else uc, ub, M, hb, task, efn, act, ws, tau)
+                if held_tau and st > 0:
+                    for i in range(n):
+                        tau[i] = tstage[1, 0, i]
+                accel(n, ts, xs, ua if has_act else uc, ub, M, hb, task, efn, act, ws, tau, fast, held_tau and st > 0)
                 for i in range(n):
                     kx[st, i] = xs[n + i]
                     kx[st, n + i] = qdd[i]

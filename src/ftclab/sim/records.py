@@ -151,6 +151,10 @@ class Workspace(NamedTuple):
     ua: np.ndarray  # (n,) the actuators' output
     tq: np.ndarray  # (5, n) the logged torque's accumulators (kernel.run_chunk)
     tstage: np.ndarray  # (2, 4, n) u and τ at each RK4 stage of the step, N m
+    span: np.ndarray  # (3,) [lo s, hi s, constant 1/0]: the plant faults' levels are fixed for t in [lo, hi)
+    rho_s: np.ndarray  # (n,) effectiveness and bias N m over that span (when constant)
+    bias_s: np.ndarray
+    on: np.ndarray  # (m + 1,) int: [count, the additive faults active over the span, in order]
 
 
 class Logs(NamedTuple):
