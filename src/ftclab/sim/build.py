@@ -320,18 +320,19 @@ def allocate(spec: SimSpec) -> tuple[R.State, R.Workspace, R.Logs]:
     nz = sz.state
     n_log = spec.n_steps // spec.log_every + 1
     state = R.State(spec.x0.copy(), spec.z0.copy(), np.zeros((3, n)))
+    vars_ = np.empty(1 + 3 * n)
     ws = R.Workspace(
         M=np.empty((n, n)), Mm=np.empty((n, n)), L=np.empty((n, n)),
         hb=np.empty(n), hm=np.empty(n), qr=np.empty(n), qdr=np.empty(n), qddr=np.empty(n), qm=np.empty(n),
         qdm=np.empty(n), uc=np.empty(n), ub=np.empty(n), qdd=np.empty(n), rho=np.empty(n), bias=np.empty(n),
-        pw=np.empty((PW_ROWS, n)), vars=np.empty(1 + 3 * n), ev=np.empty(max(spec.program.n_expr, 1)),
-        kx=np.empty((4, 2 * n)), kz=np.empty((4, nz)), xs=np.empty(2 * n), zs=np.empty(nz), zlog=np.empty(nz),
+        pw=np.empty((PW_ROWS, n)), vars=vars_, ev=np.empty(max(spec.program.n_expr, 1)),
+        kx=np.empty((4, 2 * n)), kz=np.empty((4, nz)), xs=vars_[1:1 + 2 * n], zs=np.empty(nz), zlog=np.empty(nz),
         dzv=np.empty(nz), out=np.zeros(max(sz.out, 1)), held=np.zeros(max(sz.out, 1)),
         work=np.zeros((max(sz.work, 1), n)), xa=np.zeros(n), ka=np.zeros((4, n)),
         dbuf=np.zeros((spec.dmax + 1, 4, n)), stuck=np.zeros((max(m, 1), 2)), mheld=np.zeros((2, n)),
         ua=np.empty(n), tq=np.zeros((5, n)), tstage=np.zeros((2, 4, n)),
         span=np.array([np.inf, -np.inf, 0.0]), rho_s=np.ones(n), bias_s=np.zeros(n),
-        on=np.zeros(m + 1, dtype=np.int64),
+        on=np.zeros(2 * m + 1, dtype=np.int64),
     )
     logs = R.Logs(t=np.zeros(n_log), rows=np.zeros((n_log, K.N_SIGNALS, n)), z=np.zeros((n_log, nz)),
                   out=np.zeros((n_log, sz.out)), meas=np.zeros((n_log if spec.logs_reading else 0, 2, n)),

@@ -165,7 +165,7 @@ def fault_span(n, t, f_int, f_real, ws):  # pragma: no cover - jitted
     into ws.span [lo s, hi s, constant]; when none of the faults active there is incipient (their
     levels are then fixed over it: 1 for the active, 0 for the others), also the levels as ``accel``
     computes them at any time of the span: ws.rho_s, ws.bias_s (n,) and the active additive faults
-    ws.on [count, indices in order]. The stage loop reads these instead of scanning the faults at every
+    ws.on [count, then (joint, expression index) of each, in order]. The stage loop reads these instead of scanning the faults at every
     stage; the values are the very ones the scan gives (the same operations in the same order)."""
     span = ws.span
     rho = ws.rho_s
@@ -203,8 +203,9 @@ def fault_span(n, t, f_int, f_real, ws):  # pragma: no cover - jitted
         elif kind == FAULT_BIAS:
             bias[j] += g * f_real[f, 3]
         else:
+            on[1 + 2 * n_on] = j
+            on[2 + 2 * n_on] = f_int[f, 3]
             n_on += 1
-            on[n_on] = f
     on[0] = n_on
     span[0] = lo
     span[1] = hi
@@ -270,10 +271,8 @@ def accel(n, t, x, uc, ub, M, h, task, efn, act, ws, tau, fast, tau_ready):  # p
         applied_torque(n, uc, ub, rho, bias, act, tau)
         need = True
     if need and task.n_expr > 0:
-        vars[0] = t
+        vars[0] = t  # vars[1:1 + 2n] is x itself (ws.xs: a view of ws.vars)
         for i in range(n):
-            vars[1 + i] = x[i]
-            vars[1 + n + i] = x[n + i]
             vars[1 + 2 * n + i] = uc[i]
         efn(data_ptr(vars), data_ptr(task.consts), data_ptr(ev))
     # Right-hand side τ - C q̇ - G - (F + τ_d), in bias, then solved into qdd.
@@ -290,8 +289,7 @@ def accel(n, t, x, uc, ub, M, h, task, efn, act, ws, tau, fast, tau_ready):  # p
     chol_solve_n(n, M, bias, ws.L, qdd)  # n: the kernel's constant, so the solve's loops unroll
     if fast:
         for a in range(on[0]):
-            f = on[1 + a]
-            qdd[f_int[f, 1]] += ev[f_int[f, 3]]  # level 1: the scan's 1.0 * ev, the same value
+            qdd[on[1 + 2 * a]] += ev[on[2 + 2 * a]]  # level 1: the scan's 1.0 * ev, the same value
     else:
         for f in range(m):
             if f_int[f, 0] != FAULT_ADDITIVE:
@@ -395,7 +393,9 @@ def _make_run_chunk(N: int, PLANT: int, MODEL: int):
         pw = ws.pw
         kx = ws.kx
         kz = ws.kz
-        xs = ws.xs
+        xs = ws.xs  # a view of ws.vars: the expressions read the stage state where it is computed
+        xq = xs[:n]  # the plant's inputs, q and q̇ of the stage
+        xqd = xs[n:]
         zs = ws.zs
         zlog = ws.zlog
         dzv = ws.dzv
@@ -496,19 +496,19 @@ def _make_run_chunk(N: int, PLANT: int, MODEL: int):
                     if mode == MODE_CONTINUOUS:
                         for i in range(nz):
                             zs[i] = z[i] + c * kz[st - 1, i]
-                for i in range(n):
-                    qm[i] = xs[i]
-                    qdm[i] = xs[n + i]
                 # At a control instant of an exact model, the controller's M and h (just computed at x) are the plant's.
                 if st == 0 and shared_tick and do_ctrl and k < n_steps:
                     pass
                 elif PLANT == TWO_LINK_TOOL:  # the plant's M and h (ftclab.sim.plants.mass_and_bias), one kind
-                    two_link_mass_and_bias(plant.pp, qm, qdm, M, hb)
+                    two_link_mass_and_bias(plant.pp, xq, xqd, M, hb)
                 elif PLANT == PLANAR:
-                    planar_mass_and_bias(plant.pA, plant.pg, qm, qdm, M, hb, pw)
+                    planar_mass_and_bias(plant.pA, plant.pg, xq, xqd, M, hb, pw)
                 else:
-                    rnea_crba(plant.pp, qm, qdm, M, hb, pw)
+                    rnea_crba(plant.pp, xq, xqd, M, hb, pw)
                 if mode == MODE_CONTINUOUS:
+                    for i in range(n):  # the reading the controller gets (sampled: taken at its instants)
+                        qm[i] = xs[i]
+                        qdm[i] = xs[n + i]
                     if st != 2:  # stages 1 and 2 share t + h/2
                         reference(n, ref, ts, qr, qdr, qddr)
                     if has_noise:
@@ -553,7 +553,8 @@ def _make_run_chunk(N: int, PLANT: int, MODEL: int):
                         for i in range(nz):
                             zlog[i] = z[i]
                     if mode == MODE_SAMPLED:
-                        reference(n, ref, t, qr, qdr, qddr)
+                        if not (do_ctrl and k < n_steps):  # else the controller has just computed it at t
+                            reference(n, ref, t, qr, qdr, qddr)
                         for i in range(n_out):
                             out_log[li, i] = held[i]
                     else:

@@ -136,7 +136,7 @@ class Workspace(NamedTuple):
     ev: np.ndarray  # (n_expr,) expression values
     kx: np.ndarray  # (4, 2n) RK4 slopes of x
     kz: np.ndarray  # (4, nz) RK4 slopes of z
-    xs: np.ndarray  # (2n,) stage x
+    xs: np.ndarray  # (2n,) stage x: the view vars[1:1 + 2n]
     zs: np.ndarray  # (nz,) stage z
     zlog: np.ndarray  # (nz,) z as logged
     dzv: np.ndarray  # (nz,) the sampled controller's ż
@@ -154,7 +154,7 @@ class Workspace(NamedTuple):
     span: np.ndarray  # (3,) [lo s, hi s, constant 1/0]: the plant faults' levels are fixed for t in [lo, hi)
     rho_s: np.ndarray  # (n,) effectiveness and bias N m over that span (when constant)
     bias_s: np.ndarray
-    on: np.ndarray  # (m + 1,) int: [count, the additive faults active over the span, in order]
+    on: np.ndarray  # (2m + 1,) int: [count, (joint, expression index) of each additive fault active over the span]
 
 
 class Logs(NamedTuple):
