@@ -170,6 +170,32 @@ def test_effectiveness_bias_and_profiles_act_on_the_applied_torque(mode):
     assert fa[:, 2].tolist() == (t >= 0.4).tolist()
 
 
+def test_faults_switching_inside_a_step_and_slicing_without_callbacks_change_nothing():
+    # Starts and ends off the 1e-4 s step grid, so that a switch falls between a step's stages (the kernel
+    # then scans the faults at every stage; elsewhere it reads the levels it cached for the span between
+    # switches); an additive fault whose expression is not evaluated before it starts.
+    faults = [
+        {"joint": 1, "kind": "effectiveness", "effectiveness": 0.25, "start": 0.10005, "end": 0.20005},
+        {"joint": 2, "kind": "additive_acceleration", "expression": "-0.2*u2 + sin(q1)", "start": 0.15005},
+        {"joint": 2, "kind": "bias", "torque": 2.0, "start": 0.25005, "profile": "incipient", "rate": 30.0},
+    ]
+    data = minimal(faults=faults, controllers={"inftsmc": {}}, sim={"duration": 0.3, "mode": "sampled"})
+    spec, whole = one(data)  # no callback: slices sized by wall time alone
+    seen = []
+    _, chunked = one(data, chunk_time=0.0037, on_chunk=lambda *a: seen.append(a[3]))
+    assert len(seen) > 50  # 0.3 s in 3.7 ms chunks: the cadence the callback asked for
+    for name, arr in whole.signals.items():
+        assert np.array_equal(arr, chunked.signals[name]), name
+    # Independent of how the kernel found the level: the command is held over each 1 ms logging interval,
+    # so where the effectiveness 0.25 (exact in binary) holds over all of an interval, τ = 0.25 u exactly.
+    t, u, tau = whole.t, whole.signals["u"], whole.signals["tau"]
+    inside = (t - 1e-3 >= 0.10005) & (t < 0.20005)
+    assert inside.sum() == 99  # rows 0.102 ... 0.200 s: the interval that holds the start is mixed
+    assert np.array_equal(tau[inside, 0], 0.25 * u[inside, 0])
+    before = t < 0.10005
+    assert np.array_equal(tau[before], u[before])  # no fault yet: τ is the command
+
+
 def test_torque_limit_clips_the_applied_torque():
     data = minimal(actuators={"torque_limit": [50.0, 20.0]}, controllers={"inftsmc": {}})
     _, r = one(data)

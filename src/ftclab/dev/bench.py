@@ -59,11 +59,18 @@ def _timed(fn, *args) -> float:
     return time.perf_counter() - t
 
 
+def _cpu(fn, *args) -> float:
+    t = time.process_time()
+    fn(*args)
+    return time.process_time() - t
+
+
 def _marginal(mode: str, short: float = 10.0, long: float = 50.0, repeats: int = 5) -> tuple[float, float]:
-    """Marginal wall time per simulated second, s/s, of ``simulate`` (INFTSMC on the fault scenario, logging
+    """Marginal CPU time per simulated second, s/s, of ``simulate`` (INFTSMC on the fault scenario, logging
     on) and of the hand-written loop (ftclab.dev.handloop): (long run - short run) / (long - short), so
     that start-up and per-run costs drop out; each the median of ``repeats`` pairs, the two interleaved so
-    that both see the same load."""
+    that both see the same load. CPU time, not wall time: on a shared machine the wall time of a run also
+    holds the time other processes had the core."""
     import statistics
 
     from ftclab.dev import handloop
@@ -75,8 +82,8 @@ def _marginal(mode: str, short: float = 10.0, long: float = 50.0, repeats: int =
     handloop.run(0.01, sampled=sampled)
     eng, hand = [], []
     for _ in range(repeats):
-        eng.append((_timed(simulate, specs[1]) - _timed(simulate, specs[0])) / (long - short))
-        hand.append((_timed(handloop.run, long, 1e-4, sampled) - _timed(handloop.run, short, 1e-4, sampled))
+        eng.append((_cpu(simulate, specs[1]) - _cpu(simulate, specs[0])) / (long - short))
+        hand.append((_cpu(handloop.run, long, 1e-4, sampled) - _cpu(handloop.run, short, 1e-4, sampled))
                     / (long - short))
     return statistics.median(eng), statistics.median(hand)
 
@@ -122,8 +129,8 @@ def main(argv: list[str] | None = None) -> int:
         handloop.run(0.01, sampled=sampled)
         t = min(_timed(handloop.run, duration, 1e-4, sampled) for _ in range(5))
         print(f"  {mode:<11} {t:.3f} s  RTF {duration / t:6.1f}   engine/hand-written: {engine[mode] / t:.2f}x")
-    print("  marginal cost per simulated second ((50 s run - 10 s run) / 40 s: fixed costs drop out; median of 5,"
-          " engine and hand loop interleaved):")
+    print("  marginal CPU time per simulated second ((50 s run - 10 s run) / 40 s: fixed costs drop out; median"
+          " of 5, engine and hand loop interleaved):")
     for mode in MODES:
         eng, hand = _marginal(mode)
         print(f"  {mode:<11} engine {1e3 * eng:6.2f} ms/s   hand-written {1e3 * hand:6.2f} ms/s   "

@@ -331,8 +331,8 @@ def allocate(spec: SimSpec) -> tuple[R.State, R.Workspace, R.Logs]:
         work=np.zeros((max(sz.work, 1), n)), xa=np.zeros(n), ka=np.zeros((4, n)),
         dbuf=np.zeros((spec.dmax + 1, 4, n)), stuck=np.zeros((max(m, 1), 2)), mheld=np.zeros((2, n)),
         ua=np.empty(n), tq=np.zeros((5, n)), tstage=np.zeros((2, 4, n)),
-        span=np.array([np.inf, -np.inf, 0.0]), rho_s=np.ones(n), bias_s=np.zeros(n),
-        on=np.zeros(2 * m + 1, dtype=np.int64),
+        span=np.array([np.inf, -np.inf, 0.0]), on=np.zeros(2 * m + 1, dtype=np.int64), g_on=np.zeros(max(m, 1)),
+        rhs=np.empty(n),
     )
     logs = R.Logs(t=np.zeros(n_log), rows=np.zeros((n_log, K.N_SIGNALS, n)), z=np.zeros((n_log, nz)),
                   out=np.zeros((n_log, sz.out)), meas=np.zeros((n_log if spec.logs_reading else 0, 2, n)),

@@ -159,18 +159,16 @@ def actuate(n, k, st, mode, c, uc, act, ws):  # pragma: no cover - jitted
             ka[st, i] = 0.0
 
 
-@njit(cache=True, inline="always")
-def fault_span(n, t, f_int, f_real, ws):  # pragma: no cover - jitted
-    """The span [lo, hi) around t in which no plant fault (additive, effectiveness, bias) starts or ends,
-    into ws.span [lo s, hi s, constant]; when none of the faults active there is incipient (their
-    levels are then fixed over it: 1 for the active, 0 for the others), also the levels as ``accel``
-    computes them at any time of the span: ws.rho_s, ws.bias_s (n,) and the active additive faults
-    ws.on [count, then (joint, expression index) of each, in order]. The stage loop reads these instead of scanning the faults at every
-    stage; the values are the very ones the scan gives (the same operations in the same order)."""
-    span = ws.span
-    rho = ws.rho_s
-    bias = ws.bias_s
-    on = ws.on
+@njit(cache=True, error_model="numpy", inline="always")
+def fault_levels(n, t, f_int, f_real, span, rho, bias, on, g_on):  # pragma: no cover - jitted
+    """The plant faults (additive, effectiveness, bias) at time t s: effectiveness rho and bias N m (n,),
+    the active additive faults on [count, then (joint, expression index) of each, in order] with their
+    levels g_on (m,); and the span [lo, hi) around t in which none starts or ends, into span (3,)
+    [lo s, hi s, constant], constant when none of the faults active there is incipient (the levels
+    are then those of any time in the span). The kernel calls it once a span, or at every RK4 stage
+    where the levels move (an incipient fault, a switch inside the step). Inlined: as a call, which
+    costs the kernel ~1.4 s less compile time, the sampled loop of the paper's arm ran ~5 % slower
+    (the call site once a step, never taken there, changed the loop's code)."""
     lo = -math.inf
     hi = math.inf
     constant = True
@@ -184,14 +182,16 @@ def fault_span(n, t, f_int, f_real, ws):  # pragma: no cover - jitted
             continue
         start = f_real[f, 0]
         end = f_real[f, 1]
-        if start <= t:
-            lo = max(lo, start)
-        else:
-            hi = min(hi, start)
+        if start <= t:  # compares, not max/min: numba's generic builtins are slow to compile
+            if start > lo:
+                lo = start
+        elif start < hi:
+            hi = start
         if end <= t:
-            lo = max(lo, end)
-        else:
-            hi = min(hi, end)
+            if end > lo:
+                lo = end
+        elif end < hi:
+            hi = end
         g = fault_level(f_real, f, t)
         if t >= start and t < end and f_real[f, 2] > 0.0:
             constant = False  # incipient: its level moves within the span
@@ -205,6 +205,7 @@ def fault_span(n, t, f_int, f_real, ws):  # pragma: no cover - jitted
         else:
             on[1 + 2 * n_on] = j
             on[2 + 2 * n_on] = f_int[f, 3]
+            g_on[n_on] = g
             n_on += 1
     on[0] = n_on
     span[0] = lo
@@ -213,91 +214,54 @@ def fault_span(n, t, f_int, f_real, ws):  # pragma: no cover - jitted
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def applied_torque(n, uc, ub, rho, bias, act, tau):  # pragma: no cover - jitted
-    """The torque the joints get, tau (n,) N m: the command uc clipped to the limits, scaled by the
-    effectiveness rho and offset by the bias (n,), plus the backup's ub clipped to its limits."""
-    tau_lim = act.tau_lim
-    backup_lim = act.backup_lim
-    for i in range(n):
-        ui = min(max(uc[i], -tau_lim[i]), tau_lim[i])
-        ti = rho[i] * ui + bias[i]
-        if act.backup:
-            ti += min(max(ub[i], -backup_lim[i]), backup_lim[i])
-        tau[i] = ti
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def accel(n, t, x, uc, ub, M, h, task, efn, act, ws, tau, fast, tau_ready):  # pragma: no cover - jitted
+def accel(n, t, x, uc, ub, M, h, task, efn, act, ws, tau, tau_ready):  # pragma: no cover - jitted
     """Plant acceleration q̈ (1) into ws.qdd under the command uc, ub (n,) N m at state x (2n,), with the
-    plant's M (n, n) and h (n,) there; also fills tau: (n,) N m, the torque applied.
+    plant's M (n, n) and h (n,) there and the fault levels of ``fault_levels`` at t in ws.rho, ws.bias,
+    ws.on, ws.g_on; also fills tau: (n,) N m, the torque applied (tau_ready: it holds it already, a held
+    command under fixed levels).
 
     n: joints (a compile-time constant in the kernel, so the loops over joints unroll); efn: the
     native function of the scenario's expressions (ftclab.sim.exprgen), which writes all of them
-    into ws.ev at once. fast: t lies in the span of ``fault_span`` with fixed levels, which are read
-    from there, and the expressions are evaluated only if an active additive fault or the
-    disturbance reads them (no logged value depends on the others); tau_ready: tau already holds the
-    applied torque (a held command under fixed levels).
+    into ws.ev at once, evaluated only when an active additive fault or the disturbance reads them
+    (nothing else does, and no value of ws.ev is logged).
     """
-    f_int = task.f_int
-    f_real = task.f_real
     d_idx = task.d_idx
     vars = ws.vars
     ev = ws.ev
     bias = ws.bias
     qdd = ws.qdd
     on = ws.on
-    m = f_int.shape[0]
-    if fast:
-        if not tau_ready:
-            applied_torque(n, uc, ub, ws.rho_s, ws.bias_s, act, tau)
-        need = on[0] > 0 or task.dkind == DIST_EXPRESSION
-    else:
+    g_on = ws.g_on
+    if not tau_ready:
+        tau_lim = act.tau_lim
+        backup_lim = act.backup_lim
         rho = ws.rho
         for i in range(n):
-            rho[i] = 1.0
-            bias[i] = 0.0
-        for f in range(m):
-            kind = f_int[f, 0]
-            if kind == FAULT_ADDITIVE or kind >= FAULT_SENSOR_BIAS:
-                continue
-            g = fault_level(f_real, f, t)
-            if g == 0.0:
-                continue
-            j = f_int[f, 1]
-            if kind == FAULT_EFFECTIVENESS:
-                rho[j] *= 1.0 - g * (1.0 - f_real[f, 3])
-            else:
-                bias[j] += g * f_real[f, 3]
-        applied_torque(n, uc, ub, rho, bias, act, tau)
-        need = True
-    if need and task.n_expr > 0:
+            ui = min(max(uc[i], -tau_lim[i]), tau_lim[i])
+            ti = rho[i] * ui + bias[i]
+            if act.backup:
+                ti += min(max(ub[i], -backup_lim[i]), backup_lim[i])
+            tau[i] = ti
+    if (on[0] > 0 or task.dkind == DIST_EXPRESSION) and task.n_expr > 0:
         vars[0] = t  # vars[1:1 + 2n] is x itself (ws.xs: a view of ws.vars)
         for i in range(n):
             vars[1 + 2 * n + i] = uc[i]
         efn(data_ptr(vars), data_ptr(task.consts), data_ptr(ev))
-    # Right-hand side τ - C q̇ - G - (F + τ_d), in bias, then solved into qdd.
+    # Right-hand side τ - C q̇ - G - (F + τ_d), in rhs, then solved into qdd.
+    rhs = ws.rhs
     for i in range(n):
-        bias[i] = tau[i] - h[i]
+        rhs[i] = tau[i] - h[i]
     if task.dkind == DIST_PAPER_EQ40:
         w1 = x[2]
         w2 = x[3]
-        bias[0] -= 0.5 * w1 + math.sin(3.0 * x[0]) + 0.3 * math.sin(w1)
-        bias[1] -= 1.3 * w2 + 1.1 * math.sin(2.0 * x[1]) + 0.8 * math.sin(w2)
+        rhs[0] -= 0.5 * w1 + math.sin(3.0 * x[0]) + 0.3 * math.sin(w1)
+        rhs[1] -= 1.3 * w2 + 1.1 * math.sin(2.0 * x[1]) + 0.8 * math.sin(w2)
     elif task.dkind == DIST_EXPRESSION:
         for i in range(n):
-            bias[i] -= ev[d_idx[i]]
-    chol_solve_n(n, M, bias, ws.L, qdd)  # n: the kernel's constant, so the solve's loops unroll
-    if fast:
-        for a in range(on[0]):
-            qdd[on[1 + 2 * a]] += ev[on[2 + 2 * a]]  # level 1: the scan's 1.0 * ev, the same value
-    else:
-        for f in range(m):
-            if f_int[f, 0] != FAULT_ADDITIVE:
-                continue
-            g = fault_level(f_real, f, t)
-            if g == 0.0:
-                continue
-            qdd[f_int[f, 1]] += g * ev[f_int[f, 3]]
+            rhs[i] -= ev[d_idx[i]]
+    chol_solve_n(n, M, rhs, ws.L, qdd)  # n: the kernel's constant, so the solve's loops unroll
+    for a in range(on[0]):
+        qdd[on[1 + 2 * a]] += g_on[a] * ev[on[2 + 2 * a]]
 
 
 @njit(cache=True, inline="always")
@@ -476,7 +440,7 @@ def _make_run_chunk(N: int, PLANT: int, MODEL: int):
             # Fixed fault levels over the whole step (every stage time in the span): no scan per stage.
             # t <= t + h/2 <= t + h as rounded, so the ends decide.
             if not (t >= span[0] and t + h_step < span[1]):
-                fault_span(n, t, f_int, f_real, ws)
+                fault_levels(n, t, f_int, f_real, span, ws.rho, ws.bias, ws.on, ws.g_on)
             fast = span[2] != 0.0 and t >= span[0] and t + h_step < span[1]
             # sampled, no actuator dynamics: the held command meets fixed levels, one torque the step
             held_tau = fast and mode == MODE_SAMPLED and not has_act
@@ -540,7 +504,9 @@ def _make_run_chunk(N: int, PLANT: int, MODEL: int):
                 if held_tau and st > 0:
                     for i in range(n):
                         tau[i] = tstage[1, 0, i]
-                accel(n, ts, xs, ua if has_act else uc, ub, M, hb, task, efn, act, ws, tau, fast, held_tau and st > 0)
+                if not fast:  # the levels at this stage's time
+                    fault_levels(n, ts, f_int, f_real, span, ws.rho, ws.bias, ws.on, ws.g_on)
+                accel(n, ts, xs, ua if has_act else uc, ub, M, hb, task, efn, act, ws, tau, held_tau and st > 0)
                 for i in range(n):
                     kx[st, i] = xs[n + i]
                     kx[st, n + i] = qdd[i]

@@ -129,7 +129,7 @@ class Workspace(NamedTuple):
     uc: np.ndarray  # (n,) the command, the backup's command, N m
     ub: np.ndarray
     qdd: np.ndarray  # (n,) the plant's acceleration, rad/s²
-    rho: np.ndarray  # (n,) effectiveness, bias N m (the right-hand side once solved)
+    rho: np.ndarray  # (n,) effectiveness, bias N m of the plant faults (kernel.fault_levels)
     bias: np.ndarray
     pw: np.ndarray  # (PW_ROWS, n) plant scratch
     vars: np.ndarray  # (1 + 3n,) expression variables [t, q, q̇, u]
@@ -151,10 +151,10 @@ class Workspace(NamedTuple):
     ua: np.ndarray  # (n,) the actuators' output
     tq: np.ndarray  # (5, n) the logged torque's accumulators (kernel.run_chunk)
     tstage: np.ndarray  # (2, 4, n) u and τ at each RK4 stage of the step, N m
-    span: np.ndarray  # (3,) [lo s, hi s, constant 1/0]: the plant faults' levels are fixed for t in [lo, hi)
-    rho_s: np.ndarray  # (n,) effectiveness and bias N m over that span (when constant)
-    bias_s: np.ndarray
-    on: np.ndarray  # (2m + 1,) int: [count, (joint, expression index) of each additive fault active over the span]
+    span: np.ndarray  # (3,) [lo s, hi s, constant 1/0]: no plant fault starts or ends for t in [lo, hi)
+    on: np.ndarray  # (2m + 1,) int: [count, (joint, expression index) of each active additive fault]
+    g_on: np.ndarray  # (m,) their levels
+    rhs: np.ndarray  # (n,) the right-hand side of M q̈ = rhs, N m
 
 
 class Logs(NamedTuple):
