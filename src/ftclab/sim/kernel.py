@@ -159,16 +159,17 @@ def actuate(n, k, st, mode, c, uc, act, ws):  # pragma: no cover - jitted
             ka[st, i] = 0.0
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def fault_levels(n, t, f_int, f_real, span, rho, bias, on, g_on):  # pragma: no cover - jitted
     """The plant faults (additive, effectiveness, bias) at time t s: effectiveness rho and bias N m (n,),
     the active additive faults on [count, then (joint, expression index) of each, in order] with their
     levels g_on (m,); and the span [lo, hi) around t in which none starts or ends, into span (3,)
     [lo s, hi s, constant], constant when none of the faults active there is incipient (the levels
-    are then those of any time in the span). The kernel calls it once a span, or at every RK4 stage
-    where the levels move (an incipient fault, a switch inside the step). Inlined: as a call, which
-    costs the kernel ~1.4 s less compile time, the sampled loop of the paper's arm ran ~5 % slower
-    (the call site once a step, never taken there, changed the loop's code)."""
+    are then those of any time in the span). The kernel calls it at every RK4 stage of a step that the
+    last span does not cover (the levels move: an incipient fault, a switch inside the step; or t has
+    left the span), so once or twice a switch where the faults are abrupt. A call, not inlined: inlined
+    the kernel compiled ~1.4 s longer; and a call site once a step (never taken in the paper's runs)
+    cost the sampled loop ~5 %, so the step only reads the span."""
     lo = -math.inf
     hi = math.inf
     constant = True
@@ -437,10 +438,8 @@ def _make_run_chunk(N: int, PLANT: int, MODEL: int):
                     if not (abs(z[i]) <= 1e12):
                         z_bad = True
 
-            # Fixed fault levels over the whole step (every stage time in the span): no scan per stage.
+            # Fixed fault levels over the whole step (every stage time in the last span): no scan per stage.
             # t <= t + h/2 <= t + h as rounded, so the ends decide.
-            if not (t >= span[0] and t + h_step < span[1]):
-                fault_levels(n, t, f_int, f_real, span, ws.rho, ws.bias, ws.on, ws.g_on)
             fast = span[2] != 0.0 and t >= span[0] and t + h_step < span[1]
             # sampled, no actuator dynamics: the held command meets fixed levels, one torque the step
             held_tau = fast and mode == MODE_SAMPLED and not has_act
