@@ -159,73 +159,110 @@ def actuate(n, k, st, mode, c, uc, act, ws):  # pragma: no cover - jitted
             ka[st, i] = 0.0
 
 
-@njit(cache=True, error_model="numpy", inline="always")
-def accel(n, t, x, uc, ub, M, h, task, efn, act, ws, tau):  # pragma: no cover - jitted
-    """Plant acceleration q̈ (1) into ws.qdd under the command uc, ub (n,) N m at state x (2n,), with the
-    plant's M (n, n) and h (n,) there; also fills tau: (n,) N m, the torque applied.
-
-    n: joints (a compile-time constant in the kernel, so the loops over joints unroll); efn: the
-    native function of the scenario's expressions (ftclab.sim.exprgen), which writes all of them
-    into ws.ev at once.
-    """
-    f_int = task.f_int
-    f_real = task.f_real
-    d_idx = task.d_idx
-    tau_lim = act.tau_lim
-    backup_lim = act.backup_lim
-    vars = ws.vars
-    ev = ws.ev
-    rho = ws.rho
-    bias = ws.bias
-    qdd = ws.qdd
-    m = f_int.shape[0]
+@njit(cache=True, error_model="numpy")
+def fault_levels(n, t, f_int, f_real, span, rho, bias, on, g_on):  # pragma: no cover - jitted
+    """The plant faults (additive, effectiveness, bias) at time t s: effectiveness rho and bias N m (n,),
+    the active additive faults on [count, then (joint, expression index) of each, in order] with their
+    levels g_on (m,); and the span [lo, hi) around t in which none starts or ends, into span (3,)
+    [lo s, hi s, constant], constant when none of the faults active there is incipient (the levels
+    are then those of any time in the span). The kernel calls it at every RK4 stage of a step that the
+    last span does not cover (the levels move: an incipient fault, a switch inside the step; or t has
+    left the span), so once or twice a switch where the faults are abrupt. A call, not inlined: inlined
+    the kernel compiled ~1.4 s longer; and a call site once a step (never taken in the paper's runs)
+    cost the sampled loop ~5 %, so the step only reads the span."""
+    lo = -math.inf
+    hi = math.inf
+    constant = True
     for i in range(n):
         rho[i] = 1.0
         bias[i] = 0.0
-    for f in range(m):
+    n_on = 0
+    for f in range(f_int.shape[0]):
         kind = f_int[f, 0]
-        if kind == FAULT_ADDITIVE or kind >= FAULT_SENSOR_BIAS:
+        if kind >= FAULT_SENSOR_BIAS:
             continue
+        start = f_real[f, 0]
+        end = f_real[f, 1]
+        if start <= t:  # compares, not max/min: numba's generic builtins are slow to compile
+            if start > lo:
+                lo = start
+        elif start < hi:
+            hi = start
+        if end <= t:
+            if end > lo:
+                lo = end
+        elif end < hi:
+            hi = end
         g = fault_level(f_real, f, t)
+        if t >= start and t < end and f_real[f, 2] > 0.0:
+            constant = False  # incipient: its level moves within the span
         if g == 0.0:
             continue
         j = f_int[f, 1]
         if kind == FAULT_EFFECTIVENESS:
             rho[j] *= 1.0 - g * (1.0 - f_real[f, 3])
-        else:
+        elif kind == FAULT_BIAS:
             bias[j] += g * f_real[f, 3]
-    vars[0] = t
-    for i in range(n):
-        vars[1 + i] = x[i]
-        vars[1 + n + i] = x[n + i]
-        vars[1 + 2 * n + i] = uc[i]
-    if task.n_expr > 0:
+        else:
+            on[1 + 2 * n_on] = j
+            on[2 + 2 * n_on] = f_int[f, 3]
+            g_on[n_on] = g
+            n_on += 1
+    on[0] = n_on
+    span[0] = lo
+    span[1] = hi
+    span[2] = 1.0 if constant else 0.0
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def accel(n, t, x, uc, ub, M, h, task, efn, act, ws, tau, tau_ready):  # pragma: no cover - jitted
+    """Plant acceleration q̈ (1) into ws.qdd under the command uc, ub (n,) N m at state x (2n,), with the
+    plant's M (n, n) and h (n,) there and the fault levels of ``fault_levels`` at t in ws.rho, ws.bias,
+    ws.on, ws.g_on; also fills tau: (n,) N m, the torque applied (tau_ready: it holds it already, a held
+    command under fixed levels).
+
+    n: joints (a compile-time constant in the kernel, so the loops over joints unroll); efn: the
+    native function of the scenario's expressions (ftclab.sim.exprgen), which writes all of them
+    into ws.ev at once, evaluated only when an active additive fault or the disturbance reads them
+    (nothing else does, and no value of ws.ev is logged).
+    """
+    d_idx = task.d_idx
+    vars = ws.vars
+    ev = ws.ev
+    bias = ws.bias
+    qdd = ws.qdd
+    on = ws.on
+    g_on = ws.g_on
+    if not tau_ready:
+        tau_lim = act.tau_lim
+        backup_lim = act.backup_lim
+        rho = ws.rho
+        for i in range(n):
+            ui = min(max(uc[i], -tau_lim[i]), tau_lim[i])
+            ti = rho[i] * ui + bias[i]
+            if act.backup:
+                ti += min(max(ub[i], -backup_lim[i]), backup_lim[i])
+            tau[i] = ti
+    if (on[0] > 0 or task.dkind == DIST_EXPRESSION) and task.n_expr > 0:
+        vars[0] = t  # vars[1:1 + 2n] is x itself (ws.xs: a view of ws.vars)
+        for i in range(n):
+            vars[1 + 2 * n + i] = uc[i]
         efn(data_ptr(vars), data_ptr(task.consts), data_ptr(ev))
+    # Right-hand side τ - C q̇ - G - (F + τ_d), in rhs, then solved into qdd.
+    rhs = ws.rhs
     for i in range(n):
-        ui = min(max(uc[i], -tau_lim[i]), tau_lim[i])
-        ti = rho[i] * ui + bias[i]
-        if act.backup:
-            ti += min(max(ub[i], -backup_lim[i]), backup_lim[i])
-        tau[i] = ti
-    # Right-hand side τ - C q̇ - G - (F + τ_d), in bias, then solved into qdd.
-    for i in range(n):
-        bias[i] = tau[i] - h[i]
+        rhs[i] = tau[i] - h[i]
     if task.dkind == DIST_PAPER_EQ40:
         w1 = x[2]
         w2 = x[3]
-        bias[0] -= 0.5 * w1 + math.sin(3.0 * x[0]) + 0.3 * math.sin(w1)
-        bias[1] -= 1.3 * w2 + 1.1 * math.sin(2.0 * x[1]) + 0.8 * math.sin(w2)
+        rhs[0] -= 0.5 * w1 + math.sin(3.0 * x[0]) + 0.3 * math.sin(w1)
+        rhs[1] -= 1.3 * w2 + 1.1 * math.sin(2.0 * x[1]) + 0.8 * math.sin(w2)
     elif task.dkind == DIST_EXPRESSION:
         for i in range(n):
-            bias[i] -= ev[d_idx[i]]
-    chol_solve_n(n, M, bias, ws.L, qdd)  # n: the kernel's constant, so the solve's loops unroll
-    for f in range(m):
-        if f_int[f, 0] != FAULT_ADDITIVE:
-            continue
-        g = fault_level(f_real, f, t)
-        if g == 0.0:
-            continue
-        qdd[f_int[f, 1]] += g * ev[f_int[f, 3]]
+            rhs[i] -= ev[d_idx[i]]
+    chol_solve_n(n, M, rhs, ws.L, qdd)  # n: the kernel's constant, so the solve's loops unroll
+    for a in range(on[0]):
+        qdd[on[1 + 2 * a]] += g_on[a] * ev[on[2 + 2 * a]]
 
 
 @njit(cache=True, inline="always")
@@ -321,7 +358,9 @@ def _make_run_chunk(N: int, PLANT: int, MODEL: int):
         pw = ws.pw
         kx = ws.kx
         kz = ws.kz
-        xs = ws.xs
+        xs = ws.xs  # a view of ws.vars: the expressions read the stage state where it is computed
+        xq = xs[:n]  # the plant's inputs, q and q̇ of the stage
+        xqd = xs[n:]
         zs = ws.zs
         zlog = ws.zlog
         dzv = ws.dzv
@@ -335,6 +374,7 @@ def _make_run_chunk(N: int, PLANT: int, MODEL: int):
         ka = ws.ka
         tq = ws.tq
         tstage = ws.tstage
+        span = ws.span
         has_noise = noise.shape[0] > 0
         log_meas = meas_log.shape[0] > 0
         Mc = Mm if measured else M
@@ -399,6 +439,11 @@ def _make_run_chunk(N: int, PLANT: int, MODEL: int):
                     if not (abs(z[i]) <= 1e12):
                         z_bad = True
 
+            # Fixed fault levels over the whole step (every stage time in the last span): no scan per stage.
+            # t <= t + h/2 <= t + h as rounded, so the ends decide.
+            fast = span[2] != 0.0 and t >= span[0] and t + h_step < span[1]
+            # sampled, no actuator dynamics: the held command meets fixed levels, one torque the step
+            held_tau = fast and mode == MODE_SAMPLED and not has_act
             for st in range(4):
                 c = 0.0 if st == 0 else (h_step if st == 3 else 0.5 * h_step)
                 ts = t + c
@@ -415,20 +460,20 @@ def _make_run_chunk(N: int, PLANT: int, MODEL: int):
                     if mode == MODE_CONTINUOUS:
                         for i in range(nz):
                             zs[i] = z[i] + c * kz[st - 1, i]
-                for i in range(n):
-                    qm[i] = xs[i]
-                    qdm[i] = xs[n + i]
                 # At a control instant of an exact model, the controller's M and h (just computed at x) are the plant's.
                 if st == 0 and shared_tick and do_ctrl and k < n_steps:
                     pass
                 elif PLANT == TWO_LINK_TOOL:  # the plant's M and h (ftclab.sim.plants.mass_and_bias), one kind
-                    two_link_mass_and_bias(plant.pp, qm, qdm, M, hb)
+                    two_link_mass_and_bias(plant.pp, xq, xqd, M, hb)
                 elif PLANT == PLANAR:
-                    planar_mass_and_bias(plant.pA, plant.pg, qm, qdm, M, hb, pw)
+                    planar_mass_and_bias(plant.pA, plant.pg, xq, xqd, M, hb, pw)
                 else:
-                    plant.dynamics(data_ptr(plant.pp), data_ptr(qm), data_ptr(qdm), data_ptr(M), data_ptr(hb),
+                    plant.dynamics(data_ptr(plant.pp), data_ptr(xq), data_ptr(xqd), data_ptr(M), data_ptr(hb),
                                    data_ptr(pw))
                 if mode == MODE_CONTINUOUS:
+                    for i in range(n):  # the reading the controller gets (sampled: taken at its instants)
+                        qm[i] = xs[i]
+                        qdm[i] = xs[n + i]
                     if st != 2:  # stages 1 and 2 share t + h/2
                         reference(n, ref, ts, qr, qdr, qddr)
                     if has_noise:
@@ -458,7 +503,12 @@ def _make_run_chunk(N: int, PLANT: int, MODEL: int):
                 if mode == MODE_CONTINUOUS:  # (sampled: the command is held over the step)
                     for i in range(n):
                         tstage[0, st, i] = uc[i]
-                accel(n, ts, xs, ua if has_act else uc, ub, M, hb, task, efn, act, ws, tau)
+                if held_tau and st > 0:
+                    for i in range(n):
+                        tau[i] = tstage[1, 0, i]
+                if not fast:  # the levels at this stage's time
+                    fault_levels(n, ts, f_int, f_real, span, ws.rho, ws.bias, ws.on, ws.g_on)
+                accel(n, ts, xs, ua if has_act else uc, ub, M, hb, task, efn, act, ws, tau, held_tau and st > 0)
                 for i in range(n):
                     kx[st, i] = xs[n + i]
                     kx[st, n + i] = qdd[i]
@@ -471,7 +521,8 @@ def _make_run_chunk(N: int, PLANT: int, MODEL: int):
                         for i in range(nz):
                             zlog[i] = z[i]
                     if mode == MODE_SAMPLED:
-                        reference(n, ref, t, qr, qdr, qddr)
+                        if not (do_ctrl and k < n_steps):  # else the controller has just computed it at t
+                            reference(n, ref, t, qr, qdr, qddr)
                         for i in range(n_out):
                             out_log[li, i] = held[i]
                     else:
