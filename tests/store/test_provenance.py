@@ -13,7 +13,7 @@ import ftclab
 from helpers import run_cli
 
 ROOT = Path(__file__).resolve().parents[2]
-FOUR = "[0.1, 0.1, 0.1, 0.1]"  # the tilted arm has 4 moving joints (its finger is locked)
+SEVEN = "[0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1]"  # the tilted arm has 7 moving joints (its finger is locked)
 
 
 def test_a_urdf_edited_after_it_was_parsed_is_stored_as_parsed(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
@@ -41,8 +41,8 @@ def test_a_urdf_edited_after_it_was_parsed_is_stored_as_parsed(tmp_path: Path, m
     monkeypatch.setattr(urdf_mod, "load_arm", load_then_edit)
     scenario = tmp_path / "u.toml"
     scenario.write_text(f'name = "tilted"\n[sim]\nduration = 0.1\n[plant]\nmodel = "urdf"\nurdf = "tilted_arm.urdf"\n'
-                        f'[reference]\nkind = "sinusoid"\noffset = {FOUR}\namplitude = {FOUR}\nomega = {FOUR}\n'
-                        f'phase = {FOUR}\n[controllers.computed_torque]\n', encoding="utf-8")
+                        f'[reference]\nkind = "sinusoid"\noffset = {SEVEN}\namplitude = {SEVEN}\nomega = {SEVEN}\n'
+                        f'phase = {SEVEN}\n[controllers.computed_torque]\n', encoding="utf-8")
     runs = tmp_path / "runs"
     run = ftclab.run_scenario(scenario, runs_dir=runs)
     assert calls and urdf.read_bytes() == edited  # the edit happened during the run
