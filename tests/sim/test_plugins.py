@@ -441,3 +441,27 @@ def test_compare_tells_runs_made_with_different_plugin_code_apart(tmp_path: Path
     shas = [hashlib.sha256(f.read_bytes()).hexdigest()[:12] for f in (EXAMPLE, edited)]
     assert diff["plugins.ismc"] == shas
     assert diff["controllers.ismc.K"] == [30.0, 31.0]  # the resolved default moved with the code
+
+
+def test_loading_a_plugin_writes_no_bytecode_beside_it(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The file may be a stored run's copy (rerun loads it from the run's plugins/), and nothing writes into a
+    stored run: with bytecode writing on (Python's default), its import leaves no __pycache__ there, nor beside a
+    module of its own it imports; the setting is Python's again afterwards."""
+    monkeypatch.setattr(sys, "dont_write_bytecode", False)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    (tmp_path / "pyc_helper_gain.py").write_text("KP = 80.0\n", encoding="utf-8")
+    plugin = tmp_path / "pyc_law.py"
+    plugin.write_text(textwrap.dedent('''
+        from ftclab import Param, controller
+        from pyc_helper_gain import KP
+
+
+        @controller("pyc_free_pd", params={"kp": Param(KP, "1/s²", "proportional gain", "", gt=0.0)},
+                    doc="PD on the tracking error, for the bytecode check.")
+        def pyc_free_pd(t, q, qd, qr, qdr, qddr, M, h, z, p, u, dz):
+            for i in range(q.shape[0]):
+                u[i] = -p[0] * (q[i] - qr[i]) - 15.0 * (qd[i] - qdr[i])
+        '''), encoding="utf-8")
+    assert ftclab.load_plugin(plugin) == ("pyc_free_pd",)
+    assert not (tmp_path / "__pycache__").exists()
+    assert sys.dont_write_bytecode is False

@@ -90,6 +90,18 @@ def loaded_files() -> tuple[PluginFile, ...]:
     return tuple(_FILES.values())
 
 
+
+@contextlib.contextmanager
+def _no_bytecode() -> Iterator[None]:
+    """While a plugin file is imported: no ``__pycache__`` beside it (nor beside the modules it imports)."""
+    before = sys.dont_write_bytecode
+    sys.dont_write_bytecode = True
+    try:
+        yield
+    finally:
+        sys.dont_write_bytecode = before
+
+
 def load_file(path: str | Path) -> PluginFile:
     """Import a plugin file, registering the laws it defines (loading the same text again is a no-op).
 
@@ -123,8 +135,9 @@ def load_file(path: str | Path) -> PluginFile:
     module = importlib.util.module_from_spec(spec)
     sys.modules[name] = module
     try:
-        # What the file prints goes to stderr: stdout carries a command's output (--json).
-        with importing(), contextlib.redirect_stdout(sys.stderr):
+        # What the file prints goes to stderr: stdout carries a command's output (--json). No bytecode is
+        # written beside it: the file may be a run's stored copy, and nothing writes into a stored run.
+        with importing(), contextlib.redirect_stdout(sys.stderr), _no_bytecode():
             spec.loader.exec_module(module)
     except PluginError as exc:
         _forget(name, before)
