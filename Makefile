@@ -22,16 +22,13 @@ $(CORE): pyproject.toml | $(BIN)/python
 	$(call INSTALL,-e .)
 	touch $@
 
-# With PYTHONDONTWRITEBYTECODE set no process writes a .pyc, so on a fresh venv every process of the suite
-# (two workers, and each ftclab, campaign or Dask worker a test starts) compiles anew every module it imports:
-# ~2.4 s of CPU for a `ftclab run`, against 1.0 s with bytecode. Then uv compiles the venv once at install
-# (~35 s of CPU, on every core; pip compiles by default) and `make test` compiles ftclab's sources (~0.1 s a
-# process). Without the variable the first import writes the .pyc files of what the suite uses (~10 s of CPU),
-# cheaper than compiling all of the venv.
-BYTECODE := $(if $(PYTHONDONTWRITEBYTECODE),1)
-
+# The suite writes bytecode even where PYTHONDONTWRITEBYTECODE is set: otherwise on a fresh venv every
+# process of it (two workers, and each ftclab, campaign or Dask worker a test starts) compiles anew every
+# module it imports (~2.4 s of CPU for a `ftclab run`, against 1.0 s with bytecode). The first import writes
+# the .pyc of what the suite uses (~10 s of CPU), less than compiling all of the venv at install (~35 s).
+# Only .venv, src/ and tests/ get __pycache__ (git-ignored); a plugin's import never writes bytecode.
 $(DEV): pyproject.toml | $(BIN)/python
-	$(if $(BYTECODE),export UV_COMPILE_BYTECODE=1;) $(call INSTALL,-e ".[dev]")
+	$(call INSTALL,-e ".[dev]")
 	touch $@ $(CORE)
 
 run: $(CORE)
@@ -40,8 +37,7 @@ run: $(CORE)
 # the suite on every core (pytest-xdist; worksteal: a worker that is done takes over queued tests), with the
 # slowest tests named; `$(BIN)/python -m pytest tests/sim` runs a part in one process
 test: $(DEV)
-	$(if $(BYTECODE),$(BIN)/python -m compileall -q src >/dev/null)
-	$(BIN)/python -m pytest -n auto --dist worksteal --durations=15
+	env -u PYTHONDONTWRITEBYTECODE $(BIN)/python -m pytest -n auto --dist worksteal --durations=15
 
 bench: $(DEV)
 	$(BIN)/python -m ftclab.dev.bench
