@@ -39,8 +39,18 @@ def fault_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
 #: What both xdist workers need first, compiled before they start: one process per core, each filling
 #: numba's on-disk cache (ftclab.sim.jit) with the kernel of one arm and its laws. Without it both workers
 #: compile the paper arm's kernel and laws at once (a compile in progress is not shared), and then the
-#: Panda's (a fresh-clone suite on 2 cores: 360 s without this, 307 s with it).
-PREWARM = (("fault_baselines", "tloe", "minimal"), ("panda_fault", "ur5_fault"))
+#: Panda's (a fresh-clone suite on 2 cores: 360 s without this, 307 s with it). The 3-link planar arm
+#: (test_engine, test_baselines: every built-in law) goes with the paper's arm: compiled alone, one
+#: process after the other, the paper's arm takes 21 s of CPU, the planar arm 18 s, the Panda and the
+#: UR5 34 s.
+PREWARM = (("fault_baselines", "tloe", "minimal", "planar3"), ("panda_fault", "ur5_fault"))
+#: The 3-link planar arm of test_engine and test_baselines, with every law they run on it.
+PLANAR3 = {"plant": {"model": "planar", "masses": [1.0, 2.0, 1.5], "lengths": [1.0, 0.8, 0.6],
+                     "com": [0.5, 0.4, 0.3], "inertias": [0.1, 0.2, 0.05]},
+           "reference": {"kind": "sinusoid", "offset": [0.3, 0.2, 0.1], "amplitude": [0.1] * 3,
+                         "omega": [2.0] * 3, "phase": [0.0] * 3},
+           "controllers": {c: {} for c in ("inftsmc", "nftsmc", "ntsmc", "computed_torque", "sta", "asta",
+                                           "fixed_time_ntsm")}}
 
 
 def pytest_configure(config: pytest.Config) -> None:
@@ -53,8 +63,12 @@ def pytest_configure(config: pytest.Config) -> None:
     if [Path(a).resolve() for a in config.args] != [Path(__file__).resolve().parent]:
         return  # a part of the suite: it may need neither arm
     code = ("import sys; sys.path.insert(0, sys.argv[1]); from helpers import minimal, run_data, run_file\n"
+            f"extra = {{'minimal': {{}}, 'planar3': {PLANAR3!r}}}\n"
             "for name in sys.argv[2:]:\n"
-            "    run_data(minimal(sim={'duration': 0.002})) if name == 'minimal' else run_file(name, 'sim.duration=0.002')")
+            "    if name in extra:\n"
+            "        run_data(minimal(sim={'duration': 0.002}, **extra[name]))\n"
+            "    else:\n"
+            "        run_file(name, 'sim.duration=0.002')")
     here = str(Path(__file__).resolve().parent)
     procs = [subprocess.Popen([sys.executable, "-c", code, here, *names], stdout=subprocess.DEVNULL,
                               stderr=subprocess.DEVNULL) for names in PREWARM]

@@ -48,6 +48,13 @@ def _same_as_reference(fn, pp: np.ndarray, states: int, seed: int) -> None:
         np.testing.assert_array_equal(h1, h0)
 
 
+def _first_joints(pp: np.ndarray, n: int) -> np.ndarray:
+    """The arm of pp's first n joints (parents come before children, so they are an arm of their own)."""
+    out = pp[:HEAD + n * STRIDE].copy()
+    out[3] = n
+    return out
+
+
 @pytest.mark.parametrize("key", list(ARMS))
 def test_generated_dynamics_are_rnea_crba_bit_for_bit(key):
     # 300 states: a term dropped or reordered wrongly changes the last bit at almost every state.
@@ -73,28 +80,28 @@ def test_a_model_of_other_masses_shares_the_function_and_reads_its_own():
 def test_a_model_of_other_geometry_gets_its_own_function():
     # An origin entry that was exactly 0 made 0.05 m: the plant's function would drop it, so the model
     # needs another, and that one must give the reference's result for the moved frame. (The tilted
-    # arm, 4 joints: the smallest function to compile.)
-    arm = load_arm(**ARMS["tilted"])
-    n = arm.n
-    pp = arm.pp.copy()
+    # arm's first 4 joints: a small function to compile.)
+    plant = _first_joints(load_arm(**ARMS["tilted"]).pp, 4)
+    n = 4
+    pp = plant.copy()
     o = HEAD + 1 * STRIDE
     assert pp[o + 11] == 0.0
     pp[o + 11] = 0.05
     fn = rigidgen.native(pp)
-    assert fn is not rigidgen.native(arm.pp)
+    assert fn is not rigidgen.native(plant)
     _same_as_reference(fn, pp, 50, seed=14)
     M0, h0, M1, h1 = np.zeros((n, n)), np.zeros(n), np.zeros((n, n)), np.zeros(n)
     q, qd, pw = np.full(n, 0.3), np.full(n, 0.2), np.zeros((PW_ROWS, n))
-    _call(rigidgen.native(arm.pp), pp, q, qd, M0, h0, pw)  # the plant's function on the moved frame
+    _call(rigidgen.native(plant), pp, q, qd, M0, h0, pw)  # the plant's function on the moved frame
     _call(fn, pp, q, qd, M1, h1, pw)
     assert np.abs(M1 - M0).max() > 1e-3  # the 5 cm change M by 0.06 kg m² here (measured): far above rounding
 
 
 def test_a_branched_tree():
-    # The tilted arm with its last joint moved onto joint 1 (beside joint 2): joints 2 and 3 are then on
-    # different branches, where M is 0 (S₂ᵀ I S₃: neither subtree holds the other's link), and both
+    # The tilted arm's first 4 joints with the last moved onto joint 1 (beside joint 2): joints 2 and 3 are
+    # then on different branches, where M is 0 (S₂ᵀ I S₃: neither subtree holds the other's link), and both
     # codes must fill every entry (the kernel's M starts as np.empty: here nan) and agree bit for bit.
-    pp = load_arm(**ARMS["tilted"]).pp.copy()
+    pp = _first_joints(load_arm(**ARMS["tilted"]).pp, 4)
     pp[HEAD + 3 * STRIDE] = 1.0
     fn = rigidgen.native(pp)
     q, qd, pw = np.full(4, 0.4), np.full(4, -0.3), np.zeros((PW_ROWS, 4))
