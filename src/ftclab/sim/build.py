@@ -289,7 +289,7 @@ class KernelInputs(NamedTuple):
 
 
 def _plant_arrays(p: PlantModel) -> R.PlantArrays:
-    dynamics = rigidgen.native(p.pp) if p.kind == URDF else rigidgen.general()
+    dynamics = rigidgen.native(p.pp) if p.kind == URDF else rigidgen.absent()
     return R.PlantArrays(int(p.kind), p.pp, p.pA, p.pg, dynamics)
 
 

@@ -35,8 +35,8 @@ class Clock(NamedTuple):
 class PlantArrays(NamedTuple):
     """A plant model as :func:`ftclab.sim.plants.mass_and_bias` takes it: kind, pp, pA (n, n), pg (n,);
     and, for a urdf arm, its rigid-body dynamics as a native function of pp (:mod:`ftclab.sim.rigidgen`:
-    generated for its frames, :data:`~ftclab.sim.rigidgen.SIGNATURE`; any other kind: the general one,
-    never called)."""
+    generated for its frames, :data:`~ftclab.sim.rigidgen.SIGNATURE`; any other kind:
+    :func:`~ftclab.sim.rigidgen.absent`, never called)."""
 
     kind: int
     pp: np.ndarray

@@ -29,7 +29,8 @@ Calling convention (:data:`SIGNATURE`)::
     # workspace (the generated code keeps everything in locals and ignores it; :func:`general` uses it)
 
 :func:`general` is ``rnea_crba`` itself behind the same signature (n read from pp[3]): the
-reference, and what a kernel whose plant is not a URDF arm is handed (it never calls it).
+reference. A kernel whose plant is not a URDF arm is handed :func:`absent`, which does nothing (the
+kernel never calls it; compiling ``general`` for it would add ~3 s to that arm's first run).
 """
 
 from __future__ import annotations
@@ -68,6 +69,21 @@ def general():
     if not _general_fn:
         _general_fn.append(cfunc(SIGNATURE, cache=True, error_model="numpy")(_general))
     return _general_fn[0]
+
+
+def _absent(ppp, qp, qdp, Mp, hp, pwp):  # pragma: no cover - jitted
+    return
+
+
+_absent_fn: list = []
+
+
+def absent():
+    """A function of :data:`SIGNATURE` that does nothing, for the record of a plant that is not a urdf
+    arm (its kernel has no call to it): typed like the others, it keeps one kernel type per arm kind."""
+    if not _absent_fn:
+        _absent_fn.append(cfunc(SIGNATURE, cache=True)(_absent))
+    return _absent_fn[0]
 
 
 class _Sym:
