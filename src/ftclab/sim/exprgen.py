@@ -31,6 +31,7 @@ import os
 import sys
 import tempfile
 from pathlib import Path
+from types import ModuleType
 
 import numba
 from numba import types
@@ -162,16 +163,29 @@ def native(program: Program):
 
 
 def _load(key: str, text: str):
+    return load_generated("exprgen", f"expr_{key}", text).evaluate_all
+
+
+def load_generated(folder: str, stem: str, text: str) -> ModuleType:
+    """The module of generated source ``text``, written as ``<numba cache>/<folder>/<stem>.py`` (numba's
+    disk cache of the functions in it is keyed by that path) and imported as ``ftclab_<folder>_<stem>``; a
+    read-only cache: a private temporary folder instead (compiled, not kept). Expressions, laws and
+    rigid-body dynamics are all made this way."""
     try:
-        path = write_module(Path(numba.config.CACHE_DIR or tempfile.gettempdir()) / "exprgen", f"expr_{key}", text)
+        path = write_module(Path(numba.config.CACHE_DIR or tempfile.gettempdir()) / folder, stem, text)
     except OSError:  # a read-only cache: compile in a private folder instead (not kept)
-        path = write_module(Path(tempfile.mkdtemp(prefix="ftclab-exprgen-")), f"expr_{key}", text)
-    name = f"ftclab_exprgen_{key}"
+        path = write_module(Path(tempfile.mkdtemp(prefix=f"ftclab-{folder}-")), stem, text)
+    name = f"ftclab_{folder}_{stem}"
     spec = importlib.util.spec_from_file_location(name, path)
+    assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
     sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module.evaluate_all
+    try:
+        spec.loader.exec_module(module)
+    except BaseException:
+        sys.modules.pop(name, None)
+        raise
+    return module
 
 
 def write_module(folder: Path, stem: str, text: str) -> Path:

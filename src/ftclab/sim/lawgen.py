@@ -29,8 +29,6 @@ Calling convention::
 from __future__ import annotations
 
 import hashlib
-import importlib.util
-import sys
 import tempfile
 import traceback
 from pathlib import Path
@@ -46,7 +44,7 @@ import ftclab.sim.jit  # noqa: F401  (cache location; before any @njit)
 from ftclab.sim.jit import local_sources_digest
 from ftclab.sim import gains  # noqa: F401  (the wrappers' type of p: its sources key the cache)
 from ftclab.errors import PluginError
-from ftclab.sim.exprgen import write_module
+from ftclab.sim.exprgen import load_generated
 from ftclab.sim.law import LawSpec, Sizes
 from ftclab.sim.registry import laws
 
@@ -223,21 +221,7 @@ def _strip_ansi(text: str) -> str:
 
 
 def _load(key: str, text: str) -> Callable[..., None]:
-    try:
-        path = write_module(Path(numba.config.CACHE_DIR or tempfile.gettempdir()) / "lawgen", f"law_{key}", text)
-    except OSError:  # a read-only cache: compile in a private folder instead (not kept)
-        path = write_module(Path(tempfile.mkdtemp(prefix="ftclab-lawgen-")), f"law_{key}", text)
-    name = f"ftclab_lawgen_{key}"
-    spec = importlib.util.spec_from_file_location(name, path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    try:
-        spec.loader.exec_module(module)
-    except BaseException:
-        sys.modules.pop(name, None)
-        raise
-    return module.native
+    return load_generated("lawgen", f"law_{key}", text).native
 
 
 # ----------------------------------------------------------------------------- a law that raised

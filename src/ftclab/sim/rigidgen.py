@@ -36,17 +36,12 @@ kernel never calls it; compiling ``general`` for it would add ~3 s to that arm's
 from __future__ import annotations
 
 import hashlib
-import importlib.util
-import sys
-import tempfile
-from pathlib import Path
 
-import numba
 import numpy as np
 from numba import carray, cfunc, types
 
 import ftclab.sim.jit  # noqa: F401  (cache location; before any @njit)
-from ftclab.sim.exprgen import write_module
+from ftclab.sim.exprgen import load_generated
 from ftclab.sim.rigidbody import HEAD, PW_ROWS, STRIDE, rnea_crba
 
 _PTR = types.CPointer(types.float64)
@@ -398,13 +393,4 @@ def native(pp: np.ndarray):
 
 
 def _load(key: str, text: str):
-    try:
-        path = write_module(Path(numba.config.CACHE_DIR or tempfile.gettempdir()) / "rigidgen", f"rigid_{key}", text)
-    except OSError:  # a read-only cache: compile in a private folder instead (not kept)
-        path = write_module(Path(tempfile.mkdtemp(prefix="ftclab-rigidgen-")), f"rigid_{key}", text)
-    name = f"ftclab_rigidgen_{key}"
-    spec = importlib.util.spec_from_file_location(name, path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module.dynamics
+    return load_generated("rigidgen", f"rigid_{key}", text).dynamics
