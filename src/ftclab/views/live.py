@@ -335,7 +335,7 @@ class RunSender:
         else:
             pos = self._fk_2d(q)  # (f, n + 1, 2)
             tip = pos[:, -1, :]
-            rec.send_columns(f"{base}/links", indexes=times, columns=rr.LineStrips2D.columns(strips=pos))
+            rec.send_columns(f"{base}/links", indexes=times, columns=rr.LineStrips2D.columns(strips=_strips(rr, pos)))
             # Joints: joint j (1-based) sits at point j - 1; the last point is the tip.
             n = self.n
             colors = np.full((f, n + 1), _rgba32(_JOINT_COLOR), dtype=np.uint32)
@@ -355,14 +355,14 @@ class RunSender:
             if self.plant.arm is not None:
                 gpos, gee, grot = fk_3d(self.plant, qr)
                 strips = np.concatenate([np.zeros((f, 1, 3)), gpos, gee[:, None, :]], axis=1)  # base, joints, ee
-                rec.send_columns(f"{base}/ghost", indexes=times, columns=rr.LineStrips3D.columns(strips=strips))
+                rec.send_columns(f"{base}/ghost", indexes=times, columns=rr.LineStrips3D.columns(strips=_strips(rr, strips)))
                 L = 0.1  # m: the triad's arms
                 vectors = (np.transpose(grot, (0, 2, 1)) * L).reshape(-1, 3)  # columns of R: the frame's x, y, z
                 rec.send_columns(f"{base}/target", indexes=times, columns=rr.Arrows3D.columns(
                     origins=np.repeat(gee, 3, axis=0), vectors=vectors).partition(np.full(f, 3)))
             else:
                 rec.send_columns(f"{base}/ghost", indexes=times,
-                                 columns=rr.LineStrips2D.columns(strips=self._fk_2d(qr)))
+                                 columns=rr.LineStrips2D.columns(strips=_strips(rr, self._fk_2d(qr))))
 
         if self.plant.arm is not None and fa is not None:
             on = np.zeros((f, self.n), dtype=bool)
@@ -442,6 +442,20 @@ def _package_path(arm: Any) -> Iterator[None]:
             os.environ.pop("ROS_PACKAGE_PATH", None)
         else:
             os.environ["ROS_PACKAGE_PATH"] = env
+
+
+def _strips(rr: Any, points: np.ndarray) -> Any:
+    """Strips (f, p, 2) or (f, p, 3) m, one per row, as Rerun's LineStrip2D/3D Arrow array: the values
+    LineStrips2D/3D(strips=points) make (float32), built at once rather than strip by strip in Python
+    (rerun-sdk 0.41's way: ~0.25 ms per 100 strips, held under the GIL that the kernel's thread waits for)."""
+    import pyarrow as pa
+
+    f, p, d = points.shape
+    batch = rr.components.LineStrip3DBatch if d == 3 else rr.components.LineStrip2DBatch
+    dtype = batch._ARROW_DATATYPE  # noqa: SLF001 - list<fixed_size_list<f32, 2 or 3>>
+    values = pa.FixedSizeListArray.from_arrays(pa.array(np.ascontiguousarray(points, dtype=np.float32).reshape(-1)),
+                                               type=dtype.value_type)
+    return pa.ListArray.from_arrays(pa.array(np.arange(f + 1, dtype=np.int32) * p), values, type=dtype)
 
 
 def send_trail(rr: Any, rec: Any, path: str, times: list[Any], tip: np.ndarray, start: np.ndarray,
@@ -718,6 +732,8 @@ class LiveRun:
         self._blueprint = False
         self._current: str | None = None  # the controller streaming
         self.send_cpu = 0.0  # CPU time the sending thread spent, s (python -m ftclab.dev.livebench)
+        # set at the run's end: the thread stops waiting out SEND_WALL (the run's end waited for it: ~0.1 s)
+        self._over = threading.Event()
         self._thread = threading.Thread(target=self._send_loop, name="ftclab-live", daemon=True)
         self._thread.start()
 
@@ -734,6 +750,7 @@ class LiveRun:
     def close(self) -> None:
         """The run is over: send what is left, wait for the viewer to take it (never raises)."""
         self._queue.put(None)
+        self._over.set()
         self._thread.join()
         self.stream.close()
 
@@ -759,7 +776,7 @@ class LiveRun:
                 self._fail(err)
             self.send_cpu += time.thread_time() - cpu
             if not done:
-                time.sleep(max(0.0, SEND_WALL - (time.perf_counter() - t)))
+                self._over.wait(max(0.0, SEND_WALL - (time.perf_counter() - t)))
 
     def _send(self, items: list[tuple | None]) -> None:
         latest: dict[str, tuple] = {}  # label -> its last rows queued, in the order they started
