@@ -186,6 +186,22 @@ def test_blocks_of_any_size_make_the_same_recording(streamed: dict[str, Any], tm
     _same_recording(_entities(path), streamed["file"])
 
 
+@pytest.mark.parametrize("dim", [2, 3])
+def test_strips_built_at_once_are_rerun_s_own(dim: int) -> None:
+    """The arm's links and ghost go out as one Arrow array (live._strips), not rerun's strip-by-strip
+    conversion: the replay and the live run both use it, so only rerun's own way can tell it is the same."""
+    import rerun as rr
+
+    # 37 frames of a 3-joint arm's 4 points, in 2D (the planar arms) and 3D (URDF arms): odd sizes so an
+    # offset off by one shows; values not exactly float32, so the cast is checked too
+    points = np.random.default_rng(0).normal(size=(37, 4, dim))
+    archetype = rr.LineStrips2D if dim == 2 else rr.LineStrips3D
+    ours = [c.as_arrow_array() for c in archetype.columns(strips=live._strips(rr, points))]
+    theirs = [c.as_arrow_array() for c in archetype.columns(strips=points)]
+    assert len(ours) == len(theirs) == 1
+    assert ours[0].equals(theirs[0])
+
+
 def test_streaming_leaves_the_stored_run_unchanged(streamed: dict[str, Any]) -> None:
     assert streamed["plain"] is not None
     a = json.loads((streamed["run_dir"] / "manifest.json").read_text())

@@ -335,7 +335,8 @@ class RunSender:
         else:
             pos = self._fk_2d(q)  # (f, n + 1, 2)
             tip = pos[:, -1, :]
-            rec.send_columns(f"{base}/links", indexes=times, columns=rr.LineStrips2D.columns(strips=_strips(rr, pos)))
+            rec.send_columns(f"{base}/links", indexes=times,
+                             columns=rr.LineStrips2D.columns(strips=_strips(rr, pos)))
             # Joints: joint j (1-based) sits at point j - 1; the last point is the tip.
             n = self.n
             colors = np.full((f, n + 1), _rgba32(_JOINT_COLOR), dtype=np.uint32)
@@ -355,7 +356,8 @@ class RunSender:
             if self.plant.arm is not None:
                 gpos, gee, grot = fk_3d(self.plant, qr)
                 strips = np.concatenate([np.zeros((f, 1, 3)), gpos, gee[:, None, :]], axis=1)  # base, joints, ee
-                rec.send_columns(f"{base}/ghost", indexes=times, columns=rr.LineStrips3D.columns(strips=_strips(rr, strips)))
+                rec.send_columns(f"{base}/ghost", indexes=times,
+                                 columns=rr.LineStrips3D.columns(strips=_strips(rr, strips)))
                 L = 0.1  # m: the triad's arms
                 vectors = (np.transpose(grot, (0, 2, 1)) * L).reshape(-1, 3)  # columns of R: the frame's x, y, z
                 rec.send_columns(f"{base}/target", indexes=times, columns=rr.Arrows3D.columns(
@@ -453,8 +455,8 @@ def _strips(rr: Any, points: np.ndarray) -> Any:
     f, p, d = points.shape
     batch = rr.components.LineStrip3DBatch if d == 3 else rr.components.LineStrip2DBatch
     dtype = batch._ARROW_DATATYPE  # noqa: SLF001 - list<fixed_size_list<f32, 2 or 3>>
-    values = pa.FixedSizeListArray.from_arrays(pa.array(np.ascontiguousarray(points, dtype=np.float32).reshape(-1)),
-                                               type=dtype.value_type)
+    flat = np.ascontiguousarray(points, dtype=np.float32).reshape(-1)
+    values = pa.FixedSizeListArray.from_arrays(pa.array(flat), type=dtype.value_type)
     return pa.ListArray.from_arrays(pa.array(np.arange(f + 1, dtype=np.int32) * p), values, type=dtype)
 
 
@@ -709,7 +711,8 @@ class LiveRun:
     The rows are sent by a thread of their own, so that encoding them for Rerun overlaps the kernel (which
     runs without the GIL): ``on_chunk`` only queues views of the rows that landed (rows the kernel never
     writes again), the thread sends what has queued up, one block per controller, then waits at least
-    :data:`SEND_WALL` s before the next.
+    :data:`SEND_WALL` s before the next (the run's end cuts that wait short: it ends once the last rows
+    are sent, not a pause later).
 
     Args:
         target: from :func:`connect_target` or :func:`view_target` (checked before the run starts).
