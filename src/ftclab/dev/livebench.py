@@ -8,7 +8,9 @@ interleaved in one process (the machine is shared: medians of :data:`REPEATS` pa
 of each), the streamed time includes connecting and waiting for the receiver to take the last rows.
 Prints both, their ratio and issue 22's target (a streamed run <= 1.3x the run), and the same ratio of
 this process's CPU time (less noisy on a shared machine, where the wall time mostly measures the others'
-load; the receiver's CPU is not in it). No assertion.
+load; the receiver's CPU is not in it). Then what bounds the streamed time: the run's end (from the last
+rows landing to the viewer having them: the sender's last block and the flush) and the receiver's CPU per
+streamed run (from /proc, Linux). No assertion.
 """
 
 from __future__ import annotations
@@ -35,6 +37,22 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def _tree_cpu(pid: int) -> float | None:
+    """CPU time (user + system) of process ``pid`` and its descendants, s; None without Linux's /proc."""
+    tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+    total, todo = 0.0, [pid]
+    try:
+        while todo:
+            p = todo.pop()
+            fields = Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()
+            total += (int(fields[11]) + int(fields[12])) / tick  # utime, stime (fields 14, 15 of stat)
+            for task in Path(f"/proc/{p}/task").iterdir():
+                todo += [int(c) for c in (task / "children").read_text().split()]
+    except (OSError, ValueError, IndexError):
+        return None
+    return total
+
+
 def main() -> None:
     from ftclab.store.runner import execute, plan_run
     from ftclab.views.live import LiveRun, connect_target, listening
@@ -59,6 +77,8 @@ def main() -> None:
             warnings: list[str] = []
 
             cpu: list[tuple[float, float]] = []  # per streamed run: (process CPU s, the sending thread's CPU s)
+            ends: list[float] = []  # per streamed run: from the run's end to the viewer having its rows, s
+            received: list[float | None] = []  # per streamed run: the receiver's CPU, s
 
             plain_cpu: list[float] = []
 
@@ -69,15 +89,21 @@ def main() -> None:
                 return time.perf_counter() - t
 
             def streamed() -> float:
+                r = _tree_cpu(proc.pid)
                 t, c = time.perf_counter(), time.process_time()
                 plan = plan_run(FAULT)
                 live = LiveRun(connect_target(url), plan, warnings.append)
                 try:
                     execute(plan, root, on_logged=live.on_chunk)
                 finally:
+                    e = time.perf_counter()
                     live.close()
+                end = time.perf_counter()
                 cpu.append((time.process_time() - c, live.send_cpu))
-                return time.perf_counter() - t
+                ends.append(end - e)
+                r1 = _tree_cpu(proc.pid)
+                received.append(None if r is None or r1 is None else r1 - r)
+                return end - t
 
             plain(), streamed()  # warm: the kernel, rerun's import and first connection
             a, b = [], []
@@ -97,6 +123,14 @@ def main() -> None:
     run_cpu = statistics.median(plain_cpu[1:])
     print(f"  {'live.cpu_streamed/run':<44} {proc_cpu / run_cpu:>10.2f} x   this process's CPU: {proc_cpu:.3f} s "
           f"against {run_cpu:.3f} s (the receiver's own aside), {send_cpu:.3f} s of it the sending thread")
+    print(f"  {'live.streamed_end':<44} {statistics.median(ends[1:]):>10.3f} s   from the run's end to the "
+          "receiver having its rows (the last block, the flush)")
+    got = [x for x in received[1:] if x is not None]
+    if got:
+        print(f"  {'live.receiver_cpu':<44} {statistics.median(got):>10.3f} s   the receiver's CPU per streamed run "
+              "(on the same cores)")
+    else:
+        print(f"  {'live.receiver_cpu':<44} {'n/a':>10}     (no /proc to read it from)")
     for w in warnings:
         print(f"  warning: {w}")
 
