@@ -146,10 +146,15 @@ def _compiled(dispatcher, args: tuple):  # noqa: ANN001, ANN202 - numba's dispat
     """The compiled function the dispatcher picked for these arguments, to call the next slices with the
     same argument types: the dispatcher resolves the types of all the records' arrays (70-odd) at every
     call, 70-140 µs on this machine, against 14-28 µs for the entry point's unboxing alone (the paper's
-    arm in 0.1 s chunks: 0.6-1.4 ms per simulated second, 10-20 % of its run). Falls back to the
-    dispatcher if numba keeps its overloads otherwise."""
+    arm in 0.1 s chunks: 0.6-1.4 ms per simulated second, 10-20 % of its run). A kernel has one
+    compiled overload in nearly every process, and then it is the one the dispatcher just ran: found
+    without typing the arguments again (which costs as much as a dispatcher call, paid once per run: a
+    2-s tuning trial has two slices). Falls back to the dispatcher if numba keeps its overloads otherwise."""
     try:
-        return dispatcher.overloads[tuple(dispatcher.typeof_pyval(a) for a in args)].entry_point
+        overloads = dispatcher.overloads
+        if len(overloads) == 1:
+            return next(iter(overloads.values())).entry_point
+        return overloads[tuple(dispatcher.typeof_pyval(a) for a in args)].entry_point
     except (AttributeError, KeyError, TypeError):
         return dispatcher
 
