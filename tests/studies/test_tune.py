@@ -108,6 +108,10 @@ seed = 3
 [space]
 "controllers.oc.c[1]" = { uniform = [0.0, 4.0], step = 0.25 }
 '''
+STEPPED_OFFSET = '"controllers.oc.c[1]" = { uniform = [0.0, 4.0], step = 0.25 }'
+#: OPTIMUM's space with a continuous offset and the gain too: two keys, for TPE's model-based proposals.
+OFFSET_AND_GAIN = ('"controllers.oc.c[1]" = { uniform = [0.0, 4.0] }\n'
+                   '"controllers.oc.kp" = { log_uniform = [20.0, 400.0] }')
 
 
 def test_the_offset_that_cancels_the_bias_is_found(tmp_path: Path, plugin: Path,
@@ -133,9 +137,7 @@ def test_start_from_base_makes_the_base_gains_the_first_trial(tmp_path: Path, pl
                                                              capsys: pytest.CaptureFixture[str]) -> None:
     # trial 0 is the base's own gains (c = 0 on joint 1, kp = 100: the plugin's defaults), so its value is
     # that of the base scenario run as it is, and the tune's best is never worse than it
-    body = OPTIMUM.replace("trials = 30", "trials = 4\nstart_from_base = true").replace(
-        '"controllers.oc.c[1]" = { uniform = [0.0, 4.0], step = 0.25 }',
-        '"controllers.oc.c[1]" = { uniform = [0.0, 4.0] }\n"controllers.oc.kp" = { log_uniform = [20.0, 400.0] }')
+    body = OPTIMUM.replace("trials = 30", "trials = 4\nstart_from_base = true").replace(STEPPED_OFFSET, OFFSET_AND_GAIN)
     f = _tune_file(tmp_path, body)
     _, res = _tune(capsys, f, plugin, tmp_path / "runs")
     rows = _csv(Path(res["dir"]) / "trials.csv")
@@ -305,9 +307,7 @@ def _without_wall_time(path: Path) -> list[dict[str, str]]:
 def test_two_workers_give_the_same_trials_twice(tmp_path: Path, plugin: Path,
                                                 capsys: pytest.CaptureFixture[str]) -> None:
     # TPE's first 10 trials are its random start-up: 12 trials reach its model-based proposals
-    body = OPTIMUM.replace("trials = 30", "trials = 12").replace(
-        '"controllers.oc.c[1]" = { uniform = [0.0, 4.0], step = 0.25 }',
-        '"controllers.oc.c[1]" = { uniform = [0.0, 4.0] }\n"controllers.oc.kp" = { log_uniform = [20.0, 400.0] }')
+    body = OPTIMUM.replace("trials = 30", "trials = 12").replace(STEPPED_OFFSET, OFFSET_AND_GAIN)
     f = _tune_file(tmp_path, body)
     _, a = _tune(capsys, f, plugin, tmp_path / "runs_a", "--workers", "2")
     _, b = _tune(capsys, f, plugin, tmp_path / "runs_b", "--workers", "2")
@@ -322,9 +322,7 @@ def test_a_dask_cluster_gives_the_trials_of_as_many_local_workers(tmp_path: Path
     # --scheduler asks a batch of the cluster's threads (2 here) and tells it in trial order: the
     # trials are those of --workers 2 on local processes, whichever cluster worker ran which
     distributed = pytest.importorskip("distributed", reason="dask[distributed] is not installed")
-    body = OPTIMUM.replace("trials = 30", "trials = 12").replace(
-        '"controllers.oc.c[1]" = { uniform = [0.0, 4.0], step = 0.25 }',
-        '"controllers.oc.c[1]" = { uniform = [0.0, 4.0] }\n"controllers.oc.kp" = { log_uniform = [20.0, 400.0] }')
+    body = OPTIMUM.replace("trials = 30", "trials = 12").replace(STEPPED_OFFSET, OFFSET_AND_GAIN)
     f = _tune_file(tmp_path, body)
     _, local = _tune(capsys, f, plugin, tmp_path / "runs_local", "--workers", "2")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
@@ -449,8 +447,7 @@ def test_values_that_do_not_validate_together_fail_the_trial_with_the_message(
     # each end of each range is valid against the base (start 0, end 0.45), but start 0.3 with
     # end 0.1 is not: that trial fails, its message kept, and it counts (4 grid points, 4 trials)
     body = OPTIMUM.replace("trials = 30", 'trials = 4\nsampler = "grid"').replace(
-        '"controllers.oc.c[1]" = { uniform = [0.0, 4.0], step = 0.25 }',
-        '"faults.0.start" = { choice = [0.0, 0.3] }\n"faults.0.end" = { choice = [0.1, 0.4] }')
+        STEPPED_OFFSET, '"faults.0.start" = { choice = [0.0, 0.3] }\n"faults.0.end" = { choice = [0.1, 0.4] }')
     f = _tune_file(tmp_path, body, base=BASE.replace("start = 0.0", "start = 0.0\nend = 0.45"))
     _, res = _tune(capsys, f, plugin, tmp_path / "runs")
     rows = _csv(Path(res["dir"]) / "trials.csv")
@@ -647,8 +644,7 @@ def test_the_trials_are_those_of_optuna_on_its_own_storage(tmp_path: Path, plugi
 
     body = OPTIMUM.replace("trials = 30", "trials = 14").replace(
         'objectives = ["rmse:min"]', 'objectives = ["rmse:min"]\nconstraints = ["peak_u <= 47.5"]').replace(
-        '"controllers.oc.c[1]" = { uniform = [0.0, 4.0], step = 0.25 }',
-        '"controllers.oc.c[1]" = { uniform = [0.0, 4.0] }\n"controllers.oc.kp" = { log_uniform = [20.0, 400.0] }')
+        STEPPED_OFFSET, OFFSET_AND_GAIN)
     f = _tune_file(tmp_path, body)
     _, res = _tune(capsys, f, plugin, tmp_path / "runs", "--workers", str(workers))
     spec = load_tune(f)
