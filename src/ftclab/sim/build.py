@@ -262,13 +262,13 @@ def build(sc: Scenario, ctrls: list[ControllerConfig], file: str | None = None) 
     return specs
 
 
-def with_controller(spec: SimSpec, c: ControllerConfig) -> SimSpec:
+def with_controller(spec: SimSpec, c: ControllerConfig, sz: Sizes | None = None) -> SimSpec:
     """``spec`` with controller ``c`` instead of its own, on the same scenario: what :func:`build`
     gives for ``c`` (its law's arrays made by the same functions), the shared arrays reused; a
-    tune's trial that changes only gains."""
+    tune's trial that changes only gains. ``sz``: ``c``'s sizes where the caller has them."""
     law, n = c.spec, spec.n
     z0, zlo, zhi = state_arrays(law, n, c.params)
-    out = replace(spec, label=c.label, controller=c.type, law=law, sizes=sizes(law, n, c.params),
+    out = replace(spec, label=c.label, controller=c.type, law=law, sizes=sz or sizes(law, n, c.params),
                   cp=parameter_vector(law, c.params, n), gains=gain_fields(law, c.params, n), z0=z0, zlo=zlo,
                   zhi=zhi)
     out.native()

@@ -147,6 +147,9 @@ def source(spec: LawSpec, n: int, sz: Sizes, fields: tuple[tuple[str, str, int],
 
 
 _LOADED: dict[str, Any] = {}
+# A loaded law's wrapper by its spec object (kept alive here, so its id is not reused): a tune's trials ask
+# for the same wrapper hundreds of times, and its source (with a plugin's files hashed) need not be made again.
+_BY_SPEC: dict[tuple[int, int, Sizes, tuple[tuple[str, str, int], ...]], tuple[LawSpec, Any]] = {}
 
 
 def _key(text: str) -> str:
@@ -171,6 +174,10 @@ def native(spec: LawSpec, n: int, sz: Sizes, fields: tuple[tuple[str, str, int],
 
     Raises :class:`PluginError` naming the law's file and function when numba cannot compile it.
     """
+    memo = (id(spec), n, sz, fields)
+    got = _BY_SPEC.get(memo)
+    if got is not None and got[0] is spec:
+        return got[1]
     text = source(spec, n, sz, fields, code_digest(spec))
     key = _key(text)
     fn = _LOADED.get(key)
@@ -192,6 +199,7 @@ def native(spec: LawSpec, n: int, sz: Sizes, fields: tuple[tuple[str, str, int],
             _marker(key).touch()
         except OSError:
             pass  # only a hint for the next run's message
+    _BY_SPEC[memo] = (spec, fn)
     return fn
 
 

@@ -30,6 +30,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import json
+import math
 import os
 import threading
 import uuid
@@ -61,6 +62,8 @@ def _iso(d: datetime) -> str:
 
 def _as_read(value: Any) -> Any:
     """``value`` as a reader of its JSON record gets it (TypeError, as Optuna's journal gives, when it is not JSON)."""
+    if type(value) in (str, int, bool) or value is None or (type(value) is float and math.isfinite(value)):
+        return value  # reads back as itself (a float by repr); nan and inf take JSON's own path
     return json.loads(json.dumps(value))
 
 
@@ -78,6 +81,7 @@ class TuneJournal(InMemoryStorage):
         self._held: list[str] | None = None
         self._study_ids: dict[int, int] = {}  # in memory -> in the file
         self._trial_ids: dict[int, int] = {}
+        self._dist_json: dict[int, tuple[BaseDistribution, str]] = {}  # by id, the distribution kept alive
         self._read()
         self._next_study = max(self._study_ids.values(), default=-1) + 1
         self._next_trial = max(self._trial_ids.values(), default=-1) + 1
@@ -179,9 +183,11 @@ class TuneJournal(InMemoryStorage):
     def set_trial_param(self, trial_id: int, param_name: str, param_value_internal: float,
                         distribution: BaseDistribution) -> None:
         super().set_trial_param(trial_id, param_name, param_value_internal, distribution)
+        got = self._dist_json.get(id(distribution))
+        if got is None or got[0] is not distribution:  # the study asks with the same objects every trial
+            got = self._dist_json[id(distribution)] = (distribution, distribution_to_json(distribution))
         self._append(SET_TRIAL_PARAM, {"trial_id": self._trial_ids[trial_id], "param_name": param_name,
-                                       "param_value_internal": param_value_internal,
-                                       "distribution": distribution_to_json(distribution)})
+                                       "param_value_internal": param_value_internal, "distribution": got[1]})
 
     def set_trial_state_values(self, trial_id: int, state: TrialState, values: Sequence[float] | None = None) -> bool:
         if not super().set_trial_state_values(trial_id, state, values):

@@ -135,7 +135,7 @@ class TrialScenarios:
             same = False
         if not same:  # the memory check must see them: the full path
             return case_scenario(spec, params, c, resolve=False)
-        return CaseScenario(c, sc, ctrls, "", "", self._specs(c, sc, ctrl0, ctrls[0]) if build else None)
+        return CaseScenario(c, sc, ctrls, "", "", self._specs(c, sc, ctrl0, ctrls[0], size0) if build else None)
 
     def _table(self, table: Mapping[str, Any], params: Mapping[str, Any]) -> dict[str, Any]:
         """The tuned law's table with the trial's values: what :func:`trial_overrides` applied by
@@ -161,14 +161,15 @@ class TrialScenarios:
         out.update(lists)
         return out
 
-    def _specs(self, c: int, sc: Any, ctrl0: Any, ctrl: Any) -> list[Any] | None:
-        """The trial's built specs; None (the worker builds it, and reports what fails) on any error."""
+    def _specs(self, c: int, sc: Any, ctrl0: Any, ctrl: Any, sz: Any) -> list[Any] | None:
+        """The trial's built specs (``sz``: the law's sizes, the case's); None (the worker builds it, and
+        reports what fails) on any error."""
         from ftclab.sim.build import build, with_controller
 
         try:
             if c not in self._built:
                 self._built[c] = build(sc, [ctrl0])[0]
-            return [with_controller(self._built[c], ctrl)]
+            return [with_controller(self._built[c], ctrl, sz)]
         except Exception:  # noqa: BLE001 - the worker's build raises it again, as a failed trial
             return None
 

@@ -438,18 +438,29 @@ def _abandoned(name: str, tdir: Path, spec: TuneSpec, done: int) -> str:
             f"ftclab tune {spec.file} --resume {tdir.name}")
 
 
+def _told(study: Any, trial: Any, values: list[float] | None = None, state: Any = None) -> None:
+    """``study.tell`` without the deep copy of the trial that it returns and that is not used here (a
+    sixth of a tell); ``study.tell`` itself where Optuna's internal function is not there."""
+    try:
+        from optuna.study._tell import _tell_with_warning
+    except ImportError:  # pragma: no cover - another Optuna
+        study.tell(trial, values, state=state)
+        return
+    _tell_with_warning(study=study, trial=trial, value_or_values=values, state=state)
+
+
 def _tell(study: Any, trial: Any, ev: Evaluation, spec: TuneSpec) -> str:
     from optuna.trial import TrialState
 
     trial.set_user_attr("wall_time", ev.wall_time)
     if ev.interrupted:
         trial.set_user_attr("interrupted", True)
-        study.tell(trial, state=TrialState.FAIL)
+        _told(study, trial, state=TrialState.FAIL)
         study.enqueue_trial(dict(trial.params), skip_if_exists=False)
         return "interrupted"
     if ev.error is not None:
         trial.set_user_attr("error", ev.error)
-        study.tell(trial, state=TrialState.FAIL)
+        _told(study, trial, state=TrialState.FAIL)
         return "fail"
     for i, c in enumerate(ev.constraints):  # tpe and nsga2 read them (values <= 0: feasible)
         trial.set_constraint(str(i), c)
@@ -457,5 +468,5 @@ def _tell(study: Any, trial: Any, ev: Evaluation, spec: TuneSpec) -> str:
     trial.set_user_attr("status", ev.statuses)
     if len(spec.cases) > 1:
         trial.set_user_attr("cases", ev.metrics)
-    study.tell(trial, ev.values)
+    _told(study, trial, ev.values)
     return "complete" if all(math.isfinite(v) for v in ev.values or ()) else "complete (not ok: penalised)"
