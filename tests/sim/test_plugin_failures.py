@@ -202,7 +202,7 @@ def test_every_command_that_simulates_ends_a_law_stuck_in_a_call_on_a_second_ctr
     tune = ('[tune]\nname = "loop"\nbase = "../s.toml"\ncontroller = "looping"\nobjectives = ["rmse:min"]\n'
             'trials = 2\nseed = 1\nsampler = "random"\n[space]\n"controllers.looping.k" = { uniform = [5.0, 20.0] }\n')
     sweep = '[sweep]\nname = "loop"\nbase = "../s.toml"\nlog = "full"\n[grid]\n"controllers.looping.k" = [10.0, 20.0]\n'
-    commands = {"tune1": ["tune", "t.toml", "--workers", "1"], "tune2": ["tune", "t.toml", "--workers", "2"],
+    commands = {"tune1": ["tune", "t.toml", "--workers", "1", "--json"], "tune2": ["tune", "t.toml", "--workers", "2"],
                 "reproduce": ["reproduce", "--scenarios", "../sc", "--job", "normal", "--part", "paper", "--out", "rep"],
                 "sweep": ["sweep", "w.toml", "--workers", "1"]}
     (tmp_path / "s.toml").write_text(scenario, encoding="utf-8")
@@ -257,6 +257,7 @@ def test_every_command_that_simulates_ends_a_law_stuck_in_a_call_on_a_second_ctr
     # the tune in this process ends at once, its journal as a kill would leave it; on workers the
     # trials are told interrupted and the outputs written
     assert got["tune1"][2].strip().splitlines()[-1].startswith("SIGINT: a trial did not return from a call"), got["tune1"][2]
+    assert json.loads(got["tune1"][1])["trials"] == 0, got["tune1"][1]  # counted from its journal: the one trial never ended
     assert "interrupted: 0/2 trials" in got["tune2"][1], got["tune2"][1]
     # both resume (the law mended) to the 2 trials asked, each counted once: nothing written was corrupted
     plugin.write_text(MENDED, encoding="utf-8")

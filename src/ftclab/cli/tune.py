@@ -126,6 +126,16 @@ def _eta(t0: float, now: float, run: int, left: int) -> str:
     return f"{left * (now - t0) / run:.0f} s"
 
 
+def _counted(tdir: Path, spec: Any) -> int | None:
+    """The trials that count in the tune's journal (read as ``--resume`` reads it); None if it cannot be read."""
+    from ftclab.studies.tune import study as st
+
+    try:
+        return sum(1 for t in st.open_study(tdir, spec).get_trials(deepcopy=False) if st.counts(t))
+    except Exception:  # noqa: BLE001 - the process is ending on an abandoned trial: the line must still go out
+        return None
+
+
 def _reporter(quiet: bool) -> Any:
     from ftclab.studies.tune.study import Reporter
 
@@ -198,7 +208,8 @@ def run_command(tune_file: str, *, trials: int | None = None, workers: int | Non
         if json_out:  # a trial abandoned (stuck in a call) ends the process: --json still names the tune
             kept = tdir
             stopper.on_abandoned = lambda _: sys.stdout.write(json.dumps(
-                {"id": kept.name, "dir": str(kept), "status": "interrupted", "trials": None, "best": []}) + "\n")
+                {"id": kept.name, "dir": str(kept), "status": "interrupted", "trials": _counted(kept, spec),
+                 "best": []}) + "\n")
         outcome = st.run_tune(spec, tdir, workers=batch, target=trials, reporter=reporter,
                               should_stop=should_stop, hard_stop=lambda: stopper.count > 1, pool=pool,
                               guard=stopper.guard)
