@@ -488,18 +488,9 @@ def test_ctrl_c_stops_after_the_running_trials_and_resumes(tmp_path: Path, plugi
     res = json.loads(out)
     assert res["status"] == "interrupted" and 0 < res["trials"] < 40
     rows = _csv(Path(res["dir"]) / "trials.csv")
-    # none cut short; the one trial asked ahead (ask_ahead) while the last ran was never run
-    complete = [r for r in rows if r["state"] == "COMPLETE"]
-    not_run = [r for r in rows if r["state"] != "COMPLETE"]
-    assert len(complete) == res["trials"] and len(not_run) == 1
-    assert not_run[0]["error"] == "not run: asked ahead, the tune stopped"
-    last = max(int(r["number"]) for r in rows)
+    assert all(r["state"] == "COMPLETE" for r in rows) and len(rows) == res["trials"]  # none cut short
     _, again = _tune(capsys, f, plugin, runs, "--resume", res["id"])
-    rows = _csv(Path(res["dir"]) / "trials.csv")
-    assert again["trials"] == 40 and sum(r["state"] == "COMPLETE" for r in rows) == 40
-    # redone first on resume, under the next number
-    (first,) = [r for r in rows if int(r["number"]) == last + 1]
-    assert first["state"] == "COMPLETE" and first["params.controllers.oc.c[1]"] == not_run[0]["params.controllers.oc.c[1]"]
+    assert again["trials"] == 40 and len(_csv(Path(res["dir"]) / "trials.csv")) == 40
 
 
 def test_a_journal_cut_mid_line_and_a_stale_lock_are_repaired(tmp_path: Path) -> None:
@@ -635,17 +626,16 @@ def test_a_gains_only_trial_gives_the_values_of_its_scenario_rebuilt(tmp_path: P
     assert rebuilt.specs is None and rebuilt.scenario.faults[0].torque == 1.25  # N m: the trial's
 
 
-@pytest.mark.parametrize(("workers", "ahead"), [(1, True), (2, True), (2, False)])
-def test_the_trials_are_those_of_optuna_on_its_own_storage(tmp_path: Path, plugin: Path, workers: int, ahead: bool,
+@pytest.mark.parametrize("workers", [1, 2])
+def test_the_trials_are_those_of_optuna_on_its_own_storage(tmp_path: Path, plugin: Path, workers: int,
                                                            capsys: pytest.CaptureFixture[str]) -> None:
     # The tune keeps its study in memory and writes the journal's records itself (TuneJournal). A
     # second method: Optuna's TPE on Optuna's default storage, asked in the tune's batches and told
     # the values and constraints the tune's journal holds, read back by Optuna's own JournalStorage,
     # proposes the same parameters, float for float: the journal holds what was told, and the
     # sampler saw what it sees on Optuna's storage. 14 trials: TPE's 10 random start-up ones, then 4
-    # from its model (with the batch of 2, two of them asked beside a running trial; with ask_ahead,
-    # the next round asked beside the running round). The trials' peak |u| is 46.7-48.3 N m (gravity
-    # at the setpoint, the bias, the offset): 47.5 splits them.
+    # from its model (with the batch of 2, two of them asked beside a running trial). The trials'
+    # peak |u| is 46.7-48.3 N m (gravity at the setpoint, the bias, the offset): 47.5 splits them.
     import optuna
 
     from ftclab.studies.tune.space import distributions
@@ -655,12 +645,9 @@ def test_the_trials_are_those_of_optuna_on_its_own_storage(tmp_path: Path, plugi
     body = OPTIMUM.replace("trials = 30", "trials = 14").replace(
         'objectives = ["rmse:min"]', 'objectives = ["rmse:min"]\nconstraints = ["peak_u <= 47.5"]').replace(
         STEPPED_OFFSET, OFFSET_AND_GAIN)
-    if not ahead:
-        body = body.replace("[space]", "ask_ahead = false\n[space]")
     f = _tune_file(tmp_path, body)
     _, res = _tune(capsys, f, plugin, tmp_path / "runs", "--workers", str(workers))
     spec = load_tune(f)
-    assert spec.ask_ahead is ahead
     told = sorted(open_study(Path(res["dir"]), spec).get_trials(deepcopy=False), key=lambda t: t.number)
     assert len(told) == 14 and all(t.state.name == "COMPLETE" for t in told)
     feasible = [all(v <= 0 for v in t.constraints.values()) for t in told]
@@ -669,16 +656,11 @@ def test_the_trials_are_those_of_optuna_on_its_own_storage(tmp_path: Path, plugi
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     plain = optuna.create_study(sampler=optuna.samplers.TPESampler(seed=spec.seed), directions=spec.directions)
     dists = distributions(spec.dims)
-    rounds = [told[k:k + workers] for k in range(0, len(told), workers)]
-    # ask_ahead: round r + 1 is asked before round r is told (round 0 alone at first); else after
-    asked = [[plain.ask(dists) for _ in rounds[0]]]
-    for r, batch in enumerate(rounds):
-        if ahead and r + 1 < len(rounds):
-            asked.append([plain.ask(dists) for _ in rounds[r + 1]])
-        assert [a.params for a in asked[r]] == [t.params for t in batch]
-        for a, t in zip(asked[r], batch):
+    for k in range(0, len(told), workers):
+        batch = told[k:k + workers]
+        asked = [plain.ask(dists) for _ in batch]
+        assert [a.params for a in asked] == [t.params for t in batch]
+        for a, t in zip(asked, batch):
             for key, c in t.constraints.items():
                 a.set_constraint(key, c)
             plain.tell(a, t.values)
-        if not ahead and r + 1 < len(rounds):
-            asked.append([plain.ask(dists) for _ in rounds[r + 1]])

@@ -70,14 +70,11 @@ def _optuna_alone(tmp: Path, k: int, told: list[dict[str, object]]) -> float:
     study = optuna.create_study(sampler=make_sampler(spec), directions=spec.directions)
     dists = distributions(spec.dims)
     c = time.process_time()
-    trial = study.ask(dists)
-    for i, tr in enumerate(told):  # in the tune's order: with ask_ahead, trial i + 1 is asked before i is told
-        nxt = study.ask(dists) if spec.ask_ahead and i + 1 < len(told) else None
+    for tr in told:
+        trial = study.ask(dists)
         if trial.params != tr["params"]:
             raise RuntimeError(f"Optuna alone proposed {trial.params} for trial {trial.number}, the tune {tr['params']}")
         study.tell(trial, tr["values"])
-        if i + 1 < len(told):
-            trial = nxt if nxt is not None else study.ask(dists)
     return time.process_time() - c
 
 

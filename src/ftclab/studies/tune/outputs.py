@@ -86,8 +86,7 @@ def trials_csv(spec: TuneSpec, trials: Sequence[Any]) -> str:
             continue
         cons = [t.constraints.get(str(i)) for i in range(len(spec.constraints))]
         vals = list(t.values) if t.values is not None else [None] * len(spec.objectives)
-        err = t.user_attrs.get("error") or ("not run: asked ahead, the tune stopped" if t.user_attrs.get("not_run")
-                                            else "interrupted" if t.user_attrs.get("interrupted") else "")
+        err = t.user_attrs.get("error") or ("interrupted" if t.user_attrs.get("interrupted") else "")
         w.writerow([t.number, t.state.name, *[_cell(t.params.get(d.key)) for d in spec.dims],
                     *[_cell(v) for v in vals],
                     *[_cell(c) for c in cons],

@@ -13,7 +13,6 @@
     sampler = "auto"                     # auto (tpe: one objective, nsga2: several), tpe, nsga2, cmaes, random, grid
     population = 20                      # nsga2's population size (default 50)
     start_from_base = true               # trial 0: the base scenario's own values (the gains as they are)
-    ask_ahead = true                     # the next round asked while one runs (false: after it is told)
 
     [space]
     "controllers.inftsmc.k1" = { log_uniform = [0.1, 100.0] }
@@ -111,8 +110,6 @@ class TuneSpec:
     base_data: dict[str, Any] = field(default_factory=dict)  # the base scenario's TOML mapping
     #: start_from_base: the base scenario's value of every [space] key (the first trial of a new study)
     start: dict[str, Any] | None = None
-    #: the next round of trials asked while one runs, the sampler seeing it running (see study.run_tune)
-    ask_ahead: bool = True
 
     @property
     def directions(self) -> list[str]:
@@ -143,8 +140,6 @@ def _models() -> dict[str, Any]:
         sampler: Literal["auto", "tpe", "nsga2", "cmaes", "random", "grid"] = Field("auto")
         population: int | None = Field(None, ge=2, le=10_000, description="nsga2's population size.")
         start_from_base: bool = Field(False, description="The first trial is the base scenario's own values.")
-        ask_ahead: bool = Field(True, description="Ask the next round of trials while one runs (the sampler "
-                                "sees it running); false: after its values are told.")
 
         @field_validator("name")
         @classmethod
@@ -460,7 +455,7 @@ def parse_tune(data: dict[str, Any], file: str, raw: bytes = b"", *, base: Any =
                     base_raw=base_raw, controller=head.controller, objectives=objectives, constraints=constraints,
                     trials=head.trials, seed=head.seed, sampler=sampler, population=head.population, dims=dims,
                     cases=cases, aggregate=aggregate, alpha=alpha, joint_base=joint_base, base_data=base_data,
-                    start=start, ask_ahead=head.ask_ahead)
+                    start=start)
 
 
 def _start_values(dims: list[Dimension], resolved: dict[str, Any], joint_base: dict[str, list[float]],

@@ -6,12 +6,7 @@ parallel trials). Only this process writes it: the workers just simulate.
 
 Determinism: each round asks ``workers`` trials from the seeded sampler, evaluates them at once
 (on the campaign's persistent local worker processes, or in this process for one worker) and
-tells the results in trial order, so the same file, seed and ``--workers`` give the same trials.
-With ``ask_ahead`` (the default) the next round is asked while one runs, in a thread, once the
-running round is under way and before it is told: the sampler sees the rounds before as told and the
-running one as running (TPE's constant liar), at the same point every time, so the trials are again
-fixed by the file, the seed and ``--workers``; the sampler's time then hides behind the simulations
-where a core is free (for TPE 1.3-3 ms a trial, 4-9 % of a 2 s trial of the paper's arm). With
+tells the results in trial order, so the same file, seed and ``--workers`` give the same trials. With
 ``--scheduler`` the batch runs on a Dask cluster (the campaign's DaskBackend) under the same rule: the
 batch size (``--workers``, by default the cluster's thread count) fixes the trials, whichever worker
 runs which.
@@ -19,8 +14,7 @@ runs which.
 Counting: a trial counts toward ``trials`` when it is COMPLETE, or FAIL with an ``error`` (its
 evaluation raised: the message is kept). A trial cut short (this process killed while it ran, so
 it is still RUNNING in the journal; or stopped by a second Ctrl-C) is marked FAIL with
-``interrupted`` and its parameters are enqueued, so ``--resume`` redoes it under a new number; so is
-a trial asked ahead that never ran because the tune stopped (marked ``not_run`` too).
+``interrupted`` and its parameters are enqueued, so ``--resume`` redoes it under a new number.
 """
 
 from __future__ import annotations
@@ -386,12 +380,6 @@ def run_tune(spec: TuneSpec, tdir: Path, *, workers: int = 1, target: int | None
         done = sum(1 for t in study.get_trials(deepcopy=False) if counts(t))
         backend: Any = None
         status = "complete"
-
-        def ask(k: int) -> list[Any]:
-            with held():
-                return [study.ask(dists) for _ in range(k)]
-
-        ahead: _Ahead | None = None  # the next round, being asked while this one runs
         try:
             while done < target:
                 if stop():
@@ -403,8 +391,9 @@ def run_tune(spec: TuneSpec, tdir: Path, *, workers: int = 1, target: int | None
                                else _InProcess(guard, lambda name: _abandoned(name, tdir, spec, done))
                                if workers == 1 else _Pool.local(workers, warm))
                     rep.started(tdir.name, tdir, target, done, backend.label)
-                trials = ahead.result() if ahead is not None else ask(min(workers, target - done))
-                ahead = None
+                k = min(workers, target - done)
+                with held():
+                    trials = [study.ask(dists) for _ in range(k)]
                 batches: list[list[Any]] = []
                 errors: dict[int, str] = {}
                 for i, trial in enumerate(trials):
@@ -417,12 +406,7 @@ def run_tune(spec: TuneSpec, tdir: Path, *, workers: int = 1, target: int | None
                         errors[i] = scenario_error_text(err)
                         tasks = []
                     batches.append(tasks)
-                more = target - done - len(trials)  # trials still to ask if all of this round count
-                if spec.ask_ahead and more > 0:
-                    ahead = _Ahead(lambda k=min(workers, more): ask(k))
                 results = backend.run(ctx, batches, hard)
-                if ahead is not None:
-                    ahead.wait()  # before this round is told: the sampler saw it running, and only that
                 for i, trial in enumerate(trials):
                     if i in errors:
                         ev = Evaluation(None, [], False, errors[i], False, [], [], 0.0)
@@ -437,52 +421,12 @@ def run_tune(spec: TuneSpec, tdir: Path, *, workers: int = 1, target: int | None
                     rep.trial_done(trial.number, state, done, target, lambda: _best_text(spec, study))
             if status == "complete" and done < target:  # pragma: no cover - the loop ends at target
                 status = "interrupted"
-            if ahead is not None:  # asked ahead, never run (a stop): redone on resume, as a trial cut short
-                for trial in ahead.result():
-                    with held():
-                        trial.set_user_attr("not_run", True)
-                        _tell(study, trial, Evaluation(None, [], False, None, True, [], [], 0.0), spec)
-                ahead = None
         finally:
-            if ahead is not None:  # an error: its trials stay RUNNING in the journal, redone on resume
-                ahead.wait()
             if backend is not None:
                 backend.close(abandon=status != "complete")
         return TuneOutcome(tdir.name, tdir, status, done, target, backend.label if backend else "no trial left to run")
     finally:
         os.close(fd)
-
-
-class _Ahead:
-    """A round of trials asked in a thread while the running round's simulations hold no lock Optuna
-    needs (the kernel releases the GIL; worker processes run apart): the sampler's ask, ~1.3-3 ms a
-    trial with TPE, then costs no wall time where a core is free. Only this thread touches the study
-    until :meth:`wait` returns: the caller waits before it tells the running round, so the sampler
-    always sees the same trials, that round's as running (the same file, seed and --workers give the
-    same trials)."""
-
-    def __init__(self, ask: Callable[[], list[Any]]) -> None:
-        self._ask = ask
-        self._trials: list[Any] | None = None
-        self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._run, name="ftclab-ask-ahead", daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        try:
-            self._trials = self._ask()
-        except BaseException as err:  # noqa: BLE001 - raised again in the caller's thread by result()
-            self._error = err
-
-    def wait(self) -> None:
-        self._thread.join()
-
-    def result(self) -> list[Any]:
-        self._thread.join()
-        if self._error is not None:
-            raise self._error
-        assert self._trials is not None
-        return self._trials
 
 
 def _abandoned(name: str, tdir: Path, spec: TuneSpec, done: int) -> str:
