@@ -166,16 +166,16 @@ LOOPING = """
 from ftclab import Param, controller
 
 
-@controller("looping", params={"k": Param(10.0, gt=0.0)})
+@controller("looping", params={"k": Param(15.0, gt=0.0)})
 def looping(t, q, qd, qr, qdr, qddr, M, h, z, p, u, dz):
     for i in range(q.shape[0]):
         u[i] = -p.k * (q[i] - qr[i])
-    if t > 0.15:
+    if t > 0.15 and p.k > 11.0:
         while True:
             pass
 """
 # the same law with its loop mended: what a user resumes with
-MENDED = LOOPING.replace("    if t > 0.15:\n        while True:\n            pass\n", "")
+MENDED = LOOPING.replace("    if t > 0.15 and p.k > 11.0:\n        while True:\n            pass\n", "")
 
 
 def _ready(cmd: str, tmp: Path) -> bool:
@@ -200,12 +200,18 @@ def test_every_command_that_simulates_ends_a_law_stuck_in_a_call_on_a_second_ctr
     plugin.write_text(LOOPING, encoding="utf-8")
     scenario = minimal_toml(name="looping", sim={"duration": 0.3}, controllers={"looping": {}})
     tune = ('[tune]\nname = "loop"\nbase = "../s.toml"\ncontroller = "looping"\nobjectives = ["rmse:min"]\n'
-            'trials = 2\nseed = 1\nsampler = "random"\n[space]\n"controllers.looping.k" = { uniform = [5.0, 20.0] }\n')
-    sweep = '[sweep]\nname = "loop"\nbase = "../s.toml"\nlog = "full"\n[grid]\n"controllers.looping.k" = [10.0, 20.0]\n'
-    commands = {"tune1": ["tune", "t.toml", "--workers", "1", "--json"], "tune2": ["tune", "t.toml", "--workers", "2"],
+            'trials = 2\nseed = 1\nsampler = "random"\n[space]\n"controllers.looping.k" = { uniform = [12.0, 20.0] }\n')
+    # in this process: trial 0 the base's k = 6, which finishes; the later trials draw k from [5, 20] until
+    # one above 11 gets stuck (a few trials of ~10 ms each), so --json has finished trials to count
+    tune1 = (tune.replace('"../s.toml"', '"../s1.toml"').replace("trials = 2", "trials = 50\nstart_from_base = true")
+             .replace("[12.0, 20.0]", "[5.0, 20.0]"))
+    sweep = '[sweep]\nname = "loop"\nbase = "../s.toml"\nlog = "full"\n[grid]\n"controllers.looping.k" = [15.0, 20.0]\n'
+    commands = {"tune1": ["tune", "t1.toml", "--workers", "1", "--json"], "tune2": ["tune", "t.toml", "--workers", "2"],
                 "reproduce": ["reproduce", "--scenarios", "../sc", "--job", "normal", "--part", "paper", "--out", "rep"],
                 "sweep": ["sweep", "w.toml", "--workers", "1"]}
     (tmp_path / "s.toml").write_text(scenario, encoding="utf-8")
+    (tmp_path / "s1.toml").write_text(minimal_toml(name="looping", sim={"duration": 0.3},
+                                                   controllers={"looping": {"k": 6.0}}), encoding="utf-8")
     (tmp_path / "sc").mkdir()
     for stem in ("normal", "fault", "tloe"):  # reproduce's scenarios: the paper's three, here the looping one
         (tmp_path / "sc" / f"{stem}.toml").write_text(scenario, encoding="utf-8")
@@ -215,6 +221,7 @@ def test_every_command_that_simulates_ends_a_law_stuck_in_a_call_on_a_second_ctr
         d = tmp_path / key
         d.mkdir()
         (d / "t.toml").write_text(tune, encoding="utf-8")
+        (d / "t1.toml").write_text(tune1, encoding="utf-8")
         (d / "w.toml").write_text(sweep, encoding="utf-8")
         procs[key] = subprocess.Popen([*exe, *args, "--plugin", str(plugin), "--runs-dir", "runs"], cwd=d, env=env,
                                       stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
@@ -257,19 +264,28 @@ def test_every_command_that_simulates_ends_a_law_stuck_in_a_call_on_a_second_ctr
     # the tune in this process ends at once, its journal as a kill would leave it; on workers the
     # trials are told interrupted and the outputs written
     assert got["tune1"][2].strip().splitlines()[-1].startswith("SIGINT: a trial did not return from a call"), got["tune1"][2]
-    assert json.loads(got["tune1"][1])["trials"] == 0, got["tune1"][1]  # counted from its journal: the one trial never ended
+    # --json counts the trials its journal holds as done (read back here with Optuna's own reader): at
+    # least the base's k = 6, none of them the stuck one
+    import optuna
+
+    (journal,) = (tmp_path / "tune1" / "runs" / "tunes").glob("*/study.journal")
+    study = optuna.load_study(study_name="tune", storage=optuna.storages.JournalStorage(
+        optuna.storages.journal.JournalFileBackend(str(journal))))
+    complete = [t for t in study.get_trials(deepcopy=False) if t.state.name == "COMPLETE"]
+    assert json.loads(got["tune1"][1])["trials"] == len(complete) >= 1, got["tune1"][1]
+    assert all(t.params["controllers.looping.k"] <= 11.0 for t in complete)
     assert "interrupted: 0/2 trials" in got["tune2"][1], got["tune2"][1]
-    # both resume (the law mended) to the 2 trials asked, each counted once: nothing written was corrupted
+    # both resume (the law mended) to the trials asked, each counted once: nothing written was corrupted
     plugin.write_text(MENDED, encoding="utf-8")
-    for key in ("tune1", "tune2"):
+    for key, file, n in (("tune1", "t1.toml", 50), ("tune2", "t.toml", 2)):
         (tdir,) = (tmp_path / key / "runs" / "tunes").iterdir()
         capsys.readouterr()
-        code = main(["tune", str(tmp_path / key / "t.toml"), "--plugin", str(plugin), "--runs-dir",
+        code = main(["tune", str(tmp_path / key / file), "--plugin", str(plugin), "--runs-dir",
                      str(tmp_path / key / "runs"), "--resume", tdir.name, "--json", "-q"])
         res = json.loads(capsys.readouterr().out)
-        assert code == 0 and res["status"] == "complete" and res["trials"] == 2, (key, res)
+        assert code == 0 and res["status"] == "complete" and res["trials"] == n, (key, res)
         states = [r.split(",")[1] for r in (tdir / "trials.csv").read_text().splitlines()[1:]]
-        assert states.count("COMPLETE") == 2 and set(states) <= {"COMPLETE", "FAIL"}, (key, states)
+        assert states.count("COMPLETE") == n and set(states) <= {"COMPLETE", "FAIL"}, (key, states)
 
 
 # ----------------------------------------------------------------------------- a plugin's run, later

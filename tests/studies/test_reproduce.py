@@ -570,6 +570,22 @@ def test_the_tuned_part_tunes_each_law_and_judges_it_on_held_out_cases(tmp_path,
     assert "Torque: tuned, the redundant controller" in report
 
 
+def test_the_held_out_late_rmse_is_of_the_cases_finished():
+    # A run that diverged inside the late window still has a finite late RMSE, of a window it did not
+    # live through (the tuned INFTSMC on the Panda once read 2.4 rad so): it is left out of the late-RMSE
+    # and worst-joint figures, while the error it reached stays in the largest error after the fault.
+    from ftclab.studies.paper import tuned
+
+    def case(status: str, rmse: float) -> dict:
+        return {"metrics": {"law": {"status": status, "per_joint": {"rmse_late": [rmse]},
+                                    "overall": {"rmse_late": rmse, "peak_u": 1.0, "max_abs_e_after_fault": rmse}}},
+                "peak_tau": {"law": 1.0}}
+
+    s = tuned.heldout_summary("law", [case("ok", 1e-3), case("diverged", 2.4), case("ok", 3e-3)])
+    assert s["rmse_late"]["n"] == 2 and s["rmse_late"]["max"] == 3e-3 and s["worst_joint"]["max"] == 3e-3
+    assert s["ok"] == 2 and s["cases"] == 3 and s["max_after_fault"]["max"] == 2.4
+
+
 def _mcap_peak_tau(path: Path) -> dict[str, float]:
     """Per controller, max |τ| over every message of its channel: the official reader and protobuf decoder."""
     from mcap.reader import make_reader

@@ -664,3 +664,20 @@ def test_the_trials_are_those_of_optuna_on_its_own_storage(tmp_path: Path, plugi
             for key, c in t.constraints.items():
                 a.set_constraint(key, c)
             plain.tell(a, t.values)
+
+
+def test_reading_a_tune_writes_nothing_into_its_journal(tmp_path: Path, plugin: Path,
+                                                        capsys: pytest.CaptureFixture[str]) -> None:
+    # open_study made the study with create_study(load_if_exists=True): on Optuna's JournalStorage that
+    # appends a CREATE_STUDY record before it finds the name taken, so every reader of a finished tune
+    # (the command's own outputs after its trials, --json's count after a stuck trial) wrote one
+    from ftclab.studies.tune.spec import load_tune
+    from ftclab.studies.tune.study import JOURNAL, open_study
+
+    f = _tune_file(tmp_path, OPTIMUM.replace("trials = 30", "trials = 2"))
+    _, res = _tune(capsys, f, plugin, tmp_path / "runs")
+    journal = Path(res["dir"]) / JOURNAL
+    before = journal.read_bytes()
+    assert before.count(b'"op_code":0,') == 1  # CREATE_STUDY once: the tune's own outputs wrote none
+    study = open_study(Path(res["dir"]), load_tune(f))
+    assert len(study.get_trials(deepcopy=False)) == 2 and journal.read_bytes() == before

@@ -56,7 +56,7 @@ def _study(tmp: Path, trials: int, k: int, sampler: str = "tpe") -> tuple[float,
     return cpu, wall, [{"params": dict(tr.params), "values": tr.values} for tr in trials_]
 
 
-def _optuna_alone(tmp: Path, k: int, told: list[dict[str, object]]) -> float:
+def _optuna_alone(tmp: Path, k: int, trials: list[dict[str, object]]) -> float:
     """CPU seconds of Optuna's own part of the same tune: its sampler asked and told the same values in
     order on Optuna's in-memory storage, nothing of ftclab's around it (the proposals must be the tune's:
     checked, or the figure would be of another study)."""
@@ -64,21 +64,21 @@ def _optuna_alone(tmp: Path, k: int, told: list[dict[str, object]]) -> float:
 
     from ftclab.studies.tune.space import distributions
     from ftclab.studies.tune.spec import load_tune
-    from ftclab.studies.tune.study import make_sampler
+    from ftclab.studies.tune.study import make_sampler, told
 
     spec = load_tune(tmp / f"bench{k}.toml")  # round k's file: its sampler
     study = optuna.create_study(sampler=make_sampler(spec), directions=spec.directions)
     dists = distributions(spec.dims)
     c = time.process_time()
-    for tr in told:
+    for tr in trials:
         trial = study.ask(dists)
         if trial.params != tr["params"]:
             raise RuntimeError(f"Optuna alone proposed {trial.params} for trial {trial.number}, the tune {tr['params']}")
-        study.tell(trial, tr["values"])
+        told(study, trial, tr["values"])  # as the tune tells: without the deep copy study.tell returns
     return time.process_time() - c
 
 
-def _bare(tmp: Path, told: list[dict[str, object]]) -> tuple[float, float]:
+def _bare(tmp: Path, ran: list[dict[str, object]]) -> tuple[float, float]:
     """The same trials as bare simulations: build and simulate each scenario, metrics only."""
     from ftclab.sim.build import build
     from ftclab.sim.session import simulate_all
@@ -87,7 +87,7 @@ def _bare(tmp: Path, told: list[dict[str, object]]) -> tuple[float, float]:
     from ftclab.studies.tune.spec import load_tune
 
     spec = load_tune(next(tmp.glob("bench*.toml")))
-    scen = [case_scenario(spec, tr["params"], 0) for tr in told]  # validated before the clock: run's own work
+    scen = [case_scenario(spec, tr["params"], 0) for tr in ran]  # validated before the clock: run's own work
     c, t = time.process_time(), time.perf_counter()
     for cs in scen:
         for _ in simulate_all(build(cs.scenario, cs.controllers), chunk_time=METRICS_CHUNK):
@@ -108,13 +108,13 @@ def tune_bench(trials: int = 30, rounds: int = 5, sampler: str = "tpe") -> list[
         tmp = Path(d)
         _study(tmp, 2, -1)  # warm: the kernel loaded, Optuna's and the sampler's imports made
         for k in range(rounds):
-            cpu, wall, told = _study(tmp, trials, k, sampler)
-            b_cpu, b_wall = _bare(tmp, told)
+            cpu, wall, ran = _study(tmp, trials, k, sampler)
+            b_cpu, b_wall = _bare(tmp, ran)
             sc.append(cpu)
             sw.append(wall)
             bc.append(b_cpu)
             bw.append(b_wall)
-            oc.append(_optuna_alone(tmp, k, told))
+            oc.append(_optuna_alone(tmp, k, ran))
     m = statistics.median
     over = [(a - b) / a for a, b in zip(sc, bc)]  # per round, then the median: the rounds are pairs
     over_w = [(a - b) / a for a, b in zip(sw, bw)]

@@ -184,11 +184,14 @@ def peak_torque(run_dir: Path, labels: Sequence[str]) -> dict[str, float | None]
 def heldout_summary(law: str, runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """One law's numbers over the held-out cases' runs (each as :func:`_heldout_run` returns it: run id,
     metrics, peak_tau): late RMSE, worst joint, peak |u| (the primary command), peak |τ| (primary + backup
-    applied, :func:`peak_torque`), the largest error after the fault, and the cases it finished."""
+    applied, :func:`peak_torque`), the largest error after the fault, and the cases it finished. The late
+    RMSE and the worst joint are of the cases it finished: a run that diverged or left its limits inside
+    the late window still has a finite late RMSE, of a window it did not live through."""
     ms = [c["metrics"].get(law) or {} for c in runs]
-    return {"rmse_late": _stats([_overall(m, "rmse_late") for m in ms]),
+    ok = [m for m in ms if m.get("status") == "ok"]
+    return {"rmse_late": _stats([_overall(m, "rmse_late") for m in ok]),
             "worst_joint": _stats([max((x for x in (m.get("per_joint") or {}).get("rmse_late") or []
-                                        if x is not None), default=None) for m in ms]),
+                                        if x is not None), default=None) for m in ok]),
             "peak_u": _stats([_overall(m, "peak_u") for m in ms]),
             "peak_tau": _stats([(c.get("peak_tau") or {}).get(law) for c in runs]),
             "max_after_fault": _stats([_overall(m, "max_abs_e_after_fault") for m in ms]),
@@ -394,8 +397,9 @@ def section_lines(tuned: dict[str, Any] | None, figures: Sequence[Path] = ()) ->
         add("")
         add(f"### {prof['arm']} (`{prof['file']}`)")
         add("")
-        add("| law | tuned gains | tuning objective (worse case) | tune | held-out late RMSE [rad] | held-out worst joint "
-            "[rad] | held-out peak \\|u\\| [N m] | held-out peak \\|τ\\|, primary + backup [N m] | ok | "
+        add("| law | tuned gains | tuning objective (worse case) | tune | held-out late RMSE, cases finished [rad] | "
+            "held-out worst joint, cases finished [rad] | held-out peak \\|u\\| [N m] | held-out peak \\|τ\\|, primary + "
+            "backup [N m] | ok | "
             "at defaults: late RMSE [rad] | ok |")
         add("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
         for law in prof["laws"]:

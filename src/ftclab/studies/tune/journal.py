@@ -62,8 +62,9 @@ def _iso(d: datetime) -> str:
 
 def _as_read(value: Any) -> Any:
     """``value`` as a reader of its JSON record gets it (TypeError, as Optuna's journal gives, when it is not JSON)."""
-    if type(value) in (str, int, bool) or value is None or (type(value) is float and math.isfinite(value)):
-        return value  # reads back as itself (a float by repr); nan and inf take JSON's own path
+    if (type(value) in (str, bool) or value is None or (type(value) is int and -2**63 <= value < 2**63)
+            or (type(value) is float and math.isfinite(value))):
+        return value  # reads back as itself (a float by repr); nan, inf and huge ints take JSON's own path
     return json.loads(json.dumps(value))
 
 

@@ -20,6 +20,7 @@ it is still RUNNING in the journal; or stopped by a second Ctrl-C) is marked FAI
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 import os
 import threading
@@ -117,11 +118,14 @@ def open_study(tdir: Path, spec: TuneSpec, *, owned: bool = False) -> Any:
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     path = str(tdir / JOURNAL)
     storage: Any = TuneJournal(path) if owned else JournalStorage(JournalFileBackend(path))
-    earlier = 0
     if any(s.study_name == STUDY_NAME for s in storage.get_all_studies()):
-        earlier = len(optuna.load_study(study_name=STUDY_NAME, storage=storage).get_trials(deepcopy=False))
-    return optuna.create_study(study_name=STUDY_NAME, storage=storage, sampler=make_sampler(spec, earlier),
-                               directions=spec.directions, load_if_exists=True)
+        # loaded, not created with load_if_exists: on a JournalStorage that appends a CREATE_STUDY record
+        # before it finds the name taken, so every reader of a finished tune wrote into its journal
+        study = optuna.load_study(study_name=STUDY_NAME, storage=storage)
+        study.sampler = make_sampler(spec, len(study.get_trials(deepcopy=False)))
+        return study
+    return optuna.create_study(study_name=STUDY_NAME, storage=storage, sampler=make_sampler(spec),
+                               directions=spec.directions)
 
 
 def counts(trial: Any) -> bool:
@@ -361,9 +365,10 @@ def run_tune(spec: TuneSpec, tdir: Path, *, workers: int = 1, target: int | None
         held = study._storage.held  # a step's journal records in one write (see TuneJournal)
         # a trial RUNNING in the journal belongs to a process gone (we hold the lock): fail and redo it
         for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
-            optuna.trial.Trial(study, t._trial_id).set_user_attr("interrupted", True)
-            study.tell(t.number, state=TrialState.FAIL)
-            study.enqueue_trial(dict(t.params), skip_if_exists=False)
+            with held():  # marked, failed and enqueued in one write: a kill between them loses no redo
+                optuna.trial.Trial(study, t._trial_id).set_user_attr("interrupted", True)
+                study.tell(t.number, state=TrialState.FAIL)
+                study.enqueue_trial(dict(t.params), skip_if_exists=False)
         if spec.start is not None and not study.get_trials(deepcopy=False):  # a new study: the base first
             study.enqueue_trial(dict(spec.start), skip_if_exists=False)
         target = target if target is not None else spec.trials
@@ -438,15 +443,28 @@ def _abandoned(name: str, tdir: Path, spec: TuneSpec, done: int) -> str:
             f"ftclab tune {spec.file} --resume {tdir.name}")
 
 
-def _told(study: Any, trial: Any, values: list[float] | None = None, state: Any = None) -> None:
-    """``study.tell`` without the deep copy of the trial that it returns and that is not used here (a
-    sixth of a tell); ``study.tell`` itself where Optuna's internal function is not there."""
+@functools.lru_cache(maxsize=1)
+def _internal_tell() -> Callable[..., Any] | None:
+    """Optuna's ``_tell_with_warning`` (what ``Study.tell`` calls before it deep-copies the trial it
+    returns), where it is there and takes the keywords used here; None otherwise."""
     try:
+        import inspect
+
         from optuna.study._tell import _tell_with_warning
     except ImportError:  # pragma: no cover - another Optuna
+        return None
+    wanted = {"study", "trial", "value_or_values", "state"}
+    return _tell_with_warning if wanted <= set(inspect.signature(_tell_with_warning).parameters) else None
+
+
+def told(study: Any, trial: Any, values: list[float] | None = None, state: Any = None) -> None:
+    """``study.tell`` without the deep copy of the trial that it returns and that is not used here (a
+    sixth of a tell); ``study.tell`` itself where Optuna's internal function is not as expected."""
+    fn = _internal_tell()
+    if fn is None:
         study.tell(trial, values, state=state)
-        return
-    _tell_with_warning(study=study, trial=trial, value_or_values=values, state=state)
+    else:
+        fn(study=study, trial=trial, value_or_values=values, state=state)
 
 
 def _tell(study: Any, trial: Any, ev: Evaluation, spec: TuneSpec) -> str:
@@ -455,12 +473,12 @@ def _tell(study: Any, trial: Any, ev: Evaluation, spec: TuneSpec) -> str:
     trial.set_user_attr("wall_time", ev.wall_time)
     if ev.interrupted:
         trial.set_user_attr("interrupted", True)
-        _told(study, trial, state=TrialState.FAIL)
+        told(study, trial, state=TrialState.FAIL)
         study.enqueue_trial(dict(trial.params), skip_if_exists=False)
         return "interrupted"
     if ev.error is not None:
         trial.set_user_attr("error", ev.error)
-        _told(study, trial, state=TrialState.FAIL)
+        told(study, trial, state=TrialState.FAIL)
         return "fail"
     for i, c in enumerate(ev.constraints):  # tpe and nsga2 read them (values <= 0: feasible)
         trial.set_constraint(str(i), c)
@@ -468,5 +486,5 @@ def _tell(study: Any, trial: Any, ev: Evaluation, spec: TuneSpec) -> str:
     trial.set_user_attr("status", ev.statuses)
     if len(spec.cases) > 1:
         trial.set_user_attr("cases", ev.metrics)
-    _told(study, trial, ev.values)
+    told(study, trial, ev.values)
     return "complete" if all(math.isfinite(v) for v in ev.values or ()) else "complete (not ok: penalised)"
