@@ -40,7 +40,7 @@ def reproduce_command(
     budget: Annotated[
         Optional[int],
         typer.Option("--budget", metavar="N", show_default=False, parser=whole_number,
-                     help="--part tuned: trials per law and profile \\[default: 20: about 1.5 min on 2 cores]."),
+                     help="--part tuned: trials per law and profile \\[default: 20: about a minute on 2 cores]."),
     ] = None,
     workers: Annotated[
         Optional[int],
@@ -52,7 +52,7 @@ def reproduce_command(
 ) -> None:
     """Reproduce the paper: run its scenarios, check its claims with numbers, draw its figures.
 
-    Runs scenarios/normal.toml, fault.toml and tloe.toml, and the variants the claims need (other baseline gains, a finer RK4 step, the Λ̂ dead zone, the reaching phase logged at every step, the 1 kHz sampled controller), as tracked runs in the runs directory; reads them back from their MCAP logs and writes the paper's figures, report.md (metrics, claims judged with numbers, the finite-time bounds beside the measured times, the sampled-mode audit, the errata) and summary.json into --out. Beyond the paper, it runs the ten realism studies (the shipped sweeps scenarios/sweeps/beyond_{torque_limit,period,mismatch,encoder,lag}.toml and beyond_panda_*.toml, as campaigns: claim 2 under torque limits, a digital controller, model error, encoders and actuator lag, on the paper's arm and the Panda) and the modern baselines. The paper's part takes about 20 s, the studies about 4 min on 2 cores (plus ~20 s per arm the first time, to compile the kernel). --part paper or --part beyond runs one half and writes report_paper.md or report_beyond.md (and summary_*.json), leaving a whole report.md in --out alone. --part tuned (not part of all) tunes every law on the realistic profiles scenarios/profiles/*_realistic.toml with --budget trials each, judges them on held-out cases and re-judges claim 2 (report_tuned.md, docs/profiles.md): about 1.5 min with the default budget on 2 cores.
+    Runs scenarios/normal.toml, fault.toml and tloe.toml, and the variants the claims need (other baseline gains, a finer RK4 step, the Λ̂ dead zone, the reaching phase logged at every step, the 1 kHz sampled controller), as tracked runs in the runs directory; reads them back from their MCAP logs and writes the paper's figures, report.md (metrics, claims judged with numbers, the finite-time bounds beside the measured times, the sampled-mode audit, the errata) and summary.json into --out. Beyond the paper, it runs the ten realism studies (the shipped sweeps scenarios/sweeps/beyond_{torque_limit,period,mismatch,encoder,lag}.toml and beyond_panda_*.toml, as campaigns: claim 2 under torque limits, a digital controller, model error, encoders and actuator lag, on the paper's arm and the Panda) and the modern baselines. The paper's part takes about 20 s, the studies about 4 min on 2 cores (plus ~20 s per arm the first time, to compile the kernel). --part paper or --part beyond runs one half and writes report_paper.md or report_beyond.md (and summary_*.json), leaving a whole report.md in --out alone. --part tuned (not part of all) tunes every law on the realistic profiles scenarios/profiles/*_realistic.toml with --budget trials each, judges them on held-out cases and re-judges claim 2 (report_tuned.md, docs/profiles.md): about a minute with the default budget on 2 cores.
     """
 
     def say(text: str) -> None:
