@@ -216,6 +216,19 @@ def test_expression_disturbance_equals_the_builtin_eq40():
         assert np.allclose(a[label][0].signals["q"], b[label][0].signals["q"], rtol=0, atol=1e-9)
 
 
+@pytest.mark.parametrize("mode", ["continuous", "sampled"])
+def test_paper_disturbance_folded_into_the_expressions_changes_no_bit(mode, monkeypatch):
+    from ftclab.sim import engine
+
+    # 1.2 s: past the faults' start at 1 s, where the expressions run at every stage either way
+    data = scenario_data("fault", "sim.duration=1.2", f"sim.mode={mode}")
+    spec, folded = one(data)
+    monkeypatch.setattr(engine, "FOLD_PAPER_EQ40", False)  # the kernel's own branch of (40)
+    own = simulate(spec)
+    for name, a in folded.signals.items():
+        assert np.array_equal(a, own.signals[name]), name
+
+
 def test_signals_a_controller_does_not_have_are_absent():
     res = run_data(scenario_data("tloe", "sim.duration=0.2"))
     assert {"theta1", "theta2", "lambda_hat"} <= set(res["inftsmc"][0].signals)

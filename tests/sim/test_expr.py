@@ -478,7 +478,32 @@ def test_generated_source_is_built_from_opcodes_only():
         "error_model", "def", "evaluate_all", "vp", "cp", "op", "v", "c", "o", "sin", "exp", "abs", "if", "else",
         "or",
     }
-    assert {n for n in names if not re.fullmatch(r"s\d+", n)} <= allowed
+    assert {n for n in names if not re.fullmatch(r"[svc]\d+", n)} <= allowed
+
+
+def test_native_code_writes_the_paper_disturbance_after_the_expressions():
+    import ctypes
+
+    from ftclab.sim.exprgen import native, n_outputs
+
+    prog = compile_expressions([PAPER_1, "-0.2*u2"], 2)
+    fn = native(prog, with_paper_eq40=True).ctypes
+    ptr = ctypes.POINTER(ctypes.c_double)
+    assert n_outputs(prog, True) == 4  # the two expressions, then (40) on joints 1 and 2
+    stack = np.empty(prog.stack_size)
+    samples = _samples(2, 50, seed=11)
+    interp = _eval_batch(prog.code, prog.consts, prog.starts, samples, stack)
+    for k, row in enumerate(np.ascontiguousarray(samples)):
+        out = np.full(4, 12345.0)
+        fn(row.ctypes.data_as(ptr), prog.consts.ctypes.data_as(ptr), out.ctypes.data_as(ptr))
+        _, q1, q2, w1, w2, _, _ = row.tolist()
+        # (40) as the paper writes it, in Python floats (the same IEEE operations as the kernel's branch):
+        # bit-identical, so a run's signals do not depend on which of the two evaluates it
+        assert out[2] == 0.5 * w1 + math.sin(3.0 * q1) + 0.3 * math.sin(w1)
+        assert out[3] == 1.3 * w2 + 1.1 * math.sin(2.0 * q2) + 0.8 * math.sin(w2)
+        assert _same_bits(out[:2], interp[k])  # the expressions are unchanged by it
+    with pytest.raises(ValueError, match="2 joints"):
+        native(compile_expressions(["q1"], 3), with_paper_eq40=True)
 
 
 def test_native_code_compiles_where_the_cache_cannot_be_written(tmp_path, monkeypatch):

@@ -24,7 +24,7 @@ import numpy as np
 from ftclab.sim import kernel as K
 from ftclab.sim import signals as sg
 from ftclab.sim.build import SimSpec, allocate, kernel_inputs
-from ftclab.sim.exprgen import native
+from ftclab.sim.exprgen import PAPER_EQ40_JOINTS, n_outputs, native
 from ftclab.sim.records import Logs
 
 ALWAYS = sg.KERNEL_ROWS
@@ -159,6 +159,30 @@ def _compiled(dispatcher, args: tuple):  # noqa: ANN001, ANN202 - numba's dispat
         return dispatcher
 
 
+#: Whether the paper's disturbance (40) goes into the expressions' native function when there are any
+#: (:func:`_expressions`); False: the kernel's own branch (the two are compared bit for bit in the tests).
+FOLD_PAPER_EQ40 = True
+
+
+def _expressions(spec: SimSpec, inputs, ws):  # noqa: ANN001, ANN202 - the kernel's records
+    """The native function of the scenario's expressions, with the task and workspace it is called with.
+
+    The paper's disturbance (40) of a scenario that has expressions anyway goes into that function
+    (:func:`ftclab.sim.exprgen.native`'s ``with_paper_eq40``), where it shares its trigonometry with the
+    faults'; the kernel then reads it as an expression disturbance at the two values after the
+    expressions (bit-identical: the same operations). Without expressions the kernel's own branch stays:
+    a call per stage for (40) alone would cost more than it fuses."""
+    task = inputs.task
+    fold = FOLD_PAPER_EQ40 and task.dkind == K.DIST_PAPER_EQ40 and task.n_expr > 0 and spec.n == PAPER_EQ40_JOINTS
+    efn = native(spec.program, fold)
+    if not fold:
+        return efn, inputs, ws
+    first = spec.program.n_expr
+    total = n_outputs(spec.program, True)
+    task = task._replace(dkind=K.DIST_EXPRESSION, d_idx=np.arange(first, total, dtype=task.d_idx.dtype), n_expr=total)
+    return efn, inputs._replace(task=task), ws._replace(ev=np.empty(total))
+
+
 def simulate(
     spec: SimSpec,
     *,
@@ -180,7 +204,7 @@ def simulate(
     qlo, qhi = inputs.limits.qlo, inputs.limits.qhi
     period = math.lcm(spec.ctrl_every, spec.log_every)
     chunk = max(period, int(round(chunk_time / spec.h)) // period * period)
-    efn = native(spec.program)
+    efn, inputs, ws = _expressions(spec, inputs, ws)
     cfn = spec.native()
     kinds = (n, inputs.plant.kind, inputs.model.kind)
     run_chunk = K.run_chunk_for(*kinds)
