@@ -248,16 +248,45 @@ def accel(n, t, x, uc, ub, M, h, task, efn, act, ws, tau, tau_ready):  # pragma:
         for i in range(n):
             vars[1 + 2 * n + i] = uc[i]
         efn(data_ptr(vars), data_ptr(task.consts), data_ptr(ev))
+    if n == 2:
+        # The paper's arm: the right-hand side and q̈ in registers, not in ws.rhs and ws.qdd (numba's
+        # arrays may alias each other, so each store made the next loads reload: 2.5 % of a sampled run);
+        # the same operations in the same order as the general path below.
+        b0 = tau[0] - h[0]
+        b1 = tau[1] - h[1]
+        if task.dkind == DIST_PAPER_EQ40:
+            w1 = x[2]
+            w2 = x[3]
+            b0 -= 0.5 * w1 + math.sin(3.0 * x[0]) + 0.3 * math.sin(w1)
+            b1 -= 1.3 * w2 + 1.1 * math.sin(2.0 * x[1]) + 0.8 * math.sin(w2)
+        elif task.dkind == DIST_EXPRESSION:
+            b0 -= ev[d_idx[0]]
+            b1 -= ev[d_idx[1]]
+        m00 = M[0, 0]
+        m01 = M[0, 1]
+        m10 = M[1, 0]
+        m11 = M[1, 1]
+        det = m00 * m11 - m01 * m10  # linalg.chol_solve_n's closed form for n = 2, the same operations
+        if not (det > 0.0 and m00 > 0.0):
+            a0 = math.nan
+            a1 = math.nan
+        else:
+            a0 = (m11 * b0 - m01 * b1) / det
+            a1 = (m00 * b1 - m10 * b0) / det
+        for a in range(on[0]):
+            v = g_on[a] * ev[on[2 + 2 * a]]
+            if on[1 + 2 * a] == 0:
+                a0 += v
+            else:
+                a1 += v
+        qdd[0] = a0
+        qdd[1] = a1
+        return
     # Right-hand side τ - C q̇ - G - (F + τ_d), in rhs, then solved into qdd.
     rhs = ws.rhs
     for i in range(n):
         rhs[i] = tau[i] - h[i]
-    if task.dkind == DIST_PAPER_EQ40:
-        w1 = x[2]
-        w2 = x[3]
-        rhs[0] -= 0.5 * w1 + math.sin(3.0 * x[0]) + 0.3 * math.sin(w1)
-        rhs[1] -= 1.3 * w2 + 1.1 * math.sin(2.0 * x[1]) + 0.8 * math.sin(w2)
-    elif task.dkind == DIST_EXPRESSION:
+    if task.dkind == DIST_EXPRESSION:  # (40) is the two-joint arm's (the scenario checks it): above
         for i in range(n):
             rhs[i] -= ev[d_idx[i]]
     chol_solve_n(n, M, rhs, ws.L, qdd)  # n: the kernel's constant, so the solve's loops unroll
