@@ -224,7 +224,8 @@ def accel(n, t, x, uc, ub, M, h, task, efn, act, ws, tau, tau_ready):  # pragma:
     n: joints (a compile-time constant in the kernel, so the loops over joints unroll); efn: the
     native function of the scenario's expressions (ftclab.sim.exprgen), which writes all of them
     into ws.ev at once, evaluated only when an active additive fault or the disturbance reads them
-    (nothing else does, and no value of ws.ev is logged).
+    (nothing else does, and no value of ws.ev is logged). Returns q̈ as two floats when n = 2 (the
+    kernel carries them in registers), else two nans (q̈ is in ws.qdd either way).
     """
     d_idx = task.d_idx
     vars = ws.vars
@@ -281,7 +282,7 @@ def accel(n, t, x, uc, ub, M, h, task, efn, act, ws, tau, tau_ready):  # pragma:
                 a1 += v
         qdd[0] = a0
         qdd[1] = a1
-        return
+        return a0, a1
     # Right-hand side τ - C q̇ - G - (F + τ_d), in rhs, then solved into qdd.
     rhs = ws.rhs
     for i in range(n):
@@ -292,6 +293,7 @@ def accel(n, t, x, uc, ub, M, h, task, efn, act, ws, tau, tau_ready):  # pragma:
     chol_solve_n(n, M, rhs, ws.L, qdd)  # n: the kernel's constant, so the solve's loops unroll
     for a in range(on[0]):
         qdd[on[1 + 2 * a]] += g_on[a] * ev[on[2 + 2 * a]]
+    return math.nan, math.nan
 
 
 @njit(cache=True, inline="always")
@@ -473,19 +475,36 @@ def _make_run_chunk(N: int, PLANT: int, MODEL: int):
             fast = span[2] != 0.0 and t >= span[0] and t + h_step < span[1]
             # sampled, no actuator dynamics: the held command meets fixed levels, one torque the step
             held_tau = fast and mode == MODE_SAMPLED and not has_act
+            # n = 2: the last stage's slopes (q̇, q̈), carried in registers from stage to stage (kx still holds
+            # all four for the step's sum): 1.5-2 % of a sampled run of the paper's arm
+            kp0 = 0.0
+            kp1 = 0.0
+            kp2 = 0.0
+            kp3 = 0.0
             for st in range(4):
                 c = 0.0 if st == 0 else (h_step if st == 3 else 0.5 * h_step)
                 ts = t + c
                 if st == 0:
                     for i in range(2 * n):
                         xs[i] = x[i]
+                    if n == 2:
+                        s2 = x[2]
+                        s3 = x[3]
                     if mode == MODE_CONTINUOUS:
                         for i in range(nz):
                             zs[i] = z[i]
                             zlog[i] = z[i]
                 else:
-                    for i in range(2 * n):
-                        xs[i] = x[i] + c * kx[st - 1, i]
+                    if n == 2:  # from the slopes in registers, not from kx[st - 1] just stored (a load on the critical path)
+                        xs[0] = x[0] + c * kp0
+                        xs[1] = x[1] + c * kp1
+                        s2 = x[2] + c * kp2
+                        s3 = x[3] + c * kp3
+                        xs[2] = s2
+                        xs[3] = s3
+                    else:
+                        for i in range(2 * n):
+                            xs[i] = x[i] + c * kx[st - 1, i]
                     if mode == MODE_CONTINUOUS:
                         for i in range(nz):
                             zs[i] = z[i] + c * kz[st - 1, i]
@@ -537,7 +556,13 @@ def _make_run_chunk(N: int, PLANT: int, MODEL: int):
                         tau[i] = tstage[1, 0, i]
                 if not fast:  # the levels at this stage's time
                     fault_levels(n, ts, f_int, f_real, span, ws.rho, ws.bias, ws.on, ws.g_on)
-                accel(n, ts, xs, ua if has_act else uc, ub, M, hb, task, efn, act, ws, tau, held_tau and st > 0)
+                r0, r1 = accel(n, ts, xs, ua if has_act else uc, ub, M, hb, task, efn, act, ws, tau,
+                               held_tau and st > 0)
+                if n == 2:
+                    kp0 = s2
+                    kp1 = s3
+                    kp2 = r0
+                    kp3 = r1
                 for i in range(n):
                     kx[st, i] = xs[n + i]
                     kx[st, n + i] = qdd[i]
