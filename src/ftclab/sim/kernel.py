@@ -24,7 +24,8 @@ import ftclab.sim.jit  # noqa: F401  (cache location; before any @njit)
 
 from ftclab.sim.exprgen import data_ptr
 from ftclab.sim.linalg import chol_solve_n
-from ftclab.sim.plants import PLANAR, TWO_LINK_TOOL, planar_mass_and_bias, two_link_mass_and_bias
+from ftclab.sim.plants import (PLANAR, TWO_LINK_TOOL, planar_mass_and_bias, two_link_mass_and_bias,
+                               two_link_mass_and_bias_at)
 from ftclab.sim.signals import KERNEL_ROWS
 
 # Signal rows of the log array, named in ftclab.sim.signals (the law's own signals go to out_log and z_log);
@@ -478,6 +479,7 @@ def _make_run_chunk(N: int, PLANT: int, MODEL: int):
             # n = 2: the last stage's slopes (q̇, q̈), carried in registers from stage to stage (kx still holds
             # all four for the step's sum): 1.5-2 % of a sampled run of the paper's arm
             kp0 = 0.0
+            s0 = s1 = s2 = s3 = 0.0
             kp1 = 0.0
             kp2 = 0.0
             kp3 = 0.0
@@ -488,6 +490,8 @@ def _make_run_chunk(N: int, PLANT: int, MODEL: int):
                     for i in range(2 * n):
                         xs[i] = x[i]
                     if n == 2:
+                        s0 = x[0]
+                        s1 = x[1]
                         s2 = x[2]
                         s3 = x[3]
                     if mode == MODE_CONTINUOUS:
@@ -496,10 +500,12 @@ def _make_run_chunk(N: int, PLANT: int, MODEL: int):
                             zlog[i] = z[i]
                 else:
                     if n == 2:  # from the slopes in registers, not from kx[st - 1] just stored (a load on the critical path)
-                        xs[0] = x[0] + c * kp0
-                        xs[1] = x[1] + c * kp1
+                        s0 = x[0] + c * kp0
+                        s1 = x[1] + c * kp1
                         s2 = x[2] + c * kp2
                         s3 = x[3] + c * kp3
+                        xs[0] = s0
+                        xs[1] = s1
                         xs[2] = s2
                         xs[3] = s3
                     else:
@@ -512,7 +518,7 @@ def _make_run_chunk(N: int, PLANT: int, MODEL: int):
                 if st == 0 and shared_tick and do_ctrl and k < n_steps:
                     pass
                 elif PLANT == TWO_LINK_TOOL:  # the plant's M and h (ftclab.sim.plants.mass_and_bias), one kind
-                    two_link_mass_and_bias(plant.pp, xq, xqd, M, hb)
+                    two_link_mass_and_bias_at(plant.pp, s0, s1, s2, s3, M, hb)  # two links: n = 2
                 elif PLANT == PLANAR:
                     planar_mass_and_bias(plant.pA, plant.pg, xq, xqd, M, hb, pw)
                 else:

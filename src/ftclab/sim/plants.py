@@ -214,16 +214,23 @@ def mass_and_bias(kind, pp, pA, pg, q, qd, M, h, pw):  # pragma: no cover - jitt
 @njit(cache=True, error_model="numpy", inline="always")
 def two_link_mass_and_bias(pp, q, qd, M, h):  # pragma: no cover - jitted
     """mass_and_bias of the two-link arm (kind TWO_LINK_TOOL)."""
+    two_link_mass_and_bias_at(pp, q[0], q[1], qd[0], qd[1], M, h)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def two_link_mass_and_bias_at(pp, q0, q1, w0, w1, M, h):  # pragma: no cover - jitted
+    """:func:`two_link_mass_and_bias` at q = (q0, q1) rad, q̇ = (w0, w1) rad/s given as numbers (the
+    kernel's stage state is in registers)."""
     a1 = pp[0]
     a2 = pp[1]
     a3 = pp[2]
     a4 = pp[3]
     e1 = pp[4]
     e2 = pp[5]
-    c1 = math.cos(q[0])
-    s1 = math.sin(q[0])
-    c2 = math.cos(q[1])
-    s2 = math.sin(q[1])
+    c1 = math.cos(q0)
+    s1 = math.sin(q0)
+    c2 = math.cos(q1)
+    s2 = math.sin(q1)
     m12 = a2 + a3 * c2 + a4 * s2
     M[0, 0] = a1 + 2.0 * a3 * c2 + 2.0 * a4 * s2
     M[0, 1] = m12
@@ -235,8 +242,8 @@ def two_link_mass_and_bias(pp, q, qd, M, h):  # pragma: no cover - jitted
     s12 = s1 * c2 + c1 * s2
     g2 = a3 * e2 * c12 + a4 * e2 * s12
     g1 = g2 + (a1 - a2 + e1) * e2 * c1
-    h[0] = -hh * qd[1] * qd[0] - hh * (qd[0] + qd[1]) * qd[1] + g1
-    h[1] = hh * qd[0] * qd[0] + g2
+    h[0] = -hh * w1 * w0 - hh * (w0 + w1) * w1 + g1
+    h[1] = hh * w0 * w0 + g2
 
 
 @njit(cache=True, error_model="numpy", inline="always")
