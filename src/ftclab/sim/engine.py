@@ -165,22 +165,31 @@ FOLD_PAPER_EQ40 = True
 
 
 def _expressions(spec: SimSpec, inputs, ws):  # noqa: ANN001, ANN202 - the kernel's records
-    """The native function of the scenario's expressions, with the task and workspace it is called with.
+    """The native function of the scenario's expressions and the task it is called with, the workspace,
+    and the step from which the kernel gets ``folded`` (a task and a function) instead.
 
-    The paper's disturbance (40) of a scenario that has expressions anyway goes into that function
-    (:func:`ftclab.sim.exprgen.native`'s ``with_paper_eq40``), where it shares its trigonometry with the
-    faults'; the kernel then reads it as an expression disturbance at the two values after the
-    expressions (bit-identical: the same operations). Without expressions the kernel's own branch stays:
-    a call per stage for (40) alone would cost more than it fuses."""
+    The paper's disturbance (40) of a scenario with additive faults goes into their function once the
+    first of them can act (:func:`ftclab.sim.exprgen.native`'s ``with_paper_eq40``), where it shares its
+    trigonometry with the faults'; the kernel then reads it as an expression disturbance at the two
+    values after the expressions. Before, the kernel's own branch computes it, as the expressions are
+    not evaluated then (evaluated for (40) alone, the first second of the paper's fault case cost 20 %
+    more). Either way the numbers are the same (the same operations), so the step of the switch (at or
+    before the first start) changes no result. Without such faults nothing is folded: ``spec.n_steps + 1``."""
     task = inputs.task
-    fold = FOLD_PAPER_EQ40 and task.dkind == K.DIST_PAPER_EQ40 and task.n_expr > 0 and spec.n == PAPER_EQ40_JOINTS
-    efn = native(spec.program, fold)
+    efn = native(spec.program)
+    never = spec.n_steps + 1
+    starts = [float(spec.f_real[f, 0]) for f in range(spec.f_int.shape[0]) if spec.f_int[f, 0] == K.FAULT_ADDITIVE]
+    first_start = min(starts, default=math.inf)
+    k_fold = min(never, max(0, int(first_start / spec.h))) if math.isfinite(first_start) else never
+    fold = (FOLD_PAPER_EQ40 and task.dkind == K.DIST_PAPER_EQ40 and task.n_expr > 0 and spec.n == PAPER_EQ40_JOINTS
+            and k_fold < never)
     if not fold:
-        return efn, inputs, ws
+        return efn, task, ws, never, (task, efn)
     first = spec.program.n_expr
     total = n_outputs(spec.program, True)
-    task = task._replace(dkind=K.DIST_EXPRESSION, d_idx=np.arange(first, total, dtype=task.d_idx.dtype), n_expr=total)
-    return efn, inputs._replace(task=task), ws._replace(ev=np.empty(total))
+    folded = task._replace(dkind=K.DIST_EXPRESSION, d_idx=np.arange(first, total, dtype=task.d_idx.dtype),
+                           n_expr=total)
+    return efn, task, ws._replace(ev=np.empty(total)), k_fold, (folded, native(spec.program, True))
 
 
 def simulate(
@@ -204,7 +213,7 @@ def simulate(
     qlo, qhi = inputs.limits.qlo, inputs.limits.qhi
     period = math.lcm(spec.ctrl_every, spec.log_every)
     chunk = max(period, int(round(chunk_time / spec.h)) // period * period)
-    efn, inputs, ws = _expressions(spec, inputs, ws)
+    efn, task, ws, k_fold, folded = _expressions(spec, inputs, ws)
     cfn = spec.native()
     kinds = (n, inputs.plant.kind, inputs.model.kind)
     run_chunk = K.run_chunk_for(*kinds)
@@ -220,12 +229,15 @@ def simulate(
     steps = min(chunk, FIRST_SLICE)
     # Without on_chunk nothing needs the chunk's cadence: the slices are sized by SLICE_WALL alone.
     cap = chunk if on_chunk is not None else spec.n_steps + 1
-    records = (inputs.clock, inputs.plant, inputs.model, inputs.law, cfn, inputs.task, efn, inputs.actuators,
+    records = (inputs.clock, inputs.plant, inputs.model, inputs.law, cfn, task, efn, inputs.actuators,
                inputs.sensors, inputs.limits, state, ws, logs)
     call = run_chunk
     while k <= spec.n_steps:
+        if k >= k_fold:  # (40) from the expressions' function from here on (_expressions): the same numbers
+            records = records[:5] + folded + records[7:]
+            k_fold = spec.n_steps + 1
         boundary = (k // cap + 1) * cap  # the end of this chunk_time: on_chunk's cadence as before
-        k1 = min(k + steps, boundary, spec.n_steps + 1)
+        k1 = min(k + steps, boundary, spec.n_steps + 1, k_fold)
         ts = time.perf_counter()
         code, k_reached = call(k, k1, *records)
         te = time.perf_counter()
