@@ -172,8 +172,8 @@ def _expressions(spec: SimSpec, inputs, ws):  # noqa: ANN001, ANN202 - the kerne
     first of them can act (:func:`ftclab.sim.exprgen.native`'s ``with_paper_eq40``), where it shares its
     trigonometry with the faults'; the kernel then reads it as an expression disturbance at the two
     values after the expressions. Before, the kernel's own branch computes it, as the expressions are
-    not evaluated then (evaluated for (40) alone, the first second of the paper's fault case cost 20 %
-    more). Either way the numbers are the same (the same operations), so the step of the switch (at or
+    not evaluated then (folded from the start, the faults' expressions were evaluated before they act:
+    the first second of the paper's fault case cost 20 % more). Either way the numbers are the same (the same operations), so the step of the switch (at or
     before the first start) changes no result. Without such faults nothing is folded: ``spec.n_steps + 1``."""
     task = inputs.task
     efn = native(spec.program)

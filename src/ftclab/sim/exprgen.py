@@ -26,7 +26,7 @@ Calling convention (:data:`SIGNATURE`)::
 The paper's disturbance (40) goes into the same function when the scenario has expressions anyway
 (:func:`native`'s ``with_paper_eq40``): compiled together, LLVM fuses its sin(q̇2) with a fault's
 cos(q̇2) into one sincos, which it cannot across the kernel and this separately compiled function
-(the paper's fault case, sampled mode: ~6 % of the loop). Its text is the kernel's branch
+(with the single read of the inputs below: the paper's fault case, sampled mode, 3 % faster). Its text is the kernel's branch
 ``DIST_PAPER_EQ40`` (:func:`ftclab.sim.kernel.accel`) operation for operation, so the values are
 bit-identical.
 """
