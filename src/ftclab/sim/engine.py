@@ -173,8 +173,9 @@ def _expressions(spec: SimSpec, inputs, ws):  # noqa: ANN001, ANN202 - the kerne
     trigonometry with the faults'; the kernel then reads it as an expression disturbance at the two
     values after the expressions. Before, the kernel's own branch computes it, as the expressions are
     not evaluated then (folded from the start, the faults' expressions were evaluated before they act:
-    the first second of the paper's fault case cost 20 % more). Either way the numbers are the same (the same operations), so the step of the switch (at or
-    before the first start) changes no result. Without such faults nothing is folded: ``spec.n_steps + 1``."""
+    the first second of the paper's fault case cost 20 % more). Either way the numbers are the same (the
+    same operations), so the step of the switch (at or before the first start) changes no result.
+    Without such faults nothing is folded (the step: ``spec.n_steps + 1``)."""
     task = inputs.task
     efn = native(spec.program)
     never = spec.n_steps + 1

@@ -23,10 +23,11 @@ Calling convention (:data:`SIGNATURE`)::
     # out[j] = expression j at vars = [t, q1..qn, qd1..qdn, u1..un]
     # with_paper_eq40: then out[n_expr + i] = the paper's disturbance (40) on joint i (n = 2), N m
 
-The paper's disturbance (40) goes into the same function when the scenario has expressions anyway
-(:func:`native`'s ``with_paper_eq40``): compiled together, LLVM fuses its sin(q̇2) with a fault's
-cos(q̇2) into one sincos, which it cannot across the kernel and this separately compiled function
-(with the single read of the inputs below: the paper's fault case, sampled mode, 3 % faster). Its text is the kernel's branch
+The paper's disturbance (40) goes into the same function when the scenario has additive faults
+(:func:`native`'s ``with_paper_eq40``; :func:`ftclab.sim.engine.simulate` uses it once the first of
+them can act): compiled together, LLVM fuses its sin(q̇2) with a fault's cos(q̇2) into one sincos,
+which it cannot across the kernel and this separately compiled function (with the single read of the
+inputs below: the paper's fault case, sampled mode, 3 % faster). Its text is the kernel's branch
 ``DIST_PAPER_EQ40`` (:func:`ftclab.sim.kernel.accel`) operation for operation, so the values are
 bit-identical.
 """

@@ -499,7 +499,7 @@ def _make_run_chunk(N: int, PLANT: int, MODEL: int):
                             zs[i] = z[i]
                             zlog[i] = z[i]
                 else:
-                    if n == 2:  # from the slopes in registers, not from kx[st - 1] just stored (a load on the critical path)
+                    if n == 2:  # slopes from registers, not kx[st - 1] just stored (a load on the critical path)
                         s0 = x[0] + c * kp0
                         s1 = x[1] + c * kp1
                         s2 = x[2] + c * kp2
