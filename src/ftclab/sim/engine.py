@@ -24,7 +24,7 @@ import numpy as np
 from ftclab.sim import kernel as K
 from ftclab.sim import signals as sg
 from ftclab.sim.build import SimSpec, allocate, kernel_inputs
-from ftclab.sim.exprgen import native
+from ftclab.sim.exprgen import PAPER_EQ40_JOINTS, n_outputs, native
 from ftclab.sim.records import Logs
 
 ALWAYS = sg.KERNEL_ROWS
@@ -159,6 +159,40 @@ def _compiled(dispatcher, args: tuple):  # noqa: ANN001, ANN202 - numba's dispat
         return dispatcher
 
 
+#: Whether the paper's disturbance (40) goes into the expressions' native function when there are any
+#: (:func:`_expressions`); False: the kernel's own branch (the two are compared bit for bit in the tests).
+FOLD_PAPER_EQ40 = True
+
+
+def _expressions(spec: SimSpec, inputs, ws):  # noqa: ANN001, ANN202 - the kernel's records
+    """The native function of the scenario's expressions and the task it is called with, the workspace,
+    and the step from which the kernel gets ``folded`` (a task and a function) instead.
+
+    The paper's disturbance (40) of a scenario with additive faults goes into their function once the
+    first of them can act (:func:`ftclab.sim.exprgen.native`'s ``with_paper_eq40``), where it shares its
+    trigonometry with the faults'; the kernel then reads it as an expression disturbance at the two
+    values after the expressions. Before, the kernel's own branch computes it, as the expressions are
+    not evaluated then (folded from the start, the faults' expressions were evaluated before they act:
+    the first second of the paper's fault case cost 20 % more). Either way the numbers are the same (the
+    same operations), so the step of the switch (at or before the first start) changes no result.
+    Without such faults nothing is folded (the step: ``spec.n_steps + 1``)."""
+    task = inputs.task
+    efn = native(spec.program)
+    never = spec.n_steps + 1
+    starts = [float(spec.f_real[f, 0]) for f in range(spec.f_int.shape[0]) if spec.f_int[f, 0] == K.FAULT_ADDITIVE]
+    first_start = min(starts, default=math.inf)
+    k_fold = min(never, max(0, int(first_start / spec.h))) if math.isfinite(first_start) else never
+    fold = (FOLD_PAPER_EQ40 and task.dkind == K.DIST_PAPER_EQ40 and task.n_expr > 0 and spec.n == PAPER_EQ40_JOINTS
+            and k_fold < never)
+    if not fold:
+        return efn, task, ws, never, (task, efn)
+    first = spec.program.n_expr
+    total = n_outputs(spec.program, True)
+    folded = task._replace(dkind=K.DIST_EXPRESSION, d_idx=np.arange(first, total, dtype=task.d_idx.dtype),
+                           n_expr=total)
+    return efn, task, ws._replace(ev=np.empty(total)), k_fold, (folded, native(spec.program, True))
+
+
 def simulate(
     spec: SimSpec,
     *,
@@ -180,7 +214,7 @@ def simulate(
     qlo, qhi = inputs.limits.qlo, inputs.limits.qhi
     period = math.lcm(spec.ctrl_every, spec.log_every)
     chunk = max(period, int(round(chunk_time / spec.h)) // period * period)
-    efn = native(spec.program)
+    efn, task, ws, k_fold, folded = _expressions(spec, inputs, ws)
     cfn = spec.native()
     kinds = (n, inputs.plant.kind, inputs.model.kind)
     run_chunk = K.run_chunk_for(*kinds)
@@ -196,12 +230,15 @@ def simulate(
     steps = min(chunk, FIRST_SLICE)
     # Without on_chunk nothing needs the chunk's cadence: the slices are sized by SLICE_WALL alone.
     cap = chunk if on_chunk is not None else spec.n_steps + 1
-    records = (inputs.clock, inputs.plant, inputs.model, inputs.law, cfn, inputs.task, efn, inputs.actuators,
+    records = (inputs.clock, inputs.plant, inputs.model, inputs.law, cfn, task, efn, inputs.actuators,
                inputs.sensors, inputs.limits, state, ws, logs)
     call = run_chunk
     while k <= spec.n_steps:
+        if k >= k_fold:  # (40) from the expressions' function from here on (_expressions): the same numbers
+            records = records[:5] + folded + records[7:]
+            k_fold = spec.n_steps + 1
         boundary = (k // cap + 1) * cap  # the end of this chunk_time: on_chunk's cadence as before
-        k1 = min(k + steps, boundary, spec.n_steps + 1)
+        k1 = min(k + steps, boundary, spec.n_steps + 1, k_fold)
         ts = time.perf_counter()
         code, k_reached = call(k, k1, *records)
         te = time.perf_counter()

@@ -24,7 +24,8 @@ import ftclab.sim.jit  # noqa: F401  (cache location; before any @njit)
 
 from ftclab.sim.exprgen import data_ptr
 from ftclab.sim.linalg import chol_solve_n
-from ftclab.sim.plants import PLANAR, TWO_LINK_TOOL, planar_mass_and_bias, two_link_mass_and_bias
+from ftclab.sim.plants import (PLANAR, TWO_LINK_TOOL, planar_mass_and_bias, two_link_mass_and_bias,
+                               two_link_mass_and_bias_at)
 from ftclab.sim.signals import KERNEL_ROWS
 
 # Signal rows of the log array, named in ftclab.sim.signals (the law's own signals go to out_log and z_log);
@@ -224,7 +225,8 @@ def accel(n, t, x, uc, ub, M, h, task, efn, act, ws, tau, tau_ready):  # pragma:
     n: joints (a compile-time constant in the kernel, so the loops over joints unroll); efn: the
     native function of the scenario's expressions (ftclab.sim.exprgen), which writes all of them
     into ws.ev at once, evaluated only when an active additive fault or the disturbance reads them
-    (nothing else does, and no value of ws.ev is logged).
+    (nothing else does, and no value of ws.ev is logged). Returns q̈ as two floats when n = 2 (the
+    kernel carries them in registers), else two nans (q̈ is in ws.qdd either way).
     """
     d_idx = task.d_idx
     vars = ws.vars
@@ -248,21 +250,51 @@ def accel(n, t, x, uc, ub, M, h, task, efn, act, ws, tau, tau_ready):  # pragma:
         for i in range(n):
             vars[1 + 2 * n + i] = uc[i]
         efn(data_ptr(vars), data_ptr(task.consts), data_ptr(ev))
+    if n == 2:
+        # The paper's arm: the right-hand side and q̈ in registers, not in ws.rhs and ws.qdd (numba's
+        # arrays may alias each other, so each store made the next loads reload: 2.5 % of a sampled run);
+        # the same operations in the same order as the general path below.
+        b0 = tau[0] - h[0]
+        b1 = tau[1] - h[1]
+        if task.dkind == DIST_PAPER_EQ40:
+            w1 = x[2]
+            w2 = x[3]
+            b0 -= 0.5 * w1 + math.sin(3.0 * x[0]) + 0.3 * math.sin(w1)
+            b1 -= 1.3 * w2 + 1.1 * math.sin(2.0 * x[1]) + 0.8 * math.sin(w2)
+        elif task.dkind == DIST_EXPRESSION:
+            b0 -= ev[d_idx[0]]
+            b1 -= ev[d_idx[1]]
+        m00 = M[0, 0]
+        m01 = M[0, 1]
+        m10 = M[1, 0]
+        m11 = M[1, 1]
+        det = m00 * m11 - m01 * m10  # linalg.chol_solve_n's closed form for n = 2, the same operations
+        if not (det > 0.0 and m00 > 0.0):
+            a0 = math.nan
+            a1 = math.nan
+        else:
+            a0 = (m11 * b0 - m01 * b1) / det
+            a1 = (m00 * b1 - m10 * b0) / det
+        for a in range(on[0]):
+            v = g_on[a] * ev[on[2 + 2 * a]]
+            if on[1 + 2 * a] == 0:
+                a0 += v
+            else:
+                a1 += v
+        qdd[0] = a0
+        qdd[1] = a1
+        return a0, a1
     # Right-hand side τ - C q̇ - G - (F + τ_d), in rhs, then solved into qdd.
     rhs = ws.rhs
     for i in range(n):
         rhs[i] = tau[i] - h[i]
-    if task.dkind == DIST_PAPER_EQ40:
-        w1 = x[2]
-        w2 = x[3]
-        rhs[0] -= 0.5 * w1 + math.sin(3.0 * x[0]) + 0.3 * math.sin(w1)
-        rhs[1] -= 1.3 * w2 + 1.1 * math.sin(2.0 * x[1]) + 0.8 * math.sin(w2)
-    elif task.dkind == DIST_EXPRESSION:
+    if task.dkind == DIST_EXPRESSION:  # (40) is the two-joint arm's (the scenario checks it): above
         for i in range(n):
             rhs[i] -= ev[d_idx[i]]
     chol_solve_n(n, M, rhs, ws.L, qdd)  # n: the kernel's constant, so the solve's loops unroll
     for a in range(on[0]):
         qdd[on[1 + 2 * a]] += g_on[a] * ev[on[2 + 2 * a]]
+    return math.nan, math.nan
 
 
 @njit(cache=True, inline="always")
@@ -444,19 +476,41 @@ def _make_run_chunk(N: int, PLANT: int, MODEL: int):
             fast = span[2] != 0.0 and t >= span[0] and t + h_step < span[1]
             # sampled, no actuator dynamics: the held command meets fixed levels, one torque the step
             held_tau = fast and mode == MODE_SAMPLED and not has_act
+            # n = 2: the last stage's slopes (q̇, q̈), carried in registers from stage to stage (kx still holds
+            # all four for the step's sum): 1.5-2 % of a sampled run of the paper's arm
+            kp0 = 0.0
+            s0 = s1 = s2 = s3 = 0.0
+            kp1 = 0.0
+            kp2 = 0.0
+            kp3 = 0.0
             for st in range(4):
                 c = 0.0 if st == 0 else (h_step if st == 3 else 0.5 * h_step)
                 ts = t + c
                 if st == 0:
                     for i in range(2 * n):
                         xs[i] = x[i]
+                    if n == 2:
+                        s0 = x[0]
+                        s1 = x[1]
+                        s2 = x[2]
+                        s3 = x[3]
                     if mode == MODE_CONTINUOUS:
                         for i in range(nz):
                             zs[i] = z[i]
                             zlog[i] = z[i]
                 else:
-                    for i in range(2 * n):
-                        xs[i] = x[i] + c * kx[st - 1, i]
+                    if n == 2:  # slopes from registers, not kx[st - 1] just stored (a load on the critical path)
+                        s0 = x[0] + c * kp0
+                        s1 = x[1] + c * kp1
+                        s2 = x[2] + c * kp2
+                        s3 = x[3] + c * kp3
+                        xs[0] = s0
+                        xs[1] = s1
+                        xs[2] = s2
+                        xs[3] = s3
+                    else:
+                        for i in range(2 * n):
+                            xs[i] = x[i] + c * kx[st - 1, i]
                     if mode == MODE_CONTINUOUS:
                         for i in range(nz):
                             zs[i] = z[i] + c * kz[st - 1, i]
@@ -464,7 +518,7 @@ def _make_run_chunk(N: int, PLANT: int, MODEL: int):
                 if st == 0 and shared_tick and do_ctrl and k < n_steps:
                     pass
                 elif PLANT == TWO_LINK_TOOL:  # the plant's M and h (ftclab.sim.plants.mass_and_bias), one kind
-                    two_link_mass_and_bias(plant.pp, xq, xqd, M, hb)
+                    two_link_mass_and_bias_at(plant.pp, s0, s1, s2, s3, M, hb)  # two links: n = 2
                 elif PLANT == PLANAR:
                     planar_mass_and_bias(plant.pA, plant.pg, xq, xqd, M, hb, pw)
                 else:
@@ -508,7 +562,13 @@ def _make_run_chunk(N: int, PLANT: int, MODEL: int):
                         tau[i] = tstage[1, 0, i]
                 if not fast:  # the levels at this stage's time
                     fault_levels(n, ts, f_int, f_real, span, ws.rho, ws.bias, ws.on, ws.g_on)
-                accel(n, ts, xs, ua if has_act else uc, ub, M, hb, task, efn, act, ws, tau, held_tau and st > 0)
+                r0, r1 = accel(n, ts, xs, ua if has_act else uc, ub, M, hb, task, efn, act, ws, tau,
+                               held_tau and st > 0)
+                if n == 2:
+                    kp0 = s2
+                    kp1 = s3
+                    kp2 = r0
+                    kp3 = r1
                 for i in range(n):
                     kx[st, i] = xs[n + i]
                     kx[st, n + i] = qdd[i]
