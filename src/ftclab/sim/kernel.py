@@ -23,9 +23,9 @@ from numba import njit
 import ftclab.sim.jit  # noqa: F401  (cache location; before any @njit)
 
 from ftclab.sim.exprgen import data_ptr
-from ftclab.sim.linalg import chol_solve_n
-from ftclab.sim.plants import (PLANAR, TWO_LINK_TOOL, planar_mass_and_bias, two_link_mass_and_bias,
-                               two_link_mass_and_bias_at)
+from ftclab.sim.linalg import chol_solve_n, solve2
+from ftclab.sim.plants import (PLANAR, TWO_LINK_TOOL, paper_disturbance, planar_mass_and_bias,
+                               two_link_mass_and_bias, two_link_mass_and_bias_at)
 from ftclab.sim.signals import KERNEL_ROWS
 
 # Signal rows of the log array, named in ftclab.sim.signals (the law's own signals go to out_log and z_log);
@@ -257,24 +257,13 @@ def accel(n, t, x, uc, ub, M, h, task, efn, act, ws, tau, tau_ready):  # pragma:
         b0 = tau[0] - h[0]
         b1 = tau[1] - h[1]
         if task.dkind == DIST_PAPER_EQ40:
-            w1 = x[2]
-            w2 = x[3]
-            b0 -= 0.5 * w1 + math.sin(3.0 * x[0]) + 0.3 * math.sin(w1)
-            b1 -= 1.3 * w2 + 1.1 * math.sin(2.0 * x[1]) + 0.8 * math.sin(w2)
+            d0, d1 = paper_disturbance(x[0], x[1], x[2], x[3])
+            b0 -= d0
+            b1 -= d1
         elif task.dkind == DIST_EXPRESSION:
             b0 -= ev[d_idx[0]]
             b1 -= ev[d_idx[1]]
-        m00 = M[0, 0]
-        m01 = M[0, 1]
-        m10 = M[1, 0]
-        m11 = M[1, 1]
-        det = m00 * m11 - m01 * m10  # linalg.chol_solve_n's closed form for n = 2, the same operations
-        if not (det > 0.0 and m00 > 0.0):
-            a0 = math.nan
-            a1 = math.nan
-        else:
-            a0 = (m11 * b0 - m01 * b1) / det
-            a1 = (m00 * b1 - m10 * b0) / det
+        a0, a1 = solve2(M[0, 0], M[0, 1], M[1, 0], M[1, 1], b0, b1)  # chol_solve_n's n = 2 form
         for a in range(on[0]):
             v = g_on[a] * ev[on[2 + 2 * a]]
             if on[1 + 2 * a] == 0:

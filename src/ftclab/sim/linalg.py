@@ -16,6 +16,17 @@ def chol_solve(M, b, L, out):  # pragma: no cover - jitted
 
 
 @njit(cache=True, error_model="numpy", inline="always")
+def solve2(m00, m01, m10, m11, b0, b1):  # pragma: no cover - jitted
+    """x = M⁻¹ b for a 2 × 2 symmetric positive definite M = [[m00, m01], [m10, m11]], as a pair (the
+    closed form; nan, nan where M is not positive definite). The kernel's two-joint path calls it with
+    values it holds in registers, :func:`chol_solve_n` with arrays: one formula, the same bits."""
+    det = m00 * m11 - m01 * m10
+    if not (det > 0.0 and m00 > 0.0):
+        return math.nan, math.nan
+    return (m11 * b0 - m01 * b1) / det, (m00 * b1 - m10 * b0) / det
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def chol_solve_n(n, M, b, L, out):  # pragma: no cover - jitted
     """:func:`chol_solve` of the first n rows, n given: inlined where n is a compile-time constant (the
     kernel's joint count), its loops unroll (n = 7: 0.17 µs a solve instead of 0.25).
@@ -23,14 +34,7 @@ def chol_solve_n(n, M, b, L, out):  # pragma: no cover - jitted
     L's diagonal holds 1 / l_ii, so that each row costs one division, not one per entry (0.13 µs at n = 7).
     """
     if n == 2:  # closed form for the paper's arm: the generic loops cost more than the solve
-        det = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
-        if not (det > 0.0 and M[0, 0] > 0.0):
-            out[0] = math.nan
-            out[1] = math.nan
-            return
-        x0 = (M[1, 1] * b[0] - M[0, 1] * b[1]) / det
-        out[1] = (M[0, 0] * b[1] - M[1, 0] * b[0]) / det
-        out[0] = x0
+        out[0], out[1] = solve2(M[0, 0], M[0, 1], M[1, 0], M[1, 1], b[0], b[1])
         return
     for i in range(n):
         for j in range(i + 1):

@@ -212,6 +212,15 @@ def mass_and_bias(kind, pp, pA, pg, q, qd, M, h, pw):  # pragma: no cover - jitt
 # One function per kind, so that a kernel compiled for one plant kind inlines that plant alone
 # (ftclab.sim.kernel: a third of the code to type and lower).
 @njit(cache=True, error_model="numpy", inline="always")
+def paper_disturbance(q0, q1, w0, w1):  # pragma: no cover - jitted
+    """F(q̇) + τ_d of the paper's (40) on the two-link arm at q = (q0, q1) rad, q̇ = (w0, w1) rad/s: the
+    pair (joint 1, joint 2) N m. The kernel's branch and the expressions' function that folds it in
+    (:mod:`ftclab.sim.exprgen`) both call it: one formula, the same bits."""
+    return (0.5 * w0 + math.sin(3.0 * q0) + 0.3 * math.sin(w0),
+            1.3 * w1 + 1.1 * math.sin(2.0 * q1) + 0.8 * math.sin(w1))
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def two_link_mass_and_bias(pp, q, qd, M, h):  # pragma: no cover - jitted
     """mass_and_bias of the two-link arm (kind TWO_LINK_TOOL)."""
     two_link_mass_and_bias_at(pp, q[0], q[1], qd[0], qd[1], M, h)
