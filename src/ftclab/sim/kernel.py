@@ -467,11 +467,8 @@ def _make_run_chunk(N: int, PLANT: int, MODEL: int):
             held_tau = fast and mode == MODE_SAMPLED and not has_act
             # n = 2: the last stage's slopes (q̇, q̈), carried in registers from stage to stage (kx still holds
             # all four for the step's sum): 1.5-2 % of a sampled run of the paper's arm
-            kp0 = 0.0
+            kp0 = kp1 = kp2 = kp3 = 0.0
             s0 = s1 = s2 = s3 = 0.0
-            kp1 = 0.0
-            kp2 = 0.0
-            kp3 = 0.0
             for st in range(4):
                 c = 0.0 if st == 0 else (h_step if st == 3 else 0.5 * h_step)
                 ts = t + c
