@@ -195,7 +195,7 @@ def heldout_summary(law: str, runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
             "peak_u": _stats([_overall(m, "peak_u") for m in ms]),
             "peak_tau": _stats([(c.get("peak_tau") or {}).get(law) for c in runs]),
             "max_after_fault": _stats([_overall(m, "max_abs_e_after_fault") for m in ms]),
-            "ok": sum(1 for m in ms if m.get("status") == "ok"), "cases": len(ms),
+            "ok": len(ok), "cases": len(ms),
             "values": [_overall(m, "rmse_late") if m.get("status") == "ok" else None for m in ms],
             "status": [m.get("status") for m in ms]}
 
@@ -399,8 +399,7 @@ def section_lines(tuned: dict[str, Any] | None, figures: Sequence[Path] = ()) ->
         add("")
         add("| law | tuned gains | tuning objective (worse case) | tune | held-out late RMSE, cases finished [rad] | "
             "held-out worst joint, cases finished [rad] | held-out peak \\|u\\| [N m] | held-out peak \\|τ\\|, primary + "
-            "backup [N m] | ok | "
-            "at defaults: late RMSE [rad] | ok |")
+            "backup [N m] | ok | at defaults: late RMSE [rad] | ok |")
         add("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
         for law in prof["laws"]:
             r = prof["rows"][law]
